@@ -1,0 +1,1 @@
+//! ehsd: prescribed-performance control of an electro-hydraulic servo cylinder.
