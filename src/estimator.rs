@@ -1,0 +1,238 @@
+//! State estimation from what the daemon really gets: position and the two chamber pressures,
+//! quantised and one sample late.
+//!
+//! The controller needs x = [x1, x2, x3] at the time its command takes effect. The estimator
+//! is a steady-state Kalman filter on the nominal model of eq. (1), linearised only in the
+//! valve term (the flow Q̄(u, p_L) of the last command enters as a known input), augmented
+//! with a lumped acceleration disturbance d (load force and model error, m/s²). Each sample it
+//! corrects with the delayed measurement and predicts one period ahead with the command that
+//! was applied meanwhile, which removes the one-sample delay from the loop as far as the model
+//! is right. Why not a filtered difference: see docs/control.md, "Velocity estimation".
+
+use crate::control::Measurement;
+use crate::params::PlantParams;
+use crate::plant::valve_flow_m3ps;
+use nalgebra::{Matrix2, SMatrix, SVector, Vector2};
+
+type Vector5 = SVector<f64, 5>;
+type Matrix5 = SMatrix<f64, 5, 5>;
+type Matrix5x2 = SMatrix<f64, 5, 2>;
+use serde::{Deserialize, Serialize};
+
+/// What the sensors delivered for one sample (SI units).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SensorSample {
+    pub position_m: f64,
+    pub p_a_pa: f64,
+    pub p_b_pa: f64,
+}
+
+impl SensorSample {
+    /// p_L = p_A − p_B.
+    pub fn load_pressure_pa(&self) -> f64 {
+        self.p_a_pa - self.p_b_pa
+    }
+}
+
+/// Noise model of the Kalman filter (standard deviations per sample, SI).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EstimatorTuning {
+    /// Position measurement noise (m); the 0.1 µm quantisation plus margin.
+    pub position_noise_m: f64,
+    /// Load-pressure measurement noise (Pa).
+    pub pressure_noise_pa: f64,
+    /// Velocity process noise per sample (m/s).
+    pub velocity_process_mps: f64,
+    /// Pressure process noise per sample (Pa): valve-model error.
+    pub pressure_process_pa: f64,
+    /// Random walk of the Δ2 estimate per sample (m/s²).
+    pub delta2_process_mps2: f64,
+    /// Random walk of the Δ3 estimate per sample (Pa/s).
+    pub delta3_process_paps: f64,
+    /// Measurement age in samples: 1 = one sample late (the daemon), 0 = current.
+    pub delay_samples: u32,
+}
+
+impl Default for EstimatorTuning {
+    fn default() -> Self {
+        Self {
+            position_noise_m: 0.2e-6,
+            pressure_noise_pa: 2.0e3,
+            velocity_process_mps: 1.0e-4,
+            pressure_process_pa: 2.0e4,
+            delta2_process_mps2: 2.0,
+            delta3_process_paps: 2.0e6,
+            delay_samples: 1,
+        }
+    }
+}
+
+/// Steady-state Kalman filter with one-step prediction.
+#[derive(Clone, Debug)]
+pub struct Estimator {
+    model: PlantParams,
+    delay_samples: u32,
+    phi: Matrix5,
+    gamma: Vector5,
+    gain: Matrix5x2,
+    /// Prior estimate for the next measurement's sample time.
+    prior: Vector5,
+    /// Command applied since the last measurement (V).
+    u_applied_v: f64,
+    initialised: bool,
+}
+
+impl Estimator {
+    pub fn new(model: PlantParams, tuning: EstimatorTuning, dt_s: f64) -> Self {
+        let p = &model;
+        let c = 4.0 * p.beta_e_pa / p.vt_m3;
+        // Continuous model ξ̇ = A ξ + B q with ξ = [x1, x2, x3, Δ2, Δ3], q = valve flow (m³/s).
+        let mut m = SMatrix::<f64, 6, 6>::zeros();
+        m[(0, 1)] = 1.0;
+        m[(1, 0)] = -p.k_npm / p.m_kg;
+        m[(1, 1)] = -p.b_nspm / p.m_kg;
+        m[(1, 2)] = p.ap_m2 / p.m_kg;
+        m[(1, 3)] = 1.0;
+        m[(2, 1)] = -c * p.ap_m2;
+        m[(2, 2)] = -c * p.ctl_m3ps_pa;
+        m[(2, 4)] = 1.0;
+        m[(2, 5)] = c;
+        // Exact ZOH discretisation through the augmented exponential.
+        let e = (m * dt_s).exp();
+        let phi: Matrix5 = e.fixed_view::<5, 5>(0, 0).into_owned();
+        let gamma: Vector5 = e.fixed_view::<5, 1>(0, 5).into_owned();
+        let gain = steady_state_gain(&phi, &tuning);
+        Self {
+            model,
+            delay_samples: tuning.delay_samples.min(1),
+            phi,
+            gamma,
+            gain,
+            prior: Vector5::zeros(),
+            u_applied_v: 0.0,
+            initialised: false,
+        }
+    }
+
+    /// Correct with a measurement, then return the state estimate for the current sample time
+    /// (predicted one period ahead when the measurement is one sample late).
+    pub fn estimate(&mut self, s: &SensorSample) -> Measurement {
+        let y = Vector2::new(s.position_m, s.load_pressure_pa());
+        if !self.initialised {
+            // Start at rest at the measured point: the bumpless start of the loop.
+            self.prior = Vector5::new(y[0], 0.0, y[1], 0.0, 0.0);
+            self.initialised = true;
+        }
+        let innovation = y - Vector2::new(self.prior[0], self.prior[2]);
+        let posterior = self.prior + self.gain * innovation;
+        let out = if self.delay_samples == 1 {
+            let predicted = self.predict(&posterior, self.u_applied_v);
+            self.prior = predicted;
+            predicted
+        } else {
+            self.prior = posterior; // propagated in `applied`
+            posterior
+        };
+        Measurement { x1_m: out[0], x2_mps: out[1], x3_pa: out[2], delta2_mps2: out[3], delta3_paps: out[4] }
+    }
+
+    /// Tell the estimator which command was really applied this sample (after saturation).
+    pub fn applied(&mut self, u_v: f64) {
+        self.u_applied_v = u_v;
+        if self.delay_samples == 0 && self.initialised {
+            self.prior = self.predict(&self.prior, u_v);
+        }
+    }
+
+    fn predict(&self, x: &Vector5, u_v: f64) -> Vector5 {
+        self.phi * x + self.gamma * valve_flow_m3ps(&self.model, u_v, x[2])
+    }
+
+
+    pub fn reset(&mut self) {
+        self.initialised = false;
+        self.u_applied_v = 0.0;
+    }
+}
+
+/// Iterate the discrete Riccati equation to its fixed point (construction time only).
+fn steady_state_gain(phi: &Matrix5, t: &EstimatorTuning) -> Matrix5x2 {
+    let q = Matrix5::from_diagonal(&Vector5::new(
+        1e-18,
+        t.velocity_process_mps.powi(2),
+        t.pressure_process_pa.powi(2),
+        t.delta2_process_mps2.powi(2),
+        t.delta3_process_paps.powi(2),
+    ));
+    let r = Matrix2::from_diagonal(&Vector2::new(t.position_noise_m.powi(2), t.pressure_noise_pa.powi(2)));
+    let mut h = SMatrix::<f64, 2, 5>::zeros();
+    h[(0, 0)] = 1.0;
+    h[(1, 2)] = 1.0;
+    let mut p = q * 1e3 + Matrix5::identity() * 1e-12;
+    let mut k = Matrix5x2::zeros();
+    for _ in 0..20_000 {
+        let s = h * p * h.transpose() + r;
+        let s_inv = s.try_inverse().expect("innovation covariance is positive definite");
+        let k_new = p * h.transpose() * s_inv;
+        let p_post = (Matrix5::identity() - k_new * h) * p;
+        p = phi * p_post * phi.transpose() + q;
+        p = (p + p.transpose()) * 0.5;
+        let done = (k_new - k).norm() <= 1e-12 * k_new.norm();
+        k = k_new;
+        if done {
+            break;
+        }
+    }
+    k
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::load::Load;
+    use crate::plant::{Plant, State};
+
+    /// Run the true plant under an open-loop command and compare the estimate with the truth.
+    fn track(delay: u32, load: Load) -> (f64, f64) {
+        let model = PlantParams::nominal();
+        let tuning = EstimatorTuning { delay_samples: delay, ..Default::default() };
+        let mut est = Estimator::new(model, tuning, 1e-3);
+        let mut plant = Plant::new(model, load, State::zeros());
+        let mut last = plant.sensors();
+        let (mut max_v_err, mut max_v) = (0.0f64, 0.0f64);
+        for k in 0..3000 {
+            let now = plant.sensors();
+            let seen = if delay == 1 { last } else { now };
+            let m = est.estimate(&SensorSample {
+                position_m: (seen.position_m * 1e7).round() / 1e7,
+                p_a_pa: seen.p_a_pa.round(),
+                p_b_pa: seen.p_b_pa.round(),
+            });
+            if k > 500 {
+                max_v_err = max_v_err.max((m.x2_mps - plant.x[1]).abs());
+                max_v = max_v.max(plant.x[1].abs());
+            }
+            let u = 2.0 * (k as f64 * 1e-3 * std::f64::consts::TAU * 2.0).sin();
+            est.applied(u);
+            last = now;
+            plant.step(u, 1e-3);
+        }
+        (max_v_err, max_v)
+    }
+
+    #[test]
+    fn velocity_estimate_tracks_truth_through_the_delay() {
+        for delay in [0, 1] {
+            let (err, vmax) = track(delay, Load::None);
+            assert!(vmax > 0.02, "excitation too small: {vmax}");
+            assert!(err < 0.01 * vmax, "delay {delay}: velocity error {err} of {vmax}");
+        }
+    }
+
+    #[test]
+    fn unknown_load_is_absorbed_by_the_disturbance_state() {
+        let (err, vmax) = track(1, Load::Sine { amplitude_n: 200.0, frequency_hz: 1.0 });
+        assert!(err < 0.03 * vmax, "velocity error {err} of {vmax} under an unmodelled load");
+    }
+}

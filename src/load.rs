@@ -1,0 +1,151 @@
+//! External load force F_L(t) on the cylinder (eq. 1), as a rig's load channel would apply it.
+
+use serde::{Deserialize, Serialize};
+use std::f64::consts::TAU;
+use std::path::PathBuf;
+
+/// How the external load is described in a scenario file (`[load] kind = ...`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum LoadSpec {
+    /// No external load.
+    #[default]
+    None,
+    /// F_L = amplitude·sin(2π f t); the paper's Section 4.2 load is 500 N at 1 Hz.
+    Sine { amplitude_n: f64, frequency_hz: f64 },
+    /// F_L = force_n for t ≥ at_s.
+    Step { force_n: f64, at_s: f64 },
+    /// Piecewise-linear playback of a CSV file with header `t,force` (s, N); held past the end.
+    File { path: PathBuf },
+}
+
+impl LoadSpec {
+    /// The paper's Section 4.2 load, F_L = F_Lmax sin(2πt) with F_Lmax = 500 N.
+    pub fn paper() -> Self {
+        LoadSpec::Sine { amplitude_n: 500.0, frequency_hz: 1.0 }
+    }
+}
+
+/// A load ready to evaluate: file profiles are read once, at construction.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Load {
+    None,
+    Sine { amplitude_n: f64, frequency_hz: f64 },
+    Step { force_n: f64, at_s: f64 },
+    Table { t_s: Vec<f64>, force_n: Vec<f64> },
+}
+
+impl Load {
+    pub fn from_spec(spec: &LoadSpec) -> Result<Self, String> {
+        let finite = |name: &str, v: f64| {
+            if v.is_finite() { Ok(()) } else { Err(format!("load.{name} must be finite, got {v}")) }
+        };
+        Ok(match spec {
+            LoadSpec::None => Load::None,
+            LoadSpec::Sine { amplitude_n, frequency_hz } => {
+                finite("amplitude_n", *amplitude_n)?;
+                finite("frequency_hz", *frequency_hz)?;
+                Load::Sine { amplitude_n: *amplitude_n, frequency_hz: *frequency_hz }
+            }
+            LoadSpec::Step { force_n, at_s } => {
+                finite("force_n", *force_n)?;
+                finite("at_s", *at_s)?;
+                Load::Step { force_n: *force_n, at_s: *at_s }
+            }
+            LoadSpec::File { path } => {
+                let text = std::fs::read_to_string(path)
+                    .map_err(|e| format!("load.path {}: {e}", path.display()))?;
+                Self::parse_table(&text).map_err(|e| format!("load.path {}: {e}", path.display()))?
+            }
+        })
+    }
+
+    /// Parse `t,force` CSV text (header line required; `#` comments allowed).
+    pub fn parse_table(text: &str) -> Result<Self, String> {
+        let mut t_s = Vec::new();
+        let mut force_n = Vec::new();
+        let mut lines = text.lines().enumerate().filter(|(_, l)| {
+            let l = l.trim();
+            !l.is_empty() && !l.starts_with('#')
+        });
+        match lines.next() {
+            Some((_, h)) if h.replace(' ', "") == "t,force" => {}
+            Some((n, h)) => return Err(format!("line {}: expected header `t,force`, got `{h}`", n + 1)),
+            None => return Err("empty file".into()),
+        }
+        for (n, line) in lines {
+            let mut it = line.split(',').map(|f| f.trim().parse::<f64>());
+            match (it.next(), it.next(), it.next()) {
+                (Some(Ok(t)), Some(Ok(f)), None) if t.is_finite() && f.is_finite() => {
+                    if t_s.last().is_some_and(|&last| t <= last) {
+                        return Err(format!("line {}: time {t} is not increasing", n + 1));
+                    }
+                    t_s.push(t);
+                    force_n.push(f);
+                }
+                _ => return Err(format!("line {}: expected two finite numbers `t,force`", n + 1)),
+            }
+        }
+        if t_s.is_empty() {
+            return Err("no samples".into());
+        }
+        Ok(Load::Table { t_s, force_n })
+    }
+
+    /// F_L(t) in newtons. Allocation-free.
+    pub fn force_n(&self, t_s: f64) -> f64 {
+        match self {
+            Load::None => 0.0,
+            Load::Sine { amplitude_n, frequency_hz } => amplitude_n * (TAU * frequency_hz * t_s).sin(),
+            Load::Step { force_n, at_s } => {
+                if t_s >= *at_s { *force_n } else { 0.0 }
+            }
+            Load::Table { t_s: ts, force_n: fs } => {
+                let i = ts.partition_point(|&x| x <= t_s);
+                if i == 0 {
+                    fs[0]
+                } else if i == ts.len() {
+                    fs[i - 1]
+                } else {
+                    let w = (t_s - ts[i - 1]) / (ts[i] - ts[i - 1]);
+                    fs[i - 1] + w * (fs[i] - fs[i - 1])
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paper_load_peaks_at_quarter_period() {
+        let l = Load::from_spec(&LoadSpec::paper()).unwrap();
+        assert!((l.force_n(0.25) - 500.0).abs() < 1e-9);
+        assert!(l.force_n(0.5).abs() < 1e-9);
+    }
+
+    #[test]
+    fn table_interpolates_and_holds() {
+        let l = Load::parse_table("t,force\n0,0\n1,100\n2,-100\n").unwrap();
+        assert_eq!(l.force_n(-1.0), 0.0);
+        assert!((l.force_n(0.5) - 50.0).abs() < 1e-12);
+        assert!((l.force_n(1.5) - 0.0).abs() < 1e-12);
+        assert_eq!(l.force_n(9.0), -100.0);
+    }
+
+    #[test]
+    fn table_errors_name_the_line() {
+        assert!(Load::parse_table("t,force\n0,0\n0,1\n").unwrap_err().contains("line 3"));
+        assert!(Load::parse_table("time,f\n").unwrap_err().contains("header"));
+        assert!(Load::parse_table("t,force\n0,x\n").unwrap_err().contains("line 2"));
+    }
+
+    #[test]
+    fn step_switches_at_its_time() {
+        let l = Load::Step { force_n: 10.0, at_s: 1.0 };
+        assert_eq!(l.force_n(0.999), 0.0);
+        assert_eq!(l.force_n(1.0), 10.0);
+    }
+}
