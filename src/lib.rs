@@ -1,8 +1,13 @@
 //! ehsd: prescribed-performance control of an electro-hydraulic servo cylinder.
+//!
+//! The control core (no I/O): [`params`], [`plant`], [`load`], [`ppc`], [`control`],
+//! [`estimator`], [`reference`], and the offline co-simulation [`sim`].
+
+pub mod control;
+pub mod estimator;
 pub mod load;
 pub mod params;
 pub mod plant;
-pub mod control;
 pub mod ppc;
-pub mod estimator;
+pub mod reference;
 pub mod sim;

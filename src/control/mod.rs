@@ -14,13 +14,7 @@ pub use ppc_dsc::{PpcDsc, PpcGains};
 
 use serde::{Deserialize, Serialize};
 
-/// The position demand and its derivatives (m, m/s, m/s²).
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct Demand {
-    pub yd_m: f64,
-    pub yd_dot_mps: f64,
-    pub yd_ddot_mps2: f64,
-}
+pub use crate::reference::Demand;
 
 /// What the controller is given each sample: the estimated state (see `estimator`).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
