@@ -1,1 +1,2 @@
 //! ehsd: prescribed-performance control of an electro-hydraulic servo cylinder.
+pub mod can;
