@@ -10,6 +10,9 @@ pub mod codec;
 pub mod protocol;
 pub mod rx;
 
+#[cfg(test)]
+mod proptests;
+
 pub use codec::{
     frame_crc, next_counter, Codec, ControllerStatus, Decoded, Encoded, PositionSample, PressureSample, RawFrame,
     Reject, ValveMode, ValveSetpoint, CAN_EFF_FLAG, CAN_ERR_FLAG, CAN_RTR_FLAG,

@@ -87,6 +87,7 @@ pub struct MessageSpec {
     pub signals: &'static [SignalSpec],
 }
 
+#[allow(clippy::too_many_arguments)] // a table row: every field is named at the call site's column
 const fn sig(
     name: &'static str,
     start_bit: u8,
