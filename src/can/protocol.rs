@@ -87,7 +87,7 @@ pub struct MessageSpec {
     pub signals: &'static [SignalSpec],
 }
 
-#[allow(clippy::too_many_arguments)] // a table row: every field is named at the call site's column
+#[allow(clippy::too_many_arguments)] // one table row per call; reads like the DBC line
 const fn sig(
     name: &'static str,
     start_bit: u8,
