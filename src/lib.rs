@@ -1,8 +1,10 @@
 //! ehsd: prescribed-performance control of an electro-hydraulic servo cylinder.
 //!
 //! The control core (no I/O): [`params`], [`plant`], [`load`], [`ppc`], [`control`],
-//! [`estimator`], [`reference`], and the offline co-simulation [`sim`].
+//! [`estimator`], [`reference`], and the offline co-simulation [`sim`]. The CAN protocol:
+//! [`can`].
 
+pub mod can;
 pub mod control;
 pub mod estimator;
 pub mod load;
