@@ -43,12 +43,12 @@ fn main() {
         for high in [false, true] {
             for kind in ["ppc", "pi"] {
                 if (pi_only && kind == "ppc") || (ppc_only && kind == "pi") { continue; }
-                let model = PlantParams { ps_pa: ps, u_max_v: get("--umax", 1612.0), ..PlantParams::nominal() };
+                let model = PlantParams { ps_pa: ps, xv_max_m: get("--umax", 1612.2449) * 4.9e-6, ..PlantParams::nominal() };
                 let truth = if unc { model.with_uncertainty(&Uncertainty::paper()) } else { model };
                 let load = if unc { Load::from_spec(&LoadSpec::paper()).unwrap() } else { Load::None };
                 let mut plant = Plant::new(truth, load, State::new(0.02, 0.0, 0.0));
                 let mut est = Estimator::new(model, EstimatorTuning { delay_samples: delay, ..Default::default() }, dt);
-                let mut sensors = Sensors::new(if quant { SensorModel::default() } else { SensorModel { position_step_m: 0.0, pressure_step_pa: 0.0, ..Default::default() } });
+                let _ = quant; let mut sensors = Bus::new(ehsd::can::Codec::new(ehsd::can::CanProtocol { valve_full_scale_v: get("--fs", 1612.0), ..Default::default() }).unwrap(), SensorNoise::default());
                 let timing = Timing { dt_s: dt, delay_samples: delay };
                 let m = if ideal {
                     ideal_run(&mut plant, kind, g, model, dt, dur, paper(high))

@@ -5,6 +5,7 @@
 //! [`can`].
 
 pub mod can;
+pub mod analysis;
 pub mod control;
 pub mod estimator;
 pub mod load;
@@ -12,4 +13,5 @@ pub mod params;
 pub mod plant;
 pub mod ppc;
 pub mod reference;
+pub mod scenario;
 pub mod sim;

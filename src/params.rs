@@ -39,8 +39,9 @@ pub struct PlantParams {
     pub ps_pa: f64,
     /// Return (tank) pressure p_r (Pa).
     pub pr_pa: f64,
-    /// Valve command range |u| ≤ u_max (V). See docs/control.md for why this is not x_vmax/K_sv.
-    pub u_max_v: f64,
+    /// Spool stroke x_vmax (m); the command range is |u| ≤ x_vmax/K_sv (docs/control.md,
+    /// "Valve range").
+    pub xv_max_m: f64,
 }
 
 impl Default for PlantParams {
@@ -66,7 +67,7 @@ impl PlantParams {
             m_kg: 1.739,
             ps_pa: DEFAULT_SUPPLY_PA,
             pr_pa: 2.0 * BAR,
-            u_max_v: DEFAULT_U_MAX_V,
+            xv_max_m: 7.9e-3,
         }
     }
 
@@ -81,6 +82,11 @@ impl PlantParams {
             ctl_m3ps_pa: self.ctl_m3ps_pa * (1.0 + d.ctl),
             ..*self
         }
+    }
+
+    /// Command range u_max = x_vmax/K_sv (V), about 1612 V for the paper's valve.
+    pub fn u_max_v(&self) -> f64 {
+        self.xv_max_m / self.ksv_mpv
     }
 
     /// Usable pressure drop across the valve at zero load, p_s − p_r (Pa).
@@ -112,7 +118,7 @@ impl PlantParams {
             ("vt_m3", self.vt_m3),
             ("m_kg", self.m_kg),
             ("ps_pa", self.ps_pa),
-            ("u_max_v", self.u_max_v),
+            ("xv_max_m", self.xv_max_m),
         ];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {
@@ -142,8 +148,6 @@ impl PlantParams {
 
 /// Supply pressure chosen for this project: 100 bar (docs/control.md, "Supply pressure").
 pub const DEFAULT_SUPPLY_PA: f64 = 100.0 * BAR;
-/// Standard ±10 V servo-valve input (docs/control.md, "Valve range").
-pub const DEFAULT_U_MAX_V: f64 = 10.0;
 
 /// Relative parameter deviations of Section 4.2 (ΔC_d = 0.1 C̄_d etc.), as fractions.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

@@ -1,6 +1,7 @@
 //! Lockstep offline co-simulation of controller and plant with the daemon's timing:
 //! 1 kHz zero-order hold, measurements one sample late, sensor quantisation and optional noise.
 
+use crate::can::{Codec, PositionSample, PressureSample, ValveMode, ValveSetpoint};
 use crate::control::{Command, Controller, Demand};
 use crate::estimator::{Estimator, SensorSample};
 use crate::plant::{Plant, SensorValues};
@@ -8,57 +9,60 @@ use rand::rngs::SmallRng;
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 
-/// Sensor model applied to the plant's outputs before the controller sees them.
+/// Sensor noise added to the plant's outputs before they are encoded into CAN frames.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct SensorModel {
-    /// Position quantisation step (m); 0 = none.
-    pub position_step_m: f64,
-    /// Pressure quantisation step (Pa); 0 = none.
-    pub pressure_step_pa: f64,
-    /// Gaussian noise σ on position (m) and each chamber pressure (Pa).
-    pub position_noise_m: f64,
-    pub pressure_noise_pa: f64,
+pub struct SensorNoise {
+    /// Gaussian noise σ on position (m) and on each chamber pressure (Pa).
+    pub position_m: f64,
+    pub pressure_pa: f64,
     pub seed: u64,
 }
 
-impl Default for SensorModel {
+impl Default for SensorNoise {
     fn default() -> Self {
-        Self {
-            position_step_m: 1e-7,
-            pressure_step_pa: 1e3,
-            position_noise_m: 0.0,
-            pressure_noise_pa: 0.0,
-            seed: 1,
-        }
+        Self { position_m: 0.0, pressure_pa: 0.0, seed: 1 }
     }
 }
 
-fn quantise(v: f64, step: f64) -> f64 {
-    if step > 0.0 { (v / step).round() * step } else { v }
-}
-
-/// Applies quantisation and noise; owns its RNG so runs are reproducible from the seed.
-pub struct Sensors {
-    model: SensorModel,
+/// The bus between plant and controller: sensor values and the valve command pass through the
+/// CAN codec, so their quantisation and range limits are the real ones.
+pub struct Bus {
+    codec: Codec,
+    noise: SensorNoise,
     rng: SmallRng,
+    /// Sensor samples the codec refused (out of range): the last good one is reused.
+    pub rejected: u64,
+    last: SensorSample,
 }
 
-impl Sensors {
-    pub fn new(model: SensorModel) -> Self {
-        Self { rng: SmallRng::seed_from_u64(model.seed), model }
+impl Bus {
+    pub fn new(codec: Codec, noise: SensorNoise) -> Self {
+        Self { codec, rng: SmallRng::seed_from_u64(noise.seed), noise, rejected: 0, last: SensorSample::default() }
     }
 
+    fn gauss(&mut self, sigma: f64) -> f64 {
+        if sigma > 0.0 { Normal::new(0.0, sigma).map(|n| n.sample(&mut self.rng)).unwrap_or(0.0) } else { 0.0 }
+    }
+
+    /// What the controller receives for the plant's sensor values.
     pub fn read(&mut self, v: &SensorValues) -> SensorSample {
-        let m = self.model;
-        let mut noise = |sigma: f64| {
-            if sigma > 0.0 { Normal::new(0.0, sigma).map(|n| n.sample(&mut self.rng)).unwrap_or(0.0) } else { 0.0 }
-        };
-        let (nx, na, nb) = (noise(m.position_noise_m), noise(m.pressure_noise_pa), noise(m.pressure_noise_pa));
-        SensorSample {
-            position_m: quantise(v.position_m + nx, m.position_step_m),
-            p_a_pa: quantise(v.p_a_pa + na, m.pressure_step_pa),
-            p_b_pa: quantise(v.p_b_pa + nb, m.pressure_step_pa),
+        let (nx, na, nb) = (self.gauss(self.noise.position_m), self.gauss(self.noise.pressure_pa), self.gauss(self.noise.pressure_pa));
+        let pos = PositionSample { position_m: v.position_m + nx, sensor_fault: false, counter: 0 };
+        let pre = PressureSample { p_a_pa: v.p_a_pa + na, p_b_pa: v.p_b_pa + nb, p_s_pa: v.p_s_pa, counter: 0 };
+        match self.codec.quantise_position(&pos) {
+            Ok(p) => {
+                let q = self.codec.quantise_pressure(&pre);
+                self.last = SensorSample { position_m: p.position_m, p_a_pa: q.p_a_pa, p_b_pa: q.p_b_pa };
+            }
+            Err(_) => self.rejected += 1,
         }
+        self.last
+    }
+
+    /// The command the valve receives for `u_v`.
+    pub fn command(&self, u_v: f64) -> f64 {
+        let s = ValveSetpoint { command_v: u_v, enable: true, mode: ValveMode::ClosedLoop, counter: 0 };
+        self.codec.quantise_valve(&s).command_v
     }
 }
 
@@ -116,7 +120,7 @@ pub fn run<C: Controller>(
     plant: &mut Plant,
     controller: &mut C,
     estimator: &mut Estimator,
-    sensors: &mut Sensors,
+    bus: &mut Bus,
     timing: Timing,
     duration_s: f64,
     mut demand: impl FnMut(f64) -> Demand,
@@ -124,17 +128,18 @@ pub fn run<C: Controller>(
 ) -> Metrics {
     let n = (duration_s / timing.dt_s).round() as u64;
     let steady_from = duration_s - STEADY_WINDOW_S.min(duration_s);
-    let mut last = sensors.read(&plant.sensors());
+    let mut last = bus.read(&plant.sensors());
     let (mut sq, mut steady_max, mut umax, mut sat, mut viol) = (0.0, 0.0f64, 0.0f64, 0u64, 0u64);
     let mut done = 0u64;
     let mut diverged = false;
     for k in 0..n {
         let t = k as f64 * timing.dt_s;
-        let now = sensors.read(&plant.sensors());
+        let now = bus.read(&plant.sensors());
         let seen = if timing.delay_samples == 0 { now } else { last };
         let m = estimator.estimate(&seen);
         let d = demand(t);
         let Command { u_v, saturated, .. } = controller.step(&m, &d, timing.dt_s);
+        let u_v = bus.command(u_v);
         estimator.applied(u_v);
         let sig = *controller.signals();
         let e = plant.x[0] - d.yd_m;

@@ -582,7 +582,7 @@ mod tests {
         let c = Codec::new(p).unwrap();
         let f = c.encode_valve(&ValveSetpoint { command_v: 12.0, ..Default::default() }).frame;
         assert_eq!(f.id, 0x211);
-        assert_eq!(i16::from_le_bytes([f.data[0], f.data[1]]), 15000);
+        assert_eq!(i32::from_le_bytes([f.data[0], f.data[1], f.data[2], f.data[3]]), 500_000);
         assert_eq!(Codec::default().decode(&f), Err(Reject::UnknownId));
     }
 

@@ -73,7 +73,7 @@ proptest! {
         let e = c.encode_valve(&s);
         prop_assert!(!e.clamped);
         let Ok(Decoded::Valve(q)) = c.decode(&e.frame) else { panic!() };
-        prop_assert!((q.command_v - v).abs() <= 0.5 * 10.0 / 30000.0 + 1e-12);
+        prop_assert!((q.command_v - v).abs() <= 0.5 * DEFAULT_VALVE_FULL_SCALE_V / 1.0e6 + 1e-12);
         prop_assert_eq!((q.enable, q.mode, q.counter), (enable, s.mode, counter & 0x0F));
     }
 
@@ -153,7 +153,7 @@ proptest! {
     }
 
     #[test]
-    fn out_of_range_is_rejected(pos_raw: i32, p_raw: u16, which in 0usize..3, v_raw: i16) {
+    fn out_of_range_is_rejected(pos_raw: i32, p_raw: u16, which in 0usize..3, v_raw: i32) {
         let c = Codec::default();
         let mut d = [0u8; 8];
         d[..4].copy_from_slice(&pos_raw.to_le_bytes());
@@ -168,9 +168,9 @@ proptest! {
         if let Err(e) = r { prop_assert_eq!(e, Reject::OutOfRange); }
 
         let mut d = [0u8; 8];
-        d[..2].copy_from_slice(&v_raw.to_le_bytes());
+        d[..4].copy_from_slice(&v_raw.to_le_bytes());
         let r = c.decode(&sealed(0x201, d));
-        prop_assert_eq!(r.is_err(), v_raw.unsigned_abs() > 30_000);
+        prop_assert_eq!(r.is_err(), v_raw.unsigned_abs() > 1_000_000);
         if let Err(e) = r { prop_assert_eq!(e, Reject::OutOfRange); }
     }
 
@@ -232,6 +232,6 @@ proptest! {
         let f = c.encode_valve(&ValveSetpoint { command_v: v, ..Default::default() }).frame;
         prop_assert_eq!(f.id, base + 2);
         let Ok(Decoded::Valve(q)) = c.decode(&f) else { panic!() };
-        prop_assert!((q.command_v - v).abs() <= 0.5 * fs / 30000.0 * (1.0 + 1e-9));
+        prop_assert!((q.command_v - v).abs() <= 0.5 * fs / 1.0e6 * (1.0 + 1e-9));
     }
 }

@@ -110,9 +110,10 @@ pub const CRC_BYTE: usize = 7;
 pub const CRC_COVERED_BYTES: usize = 7;
 
 /// Raw valve command that means 100 % of the valve range.
-pub const VALVE_FULL_SCALE_RAW: i64 = 30_000;
-/// Default volts at 100 % valve command.
-pub const DEFAULT_VALVE_FULL_SCALE_V: f64 = 10.0;
+pub const VALVE_FULL_SCALE_RAW: i64 = 1_000_000;
+/// Default volts at 100 % valve command: the paper's x_vmax/K_sv = 7.9 mm / 4.9 µm/V
+/// (docs/control.md, "Valve range"). 32 bits keep the step at 1 ppm of the range.
+pub const DEFAULT_VALVE_FULL_SCALE_V: f64 = 7.9e-3 / 4.9e-6;
 
 pub const DEFAULT_SYNC_ID: u32 = 0x080;
 pub const DEFAULT_POSITION_ID: u32 = 0x181;
@@ -133,19 +134,19 @@ pub const SIG_PRESSURE_S: SignalSpec = sig("PressureS", 32, 16, false, 1000.0, 0
 pub const SIG_PRESSURE_COUNTER: SignalSpec = sig("PressureCounter", COUNTER_START_BIT, COUNTER_LEN, false, 1.0, 0.0, 15.0, "");
 pub const SIG_PRESSURE_CRC: SignalSpec = sig("PressureCrc", 56, 8, false, 1.0, 0.0, 255.0, "");
 
-/// Valve command: i16, ±30000 = ±100 % = ±10 V by default.
+/// Valve command: i32, ±1 000 000 = ±100 % = ±x_vmax/K_sv by default.
 pub const SIG_VALVE_COMMAND: SignalSpec = sig(
     "ValveCommand",
     0,
-    16,
+    32,
     true,
     DEFAULT_VALVE_FULL_SCALE_V / VALVE_FULL_SCALE_RAW as f64,
     -DEFAULT_VALVE_FULL_SCALE_V,
     DEFAULT_VALVE_FULL_SCALE_V,
     "V",
 );
-pub const SIG_VALVE_ENABLE: SignalSpec = sig("ValveEnable", 16, 1, false, 1.0, 0.0, 1.0, "");
-pub const SIG_VALVE_MODE: SignalSpec = sig("ValveMode", 17, 2, false, 1.0, 0.0, 3.0, "");
+pub const SIG_VALVE_ENABLE: SignalSpec = sig("ValveEnable", 32, 1, false, 1.0, 0.0, 1.0, "");
+pub const SIG_VALVE_MODE: SignalSpec = sig("ValveMode", 33, 2, false, 1.0, 0.0, 3.0, "");
 pub const SIG_VALVE_COUNTER: SignalSpec = sig("ValveCounter", COUNTER_START_BIT, COUNTER_LEN, false, 1.0, 0.0, 15.0, "");
 pub const SIG_VALVE_CRC: SignalSpec = sig("ValveCrc", 56, 8, false, 1.0, 0.0, 255.0, "");
 
@@ -212,7 +213,7 @@ pub struct CanProtocol {
     pub pressure_pa_per_bit: f64,
     /// Largest valid pressure in Pa, default 40e6 (400 bar).
     pub pressure_limit_pa: f64,
-    /// Volts that a 100 % (raw ±30000) valve command means, default 10.
+    /// Volts that a 100 % (raw ±1 000 000) valve command means, default x_vmax/K_sv = 1612.245 V.
     pub valve_full_scale_v: f64,
 }
 

@@ -55,7 +55,7 @@ impl Pi {
         Self {
             gains,
             v_per_mps: 1.0 / model.velocity_gain_mps_per_v(),
-            u_max_v: model.u_max_v,
+            u_max_v: model.u_max_v(),
             integral_ms: 0.0,
             t_s: 0.0,
             sig: Signals::default(),

@@ -40,6 +40,21 @@ impl PpcGains {
         bounds: ErrorBounds::PAPER,
     };
 
+    /// This project's redesign for the daemon's 1 kHz loop with a one-sample delay
+    /// (docs/control.md, "Sampled-loop redesign"): same law, gains inside the sampled loop's
+    /// stability region for every rho(t), and the estimated uncertainties cancelled.
+    pub const SAMPLED_1KHZ: Self = Self {
+        k1: 100.0,
+        k2: 600.0,
+        k3: 2000.0,
+        tau1_s: 1e-3,
+        tau2_s: 1e-3,
+        gamma: 0.2,
+        compensation: 1.0,
+        rho: PerformanceFunction::PAPER,
+        bounds: ErrorBounds::PAPER,
+    };
+
     pub fn validate(&self) -> Result<(), String> {
         for (name, v) in [("k1", self.k1), ("k2", self.k2), ("k3", self.k3), ("tau1_s", self.tau1_s), ("tau2_s", self.tau2_s)] {
             if !(v.is_finite() && v > 0.0) {
@@ -59,7 +74,7 @@ impl PpcGains {
 
 impl Default for PpcGains {
     fn default() -> Self {
-        Self::PAPER
+        Self::SAMPLED_1KHZ
     }
 }
 
@@ -141,7 +156,7 @@ impl Controller for PpcDsc {
         let delta3 = g.compensation * m.delta3_paps;
         let v = -(g.k3 * z3 + self.f3(m) + delta3 + g2 * z2 + s2 / g.tau2_s);
         let u_raw = v / self.g3(m.x3_pa, v.signum());
-        let cmd = saturate(u_raw, self.model.u_max_v);
+        let cmd = saturate(u_raw, self.model.u_max_v());
 
         self.filter1.advance(beta1, dt_s);
         self.filter2.advance(beta2, dt_s);

@@ -1,0 +1,86 @@
+//! Stability of the *sampled* closed loop: plant (eq. 1, ZOH), one-sample measurement delay,
+//! estimator and controller, linearised about a standstill at a frozen rho.
+//!
+//! The loop is nonlinear, but about a standstill every nonlinearity is smooth except sgn(u),
+//! whose effect on ḡ3 vanishes with p_L → 0. A perturbation small enough to stay linear
+//! (1 nm) therefore grows or decays like λ_max^k, where λ_max is the largest closed-loop
+//! eigenvalue magnitude (the spectral radius). Measuring the decay of the free response is the
+//! same number a Jacobian would give, without exposing every internal state.
+
+use crate::control::{Controller, Demand, PpcDsc, PpcGains};
+use crate::estimator::{Estimator, EstimatorTuning, SensorSample};
+use crate::load::Load;
+use crate::params::PlantParams;
+use crate::plant::{Plant, State};
+use crate::ppc::PerformanceFunction;
+
+/// Spectral radius of the sampled PPC loop at a frozen rho (rho_dot = 0), estimated from the
+/// envelope of the free response over samples 3000..3500 against 3500..4000 after a small
+/// perturbation of every plant state (late enough that the slowest stable mode has not masked a
+/// growing one started by round-off).
+/// Below 1: stable; above 1: the loop diverges (in the real loop, until saturation).
+pub fn spectral_radius(gains: PpcGains, truth: PlantParams, model: PlantParams, rho: f64, dt_s: f64) -> f64 {
+    let g = PpcGains { rho: PerformanceFunction { rho0: rho, rho_inf: rho, ..gains.rho }, ..gains };
+    let mut controller = PpcDsc::new(g, model);
+    let mut estimator = Estimator::new(model, EstimatorTuning::default(), dt_s);
+    let mut plant = Plant::new(truth, Load::None, State::new(1e-9, 1e-7, 1.0));
+    let demand = Demand::default();
+    let mut last = plant.sensors();
+    let mut peak = [0.0f64; 2];
+    for k in 0..4000 {
+        let now = plant.sensors();
+        let m = estimator.estimate(&SensorSample { position_m: last.position_m, p_a_pa: last.p_a_pa, p_b_pa: last.p_b_pa });
+        let u = controller.step(&m, &demand, dt_s).u_v;
+        estimator.applied(u);
+        last = now;
+        plant.step(u, dt_s);
+        // Position and velocity scaled to comparable size (1 ms of motion).
+        let size = plant.x[0].abs() + plant.x[1].abs() * dt_s;
+        if !size.is_finite() {
+            return f64::INFINITY;
+        }
+        if k >= 3000 {
+            let w = (k - 3000) / 500;
+            peak[w] = peak[w].max(size);
+        }
+    }
+    if peak[1] == 0.0 {
+        return 0.0;
+    }
+    // Window-to-window growth, per sample.
+    ((peak[1] / peak[0]).ln() / 500.0).exp()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::params::Uncertainty;
+
+    #[test]
+    fn paper_gains_are_unstable_at_1khz() {
+        let n = PlantParams::nominal();
+        let r = spectral_radius(PpcGains::PAPER, n, n, 0.95, 1e-3);
+        assert!(r > 1.0, "paper gains sampled at 1 kHz: spectral radius {r}");
+    }
+
+    #[test]
+    fn paper_gains_are_stable_when_sampled_fast() {
+        // The same law at 10 kHz is stable: the instability is the sampling, not the law.
+        let n = PlantParams::nominal();
+        let r = spectral_radius(PpcGains::PAPER, n, n, 0.95, 1e-4);
+        assert!(r < 1.0, "paper gains at 10 kHz: spectral radius {r}");
+    }
+
+    #[test]
+    fn default_gains_are_stable_for_every_rho_and_both_plants() {
+        let n = PlantParams::nominal();
+        let u = n.with_uncertainty(&Uncertainty::paper());
+        let g = PpcGains::default();
+        for truth in [n, u] {
+            for rho in [g.rho.rho0, 0.5, 0.2, 0.1, 0.05, g.rho.rho_inf] {
+                let r = spectral_radius(g, truth, n, rho, 1e-3);
+                assert!(r < 0.995, "rho {rho}: spectral radius {r}");
+            }
+        }
+    }
+}

@@ -1,0 +1,103 @@
+//! Closed-loop regression at the daemon's timing (1 kHz ZOH, one-sample delay, CAN
+//! quantisation): the real controllers on the real model, Section 4 of the paper.
+
+use ehsd::control::{ControllerKind, PpcGains};
+use ehsd::reference::{ReferenceSpec, Waveform};
+use ehsd::scenario::{PaperDemand, PaperPlant, Scenario};
+use ehsd::sim::Metrics;
+
+const DEMANDS: [PaperDemand; 2] = [PaperDemand::Low, PaperDemand::High];
+const PLANTS: [PaperPlant; 2] = [PaperPlant::Nominal, PaperPlant::Uncertain];
+
+fn run(s: &Scenario) -> Metrics {
+    let m = s.run(|_| {}).unwrap();
+    assert!(!m.diverged, "{} diverged", s.name);
+    m
+}
+
+/// The paper's steady errors (Section 4), m.
+fn paper_pi(demand: PaperDemand, plant: PaperPlant) -> f64 {
+    match (plant, demand) {
+        (PaperPlant::Nominal, PaperDemand::Low) => 0.5e-3,
+        (PaperPlant::Nominal, PaperDemand::High) => 2e-3,
+        (PaperPlant::Uncertain, _) => 5e-3,
+    }
+}
+
+#[test]
+fn paper_cases_at_1khz() {
+    let mut failures = Vec::new();
+    for demand in DEMANDS {
+        for plant in PLANTS {
+            let ppc = run(&Scenario::paper(ControllerKind::Ppc, demand, plant));
+            let pi = run(&Scenario::paper(ControllerKind::Pi, demand, plant));
+            let case = format!("{}/{}", demand.as_str(), plant.as_str());
+            let limit = match plant {
+                PaperPlant::Nominal => 0.02e-3,
+                PaperPlant::Uncertain => 0.5e-3,
+            };
+            if ppc.steady_max_error_m > limit {
+                failures.push(format!("{case}: PPC steady {:.4} mm > {:.3} mm", ppc.steady_max_error_m * 1e3, limit * 1e3));
+            }
+            if ppc.envelope_violations != 0 {
+                failures.push(format!("{case}: PPC left its envelope {} times", ppc.envelope_violations));
+            }
+            let p = paper_pi(demand, plant);
+            if !(p / 2.0..=p * 2.0).contains(&pi.steady_max_error_m) {
+                failures.push(format!("{case}: PI steady {:.3} mm not within 2x of the paper's {:.1} mm", pi.steady_max_error_m * 1e3, p * 1e3));
+            }
+            if ppc.steady_max_error_m >= pi.steady_max_error_m {
+                failures.push(format!("{case}: PPC does not beat PI"));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
+#[test]
+fn standstill_holds_after_rho_reaches_rho_inf() {
+    // Hold a constant demand for 60 s: rho(60) is rho_inf to 1.4e-8.
+    let s = Scenario {
+        name: "standstill".into(),
+        duration_s: 60.0,
+        reference: ReferenceSpec { blend_s: 0.0, ..ReferenceSpec::new(Waveform::Constant { position_m: 0.01 }) },
+        ..Scenario::paper(ControllerKind::Ppc, PaperDemand::Low, PaperPlant::Nominal)
+    };
+    let m = run(&s);
+    assert_eq!(m.envelope_violations, 0);
+    // Within a few position quanta (0.1 µm) of the demand, and no limit cycle in the command.
+    assert!(m.steady_max_error_m < 1e-6, "standstill error {} m", m.steady_max_error_m);
+}
+
+#[test]
+fn standstill_holds_on_the_uncertain_plant() {
+    let s = Scenario {
+        duration_s: 60.0,
+        load: ehsd::load::LoadSpec::None,
+        reference: ReferenceSpec { blend_s: 0.0, ..ReferenceSpec::new(Waveform::Constant { position_m: -0.01 }) },
+        ..Scenario::paper(ControllerKind::Ppc, PaperDemand::Low, PaperPlant::Uncertain)
+    };
+    let m = run(&s);
+    assert_eq!(m.envelope_violations, 0);
+    assert!(m.steady_max_error_m < 1e-6, "standstill error {} m", m.steady_max_error_m);
+}
+
+#[test]
+fn paper_gains_fail_at_1khz() {
+    // The paper's continuous-time gains, sampled at 1 kHz with the one-sample delay, do not
+    // keep the error inside the envelope (docs/control.md, "The paper's gains at 1 kHz").
+    let mut s = Scenario::paper(ControllerKind::Ppc, PaperDemand::Low, PaperPlant::Nominal);
+    s.controller.ppc = PpcGains::PAPER;
+    let m = s.run(|_| {}).unwrap();
+    assert!(m.envelope_violations > 0 || m.diverged, "expected the paper's gains to fail at 1 kHz: {m:?}");
+    assert!(m.steady_max_error_m > 1e-3);
+}
+
+#[test]
+fn long_run_stays_inside_the_envelope() {
+    // 120 s of the high demand on the uncertain plant: no drift, no late instability.
+    let s = Scenario { duration_s: 120.0, ..Scenario::paper(ControllerKind::Ppc, PaperDemand::High, PaperPlant::Uncertain) };
+    let m = run(&s);
+    assert_eq!(m.envelope_violations, 0);
+    assert!(m.steady_max_error_m < 0.5e-3);
+}
