@@ -1,0 +1,226 @@
+//! ehs-sim: offline closed-loop simulator of ehsd's controllers (no CAN, no real time).
+//!
+//! `ehs-sim paper` reproduces the paper's Section 4 comparison; `ehs-sim run` runs one
+//! scenario file. Exit codes: 0 ok, 1 run/output failure, 2 bad command line or scenario file.
+
+use anyhow::Context;
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use ehsd::plot::{self, PlotInfo};
+use ehsd::report::{self, CaseOutcome, GainSet, PaperCase, Record};
+use ehsd::scenario::Scenario;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+#[derive(Parser, Debug)]
+#[command(name = "ehs-sim", version, about = "Offline simulator of the ehsd cylinder controllers (PPC-DSC and PI)")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Run the paper's Section 4 cases (2 demands x nominal/uncertain plant x PPC/PI) and
+    /// print them next to the paper's steady tracking errors.
+    Paper(PaperArgs),
+    /// Run one scenario file (TOML, see config/scenarios/) and print its metrics.
+    Run(RunArgs),
+}
+
+#[derive(Args, Debug)]
+struct PaperArgs {
+    /// Simulated time of each case, in seconds. The steady error is the max |e| over the
+    /// last 5 s (or the whole run if shorter).
+    #[arg(long, value_name = "S", default_value_t = 20.0, value_parser = positive_seconds)]
+    duration: f64,
+    /// PPC gain set: "sampled" = this project's 1 kHz redesign (PpcGains::SAMPLED_1KHZ),
+    /// "paper" = the paper's continuous-time gains (k1=100, k2=1200, k3=6000), which are not
+    /// stable in the 1 kHz loop with a one-sample measurement delay.
+    #[arg(long, value_enum, default_value_t = Gains::Sampled)]
+    gains: Gains,
+    /// Write one PNG per case into DIR (figNN-<controller>-<demand>-<plant>.png, the
+    /// equivalents of the paper's Figures 3-10): position vs demand, error with the ±rho
+    /// envelope, valve command. Creates DIR if needed.
+    #[arg(long, value_name = "DIR")]
+    plot_dir: Option<PathBuf>,
+    /// Print one JSON object per case and line instead of the table (SI units; errors are
+    /// null for a diverged run).
+    #[arg(long)]
+    json: bool,
+    /// Worker threads (default: the number of CPUs).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
+    threads: Option<u16>,
+}
+
+#[derive(Args, Debug)]
+struct RunArgs {
+    /// Scenario file (TOML). Every section is optional and defaults to the paper's nominal
+    /// low-demand PPC case; unknown or invalid fields are reported by name (exit code 2).
+    #[arg(long, value_name = "FILE")]
+    scenario: PathBuf,
+    /// Override the file's duration_s, in seconds.
+    #[arg(long, value_name = "S", value_parser = positive_seconds)]
+    duration: Option<f64>,
+    /// Write the trace as CSV, one row per sample, columns t,yd,x1,x2,x3,u,e,rho in SI units
+    /// (s, m, m, m/s, Pa, V, m, -). "-" writes to stdout (then the metrics go to stderr).
+    #[arg(long, value_name = "OUT")]
+    csv: Option<PathBuf>,
+    /// Write a PNG: position vs demand, error with the ±rho envelope (PPC), valve command.
+    #[arg(long, value_name = "OUT.png")]
+    plot: Option<PathBuf>,
+    /// Print the metrics as one JSON object instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum Gains {
+    Sampled,
+    Paper,
+}
+
+impl From<Gains> for GainSet {
+    fn from(g: Gains) -> Self {
+        match g {
+            Gains::Sampled => GainSet::Sampled,
+            Gains::Paper => GainSet::Paper,
+        }
+    }
+}
+
+fn positive_seconds(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 && v <= 1.0e5 => Ok(v),
+        Ok(v) => Err(format!("must be a positive number of seconds up to 1e5, got {v}")),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+/// A failure with its exit code: 2 for bad input (scenario file), 1 otherwise.
+struct Failure {
+    code: u8,
+    error: anyhow::Error,
+}
+
+impl<E: Into<anyhow::Error>> From<E> for Failure {
+    fn from(e: E) -> Self {
+        Failure { code: 1, error: e.into() }
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let r = match cli.command {
+        Command::Paper(a) => paper(a),
+        Command::Run(a) => run(a),
+    };
+    match r {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(f) => {
+            // `{:#}` prints the cause chain on one line, without Debug noise or a backtrace.
+            eprintln!("ehs-sim: error: {:#}", f.error);
+            ExitCode::from(f.code)
+        }
+    }
+}
+
+fn figure_title(case: &PaperCase, gains: GainSet) -> String {
+    format!(
+        "Fig. {} equivalent: {}, {} demand, {} plant (PPC gains: {})",
+        case.paper_figure(),
+        case.controller.as_str().to_uppercase(),
+        case.demand.as_str(),
+        case.plant.as_str(),
+        gains.as_str()
+    )
+}
+
+fn warn_if_unlabelled() {
+    if plot::load_font().is_none() {
+        eprintln!(
+            "ehs-sim: warning: no TTF font found (install fonts-dejavu-core or set EHS_SIM_FONT); plots have no labels"
+        );
+    }
+}
+
+fn paper(a: PaperArgs) -> Result<(), Failure> {
+    let gains = GainSet::from(a.gains);
+    let cases = PaperCase::all();
+    if let Some(dir) = &a.plot_dir {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        warn_if_unlabelled();
+    }
+    let threads = a.threads.map(usize::from).unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()));
+    let plot_case = |o: &CaseOutcome| -> Result<(), plot::PlotError> {
+        let (Some(dir), Some(rows)) = (&a.plot_dir, &o.trace) else { return Ok(()) };
+        let path = dir.join(format!("fig{:02}-{}.png", o.case.paper_figure(), &o.case.name()["paper-".len()..]));
+        let info = PlotInfo { title: figure_title(&o.case, gains), envelope: o.case.controller == ehsd::control::ControllerKind::Ppc };
+        plot::plot_trace(&path, rows, &info)
+    };
+    let results = report::run_parallel(&cases, gains, a.duration, a.plot_dir.is_some(), threads, plot_case);
+    let mut outcomes = Vec::with_capacity(results.len());
+    for r in results {
+        // The built-in cases always validate, so any error here is an output failure.
+        outcomes.push(r.map_err(anyhow::Error::from)?);
+    }
+    let mut out = std::io::stdout().lock();
+    if a.json {
+        for o in &outcomes {
+            writeln!(out, "{}", o.record(gains).to_json())?;
+        }
+    } else {
+        write!(out, "{}", report::paper_table(&outcomes, gains))?;
+        if outcomes.iter().any(|o| o.metrics.diverged) {
+            writeln!(out, "(div@T = the loop went unstable at T s (|x1| > 10 m or non-finite); the run stopped there)")?;
+        }
+        if let Some(dir) = &a.plot_dir {
+            writeln!(out, "plots written to {}", dir.display())?;
+        }
+    }
+    Ok(())
+}
+
+fn load(path: &Path, duration: Option<f64>) -> Result<Scenario, Failure> {
+    let mut s = Scenario::from_file(path).map_err(|e| Failure { code: 2, error: e.into() })?;
+    if let Some(d) = duration {
+        s.duration_s = d;
+    }
+    Ok(s)
+}
+
+fn run(a: RunArgs) -> Result<(), Failure> {
+    let scenario = load(&a.scenario, a.duration)?;
+    let keep = a.csv.is_some() || a.plot.is_some();
+    if a.plot.is_some() {
+        warn_if_unlabelled();
+    }
+    // Errors found only when the run starts (an unreadable profile or load file) are input
+    // errors too.
+    let (metrics, trace) =
+        report::run_scenario(&scenario, keep).map_err(|e| Failure { code: 2, error: anyhow::Error::from(e).context(a.scenario.display().to_string()) })?;
+    let rows = trace.unwrap_or_default();
+    let csv_to_stdout = a.csv.as_deref() == Some(Path::new("-"));
+    if let Some(p) = &a.csv {
+        if csv_to_stdout {
+            report::write_csv(std::io::stdout().lock(), &rows).context("writing CSV to stdout")?;
+        } else {
+            let f = std::fs::File::create(p).with_context(|| format!("cannot create {}", p.display()))?;
+            report::write_csv(std::io::BufWriter::new(f), &rows).with_context(|| format!("writing {}", p.display()))?;
+        }
+    }
+    if let Some(p) = &a.plot {
+        let info = PlotInfo {
+            title: format!("{} ({})", scenario.name, scenario.controller.kind.as_str().to_uppercase()),
+            envelope: scenario.controller.kind == ehsd::control::ControllerKind::Ppc,
+        };
+        plot::plot_trace(p, &rows, &info)?;
+    }
+    let text = if a.json { Record::new(&scenario, &metrics).to_json() + "\n" } else { report::metrics_text(&scenario, &metrics) };
+    if csv_to_stdout {
+        eprint!("{text}");
+    } else {
+        print!("{text}");
+    }
+    Ok(())
+}
