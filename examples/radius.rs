@@ -1,4 +1,4 @@
-use ehsd::analysis::spectral_radius;
+use ehsd::analysis::{gain_margin, spectral_radius};
 use ehsd::control::PpcGains;
 use ehsd::params::*;
 fn main() {
@@ -9,6 +9,6 @@ fn main() {
     let n = PlantParams::nominal();
     let u = n.with_uncertainty(&Uncertainty::paper());
     for rho in [0.95, 0.5, 0.2, 0.1, 0.05, 0.03] {
-        println!("rho {rho:5}: nominal {:.4} uncertain {:.4}", spectral_radius(g, n, n, rho, dt), spectral_radius(g, u, n, rho, dt));
+        println!("| {rho} | {:.4} | {:.4} | {:.2} | {:.2} |", spectral_radius(g, n, n, rho, dt), spectral_radius(g, u, n, rho, dt), gain_margin(g, n, n, rho, dt), gain_margin(g, u, n, rho, dt));
     }
 }

@@ -51,24 +51,47 @@ pub fn spectral_radius(gains: PpcGains, truth: PlantParams, model: PlantParams, 
     ((peak[1] / peak[0]).ln() / 500.0).exp()
 }
 
+/// Gain margin of the sampled loop at a frozen rho: the largest factor κ by which k1, k2, k3
+/// can all be multiplied before the spectral radius reaches 1 (bisection over 0.05..20).
+pub fn gain_margin(gains: PpcGains, truth: PlantParams, model: PlantParams, rho: f64, dt_s: f64) -> f64 {
+    let scaled = |kappa: f64| PpcGains { k1: gains.k1 * kappa, k2: gains.k2 * kappa, k3: gains.k3 * kappa, ..gains };
+    let stable = |kappa: f64| spectral_radius(scaled(kappa), truth, model, rho, dt_s) < 0.9999;
+    let (mut lo, mut hi) = (0.05f64, 20.0f64);
+    if !stable(lo) {
+        return 0.0;
+    }
+    if stable(hi) {
+        return hi;
+    }
+    for _ in 0..12 {
+        let mid = (lo * hi).sqrt();
+        if stable(mid) { lo = mid } else { hi = mid }
+    }
+    lo
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::params::Uncertainty;
 
     #[test]
-    fn paper_gains_are_unstable_at_1khz() {
+    fn paper_gains_lose_stability_as_rho_shrinks_at_1khz() {
+        // r ≈ 20/rho grows as rho(t) → rho_inf: stable at rho(0), unstable at rho_inf.
         let n = PlantParams::nominal();
-        let r = spectral_radius(PpcGains::PAPER, n, n, 0.95, 1e-3);
-        assert!(r > 1.0, "paper gains sampled at 1 kHz: spectral radius {r}");
+        let start = spectral_radius(PpcGains::PAPER, n, n, 0.95, 1e-3);
+        let end = spectral_radius(PpcGains::PAPER, n, n, 0.03, 1e-3);
+        assert!(start < 1.0, "paper gains at rho(0): spectral radius {start}");
+        assert!(end >= 0.9999, "paper gains at rho_inf: spectral radius {end}");
+        assert!(gain_margin(PpcGains::PAPER, n, n, 0.03, 1e-3) < 1.0);
     }
 
     #[test]
     fn paper_gains_are_stable_when_sampled_fast() {
         // The same law at 10 kHz is stable: the instability is the sampling, not the law.
         let n = PlantParams::nominal();
-        let r = spectral_radius(PpcGains::PAPER, n, n, 0.95, 1e-4);
-        assert!(r < 1.0, "paper gains at 10 kHz: spectral radius {r}");
+        let r = spectral_radius(PpcGains::PAPER, n, n, 0.03, 1e-4);
+        assert!(r < 1.0, "paper gains at 10 kHz, rho_inf: spectral radius {r}");
     }
 
     #[test]
@@ -81,6 +104,10 @@ mod tests {
                 let r = spectral_radius(g, truth, n, rho, 1e-3);
                 assert!(r < 0.995, "rho {rho}: spectral radius {r}");
             }
+            // At rho_inf, where r is largest, the gains can still grow by half before the
+            // sampled loop goes unstable.
+            let margin = gain_margin(g, truth, n, g.rho.rho_inf, 1e-3);
+            assert!(margin > 1.5, "gain margin {margin}");
         }
     }
 }

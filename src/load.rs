@@ -115,6 +115,52 @@ impl Load {
     }
 }
 
+/// F_L on a uniform time grid t0, t0 + dt, t0 + 2 dt, … (the RK4 stages of a sample). A sine is
+/// advanced by rotation instead of one `sin` per point; it is re-seeded exactly every sample,
+/// so the rounding error stays at the 1e-16 level.
+pub struct GridSampler<'a> {
+    load: &'a Load,
+    t0_s: f64,
+    dt_s: f64,
+    k: u32,
+    /// (sin, cos) of the current point and of the step angle, for a sine load.
+    rot: Option<[f64; 4]>,
+}
+
+impl Load {
+    /// Sample on the grid t0 + k·dt, k = 0, 1, 2, …
+    pub fn grid(&self, t0_s: f64, dt_s: f64) -> GridSampler<'_> {
+        let rot = match self {
+            Load::Sine { frequency_hz, .. } => {
+                let (s, c) = (TAU * frequency_hz * t0_s).sin_cos();
+                let (sd, cd) = (TAU * frequency_hz * dt_s).sin_cos();
+                Some([s, c, sd, cd])
+            }
+            _ => None,
+        };
+        GridSampler { load: self, t0_s, dt_s, k: 0, rot }
+    }
+}
+
+impl GridSampler<'_> {
+    /// F_L at the next grid point (the first call gives F_L(t0)).
+    #[inline]
+    pub fn next_force_n(&mut self) -> f64 {
+        let f = match (self.load, &mut self.rot) {
+            (Load::Sine { amplitude_n, .. }, Some([s, c, sd, cd])) => {
+                let f = *amplitude_n * *s;
+                let (s1, c1) = (*s * *cd + *c * *sd, *c * *cd - *s * *sd);
+                *s = s1;
+                *c = c1;
+                f
+            }
+            (load, _) => load.force_n(self.t0_s + f64::from(self.k) * self.dt_s),
+        };
+        self.k += 1;
+        f
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -140,6 +186,18 @@ mod tests {
         assert!(Load::parse_table("t,force\n0,0\n0,1\n").unwrap_err().contains("line 3"));
         assert!(Load::parse_table("time,f\n").unwrap_err().contains("header"));
         assert!(Load::parse_table("t,force\n0,x\n").unwrap_err().contains("line 2"));
+    }
+
+    #[test]
+    fn grid_sampler_matches_direct_evaluation() {
+        for load in [Load::Sine { amplitude_n: 500.0, frequency_hz: 1.0 }, Load::Step { force_n: 3.0, at_s: 12.0005 }, Load::None] {
+            let mut g = load.grid(12.0, 5e-5);
+            for k in 0..21 {
+                let direct = load.force_n(12.0 + k as f64 * 5e-5);
+                let f = g.next_force_n();
+                assert!((f - direct).abs() < 1e-9, "{load:?} k {k}: {f} vs {direct}");
+            }
+        }
     }
 
     #[test]

@@ -9,21 +9,24 @@ use nalgebra::Vector3;
 /// Plant state [x1 (m), x2 (m/s), x3 = p_L (Pa)].
 pub type State = Vector3<f64>;
 
-/// Default RK4 sub-step: 25 µs, 40 per 1 ms sample. The stiffest eigenvalue of the linearised
-/// model is about −6·10³ rad/s (uncertain β_e), so h·|λ| ≈ 0.15, far inside RK4's stability
-/// region (2.78); `tests::rk4_converges_at_fourth_order` shows the error at 25 µs is below
-/// 1 nm, three orders under the position quantisation (docs/control.md, "Plant integration").
-pub const DEFAULT_SUBSTEP_S: f64 = 25e-6;
+/// Default RK4 sub-step: 125 µs, 8 per 1 ms sample. The stiffest eigenvalue of the
+/// linearised model is about −4.5·10³ rad/s (uncertain β_e and C_tl), so h·|λ| ≈ 0.56, well
+/// inside RK4's stability region (2.78; 500 µs diverges). Against a 1 µs reference over 50 ms
+/// of the uncertain plant, 125 µs is off by about 10⁻¹⁰ m and 20 Pa: orders under the sensor
+/// quanta (0.1 µm, 1 kPa). `tests::rk4_converges_at_fourth_order` keeps this true
+/// (docs/control.md, "Plant integration").
+pub const DEFAULT_SUBSTEP_S: f64 = 125e-6;
 
 /// Pressure below which the orifice law turns laminar (Pa). The regularised root
-/// Δp/(Δp² + δ²)^¼ equals sign(Δp)·√|Δp| for |Δp| ≫ δ and is smooth through zero,
-/// so a reversal of the pressure drop (|p_L| ≥ p_s) gives reverse flow, never NaN.
+/// Δp/√(|Δp| + δ) is sign(Δp)·√|Δp| to within δ/(2|Δp|) (5·10⁻⁵ at the 98 bar drop, 0.05 % at
+/// 1 bar), linear through zero with a continuous slope, so a reversal of the pressure drop
+/// (|p_L| ≥ p_s) gives reverse flow and never NaN — at the cost of one square root.
 pub const ORIFICE_LAMINAR_PA: f64 = 1.0e3;
 
 /// Signed, regularised square root used by the orifice law.
 #[inline]
 pub fn signed_sqrt(dp_pa: f64) -> f64 {
-    dp_pa / (dp_pa * dp_pa + ORIFICE_LAMINAR_PA * ORIFICE_LAMINAR_PA).sqrt().sqrt()
+    dp_pa / (dp_pa.abs() + ORIFICE_LAMINAR_PA).sqrt()
 }
 
 /// Valve load flow Q_L (m³/s) of eq. (1): C_d w K_sv u √((p_s − p_r − sgn(u) p_L)/ρ).
@@ -40,18 +43,55 @@ pub fn valve_flow_m3ps(p: &PlantParams, u_v: f64, p_l_pa: f64) -> f64 {
 /// Right-hand side of eq. (1).
 #[inline]
 pub fn derivative(p: &PlantParams, x: &State, u_v: f64, f_l_n: f64) -> State {
-    let c = 4.0 * p.beta_e_pa / p.vt_m3;
-    Vector3::new(
-        x[1],
-        (p.ap_m2 * x[2] - p.k_npm * x[0] - p.b_nspm * x[1] - f_l_n) / p.m_kg,
-        c * (valve_flow_m3ps(p, u_v, x[2]) - p.ap_m2 * x[1] - p.ctl_m3ps_pa * x[2]),
-    )
+    Coefficients::of(p).derivative(x, u_v, f_l_n)
+}
+
+/// The constant groups of eq. (1), computed once per parameter set so that the RK4 inner
+/// loop does no divisions or square roots of parameters.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Coefficients {
+    inv_m: f64,
+    ap: f64,
+    k: f64,
+    b: f64,
+    /// 4 β_e / V_t (Pa/m³).
+    c: f64,
+    ctl: f64,
+    /// C_d w K_sv / √ρ: flow per volt per √Pa.
+    flow: f64,
+    drop: f64,
+}
+
+impl Coefficients {
+    fn of(p: &PlantParams) -> Self {
+        Self {
+            inv_m: 1.0 / p.m_kg,
+            ap: p.ap_m2,
+            k: p.k_npm,
+            b: p.b_nspm,
+            c: 4.0 * p.beta_e_pa / p.vt_m3,
+            ctl: p.ctl_m3ps_pa,
+            flow: p.cd * p.w_m * p.ksv_mpv / p.oil_density_kgpm3.sqrt(),
+            drop: p.supply_drop_pa(),
+        }
+    }
+
+    #[inline]
+    fn derivative(&self, x: &State, u_v: f64, f_l_n: f64) -> State {
+        let q = self.flow * u_v * signed_sqrt(self.drop - u_v.signum() * x[2]);
+        Vector3::new(
+            x[1],
+            (self.ap * x[2] - self.k * x[0] - self.b * x[1] - f_l_n) * self.inv_m,
+            self.c * (q - self.ap * x[1] - self.ctl * x[2]),
+        )
+    }
 }
 
 /// The simulated cylinder: parameters, load, state and its own clock.
 #[derive(Clone, Debug)]
 pub struct Plant {
-    pub params: PlantParams,
+    params: PlantParams,
+    coeff: Coefficients,
     pub load: Load,
     pub x: State,
     pub t_s: f64,
@@ -69,7 +109,12 @@ pub struct SensorValues {
 
 impl Plant {
     pub fn new(params: PlantParams, load: Load, x0: State) -> Self {
-        Self { params, load, x: x0, t_s: 0.0, substep_s: DEFAULT_SUBSTEP_S }
+        Self { coeff: Coefficients::of(&params), params, load, x: x0, t_s: 0.0, substep_s: DEFAULT_SUBSTEP_S }
+    }
+
+    /// The true parameters this plant integrates.
+    pub fn params(&self) -> &PlantParams {
+        &self.params
     }
 
     /// Use a different RK4 sub-step (s); it is shortened so that it divides each call's dt.
@@ -83,20 +128,23 @@ impl Plant {
     pub fn step(&mut self, u_v: f64, dt_s: f64) {
         let n = (dt_s / self.substep_s).ceil().max(1.0);
         let h = dt_s / n;
+        // RK4 needs F_L at the start, middle and end of each sub-step: a half-step grid, where
+        // the end of one sub-step is the start of the next.
+        let mut grid = self.load.grid(self.t_s, 0.5 * h);
+        let (c, mut x) = (self.coeff, self.x);
+        let mut f_start = grid.next_force_n();
         for _ in 0..n as usize {
-            self.rk4(u_v, h);
+            let f_mid = grid.next_force_n();
+            let f_end = grid.next_force_n();
+            let k1 = c.derivative(&x, u_v, f_start);
+            let k2 = c.derivative(&(x + k1 * (0.5 * h)), u_v, f_mid);
+            let k3 = c.derivative(&(x + k2 * (0.5 * h)), u_v, f_mid);
+            let k4 = c.derivative(&(x + k3 * h), u_v, f_end);
+            x += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
+            f_start = f_end;
         }
-    }
-
-    fn rk4(&mut self, u: f64, h: f64) {
-        let (p, t, x) = (&self.params, self.t_s, self.x);
-        let k1 = derivative(p, &x, u, self.load.force_n(t));
-        let f_mid = self.load.force_n(t + 0.5 * h);
-        let k2 = derivative(p, &(x + k1 * (0.5 * h)), u, f_mid);
-        let k3 = derivative(p, &(x + k2 * (0.5 * h)), u, f_mid);
-        let k4 = derivative(p, &(x + k3 * h), u, self.load.force_n(t + h));
-        self.x = x + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
-        self.t_s = t + h;
+        self.x = x;
+        self.t_s += dt_s;
     }
 
     /// Chamber pressures of the symmetric cylinder: with a matched, critically centred valve
@@ -193,5 +241,7 @@ mod tests {
             assert!((10.0..24.0).contains(&ratio), "ratio {ratio} (e100 {e100}, e50 {e50}, e25 {e25})");
         }
         assert!(err(DEFAULT_SUBSTEP_S) < 1e-9, "default sub-step error {} m", err(DEFAULT_SUBSTEP_S));
+        let p_err = (run_with_substep(DEFAULT_SUBSTEP_S)[2] - reference[2]).abs();
+        assert!(p_err < 50.0, "default sub-step pressure error {p_err} Pa");
     }
 }

@@ -101,3 +101,20 @@ fn long_run_stays_inside_the_envelope() {
     assert_eq!(m.envelope_violations, 0);
     assert!(m.steady_max_error_m < 0.5e-3);
 }
+
+#[test]
+fn large_initial_error_recovers_on_the_uncertain_plant() {
+    // 45 mm from a constant demand (inside the rho(0) envelope of 95 mm): the velocity and
+    // pressure demand limits keep the saturated transient from running away.
+    for x0 in [0.045, -0.045] {
+        let s = Scenario {
+            duration_s: 10.0,
+            reference: ReferenceSpec { blend_s: 0.0, ..ReferenceSpec::new(Waveform::Constant { position_m: 0.0 }) },
+            initial: ehsd::scenario::InitialState { x1_m: x0, ..Default::default() },
+            ..Scenario::paper(ControllerKind::Ppc, PaperDemand::Low, PaperPlant::Uncertain)
+        };
+        let m = run(&s);
+        assert_eq!(m.envelope_violations, 0, "x0 {x0}");
+        assert!(m.steady_max_error_m < 0.5e-3, "x0 {x0}: {}", m.steady_max_error_m);
+    }
+}

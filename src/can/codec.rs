@@ -547,18 +547,20 @@ mod tests {
     #[test]
     fn known_valve_frame_bytes() {
         let c = Codec::default();
-        let e = c.encode_valve(&ValveSetpoint { command_v: 5.0, enable: true, mode: ValveMode::Safe, counter: 3 });
+        let fs = DEFAULT_VALVE_FULL_SCALE_V;
+        let e = c.encode_valve(&ValveSetpoint { command_v: 0.25 * fs, enable: true, mode: ValveMode::Safe, counter: 3 });
         assert!(!e.clamped);
-        // 15000 = 0x3A98; enable bit 16, mode 2 in bits 17..18 -> byte 2 = 0b101.
-        assert_eq!(&e.frame.data[..7], &[0x98, 0x3A, 0x05, 0, 0, 0, 3]);
+        // 250000 = 0x0003D090; enable bit 32, mode 2 in bits 33..34 -> byte 4 = 0b101.
+        assert_eq!(&e.frame.data[..7], &[0x90, 0xD0, 0x03, 0x00, 0x05, 0, 3]);
     }
 
     #[test]
     fn encoding_saturates_and_reports() {
         let c = Codec::default();
-        let e = c.encode_valve(&ValveSetpoint { command_v: 12.0, ..Default::default() });
+        let fs = DEFAULT_VALVE_FULL_SCALE_V;
+        let e = c.encode_valve(&ValveSetpoint { command_v: 1.2 * fs, ..Default::default() });
         assert!(e.clamped);
-        assert_eq!(c.quantise_valve(&ValveSetpoint { command_v: 12.0, ..Default::default() }).command_v, 10.0);
+        assert!((c.quantise_valve(&ValveSetpoint { command_v: 1.2 * fs, ..Default::default() }).command_v - fs).abs() < 1e-9);
         let e = c.encode_position(&PositionSample { position_m: f64::NAN, ..Default::default() });
         assert!(e.clamped);
         assert_eq!(c.decode(&e.frame).unwrap(), Decoded::Position(PositionSample::default()));

@@ -73,7 +73,7 @@ proptest! {
         let e = c.encode_valve(&s);
         prop_assert!(!e.clamped);
         let Ok(Decoded::Valve(q)) = c.decode(&e.frame) else { panic!() };
-        prop_assert!((q.command_v - v).abs() <= 0.5 * DEFAULT_VALVE_FULL_SCALE_V / 1.0e6 + 1e-12);
+        prop_assert!((q.command_v - v).abs() <= 0.5 * crate::can::protocol::DEFAULT_VALVE_FULL_SCALE_V / 1.0e6 + 1e-12);
         prop_assert_eq!((q.enable, q.mode, q.counter), (enable, s.mode, counter & 0x0F));
     }
 
@@ -104,9 +104,11 @@ proptest! {
 
         let e = c.encode_valve(&ValveSetpoint { command_v: v, ..Default::default() });
         let Ok(Decoded::Valve(q)) = c.decode(&e.frame) else { panic!() };
-        prop_assert_eq!(e.clamped, v.is_nan() || v.abs() > 10.0 + 0.5 / 3000.0);
+        let fs = crate::can::protocol::DEFAULT_VALVE_FULL_SCALE_V;
+        let step = fs / 1.0e6;
+        prop_assert_eq!(e.clamped, v.is_nan() || v.abs() > fs + 0.5 * step);
         if v.is_nan() { prop_assert_eq!(q.command_v, 0.0); }
-        else { prop_assert!((q.command_v - v.clamp(-10.0, 10.0)).abs() <= 0.5 / 3000.0 + 1e-12); }
+        else { prop_assert!((q.command_v - v.clamp(-fs, fs)).abs() <= 0.5 * step * (1.0 + 1e-9)); }
     }
 
     /// CRC-8 detects every single-byte error, so no corrupted byte yields a (different) valid

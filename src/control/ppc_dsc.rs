@@ -22,6 +22,11 @@ pub struct PpcGains {
     /// Fraction (0..1) of the estimated uncertainties Δ2, Δ3 cancelled in β2 and u
     /// (0 = the paper's law; docs/control.md, "Disturbance compensation").
     pub compensation: f64,
+    /// Limit on the velocity demand β1 (m/s) and on the load-pressure demand β2 as a fraction
+    /// of p_s − p_r: large-signal guards, inactive in normal tracking (docs/control.md,
+    /// "Virtual-control limits").
+    pub beta1_max_mps: f64,
+    pub beta2_max_fraction: f64,
     pub rho: PerformanceFunction,
     pub bounds: ErrorBounds,
 }
@@ -36,6 +41,8 @@ impl PpcGains {
         tau2_s: 1e-3,
         gamma: 1.0,
         compensation: 0.0,
+        beta1_max_mps: f64::INFINITY,
+        beta2_max_fraction: f64::INFINITY,
         rho: PerformanceFunction::PAPER,
         bounds: ErrorBounds::PAPER,
     };
@@ -51,6 +58,8 @@ impl PpcGains {
         tau2_s: 1e-3,
         gamma: 0.2,
         compensation: 1.0,
+        beta1_max_mps: 1.0,
+        beta2_max_fraction: 0.9,
         rho: PerformanceFunction::PAPER,
         bounds: ErrorBounds::PAPER,
     };
@@ -63,6 +72,12 @@ impl PpcGains {
         }
         if !(self.gamma.is_finite() && self.gamma >= 0.0) {
             return Err(format!("gains.gamma must be a non-negative finite number, got {}", self.gamma));
+        }
+        if !(self.beta1_max_mps > 0.0) {
+            return Err(format!("gains.beta1_max_mps must be positive, got {}", self.beta1_max_mps));
+        }
+        if !(self.beta2_max_fraction > 0.0) {
+            return Err(format!("gains.beta2_max_fraction must be positive, got {}", self.beta2_max_fraction));
         }
         if !(0.0..=1.0).contains(&self.compensation) {
             return Err(format!("gains.compensation must be within 0..1, got {}", self.compensation));
@@ -140,14 +155,15 @@ impl Controller for PpcDsc {
         let (z1, r) = (tr.z1, tr.r_per_m);
 
         // eq. (13), first stabilising function and its dynamic surface (12).
-        let beta1 = d.yd_dot_mps + rho_dot / rho * e - g.k1 * z1 / r;
+        let beta1 = (d.yd_dot_mps + rho_dot / rho * e - g.k1 * z1 / r).clamp(-g.beta1_max_mps, g.beta1_max_mps);
         let alpha1 = self.filter1.output(beta1);
         let s1 = alpha1 - beta1;
         let z2 = m.x2_mps - alpha1; // eq. (11)
 
         let g2 = self.g2();
         let delta2 = g.compensation * m.delta2_mps2;
-        let beta2 = -(g.k2 * z2 + g.gamma * r * z1 + self.f2(m) + delta2 + s1 / g.tau1_s) / g2;
+        let p_max = g.beta2_max_fraction * self.model.supply_drop_pa();
+        let beta2 = (-(g.k2 * z2 + g.gamma * r * z1 + self.f2(m) + delta2 + s1 / g.tau1_s) / g2).clamp(-p_max, p_max);
         let alpha2 = self.filter2.output(beta2);
         let s2 = alpha2 - beta2;
         let z3 = m.x3_pa - alpha2; // eq. (11)
