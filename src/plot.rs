@@ -3,7 +3,7 @@
 //! (last 5 s, the window of `Metrics::steady_max_error_m`), and the valve command.
 //!
 //! Text needs a TrueType font loaded at run time (plotters' `ab_glyph` feature, no system
-//! fontconfig): [`load_font`] tries `$EHS_SIM_FONT`, then DejaVu Sans (Debian package
+//! fontconfig): [`load_font`] tries `$EHS_SIM_FONT` (`none`: no labels), then DejaVu Sans (Debian package
 //! fonts-dejavu-core). Without one the plots are still drawn, unlabelled.
 
 use crate::sim::{TraceRow, STEADY_WINDOW_S};
@@ -21,11 +21,14 @@ pub const FONT_PATHS: [&str; 3] = [
 static FONT: OnceLock<Option<PathBuf>> = OnceLock::new();
 
 /// Load and register the label font once per process; returns the file used, or `None` when
-/// no usable font was found (plots are then drawn without text).
+/// no usable font was found or `EHS_SIM_FONT` is `none` (plots are then drawn without text).
 pub fn load_font() -> Option<&'static Path> {
     FONT.get_or_init(|| {
-        let env = std::env::var_os("EHS_SIM_FONT").map(PathBuf::from);
-        let candidates = env.into_iter().chain(FONT_PATHS.iter().map(PathBuf::from));
+        let env = std::env::var_os("EHS_SIM_FONT");
+        if env.as_deref().is_some_and(|v| v.is_empty() || v == "none") {
+            return None;
+        }
+        let candidates = env.map(PathBuf::from).into_iter().chain(FONT_PATHS.iter().map(PathBuf::from));
         for p in candidates {
             let Ok(bytes) = std::fs::read(&p) else { continue };
             // register_font needs 'static bytes: the font lives for the whole process anyway.
@@ -139,7 +142,8 @@ fn draw(path: &Path, rows: &[TraceRow], info: &PlotInfo, labelled: bool) -> Draw
 /// Tick label: plain with up to 4 significant digits, scientific when very large or small.
 fn tick(v: &f64) -> String {
     let a = v.abs();
-    if a == 0.0 {
+    if a < 1e-9 {
+        // Values here are mm, µm or V: anything this small is a rounding residue of 0.
         "0".into()
     } else if !(1e-3..1e5).contains(&a) {
         format!("{v:.1e}")
@@ -181,7 +185,7 @@ fn panel(
     let mut mesh = chart.configure_mesh();
     mesh.light_line_style(WHITE.mix(0.0)).bold_line_style(BLACK.mix(0.12));
     if labelled {
-        mesh.y_label_formatter(&tick).x_desc("time (s)").y_desc(y_desc).label_style(("sans-serif", 16)).axis_desc_style(("sans-serif", 18));
+        mesh.x_label_formatter(&tick).y_label_formatter(&tick).x_desc("time (s)").y_desc(y_desc).label_style(("sans-serif", 16)).axis_desc_style(("sans-serif", 18));
     } else {
         mesh.x_labels(0).y_labels(0);
     }
@@ -225,6 +229,7 @@ mod tests {
         assert_eq!(tick(&0.0125), "0.0125");
         assert_eq!(tick(&1.0e7), "1.0e7");
         assert_eq!(tick(&0.0), "0");
+        assert_eq!(tick(&-2.2e-16), "0");
     }
 
     #[test]
@@ -241,5 +246,9 @@ mod tests {
         let bytes = std::fs::read(&p).unwrap();
         assert_eq!(&bytes[1..4], b"PNG");
         assert!(plot_trace(&p, &[], &PlotInfo::default()).is_err());
+        // Without a font nothing may try to draw text (plotters would fail on it).
+        let q = dir.path().join("plain.png");
+        draw(&q, &rows, &PlotInfo { title: "t".into(), envelope: true }, false).unwrap();
+        assert_eq!(&std::fs::read(&q).unwrap()[1..4], b"PNG");
     }
 }

@@ -41,7 +41,7 @@ struct PaperArgs {
     gains: Gains,
     /// Write one PNG per case into DIR (figNN-<controller>-<demand>-<plant>.png, the
     /// equivalents of the paper's Figures 3-10): position vs demand, error with the ±rho
-    /// envelope, valve command. Creates DIR if needed.
+    /// envelope, steady error (last 5 s) zoomed, valve command. Creates DIR if needed.
     #[arg(long, value_name = "DIR")]
     plot_dir: Option<PathBuf>,
     /// Print one JSON object per case and line instead of the table (SI units; errors are
@@ -66,7 +66,8 @@ struct RunArgs {
     /// (s, m, m, m/s, Pa, V, m, -). "-" writes to stdout (then the metrics go to stderr).
     #[arg(long, value_name = "OUT")]
     csv: Option<PathBuf>,
-    /// Write a PNG: position vs demand, error with the ±rho envelope (PPC), valve command.
+    /// Write a PNG: position vs demand, error with the ±rho envelope (PPC), steady error
+    /// (last 5 s) zoomed, valve command.
     #[arg(long, value_name = "OUT.png")]
     plot: Option<PathBuf>,
     /// Print the metrics as one JSON object instead of text.
