@@ -1,1 +1,3 @@
 //! ehsd: prescribed-performance control of an electro-hydraulic servo cylinder.
+pub mod rt;
+pub mod canbus;
