@@ -131,6 +131,8 @@ impl Periodic {
     }
 
     /// Sleeps until the next deadline on the grid (skipping missed ones) and reports it.
+    // Not an Iterator: it never ends, and `for` would hide the sleep.
+    #[allow(clippy::should_implement_trait)]
     pub fn next(&mut self) -> Tick {
         let (cycle, deadline_ns, missed) = self.plan(monotonic_now());
         sleep_until(deadline_ns);

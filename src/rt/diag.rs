@@ -138,6 +138,7 @@ impl RtEnv {
     }
 }
 
+#[allow(clippy::unnecessary_cast)] // rlim_t is not u64 on every target
 fn lim(v: libc::rlim_t) -> u64 {
     if v == RLIM_INFINITY { u64::MAX } else { v as u64 }
 }
