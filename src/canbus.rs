@@ -43,7 +43,9 @@ pub struct RawFrame {
 /// Why the CAN adapter failed.
 #[derive(Debug, thiserror::Error)]
 pub enum CanBusError {
-    #[error("interface {ifname} not found: the kernel has no CAN/vcan support or the link is down")]
+    #[error(
+        "interface {ifname} not found: the kernel has no CAN/vcan support or the link is down"
+    )]
     NoDevice { ifname: String },
     #[error("kernel has no CAN (CONFIG_CAN off): socket(AF_CAN) is not supported")]
     NoCanSupport,
@@ -98,9 +100,15 @@ pub struct CanBus {
 /// Maps an open/bind error to the message an operator can act on.
 pub fn open_error(ifname: &str, e: io::Error) -> CanBusError {
     match e.raw_os_error() {
-        Some(libc::ENODEV) => CanBusError::NoDevice { ifname: ifname.to_owned() },
+        Some(libc::ENODEV) => CanBusError::NoDevice {
+            ifname: ifname.to_owned(),
+        },
         Some(libc::EAFNOSUPPORT) => CanBusError::NoCanSupport,
-        _ => CanBusError::Io { ifname: ifname.to_owned(), op: "open", source: e },
+        _ => CanBusError::Io {
+            ifname: ifname.to_owned(),
+            op: "open",
+            source: e,
+        },
     }
 }
 
@@ -108,13 +116,24 @@ impl CanBus {
     /// Opens a raw CAN socket on `ifname` (e.g. "can0", "vcan0") in non-blocking mode.
     pub fn open(ifname: &str) -> Result<Self, CanBusError> {
         let sock = CanSocket::open(ifname).map_err(|e| open_error(ifname, e))?;
-        let bus = Self { sock, ifname: ifname.to_owned(), stats: CanStats::default(), bus_off: false };
-        bus.sock.set_nonblocking(true).map_err(|e| bus.io("set_nonblocking", e))?;
+        let bus = Self {
+            sock,
+            ifname: ifname.to_owned(),
+            stats: CanStats::default(),
+            bus_off: false,
+        };
+        bus.sock
+            .set_nonblocking(true)
+            .map_err(|e| bus.io("set_nonblocking", e))?;
         Ok(bus)
     }
 
     fn io(&self, op: &'static str, source: io::Error) -> CanBusError {
-        CanBusError::Io { ifname: self.ifname.clone(), op, source }
+        CanBusError::Io {
+            ifname: self.ifname.clone(),
+            op,
+            source,
+        }
     }
 
     pub fn ifname(&self) -> &str {
@@ -127,15 +146,22 @@ impl CanBus {
     /// An empty list receives no data frames. Set-up only (allocates).
     pub fn set_filters(&self, ids: &[u32]) -> Result<(), CanBusError> {
         if ids.is_empty() {
-            return self.sock.set_filter_drop_all().map_err(|e| self.io("set_filters", e));
+            return self
+                .sock
+                .set_filter_drop_all()
+                .map_err(|e| self.io("set_filters", e));
         }
         let filters: Vec<CanFilter> = ids.iter().map(|&id| filter_for(id)).collect();
-        self.sock.set_filters(&filters).map_err(|e| self.io("set_filters", e))
+        self.sock
+            .set_filters(&filters)
+            .map_err(|e| self.io("set_filters", e))
     }
 
     /// Receives every data frame (the kernel default).
     pub fn set_filter_accept_all(&self) -> Result<(), CanBusError> {
-        self.sock.set_filter_accept_all().map_err(|e| self.io("set_filter_accept_all", e))
+        self.sock
+            .set_filter_accept_all()
+            .map_err(|e| self.io("set_filter_accept_all", e))
     }
 
     /// Asks for error frames on controller problems, bus-off and restarts, so
@@ -150,13 +176,14 @@ impl CanBus {
     /// and caps it at net.core.rmem_max).
     pub fn set_recv_buffer_bytes(&self, bytes: usize) -> Result<usize, CanBusError> {
         let raw = self.sock.as_raw_socket();
-        raw.set_recv_buffer_size(bytes).map_err(|e| self.io("SO_RCVBUF", e))?;
+        raw.set_recv_buffer_size(bytes)
+            .map_err(|e| self.io("SO_RCVBUF", e))?;
         raw.recv_buffer_size().map_err(|e| self.io("SO_RCVBUF", e))
     }
 
     /// Next data frame, or `None` when nothing is queued. Error frames update the counters
     /// and the bus-off state and are consumed; remote frames are counted and skipped.
-    /// Never blocks, never allocates.
+    /// Never blocks; allocates only when it returns an error.
     pub fn recv_raw(&mut self) -> Result<Option<RawFrame>, CanBusError> {
         loop {
             match self.sock.read_raw_frame() {
@@ -178,8 +205,16 @@ impl CanBus {
                         continue;
                     }
                     self.stats.rx_frames += 1;
-                    let id = if id & CAN_EFF_FLAG != 0 { id & (CAN_EFF_FLAG | CAN_EFF_MASK) } else { id & CAN_SFF_MASK };
-                    return Ok(Some(RawFrame { id, len: f.can_dlc.min(8), data: f.data }));
+                    let id = if id & CAN_EFF_FLAG != 0 {
+                        id & (CAN_EFF_FLAG | CAN_EFF_MASK)
+                    } else {
+                        id & CAN_SFF_MASK
+                    };
+                    return Ok(Some(RawFrame {
+                        id,
+                        len: f.can_dlc.min(8),
+                        data: f.data,
+                    }));
                 }
                 Err(e) if e.kind() == io::ErrorKind::WouldBlock => return Ok(None),
                 Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
@@ -194,15 +229,22 @@ impl CanBus {
     /// Waits until a frame can be read or CLOCK_MONOTONIC reaches `deadline_ns`
     /// (sub-millisecond; see [`crate::rt::poll_readable_until`]).
     pub fn wait_readable_until(&self, deadline_ns: u64) -> Result<bool, CanBusError> {
-        crate::rt::poll_readable_until(self.sock.as_fd(), deadline_ns).map_err(|e| self.io("ppoll", e))
+        crate::rt::poll_readable_until(self.sock.as_fd(), deadline_ns)
+            .map_err(|e| self.io("ppoll", e))
     }
 
     /// Queues one data frame without blocking. A full queue drops the frame, a downed link
     /// reports [`SendOutcome::LinkDown`]; both are counted, neither blocks.
     pub fn send_raw(&mut self, frame: &RawFrame) -> Result<SendOutcome, CanBusError> {
-        let can_id = tx_can_id(frame.id).ok_or(CanBusError::InvalidFrame { id: frame.id, len: frame.len })?;
+        let can_id = tx_can_id(frame.id).ok_or(CanBusError::InvalidFrame {
+            id: frame.id,
+            len: frame.len,
+        })?;
         if frame.len > 8 {
-            return Err(CanBusError::InvalidFrame { id: frame.id, len: frame.len });
+            return Err(CanBusError::InvalidFrame {
+                id: frame.id,
+                len: frame.len,
+            });
         }
         let mut raw = can_frame_default();
         raw.can_id = can_id;
@@ -254,7 +296,10 @@ impl AsFd for CanBus {
 /// Kernel filter for one id (see [`CanBus::set_filters`]).
 pub fn filter_for(id: u32) -> CanFilter {
     if id & CAN_EFF_FLAG != 0 || id > CAN_SFF_MASK {
-        CanFilter::new((id & CAN_EFF_MASK) | CAN_EFF_FLAG, CAN_EFF_MASK | CAN_EFF_FLAG | CAN_RTR_FLAG)
+        CanFilter::new(
+            (id & CAN_EFF_MASK) | CAN_EFF_FLAG,
+            CAN_EFF_MASK | CAN_EFF_FLAG | CAN_RTR_FLAG,
+        )
     } else {
         CanFilter::new(id, CAN_SFF_MASK | CAN_EFF_FLAG | CAN_RTR_FLAG)
     }
@@ -303,8 +348,14 @@ mod tests {
             "interface vcan0 not found: the kernel has no CAN/vcan support or the link is down"
         );
         let e = open_error("vcan0", io::Error::from_raw_os_error(libc::EAFNOSUPPORT));
-        assert_eq!(e.to_string(), "kernel has no CAN (CONFIG_CAN off): socket(AF_CAN) is not supported");
-        assert!(matches!(open_error("x", io::Error::from_raw_os_error(libc::EPERM)), CanBusError::Io { .. }));
+        assert_eq!(
+            e.to_string(),
+            "kernel has no CAN (CONFIG_CAN off): socket(AF_CAN) is not supported"
+        );
+        assert!(matches!(
+            open_error("x", io::Error::from_raw_os_error(libc::EPERM)),
+            CanBusError::Io { .. }
+        ));
     }
 
     #[test]

@@ -1,9 +1,9 @@
 //! Real-time and OS services for the 1 kHz loop: scheduling, memory locking, CPU idle
 //! latency, monotonic pacing, sub-millisecond fd waits, shutdown signals.
 //!
-//! This is the crate's only OS-facing module. It currently needs no `unsafe` at all: the
-//! system calls go through `nix`, `thread-priority` and `signal-hook`. Any `unsafe` added
-//! later belongs here, each block with a `// SAFETY:` comment.
+//! This is the crate's only OS-facing module and the only place for `unsafe`, each block with a
+//! `// SAFETY:` comment. Nearly all system calls go through `nix`, `thread-priority` and
+//! `signal-hook`; the one raw call is in `sched::set_normal`.
 //!
 //! Typical loop thread:
 //! ```no_run
@@ -28,11 +28,15 @@ mod sched;
 mod signal;
 
 pub use clock::{monotonic_now, sleep_until, Periodic, Tick, NS_PER_S};
-pub use diag::{cgroup_rt_files, diagnose_mlock, diagnose_sched, parse_cap_eff, CgroupRt, RtEnv, RtError};
+pub use diag::{
+    cgroup_rt_files, diagnose_mlock, diagnose_sched, parse_cap_eff, CgroupRt, RtEnv, RtError,
+};
 pub use dma::{current_cpu_dma_latency_us, CpuDmaLatency, CPU_DMA_LATENCY_PATH};
 pub use mem::{lock_memory, locked_memory_kib, prefault_stack, unlock_memory};
 pub use poll::poll_readable_until;
-pub use sched::{current_affinity, current_sched, set_affinity, set_fifo, set_normal, SchedPolicy, SchedState};
+pub use sched::{
+    current_affinity, current_sched, set_affinity, set_fifo, set_normal, SchedPolicy, SchedState,
+};
 pub use signal::{install_shutdown_handler, request_shutdown, shutdown_flag, shutdown_requested};
 
 use serde::{Deserialize, Serialize};
@@ -156,7 +160,9 @@ pub fn setup_current_thread(cfg: &RtConfig) -> Result<RtSession, RtError> {
         match CpuDmaLatency::request(0) {
             Ok(Some(g)) => dma = Some(g),
             Ok(None) => {
-                tracing::warn!("real-time: {CPU_DMA_LATENCY_PATH} absent, CPU idle states not limited");
+                tracing::warn!(
+                    "real-time: {CPU_DMA_LATENCY_PATH} absent, CPU idle states not limited"
+                );
                 degraded.push(format!("cpu_dma_latency: {CPU_DMA_LATENCY_PATH} absent"));
             }
             Err(e) => {

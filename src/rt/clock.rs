@@ -31,7 +31,11 @@ pub fn monotonic_now() -> u64 {
 pub fn sleep_until(deadline_ns: u64) {
     let ts = ns_to_timespec(deadline_ns);
     loop {
-        match clock_nanosleep(ClockId::CLOCK_MONOTONIC, ClockNanosleepFlags::TIMER_ABSTIME, &ts) {
+        match clock_nanosleep(
+            ClockId::CLOCK_MONOTONIC,
+            ClockNanosleepFlags::TIMER_ABSTIME,
+            &ts,
+        ) {
             Ok(_) => return,
             Err(Errno::EINTR) => continue,
             // EINVAL/EFAULT cannot happen with a normalised timespec on the stack; should
@@ -88,7 +92,13 @@ impl Periodic {
     /// If `period_ns` is 0.
     pub fn starting_at(first_deadline_ns: u64, period_ns: u64) -> Self {
         assert!(period_ns > 0, "Periodic period must be > 0 ns");
-        Self { period_ns, next_deadline_ns: first_deadline_ns, next_cycle: 0, missed_total: 0, overruns: 0 }
+        Self {
+            period_ns,
+            next_deadline_ns: first_deadline_ns,
+            next_cycle: 0,
+            missed_total: 0,
+            overruns: 0,
+        }
     }
 
     /// The period (ns).
@@ -137,7 +147,13 @@ impl Periodic {
         let (cycle, deadline_ns, missed) = self.plan(monotonic_now());
         sleep_until(deadline_ns);
         let woke_ns = monotonic_now();
-        Tick { cycle, deadline_ns, woke_ns, latency_ns: woke_ns.saturating_sub(deadline_ns), missed }
+        Tick {
+            cycle,
+            deadline_ns,
+            woke_ns,
+            latency_ns: woke_ns.saturating_sub(deadline_ns),
+            missed,
+        }
     }
 }
 
@@ -167,7 +183,7 @@ mod tests {
     fn plan_skips_missed_deadlines_and_keeps_phase() {
         let mut p = Periodic::starting_at(1_000, 100);
         p.plan(900); // cycle 0 at 1000
-        // Called at 1_350: deadlines 1100, 1200, 1300 are past -> skip 3, wait for 1400.
+                     // Called at 1_350: deadlines 1100, 1200, 1300 are past -> skip 3, wait for 1400.
         assert_eq!(p.plan(1_350), (4, 1_400, 3));
         assert_eq!(p.missed_total(), 3);
         assert_eq!(p.overruns(), 1);

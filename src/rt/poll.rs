@@ -33,7 +33,9 @@ pub fn poll_readable_until(fd: BorrowedFd<'_>, deadline_ns: u64) -> io::Result<b
                 if revents.contains(PollFlags::POLLNVAL) {
                     return Err(io::Error::from_raw_os_error(libc::EBADF));
                 }
-                return Ok(revents.intersects(PollFlags::POLLIN | PollFlags::POLLERR | PollFlags::POLLHUP));
+                return Ok(
+                    revents.intersects(PollFlags::POLLIN | PollFlags::POLLERR | PollFlags::POLLHUP)
+                );
             }
             Err(Errno::EINTR) => {}
             Err(e) => return Err(io::Error::from(e)),

@@ -5,8 +5,9 @@ use nix::unistd::Pid;
 use serde::{Deserialize, Serialize};
 use thread_priority::{
     set_thread_priority_and_policy, thread_native_id, thread_schedule_policy_param,
-    Error as TpError, NormalThreadSchedulePolicy as Normal, RealtimeThreadSchedulePolicy as Realtime,
-    ThreadPriority, ThreadPriorityValue, ThreadSchedulePolicy,
+    Error as TpError, NormalThreadSchedulePolicy as Normal,
+    RealtimeThreadSchedulePolicy as Realtime, ThreadPriority, ThreadPriorityValue,
+    ThreadSchedulePolicy,
 };
 
 use super::diag::{diagnose_sched, RtEnv, RtError};
@@ -46,14 +47,21 @@ pub struct SchedState {
 
 /// The calling thread's policy and priority (pthread_getschedparam).
 pub fn current_sched() -> Result<SchedState, RtError> {
-    let (policy, params) = thread_schedule_policy_param(thread_native_id()).map_err(|e| tp_os("pthread_getschedparam", e))?;
-    Ok(SchedState { policy: policy.into(), priority: params.sched_priority })
+    let (policy, params) = thread_schedule_policy_param(thread_native_id())
+        .map_err(|e| tp_os("pthread_getschedparam", e))?;
+    Ok(SchedState {
+        policy: policy.into(),
+        priority: params.sched_priority,
+    })
 }
 
 fn tp_os(op: &'static str, e: TpError) -> RtError {
     match e {
         TpError::OS(errno) => RtError::Os { op, errno },
-        _ => RtError::Os { op, errno: libc::EINVAL },
+        _ => RtError::Os {
+            op,
+            errno: libc::EINVAL,
+        },
     }
 }
 
@@ -63,40 +71,69 @@ fn tp_os(op: &'static str, e: TpError) -> RtError {
 /// thread-priority's `set_current_thread_priority` keeps SCHED_OTHER. On failure the error
 /// says why (see [`diagnose_sched`]); on success the returned state is the kernel's.
 pub fn set_fifo(priority: u8) -> Result<SchedState, RtError> {
-    let invalid = RtError::InvalidPriority { requested: priority, min: 1, max: 99 };
+    let invalid = RtError::InvalidPriority {
+        requested: priority,
+        min: 1,
+        max: 99,
+    };
     if priority == 0 {
         return Err(invalid);
     }
     let value = ThreadPriorityValue::try_from(priority).map_err(|_| invalid.clone())?;
     let policy = ThreadSchedulePolicy::Realtime(Realtime::Fifo);
-    match set_thread_priority_and_policy(thread_native_id(), ThreadPriority::Crossplatform(value), policy) {
+    match set_thread_priority_and_policy(
+        thread_native_id(),
+        ThreadPriority::Crossplatform(value),
+        policy,
+    ) {
         Ok(()) => {}
         Err(TpError::OS(errno)) => return Err(diagnose_sched(errno, priority, &RtEnv::probe())),
         Err(TpError::PriorityNotInRange(r)) => {
-            return Err(RtError::InvalidPriority { requested: priority, min: *r.start(), max: *r.end() })
+            return Err(RtError::InvalidPriority {
+                requested: priority,
+                min: *r.start(),
+                max: *r.end(),
+            })
         }
         Err(e) => return Err(tp_os("pthread_setschedparam", e)),
     }
     let got = current_sched()?;
     if got.policy != SchedPolicy::Fifo || got.priority != i32::from(priority) {
-        return Err(RtError::NotApplied { wanted: priority, got: got.policy, got_priority: got.priority });
+        return Err(RtError::NotApplied {
+            wanted: priority,
+            got: got.policy,
+            got_priority: got.priority,
+        });
     }
     Ok(got)
 }
 
-/// Returns the calling thread to SCHED_OTHER (nice unchanged). For tests and clean shutdown.
+/// Returns the calling thread to SCHED_OTHER, leaving its nice value alone (thread-priority's
+/// SCHED_OTHER path also rewrites nice, which fails unprivileged). For tests and shutdown.
 pub fn set_normal() -> Result<SchedState, RtError> {
-    let policy = ThreadSchedulePolicy::Normal(Normal::Other);
-    let prio = ThreadPriority::Crossplatform(ThreadPriorityValue::try_from(50u8).expect("50 is in range"));
-    // Setting SCHED_OTHER also sets niceness from the priority; 50 maps to nice 0.
-    set_thread_priority_and_policy(thread_native_id(), prio, policy).map_err(|e| tp_os("pthread_setschedparam", e))?;
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: pthread_self() is always a valid handle for the calling thread, and `param` is a
+    // fully initialised sched_param that outlives the call, which only reads it.
+    let rc =
+        unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_OTHER, &param) };
+    if rc != 0 {
+        return Err(RtError::Os {
+            op: "pthread_setschedparam(SCHED_OTHER)",
+            errno: rc,
+        });
+    }
     current_sched()
 }
 
 /// CPUs the calling thread may run on.
 pub fn current_affinity() -> Result<Vec<usize>, RtError> {
-    let set = sched_getaffinity(Pid::from_raw(0)).map_err(|e| RtError::Os { op: "sched_getaffinity", errno: e as i32 })?;
-    Ok((0..CpuSet::count()).filter(|&c| set.is_set(c).unwrap_or(false)).collect())
+    let set = sched_getaffinity(Pid::from_raw(0)).map_err(|e| RtError::Os {
+        op: "sched_getaffinity",
+        errno: e as i32,
+    })?;
+    Ok((0..CpuSet::count())
+        .filter(|&c| set.is_set(c).unwrap_or(false))
+        .collect())
 }
 
 /// Pins the calling thread to `cpus` (sched_setaffinity on tid 0) and returns the set read back.
