@@ -11,7 +11,7 @@ pub const NS_PER_S: u64 = 1_000_000_000;
 
 /// Converts nanoseconds to a `timespec` (absolute or relative, as the caller means it).
 pub(crate) fn ns_to_timespec(ns: u64) -> TimeSpec {
-    TimeSpec::new((ns / NS_PER_S) as libc::time_t, (ns % NS_PER_S) as _)
+    TimeSpec::new((ns / NS_PER_S) as _, (ns % NS_PER_S) as _)
 }
 
 fn timespec_to_ns(ts: &TimeSpec) -> u64 {

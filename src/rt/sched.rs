@@ -111,7 +111,10 @@ pub fn set_fifo(priority: u8) -> Result<SchedState, RtError> {
 /// Returns the calling thread to SCHED_OTHER, leaving its nice value alone (thread-priority's
 /// SCHED_OTHER path also rewrites nice, which fails unprivileged). For tests and shutdown.
 pub fn set_normal() -> Result<SchedState, RtError> {
-    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: sched_param is a plain C struct of integers (musl adds sporadic-server fields),
+    // for which all-zero bytes are a valid value; zeroing covers every libc's layout.
+    let mut param: libc::sched_param = unsafe { std::mem::zeroed() };
+    param.sched_priority = 0;
     // SAFETY: pthread_self() is always a valid handle for the calling thread, and `param` is a
     // fully initialised sched_param that outlives the call, which only reads it.
     let rc =
