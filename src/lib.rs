@@ -2,18 +2,18 @@
 //!
 //! The control core (no I/O): [`params`], [`plant`], [`load`], [`ppc`], [`control`],
 //! [`estimator`], [`reference`], and the offline co-simulation [`sim`]. The CAN protocol:
-//! [`can`].
+//! [`can`]. The real-time OS layer: [`rt`]; the SocketCAN adapter: [`canbus`].
 
-pub mod can;
 pub mod analysis;
+pub mod can;
+pub mod canbus;
 pub mod control;
 pub mod estimator;
 pub mod load;
 pub mod params;
 pub mod plant;
-pub mod plot;
 pub mod ppc;
 pub mod reference;
-pub mod report;
+pub mod rt;
 pub mod scenario;
 pub mod sim;
