@@ -219,6 +219,8 @@ impl Scenario {
             }
         }
         self.can.validate().map_err(|e| format!("can: {e}"))?;
+        Reference::new(&self.reference).map_err(|e| e.to_string())?;
+        Load::from_spec(&self.load)?;
         Ok(())
     }
 
@@ -243,7 +245,7 @@ impl Scenario {
         let codec = Codec::new(self.can).map_err(|e| ScenarioError::Invalid(format!("can: {e}")))?;
         let noise = SensorNoise { position_m: self.sensors.position_noise_m, pressure_pa: self.sensors.pressure_noise_pa, seed: self.sensors.seed };
         let mut bus = Bus::new(codec, noise);
-        let mut reference = Reference::new(&self.reference).map_err(|e| ScenarioError::Invalid(format!("reference: {e}")))?;
+        let mut reference = Reference::new(&self.reference).map_err(|e| ScenarioError::Invalid(e.to_string()))?;
         reference.start(i.x1_m, 0.0);
         let timing = Timing { dt_s: self.timing.dt_s, delay_samples: self.timing.delay_samples };
         Ok(sim::run(&mut plant, &mut controller, &mut estimator, &mut bus, timing, self.duration_s, |t| reference.sample(t), on_row))
