@@ -16,6 +16,7 @@ pub mod plant;
 pub mod ppc;
 pub mod reference;
 pub mod report;
+pub mod rig;
 pub mod rt;
 pub mod scenario;
 pub mod sim;

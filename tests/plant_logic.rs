@@ -1,0 +1,362 @@
+//! The `ehs-plant` rig logic (`ehsd::rig`) driven with synthetic frames and a fake clock: no CAN,
+//! no real time. Times are plain u64 nanoseconds.
+
+use ehsd::can::{Codec, Decoded, FrameKind, RawFrame, Reject, RxValidator, ValveMode, ValveSetpoint};
+use ehsd::control::Controller;
+use ehsd::estimator::{Estimator, EstimatorTuning, SensorSample};
+use ehsd::load::Load;
+use ehsd::params::PlantParams;
+use ehsd::plant::{Plant, State};
+use ehsd::reference::Reference;
+use ehsd::rig::{self, CommandSource, FaultConfig, Pacing, Rig, RigConfig};
+use ehsd::scenario::Scenario;
+use ehsd::sim::{SensorNoise, TraceRow};
+use std::path::Path;
+
+const MS: u64 = 1_000_000;
+/// Arbitrary fake-clock origin (not 0, so nothing depends on it).
+const T0: u64 = 5_000 * MS;
+
+fn plant() -> Plant {
+    Plant::new(PlantParams::nominal(), Load::None, State::new(0.02, 0.0, 0.0))
+}
+
+fn cfg(pacing: Pacing) -> RigConfig {
+    RigConfig { pacing, ..RigConfig::default() }
+}
+
+fn setpoint(command_v: f64, enable: bool, mode: ValveMode, counter: u8) -> RawFrame {
+    Codec::default().encode_valve(&ValveSetpoint { command_v, enable, mode, counter }).frame
+}
+
+fn enabled(command_v: f64, counter: u8) -> RawFrame {
+    setpoint(command_v, true, ValveMode::ClosedLoop, counter)
+}
+
+/// Every frame due at `now`.
+fn drain(rig: &mut Rig, now: u64) -> Vec<RawFrame> {
+    std::iter::from_fn(|| rig.pop_due(now)).collect()
+}
+
+/// Decoded (position, pressure) pairs from a list of frames, through a fresh validator.
+fn pairs(frames: &[RawFrame]) -> Vec<(f64, f64, f64, u8)> {
+    let mut v = RxValidator::new(Codec::default());
+    let mut out = Vec::new();
+    let mut pos = None;
+    for f in frames {
+        match v.accept(f).expect("every published frame is valid") {
+            Decoded::Position(p) => pos = Some(p),
+            Decoded::Pressure(q) => {
+                let p = pos.take().expect("position comes before pressure");
+                assert_eq!(p.counter, q.counter, "pair counters move together");
+                out.push((p.position_m, q.p_a_pa, q.p_b_pa, p.counter));
+            }
+            other => panic!("unexpected {other:?}"),
+        }
+    }
+    out
+}
+
+#[test]
+fn watchdog_trips_after_n_ms_and_only_an_enabled_setpoint_recovers() {
+    let fail_safe = -3.0;
+    let c = RigConfig { watchdog_ns: Some(20 * MS), fail_safe_v: fail_safe, ..cfg(Pacing::FreeRunning) };
+    let mut rig = Rig::new(c, plant(), T0).unwrap();
+    // Not armed before the first setpoint: 100 ms of silence is no trip.
+    for k in 1..=100 {
+        rig.on_tick(T0 + k * MS);
+    }
+    assert!(!rig.watchdog_tripped());
+    assert_eq!(rig.command_source(), CommandSource::Startup);
+    assert_eq!(rig.applied_command_v(), fail_safe);
+
+    let t_sp = T0 + 100 * MS + MS / 2;
+    rig.on_frame(t_sp, &enabled(40.0, 0));
+    assert!((rig.applied_command_v() - 40.0).abs() < 2e-3, "command applied (quantised)");
+    let u = rig.applied_command_v();
+    // Exactly 20 ms later it still holds; one tick after that it has tripped.
+    rig.on_tick(t_sp + 20 * MS);
+    assert!(!rig.watchdog_tripped());
+    assert_eq!(rig.applied_command_v(), u);
+    rig.on_tick(t_sp + 20 * MS + MS);
+    assert!(rig.watchdog_tripped());
+    assert_eq!(rig.watchdog_trips(), 1);
+    assert_eq!(rig.applied_command_v(), fail_safe);
+    assert_eq!(rig.command_source(), CommandSource::Watchdog);
+    assert!(rig.status().watchdog_tripped);
+
+    // The plant followed u until the trip moment and the fail-safe command after it.
+    let mut reference = plant();
+    reference.step(fail_safe, (t_sp - T0) as f64 * 1e-9);
+    reference.step(u, 0.020);
+    reference.step(fail_safe, 0.001);
+    let x = rig.plant().x;
+    assert!((x - reference.x).norm() < 1e-9 * (1.0 + reference.x.norm()), "{x:?} vs {:?}", reference.x);
+
+    // A valid but disabled setpoint feeds the timer but does not recover.
+    let t = t_sp + 30 * MS;
+    rig.on_frame(t, &setpoint(40.0, false, ValveMode::ClosedLoop, 1));
+    assert!(rig.watchdog_tripped());
+    assert_eq!(rig.applied_command_v(), fail_safe);
+    // An invalid one (bad CRC) changes nothing either.
+    let mut bad = enabled(40.0, 2);
+    bad.data[1] ^= 1;
+    rig.on_frame(t + MS, &bad);
+    assert!(rig.watchdog_tripped());
+    assert_eq!(rig.validator().rejects().get(Reject::BadCrc), 1);
+    // An enabled one does, and the next silence trips again (counted).
+    rig.on_frame(t + 2 * MS, &enabled(40.0, 2));
+    assert!(!rig.watchdog_tripped());
+    assert_eq!(rig.applied_command_v(), u);
+    assert_eq!(rig.command_source(), CommandSource::Setpoint);
+    rig.on_tick(t + 40 * MS);
+    assert_eq!(rig.watchdog_trips(), 2);
+    assert_eq!(rig.applied_command_v(), fail_safe);
+}
+
+#[test]
+fn disabled_off_and_safe_setpoints_apply_the_fail_safe_position() {
+    let fail_safe = 7.5;
+    let c = RigConfig { fail_safe_v: fail_safe, ..cfg(Pacing::FreeRunning) };
+    let mut rig = Rig::new(c, plant(), T0).unwrap();
+    let cases = [
+        (setpoint(100.0, false, ValveMode::ClosedLoop, 0), CommandSource::Disabled, fail_safe),
+        (setpoint(100.0, true, ValveMode::Off, 1), CommandSource::Disabled, fail_safe),
+        (setpoint(100.0, true, ValveMode::Safe, 2), CommandSource::SafeMode, fail_safe),
+        (setpoint(-100.0, true, ValveMode::ClosedLoop, 3), CommandSource::Setpoint, -100.0),
+        (setpoint(60.0, true, ValveMode::Test, 4), CommandSource::Setpoint, 60.0),
+        (setpoint(60.0, false, ValveMode::Test, 5), CommandSource::Disabled, fail_safe),
+    ];
+    for (k, (frame, source, u)) in cases.iter().enumerate() {
+        rig.on_frame(T0 + k as u64 * MS, frame);
+        assert_eq!(rig.command_source(), *source, "case {k}");
+        assert!((rig.applied_command_v() - u).abs() < 2e-3, "case {k}: {} vs {u}", rig.applied_command_v());
+    }
+    assert_eq!(rig.status().setpoints_accepted, cases.len() as u64);
+    assert!(!rig.watchdog_tripped());
+}
+
+#[test]
+fn lockstep_advances_one_ms_per_setpoint_and_answers_with_the_previous_state() {
+    let c = RigConfig { watchdog_ns: Some(20 * MS), ..cfg(Pacing::Lockstep) };
+    let mut rig = Rig::new(c, plant(), T0).unwrap();
+    let codec = Codec::default();
+    let mut frames = drain(&mut rig, T0);
+    assert_eq!(frames.len(), 2, "y(t0) published at start");
+    // Reference: the same plant stepped directly; states[k] = x(t_k).
+    let mut direct = plant();
+    let mut states = vec![direct.clone()];
+    let n = 40u64;
+    for k in 0..n {
+        let u_v = 30.0 * ((k as f64) * 0.3).sin();
+        let f = enabled(u_v, (k % 16) as u8);
+        let u = codec.quantise_valve(&ValveSetpoint { command_v: u_v, enable: true, mode: ValveMode::ClosedLoop, counter: 0 }).command_v;
+        // Wall time means nothing in lockstep: long gaps neither move the plant nor trip.
+        let now = T0 + k * 100 * MS;
+        rig.on_tick(now);
+        rig.on_frame(now, &f);
+        frames.extend(drain(&mut rig, now));
+        direct.step(u, 1e-3);
+        states.push(direct.clone());
+        assert_eq!(rig.plant().x, direct.x, "bit-identical after step {k}");
+        assert!((rig.plant().t_s - (k + 1) as f64 * 1e-3).abs() < 1e-12);
+    }
+    assert!(!rig.watchdog_tripped());
+    let got = pairs(&frames);
+    assert_eq!(got.len() as u64, n + 1, "N setpoints give N + 1 sensor pairs");
+    // Pair 0 = y(x0); pair k + 1 (the answer to u_k) = y(x_k).
+    for (j, (pos, pa, pb, counter)) in got.iter().enumerate() {
+        let x = &states[j.saturating_sub(1)];
+        let s = x.sensors();
+        assert!((pos - s.position_m).abs() <= 0.5e-7 + 1e-12, "pair {j}: {pos} vs {}", s.position_m);
+        assert!((pa - s.p_a_pa).abs() <= 500.0 + 1e-6 && (pb - s.p_b_pa).abs() <= 500.0 + 1e-6, "pair {j}");
+        assert_eq!(*counter as usize, j % 16);
+    }
+    let st = rig.status();
+    assert_eq!(st.lockstep_steps, n);
+    assert_eq!(st.position_frames_sent, n + 1);
+    // A rejected setpoint (stale counter) does not advance time.
+    rig.on_frame(T0, &enabled(1.0, ((n - 1) % 16) as u8));
+    assert_eq!(rig.status().lockstep_steps, n);
+    assert_eq!(rig.validator().rejects().get(Reject::RepeatedCounter), 1);
+}
+
+/// The lockstep rig closed over its own frames with the scenario's controller reproduces
+/// `sim::run` (delay_samples = 1) sample for sample, noise included: this is the contract a
+/// sensor-paced daemon over vcan0 relies on to match `ehs-sim`.
+#[test]
+fn lockstep_closed_loop_reproduces_the_offline_simulation_exactly() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenarios/paper-ppc-high-uncertain.toml");
+    let mut s = Scenario::from_file(&path).unwrap();
+    s.duration_s = 0.6;
+    s.sensors.position_noise_m = 0.5e-6;
+    s.sensors.pressure_noise_pa = 2.0e3;
+    s.sensors.seed = 7;
+    let mut rows: Vec<TraceRow> = Vec::new();
+    s.run(|r| rows.push(*r)).unwrap();
+    assert_eq!(rows.len(), 600);
+
+    // The plant side, as ehs-plant --scenario --lockstep builds it.
+    let truth = s.plant.with_uncertainty(&s.uncertainty);
+    let i = s.initial;
+    let p = Plant::new(truth, Load::from_spec(&s.load).unwrap(), State::new(i.x1_m, i.x2_mps, i.x3_pa));
+    let noise = SensorNoise { position_m: s.sensors.position_noise_m, pressure_pa: s.sensors.pressure_noise_pa, seed: s.sensors.seed };
+    let c = RigConfig { protocol: s.can, noise, ..cfg(Pacing::Lockstep) };
+    let mut rig = Rig::new(c, p, T0).unwrap();
+
+    // The controller side, as a sensor-paced daemon: one command per sensor pair received.
+    let codec = Codec::new(s.can).unwrap();
+    let mut rx = RxValidator::new(codec);
+    let mut controller = s.build_controller();
+    let tuning = EstimatorTuning { delay_samples: s.timing.delay_samples, ..s.estimator };
+    let mut estimator = Estimator::new(s.model, tuning, s.timing.dt_s);
+    let mut reference = Reference::new(&s.reference).unwrap();
+    reference.start(i.x1_m, 0.0);
+    let mut seen = SensorSample::default();
+    for (k, row) in rows.iter().enumerate() {
+        let mut got_pair = false;
+        for f in drain(&mut rig, T0) {
+            match rx.accept(&f).unwrap() {
+                Decoded::Position(q) => seen.position_m = q.position_m,
+                Decoded::Pressure(q) => {
+                    (seen.p_a_pa, seen.p_b_pa) = (q.p_a_pa, q.p_b_pa);
+                    got_pair = true;
+                }
+                other => panic!("{other:?}"),
+            }
+        }
+        assert!(got_pair, "a sensor pair before step {k}");
+        assert_eq!(rig.plant().x[0], row.x1_m, "x1 at step {k}");
+        assert_eq!(rig.plant().x[2], row.x3_pa, "x3 at step {k}");
+        let m = estimator.estimate(&seen);
+        let d = reference.sample(k as f64 * s.timing.dt_s);
+        let cmd = controller.step(&m, &d, s.timing.dt_s);
+        let sp = ValveSetpoint { command_v: cmd.u_v, enable: true, mode: ValveMode::ClosedLoop, counter: (k % 16) as u8 };
+        let u = codec.quantise_valve(&sp).command_v;
+        estimator.applied(u);
+        assert_eq!(u, row.u_v, "u at step {k}");
+        rig.on_frame(T0, &codec.encode_valve(&sp).frame);
+    }
+    let last = rows.last().unwrap();
+    assert!((last.x1_m - last.yd_m).abs() < 5e-3, "the loop really tracks: e = {}", last.e_m);
+}
+
+#[test]
+fn free_running_publishes_one_pair_per_tick_with_incrementing_counters() {
+    let mut rig = Rig::new(cfg(Pacing::FreeRunning), plant(), T0).unwrap();
+    assert!(drain(&mut rig, T0).is_empty(), "nothing before the first tick");
+    let mut frames = Vec::new();
+    for k in 1..=40 {
+        rig.on_tick(T0 + k * MS);
+        frames.extend(drain(&mut rig, T0 + k * MS));
+    }
+    let got = pairs(&frames);
+    assert_eq!(got.len(), 40);
+    for (j, p) in got.iter().enumerate() {
+        assert_eq!(p.3 as usize, j % 16);
+    }
+    assert!((rig.plant().t_s - 0.040).abs() < 1e-12, "plant time is wall time");
+}
+
+#[test]
+fn sync_pacing_publishes_only_on_sync() {
+    let mut rig = Rig::new(cfg(Pacing::Sync), plant(), T0).unwrap();
+    let codec = Codec::default();
+    for k in 1..=10 {
+        rig.on_tick(T0 + k * MS);
+    }
+    assert!(drain(&mut rig, T0 + 10 * MS).is_empty());
+    rig.on_frame(T0 + 10 * MS + 300_000, &codec.encode_sync());
+    rig.on_frame(T0 + 11 * MS + 300_000, &codec.encode_sync());
+    assert_eq!(pairs(&drain(&mut rig, T0 + 12 * MS)).len(), 2);
+    assert!((rig.plant().t_s - 0.0113).abs() < 1e-12, "integrated up to the SYNC");
+    assert_eq!(rig.status().syncs_accepted, 2);
+}
+
+fn free_running_frames(faults: FaultConfig, ticks: u64) -> (Rig, Vec<(u64, RawFrame)>) {
+    let c = RigConfig { faults, ..cfg(Pacing::FreeRunning) };
+    let mut rig = Rig::new(c, plant(), T0).unwrap();
+    rig.on_frame(T0, &enabled(20.0, 0)); // keep the piston moving
+    let mut out = Vec::new();
+    for k in 1..=ticks {
+        let now = T0 + k * MS;
+        rig.on_frame(now - MS / 2, &enabled(20.0, (k % 16) as u8));
+        rig.on_tick(now);
+        out.extend(drain(&mut rig, now).into_iter().map(|f| (now, f)));
+    }
+    (rig, out)
+}
+
+#[test]
+fn corrupt_every_n_gives_bad_crc_at_the_receiver() {
+    let (rig, frames) = free_running_frames(FaultConfig { corrupt_every: 3, ..Default::default() }, 30);
+    assert_eq!(frames.len(), 60);
+    let codec = Codec::default();
+    for (j, (_, f)) in frames.iter().enumerate() {
+        let r = codec.decode(f);
+        if (j + 1) % 3 == 0 {
+            assert_eq!(r, Err(Reject::BadCrc), "frame {}", j + 1);
+        } else {
+            assert!(r.is_ok(), "frame {}: {r:?}", j + 1);
+        }
+    }
+    assert_eq!(rig.status().faults.corrupted_frames, 20);
+}
+
+#[test]
+fn stale_counter_every_n_gives_repeated_counter_at_the_receiver() {
+    let (rig, frames) = free_running_frames(FaultConfig { stale_counter_every: 4, ..Default::default() }, 30);
+    let mut v = RxValidator::new(Codec::default());
+    for (j, (_, f)) in frames.iter().enumerate() {
+        let r = v.accept(f);
+        if (j + 1) % 4 == 0 {
+            assert_eq!(r, Err(Reject::RepeatedCounter), "frame {}", j + 1);
+        } else {
+            assert!(r.is_ok(), "frame {}: {r:?}", j + 1);
+        }
+    }
+    assert_eq!(v.rejects().get(Reject::RepeatedCounter), 15);
+    assert_eq!(v.rejects().get(Reject::SkippedCounter), 0, "the stream continues in order");
+    assert_eq!(rig.status().faults.stale_frames, 15);
+}
+
+#[test]
+fn drop_freeze_and_delay() {
+    // Drop after 10 ms: ticks at 1..=9 ms publish, then nothing.
+    let (rig, frames) = free_running_frames(FaultConfig { drop_sensors_after_s: Some(0.0095), ..Default::default() }, 30);
+    assert_eq!(frames.len(), 2 * 9);
+    assert_eq!(rig.status().faults.dropped_samples, 21);
+
+    // Freeze after 10 ms: values stop changing, counters keep going (valid frames).
+    let (_, frames) = free_running_frames(FaultConfig { freeze_after_s: Some(0.0095), ..Default::default() }, 30);
+    let fs: Vec<RawFrame> = frames.iter().map(|(_, f)| *f).collect();
+    let got = pairs(&fs);
+    assert_eq!(got.len(), 30);
+    assert!(got[8].0 != got[9].0, "moving before the freeze");
+    assert!(got[9..].iter().all(|p| p.0 == got[9].0 && p.1 == got[9].1), "frozen after it");
+
+    // Delay 5 ms: a pair sampled at t is due at t + 5 ms, not before.
+    let c = RigConfig { faults: FaultConfig { delay_ns: 5 * MS, ..Default::default() }, ..cfg(Pacing::FreeRunning) };
+    let mut rig = Rig::new(c, plant(), T0).unwrap();
+    rig.on_tick(T0 + MS);
+    assert_eq!(rig.next_release_ns(), Some(T0 + 6 * MS));
+    assert!(rig.pop_due(T0 + 6 * MS - 1).is_none());
+    assert_eq!(drain(&mut rig, T0 + 6 * MS).len(), 2);
+}
+
+#[test]
+fn setpoint_text_round_trips_through_the_cansend_syntax() {
+    let f = rig::encode_setpoint(
+        &Default::default(),
+        &ValveSetpoint { command_v: 1.0, enable: true, mode: ValveMode::ClosedLoop, counter: 3 },
+    )
+    .unwrap();
+    let text = rig::cansend_text(&f);
+    assert!(text.starts_with("201#") && text.len() == 4 + 16, "{text}");
+    assert_eq!(rig::parse_cansend_text(&text), Some(f));
+    assert_eq!(rig::parse_cansend_text(&format!("(1734000000.000001) vcan0 {text}")), Some(f));
+    assert_eq!(rig::parse_cansend_text("080#").map(|f| (f.id, f.len)), Some((0x080, 0)));
+    assert!(rig::parse_cansend_text("181#0").is_none());
+    assert!(rig::encode_setpoint(&Default::default(), &ValveSetpoint { command_v: 1e6, ..Default::default() }).is_err());
+    assert_eq!(Codec::default().kind_of(f.id), Some(FrameKind::Valve));
+}
