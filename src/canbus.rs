@@ -31,14 +31,8 @@ pub const CAN_ERR_CRTL: u32 = 0x0000_0004;
 pub const CAN_ERR_BUSOFF: u32 = 0x0000_0040;
 pub const CAN_ERR_RESTARTED: u32 = 0x0000_0100;
 
-/// One classic CAN frame as the codec sees it.
-// TODO(merge): use crate::can::RawFrame
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct RawFrame {
-    pub id: u32,
-    pub len: u8,
-    pub data: [u8; 8],
-}
+/// One classic CAN frame: the codec's own type, so frames pass between socket and codec as is.
+pub use crate::can::RawFrame;
 
 /// Why the CAN adapter failed.
 #[derive(Debug, thiserror::Error)]

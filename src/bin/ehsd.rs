@@ -1,0 +1,95 @@
+//! ehsd: the real-time controller daemon (see docs/daemon.md).
+//!
+//! Exit codes: 0 stopped cleanly (duration or SIGTERM/SIGINT), 1 could not start (bus, RT
+//! with policy "require"), 2 bad command line or config file, 3 stopped with a latched fault.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::Parser;
+use ehsd::daemon::config::DaemonConfig;
+use ehsd::daemon::{self, RunOptions};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "ehsd",
+    version,
+    about = "Real-time prescribed-performance controller daemon for an electro-hydraulic servo cylinder",
+    long_about = "Runs the 1 kHz control loop: reads position and pressure frames, estimates, \
+controls, and writes the valve setpoint, over SocketCAN ([bus] kind = \"can\") or the built-in \
+simulation bus ([bus] kind = \"sim\", the default; no CAN needed). SIGTERM/SIGINT send the safe \
+setpoint and stop. At exit a summary goes to stderr and one JSON status line to stdout.\n\n\
+Exit codes: 0 clean stop, 1 start-up failure, 2 bad config or arguments, 3 stopped with a \
+latched fault.",
+    group(clap::ArgGroup::new("mode").required(true).args(["config", "check_config"]))
+)]
+struct Cli {
+    /// Run with this config file (TOML; see config/ehsd.toml).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Validate this config file and print a short summary; errors name the field (exit 2).
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["duration", "status_json"])]
+    check_config: Option<PathBuf>,
+    /// Stop after S seconds (default: run until SIGTERM/SIGINT).
+    #[arg(long, value_name = "S", value_parser = positive_seconds)]
+    duration: Option<f64>,
+    /// Also write the final JSON status to FILE.
+    #[arg(long, value_name = "FILE")]
+    status_json: Option<PathBuf>,
+}
+
+fn positive_seconds(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err(format!("expected a positive number of seconds, got {s:?}")),
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .init();
+
+    if let Some(path) = cli.check_config {
+        return match DaemonConfig::from_file(&path) {
+            Ok(c) => {
+                println!("{}: ok\n{}", path.display(), c.summary());
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::from(2)
+            }
+        };
+    }
+    let path = cli.config.expect("clap requires --config or --check-config");
+    let cfg = match DaemonConfig::from_file(&path) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let opts = RunOptions { duration_s: cli.duration };
+    let status = match daemon::run(&cfg, &opts) {
+        Ok(s) => s,
+        Err(e) => {
+            tracing::error!("{e}");
+            return ExitCode::from(1);
+        }
+    };
+    daemon::log_summary(&status);
+    let json = serde_json::to_string(&status).expect("status serialises");
+    if let Some(p) = cli.status_json {
+        if let Err(e) = std::fs::write(&p, format!("{json}\n")) {
+            tracing::error!("--status-json {}: {e}", p.display());
+            return ExitCode::from(1);
+        }
+    }
+    println!("{json}");
+    ExitCode::from(status.exit_code)
+}

@@ -1,0 +1,385 @@
+//! The daemon's TOML configuration: every section optional, unknown keys rejected, defaults
+//! that run the whole loop on the built-in simulation bus (see `config/ehsd.toml`).
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::can::CanProtocol;
+use crate::estimator::EstimatorTuning;
+use crate::load::{Load, LoadSpec};
+use crate::params::{PlantParams, Uncertainty};
+use crate::reference::{Reference, ReferenceSpec, Waveform};
+use crate::rt::RtConfig;
+use crate::scenario::ControllerSpec;
+
+/// Which bus the loop talks to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BusKind {
+    /// In-process plant behind the same CAN codec (no kernel CAN needed).
+    #[default]
+    Sim,
+    /// SocketCAN on `interface`.
+    Can,
+}
+
+/// `[bus]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BusConfig {
+    pub kind: BusKind,
+    /// SocketCAN interface for `kind = "can"`.
+    pub interface: String,
+}
+
+impl Default for BusConfig {
+    fn default() -> Self {
+        Self { kind: BusKind::Sim, interface: "vcan0".into() }
+    }
+}
+
+/// What starts a cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Pacing {
+    /// Absolute-deadline timer at `rate_hz` (rt::Periodic); sensors are read as they are.
+    #[default]
+    Timer,
+    /// Each cycle waits for a complete fresh sensor set; `sensor_timeout_ms` without one is a fault.
+    Sensor,
+}
+
+/// `[loop]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LoopConfig {
+    /// Cycle rate (Hz); the controller and estimator are discretised for 1/rate_hz.
+    pub rate_hz: f64,
+    pub pacing: Pacing,
+    /// Send a SYNC frame (id `can.sync_id`, DLC 0) at the start of every cycle.
+    pub send_sync: bool,
+    /// Sensor pacing: longest wait for a complete sensor set (ms) before the fault.
+    pub sensor_timeout_ms: f64,
+    /// Send a ControllerStatus frame every N cycles (0 = never; 100 = 10 Hz at 1 kHz).
+    pub status_every_cycles: u32,
+}
+
+impl Default for LoopConfig {
+    fn default() -> Self {
+        Self { rate_hz: 1000.0, pacing: Pacing::Timer, send_sync: false, sensor_timeout_ms: 5.0, status_every_cycles: 100 }
+    }
+}
+
+impl LoopConfig {
+    /// Cycle period, s.
+    pub fn dt_s(&self) -> f64 {
+        1.0 / self.rate_hz
+    }
+    /// Cycle period, ns.
+    pub fn period_ns(&self) -> u64 {
+        (1e9 / self.rate_hz).round() as u64
+    }
+}
+
+/// `[limits]`: measured values beyond these latch a fault.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LimitsConfig {
+    /// Allowed measured piston position, m.
+    pub position_min_m: f64,
+    pub position_max_m: f64,
+    /// Highest allowed chamber pressure p_A or p_B, Pa.
+    pub pressure_max_pa: f64,
+    /// Command saturation, V; `None` = the model's x_vmax/K_sv.
+    pub command_max_v: Option<f64>,
+}
+
+impl Default for LimitsConfig {
+    fn default() -> Self {
+        Self { position_min_m: -0.1, position_max_m: 0.1, pressure_max_pa: 15.0e6, command_max_v: None }
+    }
+}
+
+/// What a latched fault does to the process.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OnFault {
+    /// Keep running, sending the safe setpoint every cycle, until stopped (exit code 3).
+    #[default]
+    Latch,
+    /// Send the safe setpoint, then exit at once with code 3 (for a supervisor to restart).
+    Exit,
+}
+
+/// What a controller envelope violation (PPC: e/rho left its bounds) does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EnvelopeAction {
+    /// Count it only.
+    #[default]
+    Count,
+    /// Latch a fault.
+    Fault,
+}
+
+/// `[safety]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SafetyConfig {
+    /// A sensor without a fresh valid frame for more than this many cycles latches a fault.
+    pub stale_cycles: u32,
+    /// Command of the safe setpoint (mode Safe, enable false), V.
+    pub safe_command_v: f64,
+    pub on_fault: OnFault,
+    pub envelope_violation: EnvelopeAction,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        Self { stale_cycles: 3, safe_command_v: 0.0, on_fault: OnFault::Latch, envelope_violation: EnvelopeAction::Count }
+    }
+}
+
+/// `[sim]`: the in-process plant behind the simulation bus, and fault injection for tests.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SimConfig {
+    /// The true plant before `uncertainty`.
+    pub plant: PlantParams,
+    pub uncertainty: Uncertainty,
+    pub load: LoadSpec,
+    /// Piston position at start, m.
+    pub initial_position_m: f64,
+    /// Fault injection: no sensor frames once simulated time exceeds this (s).
+    pub stop_sensors_after_s: Option<f64>,
+    /// Fault injection: every N-th position frame gets a flipped data bit (bad CRC).
+    pub corrupt_every: Option<u64>,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        Self {
+            plant: PlantParams::nominal(),
+            uncertainty: Uncertainty::none(),
+            load: LoadSpec::None,
+            initial_position_m: 0.02,
+            stop_sensors_after_s: None,
+            corrupt_every: None,
+        }
+    }
+}
+
+/// The whole file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DaemonConfig {
+    pub bus: BusConfig,
+    pub can: CanProtocol,
+    pub rt: RtConfig,
+    #[serde(rename = "loop")]
+    pub loop_: LoopConfig,
+    pub controller: ControllerSpec,
+    /// Nominal model used by the controller and estimator.
+    pub model: PlantParams,
+    pub estimator: EstimatorTuning,
+    #[serde(default = "default_reference")]
+    pub reference: ReferenceSpec,
+    pub limits: LimitsConfig,
+    pub safety: SafetyConfig,
+    pub sim: SimConfig,
+}
+
+/// The paper's low demand, blended in from the measured position over 1 s.
+pub fn default_reference() -> ReferenceSpec {
+    ReferenceSpec::new(Waveform::PaperLow {})
+}
+
+impl Default for DaemonConfig {
+    fn default() -> Self {
+        Self {
+            bus: BusConfig::default(),
+            can: CanProtocol::default(),
+            rt: RtConfig::default(),
+            loop_: LoopConfig::default(),
+            controller: ControllerSpec::default(),
+            model: PlantParams::nominal(),
+            estimator: EstimatorTuning::default(),
+            reference: default_reference(),
+            limits: LimitsConfig::default(),
+            safety: SafetyConfig::default(),
+            sim: SimConfig::default(),
+        }
+    }
+}
+
+/// A config file that cannot be used; the message names the file and the field.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{path}: {source}")]
+    Read { path: String, source: std::io::Error },
+    #[error("{path}: {message}")]
+    Invalid { path: String, message: String },
+}
+
+impl DaemonConfig {
+    /// Parses TOML text and validates it; `Err` is a message naming the field.
+    pub fn from_toml(text: &str) -> Result<Self, String> {
+        let c: DaemonConfig = toml::from_str(text).map_err(|e| e.to_string().trim_end().to_owned())?;
+        c.validate()?;
+        Ok(c)
+    }
+
+    /// Reads and validates a file; relative profile and load paths are taken from its folder.
+    pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
+        let shown = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: shown.clone(), source })?;
+        let mut c: DaemonConfig = toml::from_str(&text)
+            .map_err(|e| ConfigError::Invalid { path: shown.clone(), message: e.to_string().trim_end().to_owned() })?;
+        let dir = path.parent().unwrap_or(Path::new("."));
+        c.reference = c.reference.with_base_dir(dir);
+        if let LoadSpec::File { path: p } = &c.sim.load {
+            if p.is_relative() {
+                c.sim.load = LoadSpec::File { path: dir.join(p) };
+            }
+        }
+        c.validate().map_err(|message| ConfigError::Invalid { path: shown, message })?;
+        Ok(c)
+    }
+
+    /// Checks values serde cannot; every message starts with the field's dotted path.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.bus.kind == BusKind::Can && self.bus.interface.is_empty() {
+            return Err("bus.interface must name a CAN interface (e.g. \"vcan0\")".into());
+        }
+        self.can.validate().map_err(|e| format!("can: {e}"))?;
+        if let Some(p) = self.rt.fifo_priority {
+            if !(1..=99).contains(&p) {
+                return Err(format!("rt.fifo_priority must be within 1..=99, got {p}"));
+            }
+        }
+        let l = &self.loop_;
+        if !(l.rate_hz.is_finite() && (1.0..=10_000.0).contains(&l.rate_hz)) {
+            return Err(format!("loop.rate_hz must be within 1..=10000 Hz, got {}", l.rate_hz));
+        }
+        if l.pacing == Pacing::Sensor && !(l.sensor_timeout_ms.is_finite() && l.sensor_timeout_ms > 0.0) {
+            return Err(format!("loop.sensor_timeout_ms must be positive, got {}", l.sensor_timeout_ms));
+        }
+        self.controller.ppc.validate().map_err(|e| format!("controller.ppc.{e}"))?;
+        self.controller.pi.validate().map_err(|e| format!("controller.{e}"))?;
+        self.model.validate().map_err(|e| format!("model.{e}"))?;
+        if self.estimator.delay_samples > 1 {
+            return Err(format!("estimator.delay_samples must be 0 or 1, got {}", self.estimator.delay_samples));
+        }
+        Reference::new(&self.reference).map_err(|e| e.to_string())?;
+        let lim = &self.limits;
+        if !(lim.position_min_m.is_finite() && lim.position_max_m.is_finite() && lim.position_min_m < lim.position_max_m) {
+            return Err(format!(
+                "limits.position_min_m ({}) must be finite and below limits.position_max_m ({})",
+                lim.position_min_m, lim.position_max_m
+            ));
+        }
+        if !(lim.pressure_max_pa.is_finite() && lim.pressure_max_pa > 0.0) {
+            return Err(format!("limits.pressure_max_pa must be positive, got {}", lim.pressure_max_pa));
+        }
+        if let Some(u) = lim.command_max_v {
+            if !(u.is_finite() && u > 0.0) {
+                return Err(format!("limits.command_max_v must be positive, got {u}"));
+            }
+        }
+        let s = &self.safety;
+        if s.stale_cycles == 0 {
+            return Err("safety.stale_cycles must be at least 1".into());
+        }
+        if !s.safe_command_v.is_finite() || s.safe_command_v.abs() > self.command_max_v() {
+            return Err(format!(
+                "safety.safe_command_v must be finite and within ±{} V, got {}",
+                self.command_max_v(),
+                s.safe_command_v
+            ));
+        }
+        if self.bus.kind == BusKind::Sim {
+            let sim = &self.sim;
+            sim.plant.validate().map_err(|e| format!("sim.plant.{e}"))?;
+            sim.plant.with_uncertainty(&sim.uncertainty).validate().map_err(|e| format!("sim.uncertainty makes sim.plant.{e}"))?;
+            Load::from_spec(&sim.load).map_err(|e| format!("sim.{e}"))?;
+            if !sim.initial_position_m.is_finite() {
+                return Err(format!("sim.initial_position_m must be finite, got {}", sim.initial_position_m));
+            }
+            if let Some(t) = sim.stop_sensors_after_s {
+                if !(t.is_finite() && t >= 0.0) {
+                    return Err(format!("sim.stop_sensors_after_s must be >= 0, got {t}"));
+                }
+            }
+            if sim.corrupt_every == Some(0) {
+                return Err("sim.corrupt_every must be at least 1".into());
+            }
+        }
+        Ok(())
+    }
+
+    /// The command saturation in force, V.
+    pub fn command_max_v(&self) -> f64 {
+        self.limits.command_max_v.unwrap_or_else(|| self.model.u_max_v())
+    }
+
+    /// A few lines for `--check-config`.
+    pub fn summary(&self) -> String {
+        let bus = match self.bus.kind {
+            BusKind::Sim => "sim (in-process plant)".to_owned(),
+            BusKind::Can => format!("can on {}", self.bus.interface),
+        };
+        format!(
+            "bus: {bus}\nloop: {} Hz, {:?} pacing, sync {}\ncontroller: {}\nreference: {:?}, blend {} s\nlimits: position {}..{} m, pressure <= {} Pa, |u| <= {:.3} V\nsafety: stale after {} cycles, safe command {} V, on fault {:?}\nrt: {:?}, fifo priority {:?}, mlockall {}",
+            self.loop_.rate_hz,
+            self.loop_.pacing,
+            self.loop_.send_sync,
+            self.controller.kind.as_str(),
+            self.reference.waveform,
+            self.reference.blend_s,
+            self.limits.position_min_m,
+            self.limits.position_max_m,
+            self.limits.pressure_max_pa,
+            self.command_max_v(),
+            self.safety.stale_cycles,
+            self.safety.safe_command_v,
+            self.safety.on_fault,
+            self.rt.policy,
+            self.rt.fifo_priority,
+            self.rt.lock_memory,
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_file_is_the_sim_default() {
+        let c = DaemonConfig::from_toml("").unwrap();
+        assert_eq!(c.bus.kind, BusKind::Sim);
+        assert_eq!(c.loop_.rate_hz, 1000.0);
+        assert_eq!(c.reference.waveform, Waveform::PaperLow {});
+        assert_eq!(c.reference.blend_s, 1.0);
+        assert_eq!(c.safety.stale_cycles, 3);
+    }
+
+    #[test]
+    fn errors_name_the_field() {
+        let e = DaemonConfig::from_toml("[loop]\nrate_hz = 0\n").unwrap_err();
+        assert!(e.contains("loop.rate_hz"), "{e}");
+        let e = DaemonConfig::from_toml("[loop]\nratehz = 1000\n").unwrap_err();
+        assert!(e.contains("ratehz"), "{e}");
+        let e = DaemonConfig::from_toml("[bus]\nkind = \"usb\"\n").unwrap_err();
+        assert!(e.contains("usb"), "{e}");
+        let e = DaemonConfig::from_toml("[limits]\nposition_min_m = 0.2\nposition_max_m = 0.1\n").unwrap_err();
+        assert!(e.contains("limits.position_min_m"), "{e}");
+        let e = DaemonConfig::from_toml("[safety]\nstale_cycles = 0\n").unwrap_err();
+        assert!(e.contains("safety.stale_cycles"), "{e}");
+        let e = DaemonConfig::from_toml("[controller.ppc]\nk2 = -1\n").unwrap_err();
+        assert!(e.contains("controller.ppc.gains.k2"), "{e}");
+        let e = DaemonConfig::from_toml("[sim]\ncorrupt_every = 0\n").unwrap_err();
+        assert!(e.contains("sim.corrupt_every"), "{e}");
+    }
+}

@@ -1,0 +1,425 @@
+//! ehsd, the real-time daemon: a fixed-rate loop that reads position and pressure frames, runs
+//! the estimator and controller, and writes the valve setpoint, over SocketCAN or the built-in
+//! simulation bus. See docs/daemon.md.
+//!
+//! - [`config`]: the TOML file.
+//! - [`bus`]: the [`bus::Bus`] trait, the SocketCAN adapter and the simulation bus.
+//! - [`cycle`]: one cycle and the safety state machine, pure (tested without time).
+//! - [`stats`]: allocation-free histograms and tracking-error windows.
+//! - this module: the run loop (RT set-up, pacing, shutdown, the final report).
+//!
+//! The loop thread allocates nothing, takes no locks and logs nothing between its first and
+//! last cycle; everything it learns goes into counters read after the loop.
+
+pub mod bus;
+pub mod config;
+pub mod cycle;
+pub mod stats;
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use serde::Serialize;
+
+use crate::can::{Codec, FrameKind, Reject};
+use crate::canbus::SendOutcome;
+use crate::rt::{self, monotonic_now, Periodic, RtReport};
+
+use bus::{Bus, CanBusAdapter, SimBus};
+use config::{BusKind, DaemonConfig, OnFault, Pacing};
+use cycle::{Cycle, CycleCounters, DaemonState, FaultKind};
+use stats::{HistSummary, LogHistogram, TrackingSummary};
+
+/// Most frames drained in one cycle; a flood beyond it waits for the next cycle (counted).
+pub const MAX_FRAMES_PER_CYCLE: usize = 64;
+
+/// Exit code when the run ended with a latched fault.
+pub const EXIT_FAULT: u8 = 3;
+
+/// Command-line choices that are not in the file.
+#[derive(Debug, Clone, Default)]
+pub struct RunOptions {
+    /// Stop after this many seconds (timer pacing: this many cycles at rate_hz).
+    pub duration_s: Option<f64>,
+}
+
+/// Why the loop stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ExitReason {
+    Duration,
+    Signal,
+    Fault,
+}
+
+/// Transmit outcomes of every frame the loop sent.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct TxCounters {
+    pub sent: u64,
+    pub dropped: u64,
+    pub link_down: u64,
+}
+
+impl TxCounters {
+    #[inline]
+    fn count(&mut self, o: SendOutcome) {
+        match o {
+            SendOutcome::Sent => self.sent += 1,
+            SendOutcome::Dropped => self.dropped += 1,
+            SendOutcome::LinkDown => self.link_down += 1,
+        }
+    }
+}
+
+/// Loop timing and I/O counters, filled inside the loop without allocation.
+struct LoopStats {
+    /// Timer pacing: wake-up latency after each deadline (ns).
+    latency: LogHistogram,
+    /// Work from wake-up to the last send of a cycle (ns).
+    work: LogHistogram,
+    /// Time between consecutive cycle starts (ns).
+    interval: LogHistogram,
+    overruns: u64,
+    missed_cycles: u64,
+    /// Cycles whose work took longer than the period.
+    long_cycles: u64,
+    rx_budget_exhausted: u64,
+    tx: TxCounters,
+    cycles: u64,
+}
+
+impl LoopStats {
+    fn new() -> Box<Self> {
+        Box::new(Self {
+            latency: LogHistogram::new(),
+            work: LogHistogram::new(),
+            interval: LogHistogram::new(),
+            overruns: 0,
+            missed_cycles: 0,
+            long_cycles: 0,
+            rx_budget_exhausted: 0,
+            tx: TxCounters::default(),
+            cycles: 0,
+        })
+    }
+}
+
+/// The final report: printed as one JSON line on stdout (and to `--status-json`).
+#[derive(Debug, Clone, Serialize)]
+pub struct Status {
+    pub exit_reason: ExitReason,
+    pub exit_code: u8,
+    pub state: DaemonState,
+    pub fault: Option<FaultKind>,
+    pub fault_cycle: Option<u64>,
+    pub enabled_cycle: Option<u64>,
+    pub last_position_cycle: Option<u64>,
+    pub last_pressure_cycle: Option<u64>,
+    pub cycles: u64,
+    pub overruns: u64,
+    pub missed_cycles: u64,
+    pub long_cycles: u64,
+    pub latency: HistSummary,
+    pub work: HistSummary,
+    pub interval: HistSummary,
+    /// Rejected received frames per kind (`skipped_counter` counts accepted frames after a gap).
+    pub rejects: serde_json::Map<String, serde_json::Value>,
+    pub frames_accepted_position: u64,
+    pub frames_accepted_pressure: u64,
+    pub frames_lost: u64,
+    pub rx_budget_exhausted: u64,
+    pub tx: TxCounters,
+    pub counters: CycleCounters,
+    /// Tracking error e = x̂1 − yd of the controller (estimated position) while enabled.
+    pub tracking: TrackingSummary,
+    /// The last valve setpoint the loop sent (the shutdown one after a stop).
+    pub last_setpoint: serde_json::Value,
+    pub rt: RtReport,
+    pub rt_is_realtime: bool,
+    pub bus: serde_json::Value,
+}
+
+/// Why `run` could not run the loop at all.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error("{0}")]
+    Setup(String),
+    #[error("real-time set-up (rt.policy = \"require\"): {0}")]
+    Rt(String),
+}
+
+/// Runs the daemon until the duration ends, SIGTERM/SIGINT, or (with `on_fault = "exit"`) a
+/// fault. Installs the signal handlers; blocks the calling thread.
+pub fn run(cfg: &DaemonConfig, opts: &RunOptions) -> Result<Status, RunError> {
+    let stop = rt::install_shutdown_handler().map_err(|e| RunError::Setup(format!("signal handlers: {e}")))?;
+    let cycle = Cycle::new(cfg).map_err(RunError::Setup)?;
+    let codec = *cycle.codec();
+    match cfg.bus.kind {
+        BusKind::Sim => {
+            let mut sim = SimBus::new(&cfg.sim, codec, cfg.safety.safe_command_v).map_err(RunError::Setup)?;
+            if cfg.loop_.pacing == Pacing::Sensor {
+                sim = sim.self_clocked(cfg.loop_.period_ns());
+            }
+            spawn_loop(cfg, opts, cycle, sim, stop)
+        }
+        BusKind::Can => {
+            let can = open_can(&cfg.bus.interface, &codec)?;
+            spawn_loop(cfg, opts, cycle, can, stop)
+        }
+    }
+}
+
+fn open_can(ifname: &str, codec: &Codec) -> Result<CanBusAdapter, RunError> {
+    CanBusAdapter::open(ifname, codec).map_err(|e| RunError::Setup(format!("bus.interface = \"{ifname}\": {e}")))
+}
+
+/// Runs the loop on its own thread (RT set-up applies to that thread) and waits for it.
+fn spawn_loop<B: Bus + Send + 'static>(
+    cfg: &DaemonConfig,
+    opts: &RunOptions,
+    cycle: Cycle,
+    bus: B,
+    stop: &'static AtomicBool,
+) -> Result<Status, RunError> {
+    let cfg = cfg.clone();
+    let opts = opts.clone();
+    let handle = std::thread::Builder::new()
+        .name("ehsd-rt".into())
+        .spawn(move || run_loop(&cfg, &opts, cycle, bus, stop))
+        .map_err(|e| RunError::Setup(format!("spawn loop thread: {e}")))?;
+    handle.join().map_err(|_| RunError::Setup("loop thread panicked".into()))?
+}
+
+/// Ends the cycle: sends its frames, counting outcomes.
+#[inline]
+fn send_output<B: Bus>(bus: &mut B, out: &cycle::CycleOutput, tx: &mut TxCounters) {
+    tx.count(bus.send(&out.valve));
+    if let Some(s) = &out.status {
+        tx.count(bus.send(s));
+    }
+}
+
+/// Drains up to `MAX_FRAMES_PER_CYCLE` frames into the cycle.
+#[inline]
+fn drain<B: Bus>(bus: &mut B, cycle: &mut Cycle, stats: &mut LoopStats) {
+    for _ in 0..MAX_FRAMES_PER_CYCLE {
+        match bus.recv() {
+            Some(f) => cycle.on_frame(&f),
+            None => return,
+        }
+    }
+    stats.rx_budget_exhausted += 1;
+}
+
+fn run_loop<B: Bus>(
+    cfg: &DaemonConfig,
+    opts: &RunOptions,
+    mut cycle: Cycle,
+    mut bus: B,
+    stop: &'static AtomicBool,
+) -> Result<Status, RunError> {
+    let session = rt::setup_current_thread(&cfg.rt).map_err(|e| RunError::Rt(e.to_string()))?;
+    let rt_report = session.report().clone();
+    for d in &rt_report.degraded {
+        tracing::warn!("running degraded: {d}");
+    }
+    tracing::info!(
+        "loop: {} Hz, {:?} pacing, bus {:?}, SCHED {:?} prio {}, mlockall {}",
+        cfg.loop_.rate_hz,
+        cfg.loop_.pacing,
+        cfg.bus.kind,
+        rt_report.policy,
+        rt_report.priority,
+        rt_report.memory_locked
+    );
+    let mut stats = LoopStats::new();
+    let period_ns = cfg.loop_.period_ns();
+    let dt_s = cfg.loop_.dt_s();
+    let exit_on_fault = cfg.safety.on_fault == OnFault::Exit;
+    let sync = cycle.sync_frame();
+    let send_sync = cfg.loop_.send_sync;
+
+    // ---- hot loop: no allocation, no locks, no logging below this line ----
+    let reason = match cfg.loop_.pacing {
+        Pacing::Timer => {
+            let n_cycles = opts.duration_s.map(|d| (d * cfg.loop_.rate_hz).round() as u64);
+            let mut pacer = Periodic::new(period_ns);
+            let mut last: Option<(u64, u64)> = None;
+            loop {
+                if stop.load(Ordering::Relaxed) {
+                    break ExitReason::Signal;
+                }
+                let tick = pacer.next();
+                if n_cycles.is_some_and(|n| tick.cycle >= n) {
+                    break ExitReason::Duration;
+                }
+                stats.latency.record(tick.latency_ns);
+                stats.missed_cycles += tick.missed;
+                stats.overruns += u64::from(tick.missed > 0);
+                let periods = match last {
+                    Some((c, woke)) => {
+                        stats.interval.record(tick.woke_ns.saturating_sub(woke));
+                        tick.cycle - c
+                    }
+                    None => 1,
+                };
+                last = Some((tick.cycle, tick.woke_ns));
+                bus.advance(periods as f64 * dt_s);
+                if send_sync {
+                    stats.tx.count(bus.send(&sync));
+                }
+                cycle.begin(tick.cycle);
+                drain(&mut bus, &mut cycle, &mut stats);
+                let out = cycle.finish();
+                send_output(&mut bus, &out, &mut stats.tx);
+                stats.cycles += 1;
+                let work = monotonic_now().saturating_sub(tick.woke_ns);
+                stats.work.record(work);
+                stats.long_cycles += u64::from(work > period_ns);
+                if exit_on_fault && out.state == DaemonState::Fault {
+                    break ExitReason::Fault;
+                }
+            }
+        }
+        Pacing::Sensor => {
+            let timeout_ns = (cfg.loop_.sensor_timeout_ms * 1e6).round() as u64;
+            let start = monotonic_now();
+            let end = opts.duration_s.map(|d| start + (d * 1e9).round() as u64);
+            let mut k = 0u64;
+            let mut last_start: Option<u64> = None;
+            loop {
+                if stop.load(Ordering::Relaxed) {
+                    break ExitReason::Signal;
+                }
+                let t0 = monotonic_now();
+                if end.is_some_and(|e| t0 >= e) {
+                    break ExitReason::Duration;
+                }
+                if send_sync {
+                    stats.tx.count(bus.send(&sync));
+                }
+                cycle.begin(k);
+                let deadline = t0 + timeout_ns;
+                loop {
+                    drain(&mut bus, &mut cycle, &mut stats);
+                    if cycle.has_fresh_set() {
+                        break;
+                    }
+                    if !bus.wait_readable_until(deadline) {
+                        // One last look: the frame may have arrived with the deadline.
+                        drain(&mut bus, &mut cycle, &mut stats);
+                        if !cycle.has_fresh_set() {
+                            cycle.sensor_timeout();
+                        }
+                        break;
+                    }
+                }
+                let woke = monotonic_now();
+                if let Some(p) = last_start {
+                    stats.interval.record(woke.saturating_sub(p));
+                }
+                last_start = Some(woke);
+                let out = cycle.finish();
+                send_output(&mut bus, &out, &mut stats.tx);
+                stats.cycles += 1;
+                let work = monotonic_now().saturating_sub(woke);
+                stats.work.record(work);
+                stats.long_cycles += u64::from(work > period_ns);
+                k += 1;
+                if exit_on_fault && out.state == DaemonState::Fault {
+                    break ExitReason::Fault;
+                }
+            }
+        }
+    };
+    // On the way out, whatever the reason: the valve disabled at the safe command.
+    let out = cycle.shutdown_output();
+    send_output(&mut bus, &out, &mut stats.tx);
+    // ---- end of hot loop ----
+
+    drop(session);
+    Ok(build_status(reason, &cycle, &stats, &bus, rt_report))
+}
+
+fn build_status<B: Bus>(reason: ExitReason, cycle: &Cycle, stats: &LoopStats, bus: &B, rt: RtReport) -> Status {
+    let mut rejects = serde_json::Map::new();
+    for r in Reject::ALL {
+        rejects.insert(r.name().to_owned(), cycle.rejects().get(r).into());
+    }
+    let sp = cycle.last_setpoint();
+    let exit_code = if cycle.fault().is_some() { EXIT_FAULT } else { 0 };
+    Status {
+        exit_reason: reason,
+        exit_code,
+        state: cycle.state(),
+        fault: cycle.fault(),
+        fault_cycle: cycle.fault_cycle(),
+        enabled_cycle: cycle.enabled_cycle(),
+        last_position_cycle: cycle.last_position_cycle(),
+        last_pressure_cycle: cycle.last_pressure_cycle(),
+        cycles: stats.cycles,
+        overruns: stats.overruns,
+        missed_cycles: stats.missed_cycles,
+        long_cycles: stats.long_cycles,
+        latency: stats.latency.summary_us(),
+        work: stats.work.summary_us(),
+        interval: stats.interval.summary_us(),
+        rejects,
+        frames_accepted_position: cycle.accepted(FrameKind::Position),
+        frames_accepted_pressure: cycle.accepted(FrameKind::Pressure),
+        frames_lost: cycle.validator().lost(),
+        rx_budget_exhausted: stats.rx_budget_exhausted,
+        tx: stats.tx,
+        counters: *cycle.counters(),
+        tracking: cycle.tracking().summary(),
+        last_setpoint: serde_json::json!({
+            "command_v": sp.command_v, "enable": sp.enable, "mode": sp.mode.name(), "counter": sp.counter,
+        }),
+        rt_is_realtime: rt.is_realtime(),
+        rt,
+        bus: bus.report(),
+    }
+}
+
+/// Logs the human summary (tracing, stderr), outside the loop.
+pub fn log_summary(s: &Status) {
+    tracing::info!(
+        "stopped ({:?}): {} cycles, {} overruns ({} missed), {} long cycles",
+        s.exit_reason,
+        s.cycles,
+        s.overruns,
+        s.missed_cycles,
+        s.long_cycles
+    );
+    tracing::info!(
+        "wake-up latency p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs; work p50 {:.1} µs, max {:.1} µs",
+        s.latency.p50_us,
+        s.latency.p99_us,
+        s.latency.max_us,
+        s.work.p50_us,
+        s.work.max_us
+    );
+    tracing::info!(
+        "tracking error (enabled, {} samples): max {:.2} µm, last 5 s {:.2} µm, last 1 s {:.2} µm, rms {:.2} µm",
+        s.tracking.samples,
+        s.tracking.max_abs_m * 1e6,
+        s.tracking.max_abs_last_5s_m * 1e6,
+        s.tracking.max_abs_last_1s_m * 1e6,
+        s.tracking.rms_m * 1e6
+    );
+    let rejected: Vec<String> =
+        s.rejects.iter().filter(|(_, v)| v.as_u64().unwrap_or(0) > 0).map(|(k, v)| format!("{k} {v}")).collect();
+    if !rejected.is_empty() {
+        tracing::info!("rx rejects: {}", rejected.join(", "));
+    }
+    match s.fault {
+        Some(f) => tracing::warn!("state {:?}: fault {:?} latched in cycle {:?}", s.state, f, s.fault_cycle),
+        None => tracing::info!("state {:?}, no fault", s.state),
+    }
+    tracing::info!(
+        "rt: {:?} prio {}, mlockall {}, cpu_dma_latency {}",
+        s.rt.policy,
+        s.rt.priority,
+        s.rt.memory_locked,
+        s.rt.cpu_dma_latency_held
+    );
+}

@@ -1,0 +1,266 @@
+//! Allocation-free statistics recorded inside the loop: a log-bucket histogram for times and a
+//! windowed tracking-error record. Fixed-size arrays only; read them after the loop.
+
+use serde::Serialize;
+
+/// Sub-buckets per power of two: relative bucket width 1/16 (≤ 6.25 % quantile error).
+const SUB_BITS: u32 = 4;
+const SUB: usize = 1 << SUB_BITS;
+/// Values below `SUB` get exact buckets; above, 16 per octave up to 2^64.
+const BUCKETS: usize = SUB + (64 - SUB_BITS as usize) * SUB;
+
+/// Histogram of u64 values (ns) in logarithmic buckets, HDR-style: exact below 16, then 16
+/// linear sub-buckets per power of two. `record` is a few integer ops, no allocation.
+#[derive(Clone)]
+pub struct LogHistogram {
+    counts: [u64; BUCKETS],
+    count: u64,
+    sum: u128,
+    min: u64,
+    max: u64,
+}
+
+impl Default for LogHistogram {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl std::fmt::Debug for LogHistogram {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "LogHistogram {{ count: {}, min: {}, max: {} }}", self.count, self.min, self.max)
+    }
+}
+
+/// Bucket index of `v`.
+#[inline]
+fn bucket_of(v: u64) -> usize {
+    if v < SUB as u64 {
+        return v as usize;
+    }
+    let msb = 63 - v.leading_zeros(); // >= SUB_BITS
+    let shift = msb - SUB_BITS;
+    let sub = ((v >> shift) as usize) & (SUB - 1);
+    SUB + (shift as usize) * SUB + sub
+}
+
+/// Largest value that falls in bucket `i` (quantiles report this upper edge: never optimistic).
+fn bucket_high(i: usize) -> u64 {
+    if i < SUB {
+        return i as u64;
+    }
+    let shift = ((i - SUB) / SUB) as u32;
+    let sub = ((i - SUB) % SUB) as u64;
+    let low = (SUB as u64 + sub) << shift;
+    low.saturating_add((1u64 << shift) - 1)
+}
+
+impl LogHistogram {
+    pub const fn new() -> Self {
+        Self { counts: [0; BUCKETS], count: 0, sum: 0, min: u64::MAX, max: 0 }
+    }
+
+    #[inline]
+    pub fn record(&mut self, v: u64) {
+        self.counts[bucket_of(v)] += 1;
+        self.count += 1;
+        self.sum += u128::from(v);
+        self.min = self.min.min(v);
+        self.max = self.max.max(v);
+    }
+
+    pub fn count(&self) -> u64 {
+        self.count
+    }
+
+    /// Exact largest value (0 when empty).
+    pub fn max(&self) -> u64 {
+        self.max
+    }
+
+    /// Exact smallest value (0 when empty).
+    pub fn min(&self) -> u64 {
+        if self.count == 0 { 0 } else { self.min }
+    }
+
+    pub fn mean(&self) -> f64 {
+        if self.count == 0 { 0.0 } else { self.sum as f64 / self.count as f64 }
+    }
+
+    /// Value at quantile `q` (0..=1): the upper edge of the bucket holding it, capped at the
+    /// exact max. 0 when empty.
+    pub fn quantile(&self, q: f64) -> u64 {
+        if self.count == 0 {
+            return 0;
+        }
+        let rank = ((q.clamp(0.0, 1.0) * self.count as f64).ceil() as u64).max(1);
+        let mut seen = 0;
+        for (i, &c) in self.counts.iter().enumerate() {
+            seen += c;
+            if seen >= rank {
+                return bucket_high(i).min(self.max);
+            }
+        }
+        self.max
+    }
+
+    /// Summary for the status JSON, in µs.
+    pub fn summary_us(&self) -> HistSummary {
+        let us = |ns: u64| ns as f64 / 1e3;
+        HistSummary {
+            count: self.count,
+            min_us: us(self.min()),
+            mean_us: self.mean() / 1e3,
+            p50_us: us(self.quantile(0.5)),
+            p99_us: us(self.quantile(0.99)),
+            p999_us: us(self.quantile(0.999)),
+            max_us: us(self.max),
+        }
+    }
+}
+
+/// Quantiles of a [`LogHistogram`] in µs (upper bucket edges, ≤ 6.25 % high).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct HistSummary {
+    pub count: u64,
+    pub min_us: f64,
+    pub mean_us: f64,
+    pub p50_us: f64,
+    pub p99_us: f64,
+    pub p999_us: f64,
+    pub max_us: f64,
+}
+
+/// Slots of the tracking-error window ring.
+const WINDOW_SLOTS: usize = 100;
+
+/// Tracking error e = x1 − yd while enabled: overall max |e| and RMS, and max |e| over the
+/// last 1 s and 5 s from a ring of per-slot maxima (slot = 50 ms at 1 kHz).
+#[derive(Debug, Clone)]
+pub struct TrackingStats {
+    cycles_per_slot: u64,
+    slots: [f64; WINDOW_SLOTS],
+    /// Slot being filled, and how many cycles it holds.
+    head: usize,
+    in_head: u64,
+    filled: usize,
+    max_abs_m: f64,
+    sum_sq: f64,
+    n: u64,
+}
+
+/// Tracking-error summary (m).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TrackingSummary {
+    pub samples: u64,
+    pub max_abs_m: f64,
+    pub rms_m: f64,
+    pub max_abs_last_1s_m: f64,
+    pub max_abs_last_5s_m: f64,
+}
+
+impl TrackingStats {
+    /// For a loop at `rate_hz`: the ring covers 5 s in 100 slots.
+    pub fn new(rate_hz: f64) -> Self {
+        let cycles_per_slot = ((rate_hz * 5.0 / WINDOW_SLOTS as f64).round() as u64).max(1);
+        Self { cycles_per_slot, slots: [0.0; WINDOW_SLOTS], head: 0, in_head: 0, filled: 0, max_abs_m: 0.0, sum_sq: 0.0, n: 0 }
+    }
+
+    #[inline]
+    pub fn record(&mut self, e_m: f64) {
+        let a = e_m.abs();
+        if self.in_head == self.cycles_per_slot {
+            self.head = (self.head + 1) % WINDOW_SLOTS;
+            self.slots[self.head] = 0.0;
+            self.in_head = 0;
+        }
+        if self.in_head == 0 {
+            self.filled = (self.filled + 1).min(WINDOW_SLOTS);
+        }
+        // NaN propagates as the maximum: a NaN error must not look like a good one.
+        self.slots[self.head] = if a.is_nan() { f64::NAN } else { self.slots[self.head].max(a) };
+        self.max_abs_m = if a.is_nan() { f64::NAN } else { self.max_abs_m.max(a) };
+        self.in_head += 1;
+        self.sum_sq += e_m * e_m;
+        self.n += 1;
+    }
+
+    /// Max |e| over the newest `slots` slots (NaN if any was NaN).
+    fn recent_max(&self, slots: usize) -> f64 {
+        let mut m = 0.0f64;
+        for k in 0..slots.min(self.filled) {
+            let v = self.slots[(self.head + WINDOW_SLOTS - k) % WINDOW_SLOTS];
+            if v.is_nan() {
+                return f64::NAN;
+            }
+            m = m.max(v);
+        }
+        m
+    }
+
+    pub fn summary(&self) -> TrackingSummary {
+        TrackingSummary {
+            samples: self.n,
+            max_abs_m: self.max_abs_m,
+            rms_m: if self.n == 0 { 0.0 } else { (self.sum_sq / self.n as f64).sqrt() },
+            max_abs_last_1s_m: self.recent_max(WINDOW_SLOTS / 5),
+            max_abs_last_5s_m: self.recent_max(WINDOW_SLOTS),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn buckets_are_monotonic_and_contain_their_values() {
+        let mut last = 0;
+        for v in (0..5000u64).chain([1 << 20, (1 << 20) + 12345, u64::MAX / 3, u64::MAX]) {
+            let b = bucket_of(v);
+            assert!(b < BUCKETS);
+            assert!(b >= last, "bucket order at {v}");
+            assert!(bucket_high(b) >= v, "v {v} above its bucket's high edge {}", bucket_high(b));
+            if b > 0 {
+                assert!(bucket_high(b - 1) < v, "v {v} also fits bucket {}", b - 1);
+            }
+            last = b;
+        }
+    }
+
+    #[test]
+    fn quantiles_within_bucket_resolution() {
+        let mut h = LogHistogram::new();
+        for v in 1..=10_000u64 {
+            h.record(v * 1000);
+        }
+        let p50 = h.quantile(0.5) as f64;
+        assert!((5.0e6..=5.0e6 * 1.0625).contains(&p50), "p50 {p50}");
+        let p99 = h.quantile(0.99) as f64;
+        assert!((9.9e6..=9.9e6 * 1.0625).contains(&p99), "p99 {p99}");
+        assert_eq!(h.quantile(1.0), 10_000_000);
+        assert_eq!(h.max(), 10_000_000);
+        assert_eq!(h.min(), 1000);
+        assert_eq!(LogHistogram::new().quantile(0.5), 0);
+    }
+
+    #[test]
+    fn tracking_window_forgets_old_errors() {
+        let mut t = TrackingStats::new(1000.0);
+        t.record(0.01); // one big error at the start
+        for _ in 0..6000 {
+            t.record(1e-5);
+        }
+        let s = t.summary();
+        assert_eq!(s.max_abs_m, 0.01);
+        assert_eq!(s.max_abs_last_5s_m, 1e-5);
+        assert_eq!(s.max_abs_last_1s_m, 1e-5);
+        for _ in 0..2000 {
+            t.record(2e-5);
+        }
+        t.record(3e-5);
+        assert_eq!(t.summary().max_abs_last_1s_m, 3e-5);
+        t.record(f64::NAN);
+        assert!(t.summary().max_abs_last_1s_m.is_nan());
+    }
+}
