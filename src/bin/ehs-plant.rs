@@ -11,7 +11,7 @@ use std::process::ExitCode;
 
 use anyhow::{bail, Context};
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use ehsd::can::{CanProtocol, Codec, RxValidator, Decoded, FrameKind, Reject, ValveMode, ValveSetpoint};
+use ehsd::can::{CanProtocol, Codec, RawFrame, RxValidator, Decoded, FrameKind, Reject, ValveMode, ValveSetpoint};
 use ehsd::canbus::CanBus;
 use ehsd::load::{Load, LoadSpec};
 use ehsd::params::{PlantParams, Uncertainty};
@@ -309,6 +309,18 @@ fn build(a: &RunArgs) -> anyhow::Result<(RigConfig, Plant)> {
     Ok((cfg, Plant::new(truth, load, x0)))
 }
 
+/// canbus has its own frame type on some branches (being unified with crate::can::RawFrame);
+/// these keep the binary building either way.
+// TODO(merge): drop once canbus re-exports crate::can::RawFrame everywhere.
+#[allow(clippy::useless_conversion, clippy::clone_on_copy)]
+fn to_bus(f: &RawFrame) -> ehsd::canbus::RawFrame {
+    ehsd::canbus::RawFrame { id: f.id, len: f.len, data: f.data }
+}
+#[allow(clippy::useless_conversion, clippy::clone_on_copy)]
+fn from_bus(f: &ehsd::canbus::RawFrame) -> RawFrame {
+    RawFrame { id: f.id, len: f.len, data: f.data }
+}
+
 fn run(a: &RunArgs, cfg: RigConfig, plant: Plant) -> anyhow::Result<ExitCode> {
     let stop = rt::install_shutdown_handler().context("signal handlers")?;
     let mut bus = CanBus::open(&a.can)?;
@@ -341,7 +353,7 @@ fn run(a: &RunArgs, cfg: RigConfig, plant: Plant) -> anyhow::Result<ExitCode> {
             break;
         }
         while let Some(f) = rig.pop_due(now) {
-            if !matches!(bus.send_raw(&f), Ok(ehsd::canbus::SendOutcome::Sent)) {
+            if !matches!(bus.send_raw(&to_bus(&f)), Ok(ehsd::canbus::SendOutcome::Sent)) {
                 tx_failed += 1;
             }
         }
@@ -359,7 +371,7 @@ fn run(a: &RunArgs, cfg: RigConfig, plant: Plant) -> anyhow::Result<ExitCode> {
         bus.wait_readable_until(wake)?;
         now = rt::monotonic_now();
         while let Some(f) = bus.recv_raw()? {
-            rig.on_frame(now, &f);
+            rig.on_frame(now, &from_bus(&f));
         }
         if realtime && now >= next_tick {
             // Skip missed ticks and keep the grid's phase (rt::Periodic's overrun policy); the
