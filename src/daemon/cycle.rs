@@ -22,7 +22,7 @@ use crate::can::{
     next_counter, Codec, ControllerStatus, Decoded, FrameKind, PositionSample, PressureSample, RawFrame, RejectCounters,
     RxValidator, ValveMode, ValveSetpoint,
 };
-use crate::control::{saturate, AnyController, Controller, ControllerKind, Pi, PpcDsc};
+use crate::control::{saturate, AnyController, Controller, ControllerKind, Measurement, Pi, PpcDsc};
 use crate::estimator::{Estimator, SensorSample};
 use crate::reference::Reference;
 
@@ -148,6 +148,8 @@ pub struct Cycle {
     counters: CycleCounters,
     tracking: TrackingStats,
     last_setpoint: ValveSetpoint,
+    /// The estimator's last output: its prediction for the sample the next frame will carry.
+    last_estimate: Option<Measurement>,
 }
 
 /// Builds the controller a `[controller]` section asks for, on the nominal `model`.
@@ -185,6 +187,7 @@ impl Cycle {
             counters: CycleCounters::default(),
             tracking: TrackingStats::new(c.loop_.rate_hz),
             last_setpoint: ValveSetpoint::fail_safe(0),
+            last_estimate: None,
         })
     }
 
@@ -266,6 +269,7 @@ impl Cycle {
             let x = self.pos.map_or(0.0, |h| h.sample.position_m);
             self.estimator.reset();
             self.controller.reset();
+            self.last_estimate = None;
             self.reference.start(x, t_s);
             self.enabled_cycle = Some(self.cycle);
             self.prev_cycle = None;
@@ -298,12 +302,23 @@ impl Cycle {
             self.latch(FaultKind::StalePosition);
             return self.safe_setpoint();
         };
-        if pos.cycle != self.cycle || pres.cycle != self.cycle {
-            // Held sample: fed again as the measurement (documented in docs/daemon.md).
+        let mut sample = SensorSample { position_m: pos.sample.position_m, p_a_pa: pres.sample.p_a_pa, p_b_pa: pres.sample.p_b_pa };
+        // A sensor without a fresh frame this cycle (age 1..=N): feed the estimator its own
+        // prediction for that channel (zero innovation), i.e. predict only. Feeding the held
+        // sample again would pull the estimate back by one period of motion.
+        let held = (pos.cycle != self.cycle, pres.cycle != self.cycle);
+        if let Some(prev) = self.last_estimate.filter(|_| held.0 || held.1) {
             self.counters.held_sample_cycles += 1;
+            if held.0 {
+                sample.position_m = prev.x1_m;
+            }
+            if held.1 {
+                sample.p_a_pa = prev.x3_pa;
+                sample.p_b_pa = 0.0;
+            }
         }
-        let sample = SensorSample { position_m: pos.sample.position_m, p_a_pa: pres.sample.p_a_pa, p_b_pa: pres.sample.p_b_pa };
         let m = self.estimator.estimate(&sample);
+        self.last_estimate = Some(m);
         let d = self.reference.sample(t_s);
         if !(m.x1_m.is_finite() && m.x2_mps.is_finite() && m.x3_pa.is_finite() && d.yd_m.is_finite()) {
             self.latch(FaultKind::NonFinite);

@@ -1,0 +1,315 @@
+//! The `ehsd` binary end to end on its built-in simulation bus (the host has no CAN), plus an
+//! in-process check that one cycle over the sim bus does not allocate.
+//!
+//! No timing asserts: this host stalls for milliseconds now and then (platform notes). Cycle
+//! counts are checked loosely and tracking errors with margins measured here (docs/daemon.md).
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::Duration;
+
+use ehsd::can::{Codec, FrameKind};
+use ehsd::daemon::bus::{Bus, SimBus};
+use ehsd::daemon::config::DaemonConfig;
+use ehsd::daemon::cycle::{Cycle, DaemonState};
+use serde_json::Value;
+
+#[cfg(debug_assertions)]
+#[global_allocator]
+static ALLOC: assert_no_alloc::AllocDisabler = assert_no_alloc::AllocDisabler;
+
+const EHSD: &str = env!("CARGO_BIN_EXE_ehsd");
+
+/// Writes `toml` into a fresh temp dir; returns the dir (keep it alive) and the file path.
+fn config_file(toml: &str) -> (tempfile::TempDir, PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ehsd.toml");
+    std::fs::write(&path, toml).unwrap();
+    (dir, path)
+}
+
+fn run_ehsd(args: &[&str]) -> Output {
+    Command::new(EHSD).args(args).output().expect("ehsd runs")
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+/// The JSON status: the last stdout line.
+fn status_of(o: &Output) -> Value {
+    let out = text(&o.stdout);
+    let line = out.lines().last().unwrap_or_else(|| panic!("no stdout; stderr:\n{}", text(&o.stderr)));
+    serde_json::from_str(line).unwrap_or_else(|e| panic!("bad status JSON {e}: {line}"))
+}
+
+/// Runs a config for `secs` and returns (exit code, status).
+fn run_for(toml: &str, secs: f64) -> (i32, Value) {
+    let (_dir, path) = config_file(toml);
+    let o = run_ehsd(&["--config", path.to_str().unwrap(), "--duration", &secs.to_string()]);
+    let status = status_of(&o);
+    (o.status.code().expect("exited, not killed"), status)
+}
+
+fn u(v: &Value, ptr: &str) -> u64 {
+    v.pointer(ptr).and_then(Value::as_u64).unwrap_or_else(|| panic!("{ptr} missing in {v}"))
+}
+
+fn f(v: &Value, ptr: &str) -> f64 {
+    v.pointer(ptr).and_then(Value::as_f64).unwrap_or_else(|| panic!("{ptr} missing in {v}"))
+}
+
+fn s<'a>(v: &'a Value, ptr: &str) -> &'a str {
+    v.pointer(ptr).and_then(Value::as_str).unwrap_or_else(|| panic!("{ptr} missing in {v}"))
+}
+
+/// The last valve frame the simulated amplifier received was the safe setpoint.
+fn assert_last_valve_safe(st: &Value) {
+    assert_eq!(s(st, "/bus/sim/last_valve/mode"), "Safe", "{st}");
+    assert_eq!(st.pointer("/bus/sim/last_valve/enable"), Some(&Value::Bool(false)));
+    assert_eq!(f(st, "/bus/sim/last_valve/command_v"), 0.0);
+}
+
+/// Best effort RT so the tests also run unprivileged; the paper's low demand, 1 s blend.
+const BASE: &str = "[rt]\npolicy = \"best_effort\"\n";
+
+#[test]
+fn sim_run_tracks_the_paper_demand_without_fault() {
+    let (code, st) = run_for(BASE, 3.0);
+    assert_eq!(code, 0, "{st}");
+    assert_eq!(s(&st, "/exit_reason"), "duration");
+    assert_eq!(s(&st, "/state"), "enabled");
+    assert!(st["fault"].is_null());
+    // Cycles: 3000 grid periods, fewer by the ones a host stall skipped.
+    let (cycles, missed) = (u(&st, "/cycles"), u(&st, "/missed_cycles"));
+    assert_eq!(cycles + missed, 3000, "{st}");
+    assert!(cycles > 2500, "{cycles} cycles");
+    // Enabled from the first cycle after the first sensor sample, and the plant followed.
+    assert_eq!(u(&st, "/enabled_cycle"), 0);
+    assert_eq!(u(&st, "/frames_accepted_position"), cycles);
+    assert_eq!(u(&st, "/rejects/bad_crc"), 0);
+    // Measured here: 5–10 µm in the last second without stalls. A host stall of several ms
+    // holds one command that long; 0.1 mm leaves room for that.
+    let e1 = f(&st, "/tracking/max_abs_last_1s_m");
+    assert!(e1 < 1e-4, "max |e| over the last second {e1} m");
+    // The sim amplifier saw every setpoint and ended on the shutdown one.
+    assert_eq!(u(&st, "/bus/sim/valve_frames"), cycles + 1);
+    assert_last_valve_safe(&st);
+    assert!(st["rt"]["policy"].is_string());
+}
+
+#[test]
+fn sigterm_sends_the_safe_setpoint_and_exits_0() {
+    let (_dir, path) = config_file(BASE);
+    let status_path = path.with_file_name("status.json");
+    let child = Command::new(EHSD)
+        .args(["--config", path.to_str().unwrap(), "--status-json", status_path.to_str().unwrap()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(1500));
+    nix::sys::signal::kill(nix::unistd::Pid::from_raw(child.id() as i32), nix::sys::signal::Signal::SIGTERM).unwrap();
+    let o = child.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(0), "stderr:\n{}", text(&o.stderr));
+    let st = status_of(&o);
+    assert_eq!(s(&st, "/exit_reason"), "signal");
+    assert!(u(&st, "/cycles") > 500, "ran a while before the signal: {st}");
+    // Enabled until the signal, then the safe setpoint was the last frame on the bus.
+    assert_eq!(s(&st, "/state"), "enabled");
+    assert_eq!(st.pointer("/bus/sim/last_valve/counter"), st.pointer("/last_setpoint/counter"));
+    assert_last_valve_safe(&st);
+    // --status-json holds the same report.
+    let file: Value = serde_json::from_str(&std::fs::read_to_string(&status_path).unwrap()).unwrap();
+    assert_eq!(file["cycles"], st["cycles"]);
+}
+
+#[test]
+fn stopped_sensors_latch_a_stale_fault_within_n_plus_1_cycles() {
+    let toml = format!("{BASE}[safety]\nstale_cycles = 3\n[sim]\nstop_sensors_after_s = 1.0\n");
+    let (code, st) = run_for(&toml, 2.0);
+    assert_eq!(code, 3, "a latched fault exits 3: {st}");
+    assert_eq!(s(&st, "/state"), "fault");
+    assert_eq!(s(&st, "/fault"), "stale_position");
+    let (last, at) = (u(&st, "/last_position_cycle"), u(&st, "/fault_cycle"));
+    let missed = u(&st, "/missed_cycles");
+    // Age is counted on the pacer's grid: exactly N+1 periods after the last sample, later only
+    // if a host stall skipped the cycle that would have seen it.
+    assert!(at >= last + 4, "fault at {at}, last sample {last}: too early");
+    assert!(at <= last + 4 + missed, "fault at {at}, last sample {last}, {missed} missed");
+    assert!((900..=1100).contains(&last), "sensors stopped near 1 s: last sample in cycle {last}");
+    assert!(st["bus"]["sim"]["sensors_stopped"].as_bool().unwrap());
+    // Safe setpoints from the fault on, and the last one safe as well.
+    assert_last_valve_safe(&st);
+    assert_eq!(s(&st, "/exit_reason"), "duration", "on_fault = latch keeps running");
+}
+
+#[test]
+fn on_fault_exit_stops_at_once() {
+    let toml = format!("{BASE}[safety]\non_fault = \"exit\"\n[sim]\nstop_sensors_after_s = 0.5\n");
+    let (code, st) = run_for(&toml, 5.0);
+    assert_eq!(code, 3);
+    assert_eq!(s(&st, "/exit_reason"), "fault");
+    assert!(u(&st, "/cycles") < 1000, "{st}");
+    assert_last_valve_safe(&st);
+}
+
+#[test]
+fn corrupted_frames_are_rejected_by_kind_and_the_loop_keeps_running() {
+    let toml = format!("{BASE}[sim]\ncorrupt_every = 7\n");
+    let (code, st) = run_for(&toml, 2.0);
+    assert_eq!(code, 0, "{st}");
+    assert!(st["fault"].is_null(), "{st}");
+    assert_eq!(s(&st, "/state"), "enabled");
+    let corrupted = u(&st, "/bus/sim/corrupted_frames");
+    assert!(corrupted > 200, "{corrupted}");
+    assert_eq!(u(&st, "/rejects/bad_crc"), corrupted, "every corrupted frame rejected as bad_crc");
+    assert_eq!(u(&st, "/rejects/skipped_counter"), corrupted, "each leaves a counter gap");
+    assert_eq!(u(&st, "/rejects/unknown_id") + u(&st, "/rejects/wrong_dlc"), 0);
+    assert_eq!(u(&st, "/counters/held_sample_cycles"), corrupted);
+    assert_eq!(u(&st, "/frames_lost"), corrupted);
+    let e1 = f(&st, "/tracking/max_abs_last_1s_m");
+    assert!(e1 < 1e-4, "one held sample in seven barely matters: {e1} m");
+}
+
+#[test]
+fn position_limit_trips_and_the_valve_goes_safe() {
+    // Demand 30 mm from a 20 mm start, limit at 25 mm: the blend drives the piston through it.
+    let toml = format!(
+        "{BASE}[reference]\nkind = \"constant\"\nposition_m = 0.03\nblend_s = 1.0\n[limits]\nposition_max_m = 0.025\n"
+    );
+    let (code, st) = run_for(&toml, 2.0);
+    assert_eq!(code, 3, "{st}");
+    assert_eq!(s(&st, "/fault"), "position_limit");
+    let at = u(&st, "/fault_cycle");
+    assert!((200..1000).contains(&at), "tripped during the blend, cycle {at}");
+    assert_last_valve_safe(&st);
+    // The amplifier followed the controller only until the trip (plant steps with the valve
+    // enabled = cycles before the fault), and the piston never got far past the limit: with
+    // the valve centred, the load spring pushes it back through the leakage.
+    let driven = u(&st, "/bus/sim/driven_steps");
+    assert!(driven <= at + 1, "valve enabled for {driven} steps, fault in cycle {at}");
+    let x = f(&st, "/bus/sim/plant_position_m");
+    assert!(x < 0.026, "piston at {x} m");
+}
+
+#[test]
+fn sensor_pacing_runs_and_times_out_into_a_fault() {
+    let toml = format!("{BASE}[loop]\npacing = \"sensor\"\nsensor_timeout_ms = 5.0\n");
+    let (code, st) = run_for(&toml, 2.0);
+    assert_eq!(code, 0, "{st}");
+    assert_eq!(s(&st, "/state"), "enabled");
+    let cycles = u(&st, "/cycles");
+    assert!((1500..=2001).contains(&cycles), "{cycles} cycles in 2 s");
+    assert!(f(&st, "/tracking/max_abs_last_1s_m") < 1e-4, "{st}");
+
+    let toml = format!("{toml}[sim]\nstop_sensors_after_s = 1.0\n");
+    let (code, st) = run_for(&toml, 2.0);
+    assert_eq!(code, 3, "{st}");
+    assert_eq!(s(&st, "/fault"), "sensor_timeout");
+    assert_last_valve_safe(&st);
+}
+
+#[test]
+fn sync_frames_are_sent_when_asked() {
+    let toml = format!("{BASE}[loop]\nsend_sync = true\nstatus_every_cycles = 0\n");
+    let (code, st) = run_for(&toml, 1.0);
+    assert_eq!(code, 0);
+    let cycles = u(&st, "/cycles");
+    assert_eq!(u(&st, "/bus/sim/sync_frames"), cycles);
+    assert_eq!(u(&st, "/bus/sim/status_frames"), 0);
+    assert_eq!(u(&st, "/tx/sent"), 2 * cycles + 1, "sync + setpoint per cycle, + the shutdown setpoint");
+}
+
+fn repo_file(rel: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(rel)
+}
+
+#[test]
+fn check_config_accepts_the_shipped_file_and_names_bad_fields() {
+    let o = run_ehsd(&["--check-config", repo_file("config/ehsd.toml").to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o.stderr));
+    assert!(text(&o.stdout).contains("bus: sim"), "{}", text(&o.stdout));
+
+    for (toml, field) in [
+        ("[loop]\nrate_hz = 0\n", "loop.rate_hz"),
+        ("[loop]\nrate = 1000\n", "rate"),
+        ("[bus]\nkind = \"serial\"\n", "serial"),
+        ("[limits]\nposition_max_m = -0.5\n", "limits.position_min_m"),
+        ("[safety]\nstale_cycles = 0\n", "safety.stale_cycles"),
+        ("[sim]\ncorrupt_every = 0\n", "sim.corrupt_every"),
+        ("[can]\nvalve_id = 0x900\n", "can:"),
+        ("[reference]\nkind = \"sine\"\namplitude_m = 0.01\n", "frequency_hz"),
+        ("[controller.ppc]\nk1 = -3\n", "controller.ppc.gains.k1"),
+        ("[rt]\nfifo_priority = 120\n", "rt.fifo_priority"),
+    ] {
+        let (_dir, path) = config_file(toml);
+        let o = run_ehsd(&["--check-config", path.to_str().unwrap()]);
+        let err = text(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{toml}: {err}");
+        assert!(err.contains(field), "{toml}: error does not name {field}: {err}");
+        assert!(err.contains("ehsd.toml"), "error names the file: {err}");
+    }
+    let o = run_ehsd(&["--check-config", "/nonexistent/ehsd.toml"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o.stderr).contains("/nonexistent/ehsd.toml"));
+}
+
+#[test]
+fn help_explains_the_modes() {
+    let o = run_ehsd(&["--help"]);
+    assert_eq!(o.status.code(), Some(0));
+    let h = text(&o.stdout);
+    for word in ["--config", "--check-config", "--duration", "--status-json", "Exit codes"] {
+        assert!(h.contains(word), "--help lacks {word}:\n{h}");
+    }
+    assert_eq!(run_ehsd(&[]).status.code(), Some(2), "a mode is required");
+}
+
+/// One cycle over the sim bus, as the loop runs it, in lockstep (no clock).
+fn one_cycle(cycle: &mut Cycle, bus: &mut SimBus, k: u64) -> DaemonState {
+    bus.advance(1e-3);
+    cycle.begin(k);
+    while let Some(fr) = bus.recv() {
+        cycle.on_frame(&fr);
+    }
+    let out = cycle.finish();
+    bus.send(&out.valve);
+    if let Some(st) = out.status {
+        bus.send(&st);
+    }
+    out.state
+}
+
+#[test]
+fn lockstep_cycles_over_the_sim_bus_track_and_do_not_allocate() {
+    let cfg = DaemonConfig::from_toml("").unwrap();
+    let mut cycle = Cycle::new(&cfg).unwrap();
+    let mut bus = SimBus::new(&cfg.sim, Codec::default(), 0.0).unwrap();
+    for k in 0..100 {
+        one_cycle(&mut cycle, &mut bus, k);
+    }
+    #[cfg(debug_assertions)]
+    assert_no_alloc::reset_violation_count();
+    let mut states = [0u64; 4];
+    #[cfg(debug_assertions)]
+    assert_no_alloc::assert_no_alloc(|| {
+        for k in 100..3000 {
+            states[one_cycle(&mut cycle, &mut bus, k) as usize] += 1;
+        }
+    });
+    #[cfg(not(debug_assertions))]
+    for k in 100..3000 {
+        states[one_cycle(&mut cycle, &mut bus, k) as usize] += 1;
+    }
+    #[cfg(debug_assertions)]
+    assert_eq!(assert_no_alloc::violation_count(), 0, "the cycle or the sim bus allocated");
+    assert_eq!(states[DaemonState::Enabled as usize], 2900);
+    // Without stalls the loop tracks to a few µm (the tighter bound the binary tests cannot use).
+    let e = cycle.tracking().summary().max_abs_last_1s_m;
+    assert!(e < 2e-5, "lockstep max |e| over the last second {e} m");
+    // The amplifier got enabled closed-loop setpoints all along.
+    let last = bus.record().last_valve.unwrap();
+    assert!(last.enable && last.mode == "ClosedLoop");
+    assert_eq!(cycle.accepted(FrameKind::Position), 3000);
+}
