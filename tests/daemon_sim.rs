@@ -313,3 +313,13 @@ fn lockstep_cycles_over_the_sim_bus_track_and_do_not_allocate() {
     assert!(last.enable && last.mode == "ClosedLoop");
     assert_eq!(cycle.accepted(FrameKind::Position), 3000);
 }
+
+#[test]
+fn missing_can_interface_fails_start_up_with_exit_1() {
+    let (_dir, path) = config_file("[bus]\nkind = \"can\"\ninterface = \"ehsdnone0\"\n[rt]\npolicy = \"best_effort\"\n");
+    let o = run_ehsd(&["--config", path.to_str().unwrap(), "--duration", "0.5"]);
+    assert_eq!(o.status.code(), Some(1), "stdout {}", text(&o.stdout));
+    let err = text(&o.stderr);
+    assert!(err.contains("ehsdnone0"), "names the interface: {err}");
+    assert!(o.stdout.is_empty(), "no status line when the loop never ran");
+}

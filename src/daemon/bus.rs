@@ -374,7 +374,7 @@ mod tests {
     fn valve_follows_only_when_enabled_in_closed_loop() {
         let mut b = bus();
         let c = Codec::default();
-        let mut send = |b: &mut SimBus, v: f64, enable: bool, mode: ValveMode, counter: u8| {
+        let send = |b: &mut SimBus, v: f64, enable: bool, mode: ValveMode, counter: u8| {
             b.send(&c.encode_valve(&ValveSetpoint { command_v: v, enable, mode, counter }).frame);
             b.applied_command_v()
         };
