@@ -370,17 +370,18 @@ fn run(a: &RunArgs, cfg: RigConfig, plant: Plant) -> anyhow::Result<ExitCode> {
         }
         bus.wait_readable_until(wake)?;
         now = rt::monotonic_now();
-        while let Some(f) = bus.recv_raw()? {
-            rig.on_frame(now, &from_bus(&f));
-        }
         if realtime && now >= next_tick {
-            // Skip missed ticks and keep the grid's phase (rt::Periodic's overrun policy); the
-            // plant still integrates across the gap.
+            // The tick first: a frame that arrived before it would have ended the wait earlier.
+            // Missed ticks are skipped and the grid keeps its phase (rt::Periodic's overrun
+            // policy); the plant still integrates across the gap.
             let late = (now - next_tick) / period;
             missed_ticks += late;
             let tick = next_tick + late * period;
             rig.on_tick(tick);
             next_tick = tick + period;
+        }
+        while let Some(f) = bus.recv_raw()? {
+            rig.on_frame(now, &from_bus(&f));
         }
         if rig.watchdog_trips() != trips_seen {
             // Rare event, once per trip: worth a line even in the loop.
