@@ -13,6 +13,11 @@ use ehsd::scenario::Scenario;
 use ehsd::sim::{SensorNoise, TraceRow};
 use std::path::Path;
 
+// Counts allocations made inside `assert_no_alloc` (warn mode) in debug builds.
+#[cfg(debug_assertions)]
+#[global_allocator]
+static ALLOC: assert_no_alloc::AllocDisabler = assert_no_alloc::AllocDisabler;
+
 const MS: u64 = 1_000_000;
 /// Arbitrary fake-clock origin (not 0, so nothing depends on it).
 const T0: u64 = 5_000 * MS;
@@ -359,4 +364,92 @@ fn setpoint_text_round_trips_through_the_cansend_syntax() {
     assert!(rig::parse_cansend_text("181#0").is_none());
     assert!(rig::encode_setpoint(&Default::default(), &ValveSetpoint { command_v: 1e6, ..Default::default() }).is_err());
     assert_eq!(Codec::default().kind_of(f.id), Some(FrameKind::Valve));
+}
+
+#[cfg(debug_assertions)]
+#[test]
+fn the_per_frame_and_per_tick_calls_do_not_allocate() {
+    let faults = FaultConfig { corrupt_every: 7, stale_counter_every: 5, delay_ns: 3 * MS, ..Default::default() };
+    let noise = SensorNoise { position_m: 1e-6, pressure_pa: 1e3, seed: 3 };
+    let codec = Codec::default();
+    let mut rigs: Vec<Rig> = [Pacing::FreeRunning, Pacing::Sync, Pacing::Lockstep]
+        .into_iter()
+        .map(|pacing| Rig::new(RigConfig { pacing, faults, noise, watchdog_ns: Some(5 * MS), ..cfg(pacing) }, plant(), T0).unwrap())
+        .collect();
+    let mut sent = 0u64;
+    assert_no_alloc::reset_violation_count();
+    assert_no_alloc::assert_no_alloc(|| {
+        for rig in rigs.iter_mut() {
+            for k in 1..=200u64 {
+                let now = T0 + k * MS;
+                if k % 50 < 30 {
+                    rig.on_frame(now - MS / 3, &enabled(10.0, (k % 16) as u8));
+                }
+                rig.on_frame(now - MS / 4, &codec.encode_sync());
+                rig.on_tick(now);
+                while let Some(f) = rig.pop_due(now) {
+                    sent += u64::from(f.len);
+                }
+                std::hint::black_box(rig.next_release_ns());
+            }
+        }
+    });
+    assert_eq!(assert_no_alloc::violation_count(), 0, "the rig allocated on its hot path");
+    assert!(sent > 0);
+    assert!(rigs[0].watchdog_trips() > 0, "the run exercised the watchdog");
+}
+
+#[test]
+fn cli_encode_setpoint_and_check_dump_agree_with_the_codec() {
+    use std::io::Write;
+    use std::process::{Command, Stdio};
+    let exe = env!("CARGO_BIN_EXE_ehs-plant");
+    let out = Command::new(exe).args(["encode-setpoint", "--command-v", "-12.5", "--counter", "9", "--mode", "test"]).output().unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    let f = rig::parse_cansend_text(text.trim()).unwrap();
+    match Codec::default().decode(&f).unwrap() {
+        Decoded::Valve(sp) => {
+            assert!((sp.command_v + 12.5).abs() < 2e-3);
+            assert_eq!((sp.enable, sp.mode, sp.counter), (true, ValveMode::Test, 9));
+        }
+        other => panic!("{other:?}"),
+    }
+
+    // A dump with two good position frames, a repeat and a corrupted pressure frame.
+    let c = Codec::default();
+    let pos = |k: u8| c.encode_position(&ehsd::can::PositionSample { position_m: 0.01 * f64::from(k), sensor_fault: false, counter: k }).frame;
+    let mut bad = c.encode_pressure(&ehsd::can::PressureSample { p_a_pa: 5e6, p_b_pa: 5e6, p_s_pa: 1e7, counter: 0 }).frame;
+    bad.data[2] ^= 0x10;
+    let dump: String = [pos(1), pos(2), pos(2), bad]
+        .iter()
+        .enumerate()
+        .map(|(i, f)| format!("(1734000000.{i:06}) vcan0 {}\n", rig::cansend_text(f)))
+        .collect::<String>()
+        + "garbage\n";
+    let mut child = Command::new(exe).arg("check-dump").stdin(Stdio::piped()).stdout(Stdio::piped()).spawn().unwrap();
+    child.stdin.take().unwrap().write_all(dump.as_bytes()).unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success());
+    let report = String::from_utf8(out.stdout).unwrap();
+    for line in ["frames 4", "unparsed 1", "accepted_SensorPosition 2", "reject_repeated_counter 1", "reject_bad_crc 1", "first_position_m 0.01", "last_position_m 0.02"] {
+        assert!(report.lines().any(|l| l == line), "missing `{line}` in:\n{report}");
+    }
+}
+
+#[test]
+fn cli_usage_errors_exit_2_and_a_missing_interface_exits_1() {
+    use std::process::Command;
+    let exe = env!("CARGO_BIN_EXE_ehs-plant");
+    let out = Command::new(exe).args(["--scenario", "/nonexistent/scenario.toml"]).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/scenario.toml"));
+    let out = Command::new(exe).args(["--noise-position-m", "-1"]).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    // This host has no CAN at all (platform notes); a rig with vcan0 would have it, so use a name
+    // no machine has.
+    let out = Command::new(exe).args(["--can", "nosuchcan9", "--no-rt", "--duration", "0.1"]).output().unwrap();
+    assert_eq!(out.status.code(), Some(1), "{}", String::from_utf8_lossy(&out.stderr));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("nosuchcan9") || err.contains("no CAN"), "{err}");
 }
