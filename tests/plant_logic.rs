@@ -453,3 +453,23 @@ fn cli_usage_errors_exit_2_and_a_missing_interface_exits_1() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("nosuchcan9") || err.contains("no CAN"), "{err}");
 }
+
+#[test]
+fn lockstep_start_on_sync_waits_for_the_first_sync_and_then_ignores_sync() {
+    let codec = Codec::default();
+    let c = RigConfig { lockstep_start_on_sync: true, ..cfg(Pacing::Lockstep) };
+    let mut rig = Rig::new(c, plant(), T0).unwrap();
+    assert!(drain(&mut rig, T0).is_empty(), "no y(t0) before the SYNC");
+    rig.on_frame(T0 + MS, &codec.encode_sync());
+    let mut frames = drain(&mut rig, T0 + MS);
+    assert_eq!(frames.len(), 2, "y(t0) on the first SYNC");
+    for k in 0..5u64 {
+        let now = T0 + (2 + k) * MS;
+        rig.on_frame(now, &codec.encode_sync()); // a controller's per-cycle SYNC: ignored
+        rig.on_frame(now, &enabled(10.0, k as u8));
+        frames.extend(drain(&mut rig, now));
+    }
+    assert_eq!(pairs(&frames).len(), 6, "still N + 1 pairs");
+    assert_eq!(rig.status().lockstep_steps, 5);
+    assert!((rig.plant().t_s - 0.005).abs() < 1e-12);
+}

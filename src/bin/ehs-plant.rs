@@ -102,6 +102,10 @@ struct RunArgs {
     /// Advance exactly 1 ms of simulated time per valid setpoint (no real time, no watchdog).
     #[arg(long)]
     lockstep: bool,
+    /// With --lockstep: publish the initial sample y(t0) on the first SYNC frame instead of at
+    /// start (for a controller that opens every cycle with a SYNC and may start after the plant).
+    #[arg(long, requires = "lockstep")]
+    start_on_sync: bool,
     /// Valve watchdog in ms (0 = off): no valid setpoint for this long -> fail-safe spool position.
     #[arg(long, value_name = "N", default_value_t = 20)]
     watchdog_ms: u64,
@@ -304,6 +308,7 @@ fn build(a: &RunArgs) -> anyhow::Result<(RigConfig, Plant)> {
             stale_counter_every: a.stale_counter_every,
             delay_ns: a.delay_ms * 1_000_000,
         },
+        lockstep_start_on_sync: a.start_on_sync,
     };
     cfg.faults.validate().map_err(anyhow::Error::msg)?;
     Ok((cfg, Plant::new(truth, load, x0)))

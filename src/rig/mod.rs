@@ -77,6 +77,9 @@ pub struct RigConfig {
     /// Gaussian sensor noise and its seed (the same generator as `crate::sim::Bus`).
     pub noise: SensorNoise,
     pub faults: FaultConfig,
+    /// Lockstep only: publish y(t0) on the first SYNC frame instead of at start, so the plant can
+    /// start before a controller that opens the cycle with a SYNC. Later SYNCs are ignored.
+    pub lockstep_start_on_sync: bool,
 }
 
 impl Default for RigConfig {
@@ -89,6 +92,7 @@ impl Default for RigConfig {
             fail_safe_v: 0.0,
             noise: SensorNoise::default(),
             faults: FaultConfig::default(),
+            lockstep_start_on_sync: false,
         }
     }
 }
@@ -170,6 +174,8 @@ pub struct Rig {
     frozen: Option<(SensorSample, f64)>,
     outbox: VecDeque<(u64, RawFrame)>,
     outbox_cap: usize,
+    /// Lockstep: y(t0) has been published.
+    started: bool,
     n: Counts,
     fc: FaultCounters,
 }
@@ -217,14 +223,20 @@ impl Rig {
             frozen: None,
             outbox: VecDeque::with_capacity(outbox_cap),
             outbox_cap,
+            started: false,
             n: Counts::default(),
             fc: FaultCounters::default(),
             cfg,
         };
-        if cfg.pacing == Pacing::Lockstep {
-            rig.publish(now_ns);
+        if cfg.pacing == Pacing::Lockstep && !cfg.lockstep_start_on_sync {
+            rig.start_lockstep(now_ns);
         }
         Ok(rig)
+    }
+
+    fn start_lockstep(&mut self, now_ns: u64) {
+        self.started = true;
+        self.publish(now_ns);
     }
 
     pub fn config(&self) -> &RigConfig {
@@ -264,7 +276,8 @@ impl Rig {
     ///   sample of the current state x(t_k) is published, then the plant advances exactly one
     ///   period with this command u_k. So after the initial y(t0), setpoint k answers with
     ///   y(t_k): the controller's step k+1 sees the sample of step k, as in `sim::run`.
-    /// - SYNC (sync pacing): integrate to `now_ns` and publish.
+    /// - SYNC (sync pacing): integrate to `now_ns` and publish. In lockstep with
+    ///   `lockstep_start_on_sync`, the first SYNC publishes y(t0); otherwise SYNC is ignored there.
     /// - Invalid frames are counted and change nothing.
     pub fn on_frame(&mut self, now_ns: u64, f: &RawFrame) {
         self.n.frames_received += 1;
@@ -272,9 +285,13 @@ impl Rig {
             Ok(Decoded::Valve(sp)) => self.on_setpoint(now_ns, sp),
             Ok(Decoded::Sync) => {
                 self.n.syncs += 1;
-                if self.cfg.pacing == Pacing::Sync {
-                    self.advance_to(now_ns);
-                    self.publish(now_ns);
+                match self.cfg.pacing {
+                    Pacing::Sync => {
+                        self.advance_to(now_ns);
+                        self.publish(now_ns);
+                    }
+                    Pacing::Lockstep if !self.started => self.start_lockstep(now_ns),
+                    _ => {}
                 }
             }
             Ok(_) => self.n.other += 1,
@@ -287,6 +304,10 @@ impl Rig {
         self.last_setpoint = Some(sp);
         let (u, source) = self.command_for(&sp);
         if self.cfg.pacing == Pacing::Lockstep {
+            if !self.started {
+                // A setpoint before the starting SYNC: y(t0) first, then the normal answer.
+                self.start_lockstep(now_ns);
+            }
             self.publish(now_ns);
             self.applied_v = u;
             self.source = source;
