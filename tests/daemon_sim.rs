@@ -86,12 +86,14 @@ fn sim_run_tracks_the_paper_demand_without_fault() {
     assert!(cycles > 2500, "{cycles} cycles");
     // Enabled from the first cycle after the first sensor sample, and the plant followed.
     assert_eq!(u(&st, "/enabled_cycle"), 0);
-    assert_eq!(u(&st, "/frames_accepted_position"), cycles);
+    // Free-running sensors: a frame per period, also for periods a stall skipped.
+    assert_eq!(u(&st, "/frames_accepted_position"), u(&st, "/bus/sim/sensor_samples"));
+    assert_eq!(u(&st, "/bus/sim/sensor_samples"), 3000);
     assert_eq!(u(&st, "/rejects/bad_crc"), 0);
     // Measured here: 5–10 µm in the last second without stalls. A host stall of several ms
     // holds one command that long; 0.1 mm leaves room for that.
     let e1 = f(&st, "/tracking/max_abs_last_1s_m");
-    assert!(e1 < 1e-4, "max |e| over the last second {e1} m");
+    assert!(e1 < 1e-4, "max |e| over the last second {e1} m; {missed} missed, latency {}", st["latency"]);
     // The sim amplifier saw every setpoint and ended on the shutdown one.
     assert_eq!(u(&st, "/bus/sim/valve_frames"), cycles + 1);
     assert_last_valve_safe(&st);
@@ -164,12 +166,17 @@ fn corrupted_frames_are_rejected_by_kind_and_the_loop_keeps_running() {
     let corrupted = u(&st, "/bus/sim/corrupted_frames");
     assert!(corrupted > 200, "{corrupted}");
     assert_eq!(u(&st, "/rejects/bad_crc"), corrupted, "every corrupted frame rejected as bad_crc");
-    assert_eq!(u(&st, "/rejects/skipped_counter"), corrupted, "each leaves a counter gap");
+    // Each leaves a counter gap (exact unless a >32 ms stall overflowed the sim queue).
+    let skipped = u(&st, "/rejects/skipped_counter");
+    assert!(skipped.abs_diff(corrupted) <= 2, "{skipped} gaps for {corrupted} corrupted frames");
+    assert!(u(&st, "/frames_lost") >= corrupted);
     assert_eq!(u(&st, "/rejects/unknown_id") + u(&st, "/rejects/wrong_dlc"), 0);
-    assert_eq!(u(&st, "/counters/held_sample_cycles"), corrupted);
-    assert_eq!(u(&st, "/frames_lost"), corrupted);
+    // A cycle runs on a predicted position when its newest position frame was the bad one
+    // (after a stall a newer good frame may be queued behind it).
+    let held = u(&st, "/counters/held_sample_cycles");
+    assert!(held <= corrupted && held + u(&st, "/missed_cycles") >= corrupted, "{held} held cycles");
     let e1 = f(&st, "/tracking/max_abs_last_1s_m");
-    assert!(e1 < 1e-4, "one held sample in seven barely matters: {e1} m");
+    assert!(e1 < 1e-4, "one held sample in seven barely matters: {e1} m; latency {}", st["latency"]);
 }
 
 #[test]

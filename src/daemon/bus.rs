@@ -84,8 +84,9 @@ impl Bus for CanBusAdapter {
     }
 }
 
-/// Received-frame queue capacity of the sim bus (two sensor frames per sample).
-const QUEUE: usize = 16;
+/// Received-frame queue capacity of the sim bus: two frames per sample, 32 samples (a 32 ms
+/// stall); beyond it the oldest are dropped and the controller sees a counter skip.
+const QUEUE: usize = 64;
 
 /// The valve setpoint as the simulated amplifier last received it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -149,6 +150,8 @@ pub struct SimBus {
     len: usize,
     stop_after_s: Option<f64>,
     corrupt_every: Option<u64>,
+    /// Sensor sample period (s): `advance` samples once per period it covers.
+    sensor_period_s: f64,
     /// Sensor pacing: the sensors run on their own clock with this period (ns).
     self_clock: Option<SelfClock>,
     rec: SimRecord,
@@ -182,6 +185,7 @@ impl SimBus {
             len: 0,
             stop_after_s: sim.stop_sensors_after_s,
             corrupt_every: sim.corrupt_every,
+            sensor_period_s: 1e-3,
             self_clock: None,
             rec: SimRecord {
                 sensor_samples: 0,
@@ -202,6 +206,13 @@ impl SimBus {
         };
         bus.update_record();
         Ok(bus)
+    }
+
+    /// Sensors sample every `period_s` of plant time (default 1 ms; set it to the loop period).
+    pub fn with_sensor_period(mut self, period_s: f64) -> Self {
+        assert!(period_s > 0.0 && period_s.is_finite(), "sensor period must be positive");
+        self.sensor_period_s = period_s;
+        self
     }
 
     /// Sensor pacing: the simulated sensors sample every `period_ns` of real time on their own
@@ -339,8 +350,14 @@ impl Bus for SimBus {
         if self.self_clock.is_some() {
             return;
         }
-        self.emit_sensors();
-        self.step_plant(dt_s);
+        // The sensors are free-running: after a stall of several periods the loop finds a
+        // sample from every period queued, the newest one period old.
+        let n = ((dt_s / self.sensor_period_s).round() as u64).max(1);
+        let h = dt_s / n as f64;
+        for _ in 0..n {
+            self.emit_sensors();
+            self.step_plant(h);
+        }
     }
 
     fn report(&self) -> serde_json::Value {
@@ -368,6 +385,22 @@ mod tests {
         assert!(matches!(codec.decode(&b.recv().unwrap()), Ok(Decoded::Pressure(_))));
         assert_eq!(b.recv(), None);
         assert!((b.plant().t_s - 1e-3).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_stall_queues_one_sample_per_period() {
+        let mut b = bus();
+        b.advance(3e-3);
+        let codec = Codec::default();
+        let mut positions = Vec::new();
+        while let Some(f) = b.recv() {
+            if let Ok(Decoded::Position(p)) = codec.decode(&f) {
+                positions.push((p.counter, p.position_m));
+            }
+        }
+        assert_eq!(positions.iter().map(|p| p.0).collect::<Vec<_>>(), [0, 1, 2]);
+        assert_eq!(b.record().sensor_samples, 3);
+        assert!((b.plant().t_s - 3e-3).abs() < 1e-12);
     }
 
     #[test]

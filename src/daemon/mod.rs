@@ -155,7 +155,9 @@ pub fn run(cfg: &DaemonConfig, opts: &RunOptions) -> Result<Status, RunError> {
     let codec = *cycle.codec();
     match cfg.bus.kind {
         BusKind::Sim => {
-            let mut sim = SimBus::new(&cfg.sim, codec, cfg.safety.safe_command_v).map_err(RunError::Setup)?;
+            let mut sim = SimBus::new(&cfg.sim, codec, cfg.safety.safe_command_v)
+                .map_err(RunError::Setup)?
+                .with_sensor_period(cfg.loop_.dt_s());
             if cfg.loop_.pacing == Pacing::Sensor {
                 sim = sim.self_clocked(cfg.loop_.period_ns());
             }
