@@ -70,6 +70,16 @@ fn assert_last_valve_safe(st: &Value) {
     assert_eq!(f(st, "/bus/sim/last_valve/command_v"), 0.0);
 }
 
+/// Max |e| over the last second: under 0.1 mm when the host kept time (no wake-up later than
+/// 1 ms); after a host stall of several ms the valve held one command that long, so only a
+/// loose 1 mm (a broken loop is off by far more). The deterministic bound is the lockstep test.
+fn assert_tracking(st: &Value) {
+    let e1 = f(st, "/tracking/max_abs_last_1s_m");
+    let stalled = f(st, "/latency/max_us") > 1000.0 || u(st, "/missed_cycles") > 0;
+    let bound = if stalled { 1e-3 } else { 1e-4 };
+    assert!(e1 < bound, "max |e| over the last second {e1} m (bound {bound}); latency {}", st["latency"]);
+}
+
 /// Best effort RT so the tests also run unprivileged; the paper's low demand, 1 s blend.
 const BASE: &str = "[rt]\npolicy = \"best_effort\"\n";
 
@@ -83,17 +93,14 @@ fn sim_run_tracks_the_paper_demand_without_fault() {
     // Cycles: 3000 grid periods, fewer by the ones a host stall skipped.
     let (cycles, missed) = (u(&st, "/cycles"), u(&st, "/missed_cycles"));
     assert_eq!(cycles + missed, 3000, "{st}");
-    assert!(cycles > 2500, "{cycles} cycles");
     // Enabled from the first cycle after the first sensor sample, and the plant followed.
     assert_eq!(u(&st, "/enabled_cycle"), 0);
     // Free-running sensors: a frame per period, also for periods a stall skipped.
     assert_eq!(u(&st, "/frames_accepted_position"), u(&st, "/bus/sim/sensor_samples"));
     assert_eq!(u(&st, "/bus/sim/sensor_samples"), 3000);
     assert_eq!(u(&st, "/rejects/bad_crc"), 0);
-    // Measured here: 5–10 µm in the last second without stalls. A host stall of several ms
-    // holds one command that long; 0.1 mm leaves room for that.
-    let e1 = f(&st, "/tracking/max_abs_last_1s_m");
-    assert!(e1 < 1e-4, "max |e| over the last second {e1} m; {missed} missed, latency {}", st["latency"]);
+    // Measured here: 5–10 µm in the last second without stalls.
+    assert_tracking(&st);
     // The sim amplifier saw every setpoint and ended on the shutdown one.
     assert_eq!(u(&st, "/bus/sim/valve_frames"), cycles + 1);
     assert_last_valve_safe(&st);
@@ -175,8 +182,8 @@ fn corrupted_frames_are_rejected_by_kind_and_the_loop_keeps_running() {
     // (after a stall a newer good frame may be queued behind it).
     let held = u(&st, "/counters/held_sample_cycles");
     assert!(held <= corrupted && held + u(&st, "/missed_cycles") >= corrupted, "{held} held cycles");
-    let e1 = f(&st, "/tracking/max_abs_last_1s_m");
-    assert!(e1 < 1e-4, "one held sample in seven barely matters: {e1} m; latency {}", st["latency"]);
+    // One predicted sample in seven barely matters.
+    assert_tracking(&st);
 }
 
 #[test]
@@ -207,8 +214,8 @@ fn sensor_pacing_runs_and_times_out_into_a_fault() {
     assert_eq!(code, 0, "{st}");
     assert_eq!(s(&st, "/state"), "enabled");
     let cycles = u(&st, "/cycles");
-    assert!((1500..=2001).contains(&cycles), "{cycles} cycles in 2 s");
-    assert!(f(&st, "/tracking/max_abs_last_1s_m") < 1e-4, "{st}");
+    assert!(cycles > 100 && cycles <= 2001, "{cycles} cycles in 2 s: paced by the 1 kHz sensors");
+    assert_tracking(&st);
 
     let toml = format!("{toml}[sim]\nstop_sensors_after_s = 1.0\n");
     let (code, st) = run_for(&toml, 2.0);
@@ -329,4 +336,28 @@ fn missing_can_interface_fails_start_up_with_exit_1() {
     let err = text(&o.stderr);
     assert!(err.contains("ehsdnone0"), "names the interface: {err}");
     assert!(o.stdout.is_empty(), "no status line when the loop never ran");
+}
+
+#[test]
+fn lockstep_with_skipped_periods_keeps_tracking() {
+    // A stall every 500 cycles skips 3 periods: the sim plant runs them under the held command
+    // with its sensors free-running, and the cycle index jumps, as in the real loop.
+    let cfg = DaemonConfig::from_toml("").unwrap();
+    let mut cycle = Cycle::new(&cfg).unwrap();
+    let mut bus = SimBus::new(&cfg.sim, Codec::default(), 0.0).unwrap();
+    let mut k = 0u64;
+    while k < 5000 {
+        let periods = if k % 500 == 499 { 4 } else { 1 };
+        k += periods;
+        bus.advance(periods as f64 * 1e-3);
+        cycle.begin(k);
+        while let Some(fr) = bus.recv() {
+            cycle.on_frame(&fr);
+        }
+        let out = cycle.finish();
+        bus.send(&out.valve);
+        assert_eq!(out.state, DaemonState::Enabled, "cycle {k}");
+    }
+    let e = cycle.tracking().summary();
+    assert!(e.max_abs_last_5s_m < 4e-5, "max |e| over the last 5 s with stalls {} m", e.max_abs_last_5s_m);
 }

@@ -29,6 +29,9 @@ use crate::reference::Reference;
 use super::config::{DaemonConfig, EnvelopeAction, LimitsConfig};
 use super::stats::TrackingStats;
 
+/// Most missed periods the estimator is propagated through after a stall.
+pub const MAX_PROPAGATED_PERIODS: u64 = 50;
+
 /// Daemon state; the discriminant is the `CtrlState` code of the ControllerStatus frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -302,6 +305,18 @@ impl Cycle {
             self.latch(FaultKind::StalePosition);
             return self.safe_setpoint();
         };
+        let periods = self.prev_cycle.map_or(1, |p| self.cycle.saturating_sub(p).max(1));
+        self.prev_cycle = Some(self.cycle);
+        // Periods the loop missed (a host stall): the valve held its command meanwhile, so the
+        // estimator is propagated through them without correction before the newest sample
+        // (otherwise the one-period-late sample meets a prior for the wrong time, and the
+        // disturbance estimate takes the jump as a load). Bounded work: at most 50 periods.
+        for _ in 1..periods.min(MAX_PROPAGATED_PERIODS) {
+            if let Some(prev) = self.last_estimate {
+                let predicted = SensorSample { position_m: prev.x1_m, p_a_pa: prev.x3_pa, p_b_pa: 0.0 };
+                self.last_estimate = Some(self.estimator.estimate(&predicted));
+            }
+        }
         let mut sample = SensorSample { position_m: pos.sample.position_m, p_a_pa: pres.sample.p_a_pa, p_b_pa: pres.sample.p_b_pa };
         // A sensor without a fresh frame this cycle (age 1..=N): feed the estimator its own
         // prediction for that channel (zero innovation), i.e. predict only. Feeding the held
@@ -324,8 +339,6 @@ impl Cycle {
             self.latch(FaultKind::NonFinite);
             return self.safe_setpoint();
         }
-        let periods = self.prev_cycle.map_or(1, |p| self.cycle.saturating_sub(p).max(1));
-        self.prev_cycle = Some(self.cycle);
         let cmd = self.controller.step(&m, &d, periods as f64 * self.cfg.dt_s);
         let sat = saturate(cmd.u_v, self.cfg.command_max_v);
         let sp = ValveSetpoint { command_v: sat.u_v, enable: true, mode: ValveMode::ClosedLoop, counter: 0 };
