@@ -361,3 +361,19 @@ fn lockstep_with_skipped_periods_keeps_tracking() {
     let e = cycle.tracking().summary();
     assert!(e.max_abs_last_5s_m < 4e-5, "max |e| over the last 5 s with stalls {} m", e.max_abs_last_5s_m);
 }
+
+#[test]
+fn lockstep_on_the_uncertain_plant_matches_the_offline_simulator() {
+    // Paper Section 4.2: deviations and F_L = 500 sin(2πt) N. ehs-sim gives a steady error
+    // (max |e| over the last 5 s of 10 s) of 0.124 mm for PPC on the low demand.
+    let toml = "[sim.uncertainty]\ncd = 0.1\nbeta_e = 0.5\nk = 0.5\nb = 0.5\noil_density = -0.1\nctl = 0.2\n\
+                [sim.load]\nkind = \"sine\"\namplitude_n = 500.0\nfrequency_hz = 1.0\n";
+    let cfg = DaemonConfig::from_toml(toml).unwrap();
+    let mut cycle = Cycle::new(&cfg).unwrap();
+    let mut bus = SimBus::new(&cfg.sim, Codec::default(), 0.0).unwrap();
+    for k in 0..10_000 {
+        assert_eq!(one_cycle(&mut cycle, &mut bus, k), DaemonState::Enabled);
+    }
+    let e = cycle.tracking().summary().max_abs_last_5s_m;
+    assert!((0.08e-3..0.17e-3).contains(&e), "steady error {e} m, offline simulator 0.124 mm");
+}
