@@ -39,34 +39,51 @@ fn text(b: &[u8]) -> String {
 /// The JSON status: the last stdout line.
 fn status_of(o: &Output) -> Value {
     let out = text(&o.stdout);
-    let line = out.lines().last().unwrap_or_else(|| panic!("no stdout; stderr:\n{}", text(&o.stderr)));
+    let line = out
+        .lines()
+        .last()
+        .unwrap_or_else(|| panic!("no stdout; stderr:\n{}", text(&o.stderr)));
     serde_json::from_str(line).unwrap_or_else(|e| panic!("bad status JSON {e}: {line}"))
 }
 
 /// Runs a config for `secs` and returns (exit code, status).
 fn run_for(toml: &str, secs: f64) -> (i32, Value) {
     let (_dir, path) = config_file(toml);
-    let o = run_ehsd(&["--config", path.to_str().unwrap(), "--duration", &secs.to_string()]);
+    let o = run_ehsd(&[
+        "--config",
+        path.to_str().unwrap(),
+        "--duration",
+        &secs.to_string(),
+    ]);
     let status = status_of(&o);
     (o.status.code().expect("exited, not killed"), status)
 }
 
 fn u(v: &Value, ptr: &str) -> u64 {
-    v.pointer(ptr).and_then(Value::as_u64).unwrap_or_else(|| panic!("{ptr} missing in {v}"))
+    v.pointer(ptr)
+        .and_then(Value::as_u64)
+        .unwrap_or_else(|| panic!("{ptr} missing in {v}"))
 }
 
 fn f(v: &Value, ptr: &str) -> f64 {
-    v.pointer(ptr).and_then(Value::as_f64).unwrap_or_else(|| panic!("{ptr} missing in {v}"))
+    v.pointer(ptr)
+        .and_then(Value::as_f64)
+        .unwrap_or_else(|| panic!("{ptr} missing in {v}"))
 }
 
 fn s<'a>(v: &'a Value, ptr: &str) -> &'a str {
-    v.pointer(ptr).and_then(Value::as_str).unwrap_or_else(|| panic!("{ptr} missing in {v}"))
+    v.pointer(ptr)
+        .and_then(Value::as_str)
+        .unwrap_or_else(|| panic!("{ptr} missing in {v}"))
 }
 
 /// The last valve frame the simulated amplifier received was the safe setpoint.
 fn assert_last_valve_safe(st: &Value) {
     assert_eq!(s(st, "/bus/sim/last_valve/mode"), "Safe", "{st}");
-    assert_eq!(st.pointer("/bus/sim/last_valve/enable"), Some(&Value::Bool(false)));
+    assert_eq!(
+        st.pointer("/bus/sim/last_valve/enable"),
+        Some(&Value::Bool(false))
+    );
     assert_eq!(f(st, "/bus/sim/last_valve/command_v"), 0.0);
 }
 
@@ -77,7 +94,11 @@ fn assert_tracking(st: &Value) {
     let e1 = f(st, "/tracking/max_abs_last_1s_m");
     let stalled = f(st, "/latency/max_us") > 1000.0 || u(st, "/missed_cycles") > 0;
     let bound = if stalled { 1e-3 } else { 1e-4 };
-    assert!(e1 < bound, "max |e| over the last second {e1} m (bound {bound}); latency {}", st["latency"]);
+    assert!(
+        e1 < bound,
+        "max |e| over the last second {e1} m (bound {bound}); latency {}",
+        st["latency"]
+    );
 }
 
 /// Best effort RT so the tests also run unprivileged; the paper's low demand, 1 s blend.
@@ -96,7 +117,10 @@ fn sim_run_tracks_the_paper_demand_without_fault() {
     // Enabled from the first cycle after the first sensor sample, and the plant followed.
     assert_eq!(u(&st, "/enabled_cycle"), 0);
     // Free-running sensors: a frame per period, also for periods a stall skipped.
-    assert_eq!(u(&st, "/frames_accepted_position"), u(&st, "/bus/sim/sensor_samples"));
+    assert_eq!(
+        u(&st, "/frames_accepted_position"),
+        u(&st, "/bus/sim/sensor_samples")
+    );
     assert_eq!(u(&st, "/bus/sim/sensor_samples"), 3000);
     assert_eq!(u(&st, "/rejects/bad_crc"), 0);
     // Measured here: 5–10 µm in the last second without stalls.
@@ -112,24 +136,40 @@ fn sigterm_sends_the_safe_setpoint_and_exits_0() {
     let (_dir, path) = config_file(BASE);
     let status_path = path.with_file_name("status.json");
     let child = Command::new(EHSD)
-        .args(["--config", path.to_str().unwrap(), "--status-json", status_path.to_str().unwrap()])
+        .args([
+            "--config",
+            path.to_str().unwrap(),
+            "--status-json",
+            status_path.to_str().unwrap(),
+        ])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
     std::thread::sleep(Duration::from_millis(1500));
-    nix::sys::signal::kill(nix::unistd::Pid::from_raw(child.id() as i32), nix::sys::signal::Signal::SIGTERM).unwrap();
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(child.id() as i32),
+        nix::sys::signal::Signal::SIGTERM,
+    )
+    .unwrap();
     let o = child.wait_with_output().unwrap();
     assert_eq!(o.status.code(), Some(0), "stderr:\n{}", text(&o.stderr));
     let st = status_of(&o);
     assert_eq!(s(&st, "/exit_reason"), "signal");
-    assert!(u(&st, "/cycles") > 500, "ran a while before the signal: {st}");
+    assert!(
+        u(&st, "/cycles") > 500,
+        "ran a while before the signal: {st}"
+    );
     // Enabled until the signal, then the safe setpoint was the last frame on the bus.
     assert_eq!(s(&st, "/state"), "enabled");
-    assert_eq!(st.pointer("/bus/sim/last_valve/counter"), st.pointer("/last_setpoint/counter"));
+    assert_eq!(
+        st.pointer("/bus/sim/last_valve/counter"),
+        st.pointer("/last_setpoint/counter")
+    );
     assert_last_valve_safe(&st);
     // --status-json holds the same report.
-    let file: Value = serde_json::from_str(&std::fs::read_to_string(&status_path).unwrap()).unwrap();
+    let file: Value =
+        serde_json::from_str(&std::fs::read_to_string(&status_path).unwrap()).unwrap();
     assert_eq!(file["cycles"], st["cycles"]);
 }
 
@@ -144,13 +184,26 @@ fn stopped_sensors_latch_a_stale_fault_within_n_plus_1_cycles() {
     let missed = u(&st, "/missed_cycles");
     // Age is counted on the pacer's grid: exactly N+1 periods after the last sample, later only
     // if a host stall skipped the cycle that would have seen it.
-    assert!(at >= last + 4, "fault at {at}, last sample {last}: too early");
-    assert!(at <= last + 4 + missed, "fault at {at}, last sample {last}, {missed} missed");
-    assert!((900..=1100).contains(&last), "sensors stopped near 1 s: last sample in cycle {last}");
+    assert!(
+        at >= last + 4,
+        "fault at {at}, last sample {last}: too early"
+    );
+    assert!(
+        at <= last + 4 + missed,
+        "fault at {at}, last sample {last}, {missed} missed"
+    );
+    assert!(
+        (900..=1100).contains(&last),
+        "sensors stopped near 1 s: last sample in cycle {last}"
+    );
     assert!(st["bus"]["sim"]["sensors_stopped"].as_bool().unwrap());
     // Safe setpoints from the fault on, and the last one safe as well.
     assert_last_valve_safe(&st);
-    assert_eq!(s(&st, "/exit_reason"), "duration", "on_fault = latch keeps running");
+    assert_eq!(
+        s(&st, "/exit_reason"),
+        "duration",
+        "on_fault = latch keeps running"
+    );
 }
 
 #[test]
@@ -172,16 +225,29 @@ fn corrupted_frames_are_rejected_by_kind_and_the_loop_keeps_running() {
     assert_eq!(s(&st, "/state"), "enabled");
     let corrupted = u(&st, "/bus/sim/corrupted_frames");
     assert!(corrupted > 200, "{corrupted}");
-    assert_eq!(u(&st, "/rejects/bad_crc"), corrupted, "every corrupted frame rejected as bad_crc");
+    assert_eq!(
+        u(&st, "/rejects/bad_crc"),
+        corrupted,
+        "every corrupted frame rejected as bad_crc"
+    );
     // Each leaves a counter gap (exact unless a >32 ms stall overflowed the sim queue).
     let skipped = u(&st, "/rejects/skipped_counter");
-    assert!(skipped.abs_diff(corrupted) <= 2, "{skipped} gaps for {corrupted} corrupted frames");
+    assert!(
+        skipped.abs_diff(corrupted) <= 2,
+        "{skipped} gaps for {corrupted} corrupted frames"
+    );
     assert!(u(&st, "/frames_lost") >= corrupted);
-    assert_eq!(u(&st, "/rejects/unknown_id") + u(&st, "/rejects/wrong_dlc"), 0);
+    assert_eq!(
+        u(&st, "/rejects/unknown_id") + u(&st, "/rejects/wrong_dlc"),
+        0
+    );
     // A cycle runs on a predicted position when its newest position frame was the bad one
     // (after a stall a newer good frame may be queued behind it).
     let held = u(&st, "/counters/held_sample_cycles");
-    assert!(held <= corrupted && held + u(&st, "/missed_cycles") >= corrupted, "{held} held cycles");
+    assert!(
+        held <= corrupted && held + u(&st, "/missed_cycles") >= corrupted,
+        "{held} held cycles"
+    );
     // One predicted sample in seven barely matters.
     assert_tracking(&st);
 }
@@ -196,13 +262,19 @@ fn position_limit_trips_and_the_valve_goes_safe() {
     assert_eq!(code, 3, "{st}");
     assert_eq!(s(&st, "/fault"), "position_limit");
     let at = u(&st, "/fault_cycle");
-    assert!((200..1000).contains(&at), "tripped during the blend, cycle {at}");
+    assert!(
+        (200..1000).contains(&at),
+        "tripped during the blend, cycle {at}"
+    );
     assert_last_valve_safe(&st);
     // The amplifier followed the controller only until the trip (plant steps with the valve
     // enabled = cycles before the fault), and the piston never got far past the limit: with
     // the valve centred, the load spring pushes it back through the leakage.
     let driven = u(&st, "/bus/sim/driven_steps");
-    assert!(driven <= at + 1, "valve enabled for {driven} steps, fault in cycle {at}");
+    assert!(
+        driven <= at + 1,
+        "valve enabled for {driven} steps, fault in cycle {at}"
+    );
     let x = f(&st, "/bus/sim/plant_position_m");
     assert!(x < 0.026, "piston at {x} m");
 }
@@ -214,7 +286,10 @@ fn sensor_pacing_runs_and_times_out_into_a_fault() {
     assert_eq!(code, 0, "{st}");
     assert_eq!(s(&st, "/state"), "enabled");
     let cycles = u(&st, "/cycles");
-    assert!(cycles > 100 && cycles <= 2001, "{cycles} cycles in 2 s: paced by the 1 kHz sensors");
+    assert!(
+        cycles > 100 && cycles <= 2001,
+        "{cycles} cycles in 2 s: paced by the 1 kHz sensors"
+    );
     assert_tracking(&st);
 
     let toml = format!("{toml}[sim]\nstop_sensors_after_s = 1.0\n");
@@ -232,7 +307,11 @@ fn sync_frames_are_sent_when_asked() {
     let cycles = u(&st, "/cycles");
     assert_eq!(u(&st, "/bus/sim/sync_frames"), cycles);
     assert_eq!(u(&st, "/bus/sim/status_frames"), 0);
-    assert_eq!(u(&st, "/tx/sent"), 2 * cycles + 1, "sync + setpoint per cycle, + the shutdown setpoint");
+    assert_eq!(
+        u(&st, "/tx/sent"),
+        2 * cycles + 1,
+        "sync + setpoint per cycle, + the shutdown setpoint"
+    );
 }
 
 fn repo_file(rel: &str) -> PathBuf {
@@ -241,7 +320,10 @@ fn repo_file(rel: &str) -> PathBuf {
 
 #[test]
 fn check_config_accepts_the_shipped_file_and_names_bad_fields() {
-    let o = run_ehsd(&["--check-config", repo_file("config/ehsd.toml").to_str().unwrap()]);
+    let o = run_ehsd(&[
+        "--check-config",
+        repo_file("config/ehsd.toml").to_str().unwrap(),
+    ]);
     assert_eq!(o.status.code(), Some(0), "{}", text(&o.stderr));
     assert!(text(&o.stdout).contains("bus: sim"), "{}", text(&o.stdout));
 
@@ -253,7 +335,10 @@ fn check_config_accepts_the_shipped_file_and_names_bad_fields() {
         ("[safety]\nstale_cycles = 0\n", "safety.stale_cycles"),
         ("[sim]\ncorrupt_every = 0\n", "sim.corrupt_every"),
         ("[can]\nvalve_id = 0x900\n", "can:"),
-        ("[reference]\nkind = \"sine\"\namplitude_m = 0.01\n", "frequency_hz"),
+        (
+            "[reference]\nkind = \"sine\"\namplitude_m = 0.01\n",
+            "frequency_hz",
+        ),
         ("[controller.ppc]\nk1 = -3\n", "controller.ppc.gains.k1"),
         ("[rt]\nfifo_priority = 120\n", "rt.fifo_priority"),
     ] {
@@ -261,7 +346,10 @@ fn check_config_accepts_the_shipped_file_and_names_bad_fields() {
         let o = run_ehsd(&["--check-config", path.to_str().unwrap()]);
         let err = text(&o.stderr);
         assert_eq!(o.status.code(), Some(2), "{toml}: {err}");
-        assert!(err.contains(field), "{toml}: error does not name {field}: {err}");
+        assert!(
+            err.contains(field),
+            "{toml}: error does not name {field}: {err}"
+        );
         assert!(err.contains("ehsd.toml"), "error names the file: {err}");
     }
     let o = run_ehsd(&["--check-config", "/nonexistent/ehsd.toml"]);
@@ -274,7 +362,13 @@ fn help_explains_the_modes() {
     let o = run_ehsd(&["--help"]);
     assert_eq!(o.status.code(), Some(0));
     let h = text(&o.stdout);
-    for word in ["--config", "--check-config", "--duration", "--status-json", "Exit codes"] {
+    for word in [
+        "--config",
+        "--check-config",
+        "--duration",
+        "--status-json",
+        "Exit codes",
+    ] {
         assert!(h.contains(word), "--help lacks {word}:\n{h}");
     }
     assert_eq!(run_ehsd(&[]).status.code(), Some(2), "a mode is required");
@@ -317,7 +411,11 @@ fn lockstep_cycles_over_the_sim_bus_track_and_do_not_allocate() {
         states[one_cycle(&mut cycle, &mut bus, k) as usize] += 1;
     }
     #[cfg(debug_assertions)]
-    assert_eq!(assert_no_alloc::violation_count(), 0, "the cycle or the sim bus allocated");
+    assert_eq!(
+        assert_no_alloc::violation_count(),
+        0,
+        "the cycle or the sim bus allocated"
+    );
     assert_eq!(states[DaemonState::Enabled as usize], 2900);
     // Without stalls the loop tracks to a few µm (the tighter bound the binary tests cannot use).
     let e = cycle.tracking().summary().max_abs_last_1s_m;
@@ -330,12 +428,17 @@ fn lockstep_cycles_over_the_sim_bus_track_and_do_not_allocate() {
 
 #[test]
 fn missing_can_interface_fails_start_up_with_exit_1() {
-    let (_dir, path) = config_file("[bus]\nkind = \"can\"\ninterface = \"ehsdnone0\"\n[rt]\npolicy = \"best_effort\"\n");
+    let (_dir, path) = config_file(
+        "[bus]\nkind = \"can\"\ninterface = \"ehsdnone0\"\n[rt]\npolicy = \"best_effort\"\n",
+    );
     let o = run_ehsd(&["--config", path.to_str().unwrap(), "--duration", "0.5"]);
     assert_eq!(o.status.code(), Some(1), "stdout {}", text(&o.stdout));
     let err = text(&o.stderr);
     assert!(err.contains("ehsdnone0"), "names the interface: {err}");
-    assert!(o.stdout.is_empty(), "no status line when the loop never ran");
+    assert!(
+        o.stdout.is_empty(),
+        "no status line when the loop never ran"
+    );
 }
 
 #[test]
@@ -359,7 +462,11 @@ fn lockstep_with_skipped_periods_keeps_tracking() {
         assert_eq!(out.state, DaemonState::Enabled, "cycle {k}");
     }
     let e = cycle.tracking().summary();
-    assert!(e.max_abs_last_5s_m < 4e-5, "max |e| over the last 5 s with stalls {} m", e.max_abs_last_5s_m);
+    assert!(
+        e.max_abs_last_5s_m < 4e-5,
+        "max |e| over the last 5 s with stalls {} m",
+        e.max_abs_last_5s_m
+    );
 }
 
 #[test]
@@ -375,5 +482,8 @@ fn lockstep_on_the_uncertain_plant_matches_the_offline_simulator() {
         assert_eq!(one_cycle(&mut cycle, &mut bus, k), DaemonState::Enabled);
     }
     let e = cycle.tracking().summary().max_abs_last_5s_m;
-    assert!((0.08e-3..0.17e-3).contains(&e), "steady error {e} m, offline simulator 0.124 mm");
+    assert!(
+        (0.08e-3..0.17e-3).contains(&e),
+        "steady error {e} m, offline simulator 0.124 mm"
+    );
 }

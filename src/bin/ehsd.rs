@@ -50,7 +50,8 @@ fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
         )
         .init();
 
@@ -66,7 +67,9 @@ fn main() -> ExitCode {
             }
         };
     }
-    let path = cli.config.expect("clap requires --config or --check-config");
+    let path = cli
+        .config
+        .expect("clap requires --config or --check-config");
     let cfg = match DaemonConfig::from_file(&path) {
         Ok(c) => c,
         Err(e) => {
@@ -74,7 +77,9 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    let opts = RunOptions { duration_s: cli.duration };
+    let opts = RunOptions {
+        duration_s: cli.duration,
+    };
     let status = match daemon::run(&cfg, &opts) {
         Ok(s) => s,
         Err(e) => {

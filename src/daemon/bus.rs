@@ -5,7 +5,10 @@
 
 use serde::Serialize;
 
-use crate::can::{Codec, Decoded, PositionSample, PressureSample, RawFrame, Reject, RxValidator, ValveMode, ValveSetpoint};
+use crate::can::{
+    Codec, Decoded, PositionSample, PressureSample, RawFrame, Reject, RxValidator, ValveMode,
+    ValveSetpoint,
+};
 use crate::canbus::{CanBus, CanBusError, CanStats, SendOutcome};
 use crate::load::Load;
 use crate::plant::{Plant, State};
@@ -44,7 +47,10 @@ impl CanBusAdapter {
         let p = codec.protocol();
         bus.set_filters(&[p.position_id, p.pressure_id])?;
         bus.enable_error_frames()?;
-        Ok(Self { bus, wait_errors: 0 })
+        Ok(Self {
+            bus,
+            wait_errors: 0,
+        })
     }
 
     pub fn stats(&self) -> CanStats {
@@ -99,7 +105,12 @@ pub struct ValveRecord {
 
 impl From<ValveSetpoint> for ValveRecord {
     fn from(s: ValveSetpoint) -> Self {
-        Self { command_v: s.command_v, enable: s.enable, mode: s.mode.name(), counter: s.counter }
+        Self {
+            command_v: s.command_v,
+            enable: s.enable,
+            mode: s.mode.name(),
+            counter: s.counter,
+        }
     }
 }
 
@@ -210,7 +221,10 @@ impl SimBus {
 
     /// Sensors sample every `period_s` of plant time (default 1 ms; set it to the loop period).
     pub fn with_sensor_period(mut self, period_s: f64) -> Self {
-        assert!(period_s > 0.0 && period_s.is_finite(), "sensor period must be positive");
+        assert!(
+            period_s > 0.0 && period_s.is_finite(),
+            "sensor period must be positive"
+        );
         self.sensor_period_s = period_s;
         self
     }
@@ -218,7 +232,11 @@ impl SimBus {
     /// Sensor pacing: the simulated sensors sample every `period_ns` of real time on their own
     /// clock (first sample one period after the first wait); `advance` is then not needed.
     pub fn self_clocked(mut self, period_ns: u64) -> Self {
-        self.self_clock = Some(SelfClock { period_ns, dt_s: period_ns as f64 * 1e-9, next_ns: 0 });
+        self.self_clock = Some(SelfClock {
+            period_ns,
+            dt_s: period_ns as f64 * 1e-9,
+            next_ns: 0,
+        });
         self
     }
 
@@ -262,8 +280,17 @@ impl SimBus {
             }
         }
         let v = self.plant.sensors();
-        let pos = PositionSample { position_m: v.position_m, sensor_fault: false, counter: self.pos_counter };
-        let pre = PressureSample { p_a_pa: v.p_a_pa, p_b_pa: v.p_b_pa, p_s_pa: v.p_s_pa, counter: self.pres_counter };
+        let pos = PositionSample {
+            position_m: v.position_m,
+            sensor_fault: false,
+            counter: self.pos_counter,
+        };
+        let pre = PressureSample {
+            p_a_pa: v.p_a_pa,
+            p_b_pa: v.p_b_pa,
+            p_s_pa: v.p_s_pa,
+            counter: self.pres_counter,
+        };
         self.pos_counter = crate::can::next_counter(self.pos_counter);
         self.pres_counter = crate::can::next_counter(self.pres_counter);
         let mut pf = self.codec.encode_position(&pos).frame;
@@ -304,8 +331,13 @@ impl Bus for SimBus {
             Ok(Decoded::Valve(s)) => {
                 self.rec.valve_frames += 1;
                 self.rec.last_valve = Some(s.into());
-                self.follows = s.enable && matches!(s.mode, ValveMode::ClosedLoop | ValveMode::Test);
-                self.applied_v = if self.follows { s.command_v } else { self.safe_command_v };
+                self.follows =
+                    s.enable && matches!(s.mode, ValveMode::ClosedLoop | ValveMode::Test);
+                self.applied_v = if self.follows {
+                    s.command_v
+                } else {
+                    self.safe_command_v
+                };
             }
             Ok(Decoded::Sync) => self.rec.sync_frames += 1,
             Ok(Decoded::Status(_)) => self.rec.status_frames += 1,
@@ -380,9 +412,18 @@ mod tests {
         b.advance(1e-3);
         let codec = Codec::default();
         let p = codec.decode(&b.recv().unwrap()).unwrap();
-        let Decoded::Position(p) = p else { panic!("position first, got {p:?}") };
-        assert!((p.position_m - 0.02).abs() < 1e-7, "sampled before the step: {}", p.position_m);
-        assert!(matches!(codec.decode(&b.recv().unwrap()), Ok(Decoded::Pressure(_))));
+        let Decoded::Position(p) = p else {
+            panic!("position first, got {p:?}")
+        };
+        assert!(
+            (p.position_m - 0.02).abs() < 1e-7,
+            "sampled before the step: {}",
+            p.position_m
+        );
+        assert!(matches!(
+            codec.decode(&b.recv().unwrap()),
+            Ok(Decoded::Pressure(_))
+        ));
         assert_eq!(b.recv(), None);
         assert!((b.plant().t_s - 1e-3).abs() < 1e-12);
     }
@@ -408,7 +449,15 @@ mod tests {
         let mut b = bus();
         let c = Codec::default();
         let send = |b: &mut SimBus, v: f64, enable: bool, mode: ValveMode, counter: u8| {
-            b.send(&c.encode_valve(&ValveSetpoint { command_v: v, enable, mode, counter }).frame);
+            b.send(
+                &c.encode_valve(&ValveSetpoint {
+                    command_v: v,
+                    enable,
+                    mode,
+                    counter,
+                })
+                .frame,
+            );
             b.applied_command_v()
         };
         assert_eq!(send(&mut b, 5.0, false, ValveMode::ClosedLoop, 0), 0.0);
@@ -423,7 +472,11 @@ mod tests {
 
     #[test]
     fn fault_injection_stops_and_corrupts() {
-        let sim = SimConfig { stop_sensors_after_s: Some(0.0025), corrupt_every: Some(2), ..SimConfig::default() };
+        let sim = SimConfig {
+            stop_sensors_after_s: Some(0.0025),
+            corrupt_every: Some(2),
+            ..SimConfig::default()
+        };
         let mut b = SimBus::new(&sim, Codec::default(), 0.0).unwrap();
         let mut v = RxValidator::new(Codec::default());
         let mut bad = 0;

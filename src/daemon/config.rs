@@ -35,7 +35,10 @@ pub struct BusConfig {
 
 impl Default for BusConfig {
     fn default() -> Self {
-        Self { kind: BusKind::Sim, interface: "vcan0".into() }
+        Self {
+            kind: BusKind::Sim,
+            interface: "vcan0".into(),
+        }
     }
 }
 
@@ -67,7 +70,13 @@ pub struct LoopConfig {
 
 impl Default for LoopConfig {
     fn default() -> Self {
-        Self { rate_hz: 1000.0, pacing: Pacing::Timer, send_sync: false, sensor_timeout_ms: 5.0, status_every_cycles: 100 }
+        Self {
+            rate_hz: 1000.0,
+            pacing: Pacing::Timer,
+            send_sync: false,
+            sensor_timeout_ms: 5.0,
+            status_every_cycles: 100,
+        }
     }
 }
 
@@ -97,7 +106,12 @@ pub struct LimitsConfig {
 
 impl Default for LimitsConfig {
     fn default() -> Self {
-        Self { position_min_m: -0.1, position_max_m: 0.1, pressure_max_pa: 15.0e6, command_max_v: None }
+        Self {
+            position_min_m: -0.1,
+            position_max_m: 0.1,
+            pressure_max_pa: 15.0e6,
+            command_max_v: None,
+        }
     }
 }
 
@@ -137,7 +151,12 @@ pub struct SafetyConfig {
 
 impl Default for SafetyConfig {
     fn default() -> Self {
-        Self { stale_cycles: 3, safe_command_v: 0.0, on_fault: OnFault::Latch, envelope_violation: EnvelopeAction::Count }
+        Self {
+            stale_cycles: 3,
+            safe_command_v: 0.0,
+            on_fault: OnFault::Latch,
+            envelope_violation: EnvelopeAction::Count,
+        }
     }
 }
 
@@ -217,7 +236,10 @@ impl Default for DaemonConfig {
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     #[error("{path}: {source}")]
-    Read { path: String, source: std::io::Error },
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("{path}: {message}")]
     Invalid { path: String, message: String },
 }
@@ -225,7 +247,8 @@ pub enum ConfigError {
 impl DaemonConfig {
     /// Parses TOML text and validates it; `Err` is a message naming the field.
     pub fn from_toml(text: &str) -> Result<Self, String> {
-        let c: DaemonConfig = toml::from_str(text).map_err(|e| e.to_string().trim_end().to_owned())?;
+        let c: DaemonConfig =
+            toml::from_str(text).map_err(|e| e.to_string().trim_end().to_owned())?;
         c.validate()?;
         Ok(c)
     }
@@ -233,9 +256,14 @@ impl DaemonConfig {
     /// Reads and validates a file; relative profile and load paths are taken from its folder.
     pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
         let shown = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: shown.clone(), source })?;
-        let mut c: DaemonConfig = toml::from_str(&text)
-            .map_err(|e| ConfigError::Invalid { path: shown.clone(), message: e.to_string().trim_end().to_owned() })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: shown.clone(),
+            source,
+        })?;
+        let mut c: DaemonConfig = toml::from_str(&text).map_err(|e| ConfigError::Invalid {
+            path: shown.clone(),
+            message: e.to_string().trim_end().to_owned(),
+        })?;
         let dir = path.parent().unwrap_or(Path::new("."));
         c.reference = c.reference.with_base_dir(dir);
         if let LoadSpec::File { path: p } = &c.sim.load {
@@ -243,7 +271,10 @@ impl DaemonConfig {
                 c.sim.load = LoadSpec::File { path: dir.join(p) };
             }
         }
-        c.validate().map_err(|message| ConfigError::Invalid { path: shown, message })?;
+        c.validate().map_err(|message| ConfigError::Invalid {
+            path: shown,
+            message,
+        })?;
         Ok(c)
     }
 
@@ -260,27 +291,50 @@ impl DaemonConfig {
         }
         let l = &self.loop_;
         if !(l.rate_hz.is_finite() && (1.0..=10_000.0).contains(&l.rate_hz)) {
-            return Err(format!("loop.rate_hz must be within 1..=10000 Hz, got {}", l.rate_hz));
+            return Err(format!(
+                "loop.rate_hz must be within 1..=10000 Hz, got {}",
+                l.rate_hz
+            ));
         }
-        if l.pacing == Pacing::Sensor && !(l.sensor_timeout_ms.is_finite() && l.sensor_timeout_ms > 0.0) {
-            return Err(format!("loop.sensor_timeout_ms must be positive, got {}", l.sensor_timeout_ms));
+        if l.pacing == Pacing::Sensor
+            && !(l.sensor_timeout_ms.is_finite() && l.sensor_timeout_ms > 0.0)
+        {
+            return Err(format!(
+                "loop.sensor_timeout_ms must be positive, got {}",
+                l.sensor_timeout_ms
+            ));
         }
-        self.controller.ppc.validate().map_err(|e| format!("controller.ppc.{e}"))?;
-        self.controller.pi.validate().map_err(|e| format!("controller.{e}"))?;
+        self.controller
+            .ppc
+            .validate()
+            .map_err(|e| format!("controller.ppc.{e}"))?;
+        self.controller
+            .pi
+            .validate()
+            .map_err(|e| format!("controller.{e}"))?;
         self.model.validate().map_err(|e| format!("model.{e}"))?;
         if self.estimator.delay_samples > 1 {
-            return Err(format!("estimator.delay_samples must be 0 or 1, got {}", self.estimator.delay_samples));
+            return Err(format!(
+                "estimator.delay_samples must be 0 or 1, got {}",
+                self.estimator.delay_samples
+            ));
         }
         Reference::new(&self.reference).map_err(|e| e.to_string())?;
         let lim = &self.limits;
-        if !(lim.position_min_m.is_finite() && lim.position_max_m.is_finite() && lim.position_min_m < lim.position_max_m) {
+        if !(lim.position_min_m.is_finite()
+            && lim.position_max_m.is_finite()
+            && lim.position_min_m < lim.position_max_m)
+        {
             return Err(format!(
                 "limits.position_min_m ({}) must be finite and below limits.position_max_m ({})",
                 lim.position_min_m, lim.position_max_m
             ));
         }
         if !(lim.pressure_max_pa.is_finite() && lim.pressure_max_pa > 0.0) {
-            return Err(format!("limits.pressure_max_pa must be positive, got {}", lim.pressure_max_pa));
+            return Err(format!(
+                "limits.pressure_max_pa must be positive, got {}",
+                lim.pressure_max_pa
+            ));
         }
         if let Some(u) = lim.command_max_v {
             if !(u.is_finite() && u > 0.0) {
@@ -301,10 +355,16 @@ impl DaemonConfig {
         if self.bus.kind == BusKind::Sim {
             let sim = &self.sim;
             sim.plant.validate().map_err(|e| format!("sim.plant.{e}"))?;
-            sim.plant.with_uncertainty(&sim.uncertainty).validate().map_err(|e| format!("sim.uncertainty makes sim.plant.{e}"))?;
+            sim.plant
+                .with_uncertainty(&sim.uncertainty)
+                .validate()
+                .map_err(|e| format!("sim.uncertainty makes sim.plant.{e}"))?;
             Load::from_spec(&sim.load).map_err(|e| format!("sim.{e}"))?;
             if !sim.initial_position_m.is_finite() {
-                return Err(format!("sim.initial_position_m must be finite, got {}", sim.initial_position_m));
+                return Err(format!(
+                    "sim.initial_position_m must be finite, got {}",
+                    sim.initial_position_m
+                ));
             }
             if let Some(t) = sim.stop_sensors_after_s {
                 if !(t.is_finite() && t >= 0.0) {
@@ -320,7 +380,9 @@ impl DaemonConfig {
 
     /// The command saturation in force, V.
     pub fn command_max_v(&self) -> f64 {
-        self.limits.command_max_v.unwrap_or_else(|| self.model.u_max_v())
+        self.limits
+            .command_max_v
+            .unwrap_or_else(|| self.model.u_max_v())
     }
 
     /// A few lines for `--check-config`.
@@ -373,7 +435,8 @@ mod tests {
         assert!(e.contains("ratehz"), "{e}");
         let e = DaemonConfig::from_toml("[bus]\nkind = \"usb\"\n").unwrap_err();
         assert!(e.contains("usb"), "{e}");
-        let e = DaemonConfig::from_toml("[limits]\nposition_min_m = 0.2\nposition_max_m = 0.1\n").unwrap_err();
+        let e = DaemonConfig::from_toml("[limits]\nposition_min_m = 0.2\nposition_max_m = 0.1\n")
+            .unwrap_err();
         assert!(e.contains("limits.position_min_m"), "{e}");
         let e = DaemonConfig::from_toml("[safety]\nstale_cycles = 0\n").unwrap_err();
         assert!(e.contains("safety.stale_cycles"), "{e}");

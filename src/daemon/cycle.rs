@@ -19,10 +19,12 @@
 use serde::Serialize;
 
 use crate::can::{
-    next_counter, Codec, ControllerStatus, Decoded, FrameKind, PositionSample, PressureSample, RawFrame, RejectCounters,
-    RxValidator, ValveMode, ValveSetpoint,
+    next_counter, Codec, ControllerStatus, Decoded, FrameKind, PositionSample, PressureSample,
+    RawFrame, RejectCounters, RxValidator, ValveMode, ValveSetpoint,
 };
-use crate::control::{saturate, AnyController, Controller, ControllerKind, Measurement, Pi, PpcDsc};
+use crate::control::{
+    saturate, AnyController, Controller, ControllerKind, Measurement, Pi, PpcDsc,
+};
 use crate::estimator::{Estimator, SensorSample};
 use crate::reference::Reference;
 
@@ -206,8 +208,18 @@ impl Cycle {
     #[inline]
     pub fn on_frame(&mut self, f: &RawFrame) {
         match self.rx.accept(f) {
-            Ok(Decoded::Position(p)) => self.pos = Some(Held { sample: p, cycle: self.cycle }),
-            Ok(Decoded::Pressure(p)) => self.pres = Some(Held { sample: p, cycle: self.cycle }),
+            Ok(Decoded::Position(p)) => {
+                self.pos = Some(Held {
+                    sample: p,
+                    cycle: self.cycle,
+                })
+            }
+            Ok(Decoded::Pressure(p)) => {
+                self.pres = Some(Held {
+                    sample: p,
+                    cycle: self.cycle,
+                })
+            }
             Ok(_) => self.counters.other_frames += 1,
             Err(_) => {}
         }
@@ -216,7 +228,8 @@ impl Cycle {
     /// Both sensors delivered a valid frame in this cycle.
     #[inline]
     pub fn has_fresh_set(&self) -> bool {
-        self.pos.is_some_and(|h| h.cycle == self.cycle) && self.pres.is_some_and(|h| h.cycle == self.cycle)
+        self.pos.is_some_and(|h| h.cycle == self.cycle)
+            && self.pres.is_some_and(|h| h.cycle == self.cycle)
     }
 
     /// Sensor pacing: the wait for a complete set timed out. A fault once enabled; while
@@ -305,7 +318,9 @@ impl Cycle {
             self.latch(FaultKind::StalePosition);
             return self.safe_setpoint();
         };
-        let periods = self.prev_cycle.map_or(1, |p| self.cycle.saturating_sub(p).max(1));
+        let periods = self
+            .prev_cycle
+            .map_or(1, |p| self.cycle.saturating_sub(p).max(1));
         self.prev_cycle = Some(self.cycle);
         // Periods the loop missed (a host stall): the valve held its command meanwhile, so the
         // estimator is propagated through them without correction before the newest sample
@@ -313,11 +328,19 @@ impl Cycle {
         // disturbance estimate takes the jump as a load). Bounded work: at most 50 periods.
         for _ in 1..periods.min(MAX_PROPAGATED_PERIODS) {
             if let Some(prev) = self.last_estimate {
-                let predicted = SensorSample { position_m: prev.x1_m, p_a_pa: prev.x3_pa, p_b_pa: 0.0 };
+                let predicted = SensorSample {
+                    position_m: prev.x1_m,
+                    p_a_pa: prev.x3_pa,
+                    p_b_pa: 0.0,
+                };
                 self.last_estimate = Some(self.estimator.estimate(&predicted));
             }
         }
-        let mut sample = SensorSample { position_m: pos.sample.position_m, p_a_pa: pres.sample.p_a_pa, p_b_pa: pres.sample.p_b_pa };
+        let mut sample = SensorSample {
+            position_m: pos.sample.position_m,
+            p_a_pa: pres.sample.p_a_pa,
+            p_b_pa: pres.sample.p_b_pa,
+        };
         // A sensor without a fresh frame this cycle (age 1..=N): feed the estimator its own
         // prediction for that channel (zero innovation), i.e. predict only. Feeding the held
         // sample again would pull the estimate back by one period of motion.
@@ -335,15 +358,25 @@ impl Cycle {
         let m = self.estimator.estimate(&sample);
         self.last_estimate = Some(m);
         let d = self.reference.sample(t_s);
-        if !(m.x1_m.is_finite() && m.x2_mps.is_finite() && m.x3_pa.is_finite() && d.yd_m.is_finite()) {
+        if !(m.x1_m.is_finite()
+            && m.x2_mps.is_finite()
+            && m.x3_pa.is_finite()
+            && d.yd_m.is_finite())
+        {
             self.latch(FaultKind::NonFinite);
             return self.safe_setpoint();
         }
         let cmd = self.controller.step(&m, &d, periods as f64 * self.cfg.dt_s);
         let sat = saturate(cmd.u_v, self.cfg.command_max_v);
-        let sp = ValveSetpoint { command_v: sat.u_v, enable: true, mode: ValveMode::ClosedLoop, counter: 0 };
+        let sp = ValveSetpoint {
+            command_v: sat.u_v,
+            enable: true,
+            mode: ValveMode::ClosedLoop,
+            counter: 0,
+        };
         // The estimator is told the command the valve will really get (after quantisation).
-        self.estimator.applied(self.codec.quantise_valve(&sp).command_v);
+        self.estimator
+            .applied(self.codec.quantise_valve(&sp).command_v);
         let sig = *self.controller.signals();
         self.counters.enabled_cycles += 1;
         self.counters.saturated_cycles += u64::from(cmd.saturated || sat.saturated);
@@ -359,7 +392,12 @@ impl Cycle {
     }
 
     fn safe_setpoint(&self) -> ValveSetpoint {
-        ValveSetpoint { command_v: self.cfg.safe_command_v, enable: false, mode: ValveMode::Safe, counter: 0 }
+        ValveSetpoint {
+            command_v: self.cfg.safe_command_v,
+            enable: false,
+            mode: ValveMode::Safe,
+            counter: 0,
+        }
     }
 
     /// Encodes `sp` with the next valve counter, plus the status frame when due.
@@ -371,11 +409,20 @@ impl Cycle {
         self.last_setpoint = sp;
         let every = u64::from(self.cfg.status_every_cycles);
         let status = (every > 0 && self.counters.cycles % every == 1 % every).then(|| {
-            let s = ControllerStatus { state: self.state as u8, faults: self.fault_bits(), counter: self.status_counter };
+            let s = ControllerStatus {
+                state: self.state as u8,
+                faults: self.fault_bits(),
+                counter: self.status_counter,
+            };
             self.status_counter = next_counter(self.status_counter);
             self.codec.encode_status(&s)
         });
-        CycleOutput { valve: enc.frame, setpoint: sp, status, state: self.state }
+        CycleOutput {
+            valve: enc.frame,
+            setpoint: sp,
+            status,
+            state: self.state,
+        }
     }
 
     /// The frames to send when stopping (SIGTERM, end of `--duration`): the safe setpoint.
@@ -452,15 +499,34 @@ mod tests {
 
     impl Sensors {
         fn new() -> Self {
-            Self { codec: Codec::default(), pc: 0, qc: 0 }
+            Self {
+                codec: Codec::default(),
+                pc: 0,
+                qc: 0,
+            }
         }
         fn position(&mut self, x: f64) -> RawFrame {
-            let f = self.codec.encode_position(&PositionSample { position_m: x, sensor_fault: false, counter: self.pc }).frame;
+            let f = self
+                .codec
+                .encode_position(&PositionSample {
+                    position_m: x,
+                    sensor_fault: false,
+                    counter: self.pc,
+                })
+                .frame;
             self.pc = next_counter(self.pc);
             f
         }
         fn pressure(&mut self, pa: f64, pb: f64) -> RawFrame {
-            let f = self.codec.encode_pressure(&PressureSample { p_a_pa: pa, p_b_pa: pb, p_s_pa: 10e6, counter: self.qc }).frame;
+            let f = self
+                .codec
+                .encode_pressure(&PressureSample {
+                    p_a_pa: pa,
+                    p_b_pa: pb,
+                    p_s_pa: 10e6,
+                    counter: self.qc,
+                })
+                .frame;
             self.qc = next_counter(self.qc);
             f
         }
@@ -511,7 +577,10 @@ mod tests {
         let mut s = Sensors::new();
         run(&mut c, 0, &[s.position(0.03), s.pressure(5e6, 5e6)]);
         let e = c.tracking().summary().max_abs_m;
-        assert!(e < 1e-4, "first tracking error {e} m (30 mm without the blend)");
+        assert!(
+            e < 1e-4,
+            "first tracking error {e} m (30 mm without the blend)"
+        );
         // Without the blend the same start is 30 mm off.
         let mut c = cycle("[reference]\nkind = \"paper_low\"\nblend_s = 0.0\n");
         let mut s = Sensors::new();
@@ -539,19 +608,30 @@ mod tests {
         let mut c = cycle("[safety]\nstale_cycles = 3\n");
         let mut s = Sensors::new();
         for k in 0..10 {
-            assert_eq!(run(&mut c, k, &[s.position(0.02), s.pressure(5e6, 5e6)]).state, DaemonState::Enabled);
+            assert_eq!(
+                run(&mut c, k, &[s.position(0.02), s.pressure(5e6, 5e6)]).state,
+                DaemonState::Enabled
+            );
         }
         // Last fresh position in cycle 9; pressure keeps coming.
         for k in 10..=12 {
             let out = run(&mut c, k, &[s.pressure(5e6, 5e6)]);
-            assert_eq!(out.state, DaemonState::Enabled, "age {} <= 3 is tolerated", k - 9);
+            assert_eq!(
+                out.state,
+                DaemonState::Enabled,
+                "age {} <= 3 is tolerated",
+                k - 9
+            );
         }
         let out = run(&mut c, 13, &[s.pressure(5e6, 5e6)]);
         assert_eq!(out.state, DaemonState::Fault);
         assert_eq!(c.fault(), Some(FaultKind::StalePosition));
         assert_eq!(c.fault_cycle(), Some(13));
         let v = decode_valve(&c, &out.valve);
-        assert_eq!((v.enable, v.mode, v.command_v), (false, ValveMode::Safe, 0.0));
+        assert_eq!(
+            (v.enable, v.mode, v.command_v),
+            (false, ValveMode::Safe, 0.0)
+        );
         // Fresh sensors again do not clear the latch.
         let out = run(&mut c, 14, &[s.position(0.02), s.pressure(5e6, 5e6)]);
         assert_eq!(out.state, DaemonState::Fault);
@@ -572,13 +652,20 @@ mod tests {
         let mut c = cycle("[limits]\nposition_max_m = 0.05\n");
         let mut s = Sensors::new();
         run(&mut c, 0, &[s.position(0.02), s.pressure(5e6, 5e6)]);
-        assert_eq!(run(&mut c, 1, &[s.position(0.051), s.pressure(5e6, 5e6)]).state, DaemonState::Fault);
+        assert_eq!(
+            run(&mut c, 1, &[s.position(0.051), s.pressure(5e6, 5e6)]).state,
+            DaemonState::Fault
+        );
         assert_eq!(c.fault(), Some(FaultKind::PositionLimit));
 
         let mut c = cycle("[limits]\npressure_max_pa = 8e6\n");
         let mut s = Sensors::new();
         let out = run(&mut c, 0, &[s.position(0.02), s.pressure(9e6, 1e6)]);
-        assert_eq!(out.state, DaemonState::Fault, "never enabled beyond a limit");
+        assert_eq!(
+            out.state,
+            DaemonState::Fault,
+            "never enabled beyond a limit"
+        );
         assert_eq!(c.fault(), Some(FaultKind::PressureLimit));
         assert_eq!(c.fault_bits(), FaultKind::PressureLimit.bit());
     }
@@ -592,12 +679,20 @@ mod tests {
             if k % 3 == 2 {
                 p.data[1] ^= 0x40;
             }
-            let out = run(&mut c, k, &[p, s.pressure(5e6, 5e6), RawFrame::new(0x123, 2, [0; 8])]);
+            let out = run(
+                &mut c,
+                k,
+                &[p, s.pressure(5e6, 5e6), RawFrame::new(0x123, 2, [0; 8])],
+            );
             assert_eq!(out.state, DaemonState::Enabled, "cycle {k}");
         }
         assert_eq!(c.rejects().get(Reject::BadCrc), 10);
         assert_eq!(c.rejects().get(Reject::UnknownId), 30);
-        assert_eq!(c.rejects().get(Reject::SkippedCounter), 9, "each corrupted frame leaves a gap");
+        assert_eq!(
+            c.rejects().get(Reject::SkippedCounter),
+            9,
+            "each corrupted frame leaves a gap"
+        );
         assert_eq!(c.counters().held_sample_cycles, 10);
     }
 
@@ -612,7 +707,10 @@ mod tests {
         assert_eq!(c.fault(), Some(FaultKind::Envelope));
         let mut c = cycle(&toml.replace("\"fault\"", "\"count\""));
         let mut s = Sensors::new();
-        assert_eq!(run(&mut c, 0, &[s.position(0.0), s.pressure(5e6, 5e6)]).state, DaemonState::Enabled);
+        assert_eq!(
+            run(&mut c, 0, &[s.position(0.0), s.pressure(5e6, 5e6)]).state,
+            DaemonState::Enabled
+        );
         assert_eq!(c.counters().envelope_violations, 1);
     }
 
@@ -640,7 +738,9 @@ mod tests {
             Ok(Decoded::Status(st)) => assert_eq!(st.state, DaemonState::Enabled as u8),
             other => panic!("{other:?}"),
         }
-        assert!(run(&mut c, 1, &[s.position(0.02), s.pressure(5e6, 5e6)]).status.is_none());
+        assert!(run(&mut c, 1, &[s.position(0.02), s.pressure(5e6, 5e6)])
+            .status
+            .is_none());
         let out = c.shutdown_output();
         let v = decode_valve(&c, &out.valve);
         assert_eq!((v.enable, v.mode), (false, ValveMode::Safe));

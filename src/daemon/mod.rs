@@ -150,7 +150,8 @@ pub enum RunError {
 /// Runs the daemon until the duration ends, SIGTERM/SIGINT, or (with `on_fault = "exit"`) a
 /// fault. Installs the signal handlers; blocks the calling thread.
 pub fn run(cfg: &DaemonConfig, opts: &RunOptions) -> Result<Status, RunError> {
-    let stop = rt::install_shutdown_handler().map_err(|e| RunError::Setup(format!("signal handlers: {e}")))?;
+    let stop = rt::install_shutdown_handler()
+        .map_err(|e| RunError::Setup(format!("signal handlers: {e}")))?;
     let cycle = Cycle::new(cfg).map_err(RunError::Setup)?;
     let codec = *cycle.codec();
     match cfg.bus.kind {
@@ -171,7 +172,8 @@ pub fn run(cfg: &DaemonConfig, opts: &RunOptions) -> Result<Status, RunError> {
 }
 
 fn open_can(ifname: &str, codec: &Codec) -> Result<CanBusAdapter, RunError> {
-    CanBusAdapter::open(ifname, codec).map_err(|e| RunError::Setup(format!("bus.interface = \"{ifname}\": {e}")))
+    CanBusAdapter::open(ifname, codec)
+        .map_err(|e| RunError::Setup(format!("bus.interface = \"{ifname}\": {e}")))
 }
 
 /// Runs the loop on its own thread (RT set-up applies to that thread) and waits for it.
@@ -188,7 +190,9 @@ fn spawn_loop<B: Bus + Send + 'static>(
         .name("ehsd-rt".into())
         .spawn(move || run_loop(&cfg, &opts, cycle, bus, stop))
         .map_err(|e| RunError::Setup(format!("spawn loop thread: {e}")))?;
-    handle.join().map_err(|_| RunError::Setup("loop thread panicked".into()))?
+    handle
+        .join()
+        .map_err(|_| RunError::Setup("loop thread panicked".into()))?
 }
 
 /// Ends the cycle: sends its frames, counting outcomes.
@@ -243,7 +247,9 @@ fn run_loop<B: Bus>(
     // ---- hot loop: no allocation, no locks, no logging below this line ----
     let reason = match cfg.loop_.pacing {
         Pacing::Timer => {
-            let n_cycles = opts.duration_s.map(|d| (d * cfg.loop_.rate_hz).round() as u64);
+            let n_cycles = opts
+                .duration_s
+                .map(|d| (d * cfg.loop_.rate_hz).round() as u64);
             let mut pacer = Periodic::new(period_ns);
             let mut last: Option<(u64, u64)> = None;
             loop {
@@ -342,13 +348,23 @@ fn run_loop<B: Bus>(
     Ok(build_status(reason, &cycle, &stats, &bus, rt_report))
 }
 
-fn build_status<B: Bus>(reason: ExitReason, cycle: &Cycle, stats: &LoopStats, bus: &B, rt: RtReport) -> Status {
+fn build_status<B: Bus>(
+    reason: ExitReason,
+    cycle: &Cycle,
+    stats: &LoopStats,
+    bus: &B,
+    rt: RtReport,
+) -> Status {
     let mut rejects = serde_json::Map::new();
     for r in Reject::ALL {
         rejects.insert(r.name().to_owned(), cycle.rejects().get(r).into());
     }
     let sp = cycle.last_setpoint();
-    let exit_code = if cycle.fault().is_some() { EXIT_FAULT } else { 0 };
+    let exit_code = if cycle.fault().is_some() {
+        EXIT_FAULT
+    } else {
+        0
+    };
     Status {
         exit_reason: reason,
         exit_code,
@@ -408,13 +424,22 @@ pub fn log_summary(s: &Status) {
         s.tracking.max_abs_last_1s_m * 1e6,
         s.tracking.rms_m * 1e6
     );
-    let rejected: Vec<String> =
-        s.rejects.iter().filter(|(_, v)| v.as_u64().unwrap_or(0) > 0).map(|(k, v)| format!("{k} {v}")).collect();
+    let rejected: Vec<String> = s
+        .rejects
+        .iter()
+        .filter(|(_, v)| v.as_u64().unwrap_or(0) > 0)
+        .map(|(k, v)| format!("{k} {v}"))
+        .collect();
     if !rejected.is_empty() {
         tracing::info!("rx rejects: {}", rejected.join(", "));
     }
     match s.fault {
-        Some(f) => tracing::warn!("state {:?}: fault {:?} latched in cycle {:?}", s.state, f, s.fault_cycle),
+        Some(f) => tracing::warn!(
+            "state {:?}: fault {:?} latched in cycle {:?}",
+            s.state,
+            f,
+            s.fault_cycle
+        ),
         None => tracing::info!("state {:?}, no fault", s.state),
     }
     tracing::info!(

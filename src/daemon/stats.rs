@@ -28,7 +28,11 @@ impl Default for LogHistogram {
 
 impl std::fmt::Debug for LogHistogram {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "LogHistogram {{ count: {}, min: {}, max: {} }}", self.count, self.min, self.max)
+        write!(
+            f,
+            "LogHistogram {{ count: {}, min: {}, max: {} }}",
+            self.count, self.min, self.max
+        )
     }
 }
 
@@ -57,7 +61,13 @@ fn bucket_high(i: usize) -> u64 {
 
 impl LogHistogram {
     pub const fn new() -> Self {
-        Self { counts: [0; BUCKETS], count: 0, sum: 0, min: u64::MAX, max: 0 }
+        Self {
+            counts: [0; BUCKETS],
+            count: 0,
+            sum: 0,
+            min: u64::MAX,
+            max: 0,
+        }
     }
 
     #[inline]
@@ -80,11 +90,19 @@ impl LogHistogram {
 
     /// Exact smallest value (0 when empty).
     pub fn min(&self) -> u64 {
-        if self.count == 0 { 0 } else { self.min }
+        if self.count == 0 {
+            0
+        } else {
+            self.min
+        }
     }
 
     pub fn mean(&self) -> f64 {
-        if self.count == 0 { 0.0 } else { self.sum as f64 / self.count as f64 }
+        if self.count == 0 {
+            0.0
+        } else {
+            self.sum as f64 / self.count as f64
+        }
     }
 
     /// Value at quantile `q` (0..=1): the upper edge of the bucket holding it, capped at the
@@ -163,7 +181,16 @@ impl TrackingStats {
     /// For a loop at `rate_hz`: the ring covers 5 s in 100 slots.
     pub fn new(rate_hz: f64) -> Self {
         let cycles_per_slot = ((rate_hz * 5.0 / WINDOW_SLOTS as f64).round() as u64).max(1);
-        Self { cycles_per_slot, slots: [0.0; WINDOW_SLOTS], head: 0, in_head: 0, filled: 0, max_abs_m: 0.0, sum_sq: 0.0, n: 0 }
+        Self {
+            cycles_per_slot,
+            slots: [0.0; WINDOW_SLOTS],
+            head: 0,
+            in_head: 0,
+            filled: 0,
+            max_abs_m: 0.0,
+            sum_sq: 0.0,
+            n: 0,
+        }
     }
 
     #[inline]
@@ -178,8 +205,16 @@ impl TrackingStats {
             self.filled = (self.filled + 1).min(WINDOW_SLOTS);
         }
         // NaN propagates as the maximum: a NaN error must not look like a good one.
-        self.slots[self.head] = if a.is_nan() { f64::NAN } else { self.slots[self.head].max(a) };
-        self.max_abs_m = if a.is_nan() { f64::NAN } else { self.max_abs_m.max(a) };
+        self.slots[self.head] = if a.is_nan() {
+            f64::NAN
+        } else {
+            self.slots[self.head].max(a)
+        };
+        self.max_abs_m = if a.is_nan() {
+            f64::NAN
+        } else {
+            self.max_abs_m.max(a)
+        };
         self.in_head += 1;
         self.sum_sq += e_m * e_m;
         self.n += 1;
@@ -202,7 +237,11 @@ impl TrackingStats {
         TrackingSummary {
             samples: self.n,
             max_abs_m: self.max_abs_m,
-            rms_m: if self.n == 0 { 0.0 } else { (self.sum_sq / self.n as f64).sqrt() },
+            rms_m: if self.n == 0 {
+                0.0
+            } else {
+                (self.sum_sq / self.n as f64).sqrt()
+            },
             max_abs_last_1s_m: self.recent_max(WINDOW_SLOTS / 5),
             max_abs_last_5s_m: self.recent_max(WINDOW_SLOTS),
         }
@@ -220,7 +259,11 @@ mod tests {
             let b = bucket_of(v);
             assert!(b < BUCKETS);
             assert!(b >= last, "bucket order at {v}");
-            assert!(bucket_high(b) >= v, "v {v} above its bucket's high edge {}", bucket_high(b));
+            assert!(
+                bucket_high(b) >= v,
+                "v {v} above its bucket's high edge {}",
+                bucket_high(b)
+            );
             if b > 0 {
                 assert!(bucket_high(b - 1) < v, "v {v} also fits bucket {}", b - 1);
             }
