@@ -487,3 +487,37 @@ fn lockstep_on_the_uncertain_plant_matches_the_offline_simulator() {
         "steady error {e} m, offline simulator 0.124 mm"
     );
 }
+
+#[test]
+fn lockstep_with_skipped_periods_and_sync_driven_sensors_keeps_tracking() {
+    // Sensors answer SYNC only (like ehs-plant --sync): after a stall the newest sample is as
+    // old as the stall, and the estimator must be propagated after the correction instead.
+    let cfg = DaemonConfig::from_toml("[loop]\nsend_sync = true\n[sim]\nsensors = \"on_sync\"\n")
+        .unwrap();
+    let mut cycle = Cycle::new(&cfg).unwrap();
+    let mut bus = SimBus::new(&cfg.sim, Codec::default(), 0.0).unwrap();
+    let sync = cycle.sync_frame();
+    let mut k = 0u64;
+    while k < 5000 {
+        let periods = if k % 500 == 499 { 4 } else { 1 };
+        k += periods;
+        bus.advance(periods as f64 * 1e-3);
+        bus.send(&sync);
+        cycle.begin(k);
+        while let Some(fr) = bus.recv() {
+            cycle.on_frame(&fr);
+        }
+        let out = cycle.finish();
+        bus.send(&out.valve);
+        if k > 2 {
+            assert_eq!(out.state, DaemonState::Enabled, "cycle {k}");
+        }
+    }
+    assert!(bus.record().sensor_samples < 4990, "samples only on SYNC");
+    let e = cycle.tracking().summary();
+    assert!(
+        e.max_abs_last_5s_m < 4e-5,
+        "max |e| over the last 5 s with stalls {} m",
+        e.max_abs_last_5s_m
+    );
+}

@@ -14,7 +14,7 @@ use crate::load::Load;
 use crate::plant::{Plant, State};
 use crate::rt::{monotonic_now, sleep_until};
 
-use super::config::SimConfig;
+use super::config::{SimConfig, SimSensors};
 
 /// A non-blocking frame bus. Every method is hot-path safe: no allocation, no locks, no logs.
 pub trait Bus {
@@ -163,6 +163,9 @@ pub struct SimBus {
     corrupt_every: Option<u64>,
     /// Sensor sample period (s): `advance` samples once per period it covers.
     sensor_period_s: f64,
+    sensors: SimSensors,
+    /// On-SYNC sensors: the sample taken at the last SYNC, readable from the next `advance`.
+    pending: Option<[RawFrame; 2]>,
     /// Sensor pacing: the sensors run on their own clock with this period (ns).
     self_clock: Option<SelfClock>,
     rec: SimRecord,
@@ -197,6 +200,8 @@ impl SimBus {
             stop_after_s: sim.stop_sensors_after_s,
             corrupt_every: sim.corrupt_every,
             sensor_period_s: 1e-3,
+            sensors: sim.sensors,
+            pending: None,
             self_clock: None,
             rec: SimRecord {
                 sensor_samples: 0,
@@ -339,7 +344,26 @@ impl Bus for SimBus {
                     self.safe_command_v
                 };
             }
-            Ok(Decoded::Sync) => self.rec.sync_frames += 1,
+            Ok(Decoded::Sync) => {
+                self.rec.sync_frames += 1;
+                if self.sensors == SimSensors::OnSync {
+                    // Sample now; the answer is on the bus by the next cycle.
+                    let before = self.len;
+                    self.emit_sensors();
+                    let mut out = [RawFrame::default(); 2];
+                    let mut n = 0;
+                    while self.len > before && n < 2 {
+                        // The two frames just pushed are at the back of the ring.
+                        let i = (self.head + self.len - 1) % QUEUE;
+                        out[1 - n] = self.queue[i];
+                        self.len -= 1;
+                        n += 1;
+                    }
+                    if n == 2 {
+                        self.pending = Some(out);
+                    }
+                }
+            }
             Ok(Decoded::Status(_)) => self.rec.status_frames += 1,
             Ok(_) => {}
             Err(Reject::UnknownId) => {}
@@ -386,8 +410,14 @@ impl Bus for SimBus {
         // sample from every period queued, the newest one period old.
         let n = ((dt_s / self.sensor_period_s).round() as u64).max(1);
         let h = dt_s / n as f64;
+        if let Some([a, b]) = self.pending.take() {
+            self.push(a);
+            self.push(b);
+        }
         for _ in 0..n {
-            self.emit_sensors();
+            if self.sensors == SimSensors::FreeRunning {
+                self.emit_sensors();
+            }
             self.step_plant(h);
         }
     }

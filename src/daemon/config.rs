@@ -160,6 +160,18 @@ impl Default for SafetyConfig {
     }
 }
 
+/// When the simulated sensors sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SimSensors {
+    /// Every period, by themselves (like `ehs-plant` without options).
+    #[default]
+    FreeRunning,
+    /// On each SYNC frame, readable from the next cycle (like `ehs-plant --sync`); needs
+    /// `loop.send_sync = true` and timer pacing.
+    OnSync,
+}
+
 /// `[sim]`: the in-process plant behind the simulation bus, and fault injection for tests.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -170,6 +182,7 @@ pub struct SimConfig {
     pub load: LoadSpec,
     /// Piston position at start, m.
     pub initial_position_m: f64,
+    pub sensors: SimSensors,
     /// Fault injection: no sensor frames once simulated time exceeds this (s).
     pub stop_sensors_after_s: Option<f64>,
     /// Fault injection: every N-th position frame gets a flipped data bit (bad CRC).
@@ -183,6 +196,7 @@ impl Default for SimConfig {
             uncertainty: Uncertainty::none(),
             load: LoadSpec::None,
             initial_position_m: 0.02,
+            sensors: SimSensors::FreeRunning,
             stop_sensors_after_s: None,
             corrupt_every: None,
         }
@@ -370,6 +384,9 @@ impl DaemonConfig {
                 if !(t.is_finite() && t >= 0.0) {
                     return Err(format!("sim.stop_sensors_after_s must be >= 0, got {t}"));
                 }
+            }
+            if sim.sensors == SimSensors::OnSync && !(l.send_sync && l.pacing == Pacing::Timer) {
+                return Err("sim.sensors = \"on_sync\" needs loop.send_sync = true and loop.pacing = \"timer\"".into());
             }
             if sim.corrupt_every == Some(0) {
                 return Err("sim.corrupt_every must be at least 1".into());

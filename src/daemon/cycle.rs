@@ -155,6 +155,12 @@ pub struct Cycle {
     last_setpoint: ValveSetpoint,
     /// The estimator's last output: its prediction for the sample the next frame will carry.
     last_estimate: Option<Measurement>,
+    /// Grid period at which `last_estimate` is the state.
+    est_idx: u64,
+    /// Grid period the newest position sample was taken at (while enabled), counted from the
+    /// alive counters of every accepted position frame.
+    pos_sample_idx: Option<u64>,
+    last_pos_counter: Option<u8>,
 }
 
 /// Builds the controller a `[controller]` section asks for, on the nominal `model`.
@@ -193,6 +199,9 @@ impl Cycle {
             tracking: TrackingStats::new(c.loop_.rate_hz),
             last_setpoint: ValveSetpoint::fail_safe(0),
             last_estimate: None,
+            est_idx: 0,
+            pos_sample_idx: None,
+            last_pos_counter: None,
         })
     }
 
@@ -209,10 +218,17 @@ impl Cycle {
     pub fn on_frame(&mut self, f: &RawFrame) {
         match self.rx.accept(f) {
             Ok(Decoded::Position(p)) => {
+                // Each sample is one sensor period after the previous accepted one, plus the
+                // ones its counter says were lost.
+                if let (Some(t), Some(c)) = (self.pos_sample_idx, self.last_pos_counter) {
+                    let step = (p.counter.wrapping_sub(c) & 0x0F).max(1);
+                    self.pos_sample_idx = Some(t + u64::from(step));
+                }
+                self.last_pos_counter = Some(p.counter);
                 self.pos = Some(Held {
                     sample: p,
                     cycle: self.cycle,
-                })
+                });
             }
             Ok(Decoded::Pressure(p)) => {
                 self.pres = Some(Held {
@@ -286,6 +302,9 @@ impl Cycle {
             self.estimator.reset();
             self.controller.reset();
             self.last_estimate = None;
+            // The first sample is one period old; the estimator starts there.
+            self.pos_sample_idx = Some(self.cycle.saturating_sub(1));
+            self.est_idx = self.cycle.saturating_sub(1);
             self.reference.start(x, t_s);
             self.enabled_cycle = Some(self.cycle);
             self.prev_cycle = None;
@@ -322,41 +341,49 @@ impl Cycle {
             .prev_cycle
             .map_or(1, |p| self.cycle.saturating_sub(p).max(1));
         self.prev_cycle = Some(self.cycle);
-        // Periods the loop missed (a host stall): the valve held its command meanwhile, so the
-        // estimator is propagated through them without correction before the newest sample
-        // (otherwise the one-period-late sample meets a prior for the wrong time, and the
-        // disturbance estimate takes the jump as a load). Bounded work: at most 50 periods.
-        for _ in 1..periods.min(MAX_PROPAGATED_PERIODS) {
-            if let Some(prev) = self.last_estimate {
-                let predicted = SensorSample {
-                    position_m: prev.x1_m,
-                    p_a_pa: prev.x3_pa,
-                    p_b_pa: 0.0,
-                };
-                self.last_estimate = Some(self.estimator.estimate(&predicted));
+        // Sample timing, in periods on the pacer's grid (docs/daemon.md, "Missed periods"):
+        // the newest position sample was taken at `sample_idx` (counted from its alive counter),
+        // the estimator's last output is the state at `est_idx`. Propagate without correction
+        // up to the sample's time, correct with it (the estimator then predicts one period), and
+        // propagate on to now. Normally both loops run zero times; after a host stall the
+        // first covers free-running sensors (a sample per period was queued), the second a
+        // SYNC-driven plant (no samples while no SYNC went out). The valve held its command
+        // meanwhile, which is what the estimator assumes. Bounded work per loop.
+        let now = self.cycle;
+        let fresh = (pos.cycle == now, pres.cycle == now);
+        let mut m = self.last_estimate.unwrap_or_default();
+        if fresh.0 || self.last_estimate.is_none() {
+            let sample_idx = self.pos_sample_idx.unwrap_or(now.saturating_sub(1));
+            let before = sample_idx
+                .saturating_sub(self.est_idx)
+                .min(MAX_PROPAGATED_PERIODS);
+            for _ in 0..before {
+                self.propagate();
             }
-        }
-        let mut sample = SensorSample {
-            position_m: pos.sample.position_m,
-            p_a_pa: pres.sample.p_a_pa,
-            p_b_pa: pres.sample.p_b_pa,
-        };
-        // A sensor without a fresh frame this cycle (age 1..=N): feed the estimator its own
-        // prediction for that channel (zero innovation), i.e. predict only. Feeding the held
-        // sample again would pull the estimate back by one period of motion.
-        let held = (pos.cycle != self.cycle, pres.cycle != self.cycle);
-        if let Some(prev) = self.last_estimate.filter(|_| held.0 || held.1) {
-            self.counters.held_sample_cycles += 1;
-            if held.0 {
-                sample.position_m = prev.x1_m;
-            }
-            if held.1 {
+            let mut sample = SensorSample {
+                position_m: pos.sample.position_m,
+                p_a_pa: pres.sample.p_a_pa,
+                p_b_pa: pres.sample.p_b_pa,
+            };
+            if let Some(prev) = self.last_estimate.filter(|_| !fresh.1) {
+                // Pressure frame missing: its channel gets the prediction (zero innovation).
                 sample.p_a_pa = prev.x3_pa;
                 sample.p_b_pa = 0.0;
             }
+            m = self.estimator.estimate(&sample);
+            self.last_estimate = Some(m);
+            self.est_idx = sample_idx.max(self.est_idx) + 1;
         }
-        let m = self.estimator.estimate(&sample);
-        self.last_estimate = Some(m);
+        if !(fresh.0 && fresh.1) {
+            self.counters.held_sample_cycles += 1;
+        }
+        // No position frame this cycle (age 1..=N), or a SYNC-paced sample older than one
+        // period: predict only. Feeding a held sample again would pull the estimate back.
+        let after = now.saturating_sub(self.est_idx).min(MAX_PROPAGATED_PERIODS);
+        for _ in 0..after {
+            m = self.propagate();
+        }
+        self.est_idx = self.est_idx.max(now);
         let d = self.reference.sample(t_s);
         if !(m.x1_m.is_finite()
             && m.x2_mps.is_finite()
@@ -389,6 +416,23 @@ impl Cycle {
             }
         }
         sp
+    }
+
+    /// One period of estimator prediction without correction (zero innovation: the
+    /// measurement fed is the estimator's own prediction). Returns the new estimate.
+    fn propagate(&mut self) -> Measurement {
+        let Some(prev) = self.last_estimate else {
+            return Measurement::default();
+        };
+        let predicted = SensorSample {
+            position_m: prev.x1_m,
+            p_a_pa: prev.x3_pa,
+            p_b_pa: 0.0,
+        };
+        let m = self.estimator.estimate(&predicted);
+        self.last_estimate = Some(m);
+        self.est_idx += 1;
+        m
     }
 
     fn safe_setpoint(&self) -> ValveSetpoint {
