@@ -521,3 +521,20 @@ fn lockstep_with_skipped_periods_and_sync_driven_sensors_keeps_tracking() {
         e.max_abs_last_5s_m
     );
 }
+
+#[test]
+fn lockstep_tolerates_a_third_of_a_period_of_valve_latency() {
+    // Bus and amplifier latency: each new command acts 0.3 ms into its period. Measured:
+    // 5 µm over the last second, as without latency; 0.5 ms gives about 40 µm.
+    let cfg = DaemonConfig::from_toml("[sim]\nvalve_latency_s = 0.3e-3\n").unwrap();
+    let mut cycle = Cycle::new(&cfg).unwrap();
+    let mut bus = SimBus::new(&cfg.sim, Codec::default(), 0.0).unwrap();
+    for k in 0..4000 {
+        assert_eq!(one_cycle(&mut cycle, &mut bus, k), DaemonState::Enabled);
+    }
+    let e = cycle.tracking().summary().max_abs_last_1s_m;
+    assert!(
+        e < 2e-5,
+        "max |e| over the last second {e} m with 0.3 ms valve latency"
+    );
+}

@@ -152,6 +152,9 @@ pub struct SimBus {
     safe_command_v: f64,
     /// The command the plant integrates (V).
     applied_v: f64,
+    /// The command before the last valve frame, still applied for `valve_latency_s`.
+    prev_applied_v: f64,
+    valve_latency_s: f64,
     /// The last valve frame enabled closed-loop (or test) control.
     follows: bool,
     pos_counter: u8,
@@ -192,6 +195,8 @@ impl SimBus {
             safe_command_v,
             applied_v: safe_command_v,
             follows: false,
+            prev_applied_v: safe_command_v,
+            valve_latency_s: sim.valve_latency_s,
             pos_counter: 0,
             pres_counter: 0,
             queue: [RawFrame::default(); QUEUE],
@@ -338,6 +343,7 @@ impl Bus for SimBus {
                 self.rec.last_valve = Some(s.into());
                 self.follows =
                     s.enable && matches!(s.mode, ValveMode::ClosedLoop | ValveMode::Test);
+                self.prev_applied_v = self.applied_v;
                 self.applied_v = if self.follows {
                     s.command_v
                 } else {
@@ -414,11 +420,22 @@ impl Bus for SimBus {
             self.push(a);
             self.push(b);
         }
-        for _ in 0..n {
+        for i in 0..n {
             if self.sensors == SimSensors::FreeRunning {
                 self.emit_sensors();
             }
-            self.step_plant(h);
+            let lat = self.valve_latency_s.min(h);
+            if i == 0 && lat > 0.0 {
+                // The new command reaches the valve `lat` into the period (bus + amplifier).
+                let new = self.applied_v;
+                self.applied_v = self.prev_applied_v;
+                self.plant.step(self.applied_v, lat);
+                self.applied_v = new;
+                self.prev_applied_v = new;
+                self.step_plant(h - lat);
+            } else {
+                self.step_plant(h);
+            }
         }
     }
 

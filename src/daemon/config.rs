@@ -183,6 +183,8 @@ pub struct SimConfig {
     /// Piston position at start, m.
     pub initial_position_m: f64,
     pub sensors: SimSensors,
+    /// Delay from the start of a period until a new valve command acts (bus, amplifier), s.
+    pub valve_latency_s: f64,
     /// Fault injection: no sensor frames once simulated time exceeds this (s).
     pub stop_sensors_after_s: Option<f64>,
     /// Fault injection: every N-th position frame gets a flipped data bit (bad CRC).
@@ -197,6 +199,7 @@ impl Default for SimConfig {
             load: LoadSpec::None,
             initial_position_m: 0.02,
             sensors: SimSensors::FreeRunning,
+            valve_latency_s: 0.0,
             stop_sensors_after_s: None,
             corrupt_every: None,
         }
@@ -387,6 +390,12 @@ impl DaemonConfig {
             }
             if sim.sensors == SimSensors::OnSync && !(l.send_sync && l.pacing == Pacing::Timer) {
                 return Err("sim.sensors = \"on_sync\" needs loop.send_sync = true and loop.pacing = \"timer\"".into());
+            }
+            if !(sim.valve_latency_s.is_finite() && sim.valve_latency_s >= 0.0) {
+                return Err(format!(
+                    "sim.valve_latency_s must be >= 0, got {}",
+                    sim.valve_latency_s
+                ));
             }
             if sim.corrupt_every == Some(0) {
                 return Err("sim.corrupt_every must be at least 1".into());
