@@ -3,6 +3,7 @@
 //! Exit codes: 0 stopped cleanly (duration or SIGTERM/SIGINT), 1 could not start (bus, RT
 //! with policy "require"), 2 bad command line or config file, 3 stopped with a latched fault.
 
+use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -58,7 +59,8 @@ fn main() -> ExitCode {
     if let Some(path) = cli.check_config {
         return match DaemonConfig::from_file(&path) {
             Ok(c) => {
-                println!("{}: ok\n{}", path.display(), c.summary());
+                // A closed stdout (e.g. `| head -1`) is not an error of the config.
+                let _ = writeln!(std::io::stdout(), "{}: ok\n{}", path.display(), c.summary());
                 ExitCode::SUCCESS
             }
             Err(e) => {
@@ -95,6 +97,8 @@ fn main() -> ExitCode {
             return ExitCode::from(1);
         }
     }
-    println!("{json}");
+    if writeln!(std::io::stdout(), "{json}").is_err() {
+        tracing::warn!("stdout closed: status line not printed");
+    }
     ExitCode::from(status.exit_code)
 }
