@@ -57,21 +57,6 @@ impl Default for InitialState {
     }
 }
 
-/// Sensor noise (quantisation is the CAN protocol's).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct SensorSpec {
-    pub position_noise_m: f64,
-    pub pressure_noise_pa: f64,
-    pub seed: u64,
-}
-
-impl Default for SensorSpec {
-    fn default() -> Self {
-        Self { position_noise_m: 0.0, pressure_noise_pa: 0.0, seed: 1 }
-    }
-}
-
 /// One closed-loop scenario. Every section is optional and defaults to the paper's nominal case.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -88,7 +73,8 @@ pub struct Scenario {
     pub controller: ControllerSpec,
     pub reference: ReferenceSpec,
     pub timing: TimingSpec,
-    pub sensors: SensorSpec,
+    /// Sensor noise (quantisation is the CAN protocol's).
+    pub sensors: SensorNoise,
     pub estimator: EstimatorTuning,
     pub initial: InitialState,
     /// CAN protocol whose quantisation the simulated bus applies.
@@ -107,7 +93,7 @@ impl Default for Scenario {
             controller: ControllerSpec::default(),
             reference: ReferenceSpec { blend_s: 0.0, ..ReferenceSpec::new(Waveform::PaperLow {}) },
             timing: TimingSpec::default(),
-            sensors: SensorSpec::default(),
+            sensors: SensorNoise::default(),
             estimator: EstimatorTuning::default(),
             initial: InitialState::default(),
             can: CanProtocol::default(),
@@ -243,8 +229,7 @@ impl Scenario {
         let tuning = EstimatorTuning { delay_samples: self.timing.delay_samples, ..self.estimator };
         let mut estimator = Estimator::new(self.model, tuning, self.timing.dt_s);
         let codec = Codec::new(self.can).map_err(|e| ScenarioError::Invalid(format!("can: {e}")))?;
-        let noise = SensorNoise { position_m: self.sensors.position_noise_m, pressure_pa: self.sensors.pressure_noise_pa, seed: self.sensors.seed };
-        let mut bus = Bus::new(codec, noise);
+        let mut bus = Bus::new(codec, self.sensors);
         let mut reference = Reference::new(&self.reference).map_err(|e| ScenarioError::Invalid(e.to_string()))?;
         reference.start(i.x1_m, 0.0);
         let timing = Timing { dt_s: self.timing.dt_s, delay_samples: self.timing.delay_samples };

@@ -9,18 +9,20 @@ use rand::rngs::SmallRng;
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 
-/// Sensor noise added to the plant's outputs before they are encoded into CAN frames.
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// Sensor noise added to the plant's outputs before they are encoded into CAN frames (the
+/// `[sensors]` section of a scenario).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct SensorNoise {
     /// Gaussian noise σ on position (m) and on each chamber pressure (Pa).
-    pub position_m: f64,
-    pub pressure_pa: f64,
+    pub position_noise_m: f64,
+    pub pressure_noise_pa: f64,
     pub seed: u64,
 }
 
 impl Default for SensorNoise {
     fn default() -> Self {
-        Self { position_m: 0.0, pressure_pa: 0.0, seed: 1 }
+        Self { position_noise_m: 0.0, pressure_noise_pa: 0.0, seed: 1 }
     }
 }
 
@@ -46,7 +48,7 @@ impl Bus {
 
     /// What the controller receives for the plant's sensor values.
     pub fn read(&mut self, v: &SensorValues) -> SensorSample {
-        let (nx, na, nb) = (self.gauss(self.noise.position_m), self.gauss(self.noise.pressure_pa), self.gauss(self.noise.pressure_pa));
+        let (nx, na, nb) = (self.gauss(self.noise.position_noise_m), self.gauss(self.noise.pressure_noise_pa), self.gauss(self.noise.pressure_noise_pa));
         let pos = PositionSample { position_m: v.position_m + nx, sensor_fault: false, counter: 0 };
         let pre = PressureSample { p_a_pa: v.p_a_pa + na, p_b_pa: v.p_b_pa + nb, p_s_pa: v.p_s_pa, counter: 0 };
         match self.codec.quantise_position(&pos) {

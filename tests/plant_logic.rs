@@ -10,7 +10,7 @@ use ehsd::plant::{Plant, State};
 use ehsd::reference::Reference;
 use ehsd::rig::{self, CommandSource, FaultConfig, Pacing, Rig, RigConfig};
 use ehsd::scenario::Scenario;
-use ehsd::sim::{SensorNoise, TraceRow};
+use ehsd::sim::TraceRow;
 use std::path::Path;
 
 // Counts allocations made inside `assert_no_alloc` (warn mode) in debug builds.
@@ -205,7 +205,7 @@ fn lockstep_closed_loop_reproduces_the_offline_simulation_exactly() {
     let truth = s.plant.with_uncertainty(&s.uncertainty);
     let i = s.initial;
     let p = Plant::new(truth, Load::from_spec(&s.load).unwrap(), State::new(i.x1_m, i.x2_mps, i.x3_pa));
-    let noise = SensorNoise { position_m: s.sensors.position_noise_m, pressure_pa: s.sensors.pressure_noise_pa, seed: s.sensors.seed };
+    let noise = s.sensors;
     let c = RigConfig { protocol: s.can, noise, ..cfg(Pacing::Lockstep) };
     let mut rig = Rig::new(c, p, T0).unwrap();
 
@@ -370,7 +370,7 @@ fn setpoint_text_round_trips_through_the_cansend_syntax() {
 #[test]
 fn the_per_frame_and_per_tick_calls_do_not_allocate() {
     let faults = FaultConfig { corrupt_every: 7, stale_counter_every: 5, delay_ns: 3 * MS, ..Default::default() };
-    let noise = SensorNoise { position_m: 1e-6, pressure_pa: 1e3, seed: 3 };
+    let noise = ehsd::sim::SensorNoise { position_noise_m: 1e-6, pressure_noise_pa: 1e3, seed: 3 };
     let codec = Codec::default();
     let mut rigs: Vec<Rig> = [Pacing::FreeRunning, Pacing::Sync, Pacing::Lockstep]
         .into_iter()

@@ -259,11 +259,7 @@ fn build(a: &RunArgs) -> anyhow::Result<(RigConfig, Plant)> {
             let s = Scenario::from_file(path).map_err(|e| anyhow::anyhow!("{e}"))?;
             let load = Load::from_spec(&s.load).map_err(anyhow::Error::msg)?;
             let i = s.initial;
-            let noise = SensorNoise {
-                position_m: s.sensors.position_noise_m,
-                pressure_pa: s.sensors.pressure_noise_pa,
-                seed: s.sensors.seed,
-            };
+            let noise = s.sensors;
             (s.plant.with_uncertainty(&s.uncertainty), load, State::new(i.x1_m, i.x2_mps, i.x3_pa), noise, s.can)
         }
         None => {
@@ -278,10 +274,10 @@ fn build(a: &RunArgs) -> anyhow::Result<(RigConfig, Plant)> {
         }
     };
     if let Some(v) = a.noise_position_m {
-        noise.position_m = v;
+        noise.position_noise_m = v;
     }
     if let Some(v) = a.noise_pressure_pa {
-        noise.pressure_pa = v;
+        noise.pressure_noise_pa = v;
     }
     if let Some(v) = a.seed {
         noise.seed = v;
