@@ -7,12 +7,7 @@
 # run goes to $OUT for the host-side DBC check (tools/decode-candump).
 set -eu
 
-jget() { grep -o "\"$1\": *[^,}]*" "$2" | head -n1 | sed 's/^[^:]*: *//; s/"//g'; }
-
-cat >ehsd.toml <<'TOML'
-[bus]
-kind = "can"
-interface = "vcan0"
+ehsd_vcan_config ehsd.toml <<'TOML'
 [loop]
 pacing = "sensor"
 send_sync = true
@@ -20,8 +15,6 @@ sensor_timeout_ms = 1000.0
 [reference]
 kind = "paper_low"
 blend_s = 0.0
-[rt]
-cpus = [0]
 TOML
 : >sim.toml   # empty scenario = the paper's PPC, low demand, nominal plant, x1(0) = 20 mm
 

@@ -9,17 +9,10 @@
 # jitter"), the trip must be a latched fault with the safe setpoint — never a runaway.
 set -eu
 
-jget() { grep -o "\"$1\": *[^,}]*" "$2" | head -n1 | sed 's/^[^:]*: *//; s/"//g'; }
-
-cat >ehsd.toml <<'TOML'
-[bus]
-kind = "can"
-interface = "vcan0"
+ehsd_vcan_config ehsd.toml <<'TOML'
 [loop]
 pacing = "timer"
 send_sync = true
-[rt]
-cpus = [0]
 TOML
 
 candump -L "$CAN_IF,201:7FF" >valve.log 2>&1 &

@@ -10,18 +10,11 @@
 # frame" rule is asserted deterministically on the host (tests/daemon_sim.rs, sim bus).
 set -eu
 
-jget() { grep -o "\"$1\": *[^,}]*" "$2" | head -n1 | sed 's/^[^:]*: *//; s/"//g'; }
-
-cat >ehsd.toml <<'TOML'
-[bus]
-kind = "can"
-interface = "vcan0"
+ehsd_vcan_config ehsd.toml <<'TOML'
 [loop]
 pacing = "sensor"
 send_sync = true
 sensor_timeout_ms = 200.0
-[rt]
-cpus = [0]
 TOML
 
 candump -L "$CAN_IF,201:7FF" >valve.log 2>&1 &

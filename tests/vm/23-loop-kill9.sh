@@ -4,18 +4,11 @@
 # real valve amplifier's) must put the spool to its fail-safe position within --watchdog-ms.
 set -eu
 
-jget() { grep -o "\"$1\": *[^,}]*" "$2" | head -n1 | sed 's/^[^:]*: *//; s/"//g'; }
-
-cat >ehsd.toml <<'TOML'
-[bus]
-kind = "can"
-interface = "vcan0"
+ehsd_vcan_config ehsd.toml <<'TOML'
 [loop]
 pacing = "sensor"
 send_sync = true
 sensor_timeout_ms = 1000.0
-[rt]
-cpus = [0]
 TOML
 
 taskset -c 0 "$BIN/ehsd" --config ehsd.toml >ehsd.out 2>ehsd.log &

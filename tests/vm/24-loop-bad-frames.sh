@@ -6,12 +6,7 @@
 # by kind, and the loop goes on without a fault.
 set -eu
 
-jget() { grep -o "\"$1\": *[^,}]*" "$2" | head -n1 | sed 's/^[^:]*: *//; s/"//g'; }
-
-cat >ehsd.toml <<'TOML'
-[bus]
-kind = "can"
-interface = "vcan0"
+ehsd_vcan_config ehsd.toml <<'TOML'
 [loop]
 pacing = "sensor"
 send_sync = true
@@ -19,8 +14,6 @@ sensor_timeout_ms = 1000.0
 [reference]
 kind = "paper_low"
 blend_s = 0.0
-[rt]
-cpus = [0]
 TOML
 
 candump -L "$CAN_IF,181:7FF" >pos.log 2>&1 &

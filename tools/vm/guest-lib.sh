@@ -22,3 +22,16 @@ wait_until() {
         sleep 0.1
     done
 }
+
+# jget KEY FILE: the first scalar value of "KEY" in a JSON file (one line or pretty-printed),
+# quotes removed. Enough for the status files of ehsd and ehs-plant.
+jget() { grep -o "\"$1\": *[^,}]*" "$2" | head -n1 | sed 's/^[^:]*: *//; s/"//g'; }
+
+# ehsd_vcan_config FILE: an ehsd config on $CAN_IF (vCPU 0), then the scenario's own sections
+# from standard input.
+ehsd_vcan_config() {
+    {
+        printf '[bus]\nkind = "can"\ninterface = "%s"\n[rt]\ncpus = [0]\n' "$CAN_IF"
+        cat
+    } >"$1"
+}
