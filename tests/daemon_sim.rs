@@ -207,6 +207,17 @@ fn stopped_sensors_latch_a_stale_fault_within_n_plus_1_cycles() {
 }
 
 #[test]
+fn with_the_default_config_stopped_sensors_give_the_safe_setpoint_in_the_third_cycle() {
+    let toml = format!("{BASE}[sim]\nstop_sensors_after_s = 1.0\n");
+    let (code, st) = run_for(&toml, 1.5);
+    assert_eq!(code, 3, "{st}");
+    let (last, at) = (u(&st, "/last_position_cycle"), u(&st, "/fault_cycle"));
+    let missed = u(&st, "/missed_cycles");
+    assert!(at >= last + 3 && at <= last + 3 + missed, "fault at {at}, last sample {last}, {missed} missed");
+    assert_last_valve_safe(&st);
+}
+
+#[test]
 fn on_fault_exit_stops_at_once() {
     let toml = format!("{BASE}[safety]\non_fault = \"exit\"\n[sim]\nstop_sensors_after_s = 0.5\n");
     let (code, st) = run_for(&toml, 5.0);

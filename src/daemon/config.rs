@@ -152,7 +152,7 @@ pub struct SafetyConfig {
 impl Default for SafetyConfig {
     fn default() -> Self {
         Self {
-            stale_cycles: 3,
+            stale_cycles: 2,
             safe_command_v: 0.0,
             on_fault: OnFault::Latch,
             envelope_violation: EnvelopeAction::Count,
@@ -450,7 +450,7 @@ mod tests {
         assert_eq!(c.loop_.rate_hz, 1000.0);
         assert_eq!(c.reference.waveform, Waveform::PaperLow {});
         assert_eq!(c.reference.blend_s, 1.0);
-        assert_eq!(c.safety.stale_cycles, 3);
+        assert_eq!(c.safety.stale_cycles, 2);
     }
 
     #[test]
