@@ -1,9 +1,12 @@
 #!/bin/sh
 # vm-timeout: 150
 # Bad frames injected with cansend into a running closed loop (ehsd sensor-paced against
-# ehs-plant --lockstep over vcan0): a position frame with the wrong DLC, one with a bad CRC, a
-# replayed (stale-counter) frame and a cangen flood of foreign ids. Each is rejected and counted
-# by kind, and the loop goes on without a fault.
+# ehs-plant --lockstep over vcan0): a position frame with the wrong DLC, one with a bad CRC and a
+# cangen flood of foreign ids. Each is rejected and counted by kind, and the loop goes on
+# without a fault. Then, once the plant has stopped, the last position frame is replayed: its
+# alive counter is the one ehsd saw last, so it must be rejected as a repeated (stale) counter.
+# (A replay while frames are still flowing would carry an older counter, which the codec counts
+# as a skip and accepts as fresh data: the alive counter cannot tell such a replay from loss.)
 set -eu
 
 ehsd_vcan_config ehsd.toml <<'TOML'
@@ -25,15 +28,19 @@ taskset -c 0 "$BIN/ehs-plant" --can "$CAN_IF" --lockstep --start-on-sync --durat
     --status-json plant.json >plant.log 2>&1 &
 plant=$!
 sleep 1.5
-cansend "$CAN_IF" 181#00112233            # wrong DLC (4, not 8)
-last=$(tail -n 1 pos.log | awk '{ print $3 }')
+# The newest genuine position frame (8 data bytes = 16 hex digits after the '#').
+genuine() { awk 'length($3) == 20 { f = $3 } END { print f }' pos.log; }
+last=$(genuine)
 [ -n "$last" ] || fail "no position frames on the bus"
+cansend "$CAN_IF" 181#00112233            # wrong DLC (4, not 8)
 data=${last#*#}
 flipped="${data%??}$(printf '%02X' $(( (0x${data#??????????????} + 1) % 256 )))"
 cansend "$CAN_IF" "181#$flipped"          # same frame, CRC byte changed: bad CRC
-cansend "$CAN_IF" "$last"                 # replay: repeated or out-of-order counter
 cangen "$CAN_IF" -I 555 -L 8 -g 0 -n 2000 # flood of a foreign id
 wait $plant || fail "ehs-plant exit $?"
+sleep 0.1
+cansend "$CAN_IF" "$(genuine)"            # replay of the last one: repeated counter
+sleep 0.1
 kill -TERM $ehsd
 rc=0
 wait $ehsd || rc=$?
@@ -43,8 +50,7 @@ cat ehsd.json
 [ $rc -eq 0 ] || [ $rc -eq 3 ] || fail "ehsd exit $rc"
 [ "$(jget wrong_dlc ehsd.json)" -ge 1 ] || fail "wrong DLC not counted"
 [ "$(jget bad_crc ehsd.json)" -ge 1 ] || fail "bad CRC not counted"
-stale=$(( $(jget repeated_counter ehsd.json) + $(jget skipped_counter ehsd.json) ))
-[ $stale -ge 1 ] || fail "replayed frame not counted"
+[ "$(jget repeated_counter ehsd.json)" -ge 1 ] || fail "replayed frame not rejected as a repeated counter"
 [ "$(jget fault_cycle ehsd.json)" = null ] || [ "$(jget fault ehsd.json)" = sensor_timeout ] ||
     fail "loop faulted: $(jget fault ehsd.json)"
 n=$(jget lockstep_steps plant.json)
