@@ -43,7 +43,14 @@ impl PerformanceFunction {
     /// d rho / dt (1/s).
     #[inline]
     pub fn rho_dot(&self, t_s: f64) -> f64 {
-        -self.lambda_per_s * (self.rho0 - self.rho_inf) * (-self.lambda_per_s * t_s).exp()
+        self.rho_and_rate(t_s).1
+    }
+
+    /// (rho(t), d rho/dt) from one exponential: what the controller needs each sample.
+    #[inline]
+    pub fn rho_and_rate(&self, t_s: f64) -> (f64, f64) {
+        let decay = (self.rho0 - self.rho_inf) * (-self.lambda_per_s * t_s).exp();
+        (decay + self.rho_inf, -self.lambda_per_s * decay)
     }
 }
 

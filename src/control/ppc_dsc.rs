@@ -148,8 +148,7 @@ impl Controller for PpcDsc {
     fn step(&mut self, m: &Measurement, d: &Demand, dt_s: f64) -> Command {
         let g = self.gains;
         let t = self.t_s;
-        let rho = g.rho.rho(t);
-        let rho_dot = g.rho.rho_dot(t);
+        let (rho, rho_dot) = g.rho.rho_and_rate(t);
         let e = m.x1_m - d.yd_m; // eq. (4)
         let tr = g.bounds.transform(e, rho); // eq. (7), (14)
         let (z1, r) = (tr.z1, tr.r_per_m);
