@@ -38,13 +38,14 @@ flipped="${data%??}$(printf '%02X' $(( (0x${data#??????????????} + 1) % 256 )))"
 cansend "$CAN_IF" "181#$flipped"          # same frame, CRC byte changed: bad CRC
 cangen "$CAN_IF" -I 555 -L 8 -g 0 -n 2000 # flood of a foreign id
 wait $plant || fail "ehs-plant exit $?"
-sleep 0.1
-cansend "$CAN_IF" "$(genuine)"            # replay of the last one: repeated counter
+kill $dump 2>/dev/null || true            # candump writes its file buffered: flush it now
+wait $dump 2>/dev/null || true
+replay=$(awk -v bad="181#$flipped" 'length($3) == 20 && $3 != bad { f = $3 } END { print f }' pos.log)
+cansend "$CAN_IF" "$replay"               # replay of the last genuine one: repeated counter
 sleep 0.1
 kill -TERM $ehsd
 rc=0
 wait $ehsd || rc=$?
-kill $dump 2>/dev/null || true
 cp ehsd.json ehsd.log plant.json plant.log "$OUT/"
 cat ehsd.json
 [ $rc -eq 0 ] || [ $rc -eq 3 ] || fail "ehsd exit $rc"
