@@ -81,6 +81,7 @@ fn main() -> ExitCode {
     };
     let opts = RunOptions {
         duration_s: cli.duration,
+        ..RunOptions::default()
     };
     let status = match daemon::run(&cfg, &opts) {
         Ok(s) => s,

@@ -45,6 +45,18 @@ pub enum DaemonState {
     Fault = 3,
 }
 
+impl DaemonState {
+    /// The state of a `CtrlState` code (unknown codes read as `Fault`, the safe side).
+    pub const fn from_code(c: u8) -> Self {
+        match c {
+            0 => Self::Init,
+            1 => Self::WaitingForSensors,
+            2 => Self::Enabled,
+            _ => Self::Fault,
+        }
+    }
+}
+
 /// Why the daemon latched its fault; bit `1 << kind` in the status frame's `CtrlFaults`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]

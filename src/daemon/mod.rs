@@ -14,9 +14,11 @@
 pub mod bus;
 pub mod config;
 pub mod cycle;
+pub mod heartbeat;
 pub mod stats;
 
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 
 use serde::Serialize;
 
@@ -40,6 +42,8 @@ pub const EXIT_FAULT: u8 = 3;
 pub struct RunOptions {
     /// Stop after this many seconds (timer pacing: this many cycles at rate_hz).
     pub duration_s: Option<f64>,
+    /// Loop progress for other threads (systemd notifier, command server).
+    pub heartbeat: Arc<heartbeat::Heartbeat>,
 }
 
 /// Why the loop stopped.
@@ -244,6 +248,8 @@ fn run_loop<B: Bus>(
     let sync = cycle.sync_frame();
     let send_sync = cfg.loop_.send_sync;
 
+    let hb = &*opts.heartbeat;
+    hb.set_running();
     // ---- hot loop: no allocation, no locks, no logging below this line ----
     let reason = match cfg.loop_.pacing {
         Pacing::Timer => {
@@ -280,6 +286,7 @@ fn run_loop<B: Bus>(
                 let out = cycle.finish();
                 send_output(&mut bus, &out, &mut stats.tx);
                 stats.cycles += 1;
+                hb.beat(stats.cycles, out.state, cycle.fault_bits());
                 let work = monotonic_now().saturating_sub(tick.woke_ns);
                 stats.work.record(work);
                 stats.long_cycles += u64::from(work > period_ns);
@@ -329,6 +336,7 @@ fn run_loop<B: Bus>(
                 let out = cycle.finish();
                 send_output(&mut bus, &out, &mut stats.tx);
                 stats.cycles += 1;
+                hb.beat(stats.cycles, out.state, cycle.fault_bits());
                 let work = monotonic_now().saturating_sub(woke);
                 stats.work.record(work);
                 stats.long_cycles += u64::from(work > period_ns);
@@ -342,6 +350,7 @@ fn run_loop<B: Bus>(
     // On the way out, whatever the reason: the valve disabled at the safe command.
     let out = cycle.shutdown_output();
     send_output(&mut bus, &out, &mut stats.tx);
+    hb.set_stopped();
     // ---- end of hot loop ----
 
     drop(session);

@@ -1,0 +1,105 @@
+//! What the loop thread tells the daemon's other threads (systemd notifier, command server)
+//! each cycle: relaxed atomic stores only, so the loop never waits on them.
+//!
+//! A hung loop stops advancing `cycles`; a watcher that feeds a watchdog only while `cycles`
+//! moves lets that watchdog fire (systemd `WatchdogSec=`, docs/daemon.md).
+
+use std::sync::atomic::{AtomicBool, AtomicU16, AtomicU64, AtomicU8, Ordering};
+
+use super::cycle::DaemonState;
+
+/// Loop progress, written by the loop thread, read by anyone.
+#[derive(Debug, Default)]
+pub struct Heartbeat {
+    cycles: AtomicU64,
+    state: AtomicU8,
+    fault_bits: AtomicU16,
+    /// The loop thread finished its real-time set-up and entered the loop.
+    running: AtomicBool,
+    /// The valve was enabled at least once (sensors were fresh and the reference blended).
+    was_enabled: AtomicBool,
+    /// The loop left (stop, fault exit, or error).
+    stopped: AtomicBool,
+}
+
+/// One consistent-enough reading of the heartbeat.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct HeartbeatView {
+    pub cycles: u64,
+    pub state: u8,
+    pub fault_bits: u16,
+    pub running: bool,
+    pub was_enabled: bool,
+    pub stopped: bool,
+}
+
+impl HeartbeatView {
+    pub fn state(&self) -> DaemonState {
+        DaemonState::from_code(self.state)
+    }
+}
+
+impl Heartbeat {
+    pub const fn new() -> Self {
+        Self {
+            cycles: AtomicU64::new(0),
+            state: AtomicU8::new(DaemonState::Init as u8),
+            fault_bits: AtomicU16::new(0),
+            running: AtomicBool::new(false),
+            was_enabled: AtomicBool::new(false),
+            stopped: AtomicBool::new(false),
+        }
+    }
+
+    /// Loop thread: entered the loop after its RT set-up.
+    pub fn set_running(&self) {
+        self.running.store(true, Ordering::Release);
+    }
+
+    /// Loop thread, once per cycle (a few relaxed stores).
+    #[inline]
+    pub fn beat(&self, cycles: u64, state: DaemonState, fault_bits: u16) {
+        self.state.store(state as u8, Ordering::Relaxed);
+        self.fault_bits.store(fault_bits, Ordering::Relaxed);
+        if state == DaemonState::Enabled {
+            self.was_enabled.store(true, Ordering::Relaxed);
+        }
+        self.cycles.store(cycles, Ordering::Release);
+    }
+
+    /// Loop thread: left the loop.
+    pub fn set_stopped(&self) {
+        self.stopped.store(true, Ordering::Release);
+    }
+
+    pub fn view(&self) -> HeartbeatView {
+        HeartbeatView {
+            cycles: self.cycles.load(Ordering::Acquire),
+            state: self.state.load(Ordering::Relaxed),
+            fault_bits: self.fault_bits.load(Ordering::Relaxed),
+            running: self.running.load(Ordering::Acquire),
+            was_enabled: self.was_enabled.load(Ordering::Relaxed),
+            stopped: self.stopped.load(Ordering::Acquire),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::daemon::cycle::FaultKind;
+
+    #[test]
+    fn view_follows_beats() {
+        let h = Heartbeat::new();
+        assert!(!h.view().running);
+        h.set_running();
+        h.beat(5, DaemonState::WaitingForSensors, 0);
+        let v = h.view();
+        assert_eq!((v.cycles, v.state(), v.was_enabled), (5, DaemonState::WaitingForSensors, false));
+        h.beat(6, DaemonState::Enabled, 0);
+        h.beat(7, DaemonState::Fault, FaultKind::StalePosition.bit());
+        let v = h.view();
+        assert_eq!((v.cycles, v.state(), v.fault_bits, v.was_enabled), (7, DaemonState::Fault, 1, true));
+    }
+}
