@@ -11,7 +11,10 @@ use crate::load::{Load, LoadSpec};
 use crate::params::{PlantParams, Uncertainty};
 use crate::reference::{Reference, ReferenceSpec, Waveform};
 use crate::rt::RtConfig;
+use crate::logger::LoggerConfig;
 use crate::scenario::ControllerSpec;
+use crate::supervisor::SupervisorConfig;
+use crate::telemetry::TelemetryConfig;
 
 /// Which bus the loop talks to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -224,6 +227,11 @@ pub struct DaemonConfig {
     pub limits: LimitsConfig,
     pub safety: SafetyConfig,
     pub sim: SimConfig,
+    pub telemetry: TelemetryConfig,
+    /// `[logger]`: read by ehs-logger only.
+    pub logger: LoggerConfig,
+    /// `[supervisor]`: read by ehs-supervisor only.
+    pub supervisor: SupervisorConfig,
 }
 
 /// The paper's low demand, blended in from the measured position over 1 s.
@@ -245,6 +253,9 @@ impl Default for DaemonConfig {
             limits: LimitsConfig::default(),
             safety: SafetyConfig::default(),
             sim: SimConfig::default(),
+            telemetry: TelemetryConfig::default(),
+            logger: LoggerConfig::default(),
+            supervisor: SupervisorConfig::default(),
         }
     }
 }
@@ -297,6 +308,7 @@ impl DaemonConfig {
 
     /// Checks values serde cannot; every message starts with the field's dotted path.
     pub fn validate(&self) -> Result<(), String> {
+        self.telemetry.validate(self.loop_.rate_hz)?;
         if self.bus.kind == BusKind::Can && self.bus.interface.is_empty() {
             return Err("bus.interface must name a CAN interface (e.g. \"vcan0\")".into());
         }

@@ -83,7 +83,7 @@ pub struct TelemetrySample {
     /// `FLAG_*` bits.
     pub flags: u8,
     /// Explicit padding to a multiple of 8 bytes (always 0).
-    pub _pad: [u8; 7],
+    pub _pad: [u8; 11],
 }
 
 /// Scalar type of a field, as docs and readers (CSV, MCAP JSON) need it.
@@ -208,8 +208,8 @@ mod tests {
             assert_eq!(f.offset, end, "field {} leaves a hole or overlaps", f.name);
             end = f.offset + f.ty.size();
         }
-        assert_eq!(end + 7, core::mem::size_of::<TelemetrySample>(), "only _pad after the last field");
-        assert_eq!(core::mem::size_of::<TelemetrySample>() % 8, 0);
+        assert_eq!(end + 11, core::mem::size_of::<TelemetrySample>(), "only _pad after the last field");
+        assert_eq!(core::mem::size_of::<TelemetrySample>(), 232);
         assert_eq!(REJECT_KINDS, 7, "the rejects_* names above list 7 kinds");
     }
 

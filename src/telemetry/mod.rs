@@ -1,0 +1,19 @@
+//! Telemetry and commands over iceoryx2 shared memory (docs/telemetry.md).
+//!
+//! - [`sample`]: the per-cycle [`TelemetrySample`] and its field table.
+//! - [`status`]: the 10 Hz [`StatusSample`] and the supervisor's heartbeat.
+//! - [`command`]: operator/supervisor requests and responses.
+//! - [`config`]: `[telemetry]` of the shared config file.
+//! - [`services`]: service names per instance, node creation, QoS; shared by every process.
+
+pub mod command;
+pub mod config;
+pub mod sample;
+pub mod services;
+pub mod status;
+
+pub use config::TelemetryConfig;
+pub use command::{CommandKind, CommandRequest, CommandResponse, CommandResult};
+pub use sample::{TelemetrySample, FIELDS};
+pub use services::{IpcError, IpcOptions, ServiceNames};
+pub use status::{StatusSample, SupervisorHeartbeat};
