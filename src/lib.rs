@@ -24,3 +24,9 @@ pub mod scenario;
 pub mod sim;
 pub mod supervisor;
 pub mod telemetry;
+
+// Lib unit tests count allocations inside `assert_no_alloc` scopes (the loop's no-allocation
+// checks); everywhere else the allocator behaves normally.
+#[cfg(test)]
+#[global_allocator]
+static ALLOC: assert_no_alloc::AllocDisabler = assert_no_alloc::AllocDisabler;

@@ -14,16 +14,25 @@ use ehsd::daemon::config::DaemonConfig;
 use ehsd::daemon::cycle::{Cycle, DaemonState};
 use serde_json::Value;
 
-#[cfg(debug_assertions)]
 #[global_allocator]
 static ALLOC: assert_no_alloc::AllocDisabler = assert_no_alloc::AllocDisabler;
 
 const EHSD: &str = env!("CARGO_BIN_EXE_ehsd");
 
 /// Writes `toml` into a fresh temp dir; returns the dir (keep it alive) and the file path.
+/// Telemetry gets its own instance and iceoryx2 root in that dir (tests run in parallel).
 fn config_file(toml: &str) -> (tempfile::TempDir, PathBuf) {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("ehsd.toml");
+    let toml = if toml.contains("[telemetry]") {
+        toml.to_owned()
+    } else {
+        let n = dir.path().file_name().unwrap().to_string_lossy().replace(['.', '/'], "");
+        format!(
+            "{toml}\n[telemetry]\ninstance = \"t{n}\"\nroot_path = \"{}/iox2\"\n",
+            dir.path().display()
+        )
+    };
     std::fs::write(&path, toml).unwrap();
     (dir, path)
 }
@@ -408,20 +417,13 @@ fn lockstep_cycles_over_the_sim_bus_track_and_do_not_allocate() {
     for k in 0..100 {
         one_cycle(&mut cycle, &mut bus, k);
     }
-    #[cfg(debug_assertions)]
     assert_no_alloc::reset_violation_count();
     let mut states = [0u64; 4];
-    #[cfg(debug_assertions)]
     assert_no_alloc::assert_no_alloc(|| {
         for k in 100..3000 {
             states[one_cycle(&mut cycle, &mut bus, k) as usize] += 1;
         }
     });
-    #[cfg(not(debug_assertions))]
-    for k in 100..3000 {
-        states[one_cycle(&mut cycle, &mut bus, k) as usize] += 1;
-    }
-    #[cfg(debug_assertions)]
     assert_eq!(
         assert_no_alloc::violation_count(),
         0,

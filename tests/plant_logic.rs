@@ -13,8 +13,7 @@ use ehsd::scenario::Scenario;
 use ehsd::sim::TraceRow;
 use std::path::Path;
 
-// Counts allocations made inside `assert_no_alloc` (warn mode) in debug builds.
-#[cfg(debug_assertions)]
+// Counts allocations made inside `assert_no_alloc` (warn mode), in debug and release builds.
 #[global_allocator]
 static ALLOC: assert_no_alloc::AllocDisabler = assert_no_alloc::AllocDisabler;
 
@@ -366,7 +365,6 @@ fn setpoint_text_round_trips_through_the_cansend_syntax() {
     assert_eq!(Codec::default().kind_of(f.id), Some(FrameKind::Valve));
 }
 
-#[cfg(debug_assertions)]
 #[test]
 fn the_per_frame_and_per_tick_calls_do_not_allocate() {
     let faults = FaultConfig { corrupt_every: 7, stale_counter_every: 5, delay_ns: 3 * MS, ..Default::default() };

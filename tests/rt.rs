@@ -12,8 +12,7 @@ use std::thread;
 use ehsd::canbus::{CanBus, CanBusError, RawFrame, SendOutcome, CAN_EFF_FLAG};
 use ehsd::rt::{self, Periodic, RtConfig, RtError, RtPolicy, SchedPolicy};
 
-// Counts allocations made inside `assert_no_alloc` (warn mode) in debug builds.
-#[cfg(debug_assertions)]
+// Counts allocations made inside `assert_no_alloc` (warn mode), in debug and release builds.
 #[global_allocator]
 static ALLOC: assert_no_alloc::AllocDisabler = assert_no_alloc::AllocDisabler;
 
@@ -369,7 +368,6 @@ fn sigterm_sets_the_shutdown_flag() {
     assert!(rt::shutdown_requested());
 }
 
-#[cfg(debug_assertions)]
 #[test]
 fn hot_path_calls_do_not_allocate() {
     use std::os::fd::AsFd;

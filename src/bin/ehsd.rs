@@ -72,6 +72,7 @@ fn main() -> ExitCode {
     let path = cli
         .config
         .expect("clap requires --config or --check-config");
+    let config_hash = std::fs::read(&path).map_or(0, |b| daemon::publish::config_hash(&b));
     let cfg = match DaemonConfig::from_file(&path) {
         Ok(c) => c,
         Err(e) => {
@@ -81,6 +82,7 @@ fn main() -> ExitCode {
     };
     let opts = RunOptions {
         duration_s: cli.duration,
+        config_hash,
         ..RunOptions::default()
     };
     let status = match daemon::run(&cfg, &opts) {

@@ -150,6 +150,8 @@ pub struct SafetyConfig {
     pub safe_command_v: f64,
     pub on_fault: OnFault,
     pub envelope_violation: EnvelopeAction,
+    /// Enable the valve by itself once sensors are fresh; false: wait for `ehs-ctl enable`.
+    pub start_enabled: bool,
 }
 
 impl Default for SafetyConfig {
@@ -159,6 +161,7 @@ impl Default for SafetyConfig {
             safe_command_v: 0.0,
             on_fault: OnFault::Latch,
             envelope_violation: EnvelopeAction::Count,
+            start_enabled: true,
         }
     }
 }

@@ -12,9 +12,11 @@
 //! last cycle; everything it learns goes into counters read after the loop.
 
 pub mod bus;
+pub mod command;
 pub mod config;
 pub mod cycle;
 pub mod heartbeat;
+pub mod publish;
 pub mod stats;
 
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -28,7 +30,9 @@ use crate::rt::{self, monotonic_now, Periodic, RtReport};
 
 use bus::{Bus, CanBusAdapter, SimBus};
 use config::{BusKind, DaemonConfig, OnFault, Pacing};
+use command::{LoopMailbox, MailboxCounts};
 use cycle::{Cycle, CycleCounters, DaemonState, FaultKind};
+use publish::{PublishCounters, StatusStatics, TelemetryTx};
 use stats::{HistSummary, LogHistogram, TrackingSummary};
 
 /// Most frames drained in one cycle; a flood beyond it waits for the next cycle (counted).
@@ -44,6 +48,8 @@ pub struct RunOptions {
     pub duration_s: Option<f64>,
     /// Loop progress for other threads (systemd notifier, command server).
     pub heartbeat: Arc<heartbeat::Heartbeat>,
+    /// Hash of the config file (`StatusSample::config_hash`); see `publish::config_hash`.
+    pub config_hash: u64,
 }
 
 /// Why the loop stopped.
@@ -89,6 +95,7 @@ struct LoopStats {
     rx_budget_exhausted: u64,
     tx: TxCounters,
     cycles: u64,
+    commands: MailboxCounts,
 }
 
 impl LoopStats {
@@ -103,6 +110,7 @@ impl LoopStats {
             rx_budget_exhausted: 0,
             tx: TxCounters::default(),
             cycles: 0,
+            commands: MailboxCounts::default(),
         })
     }
 }
@@ -140,6 +148,10 @@ pub struct Status {
     pub rt: RtReport,
     pub rt_is_realtime: bool,
     pub bus: serde_json::Value,
+    /// Telemetry publishing (`None` with `telemetry.enabled = false`).
+    pub telemetry: Option<PublishCounters>,
+    pub commands_applied: u64,
+    pub commands_rejected: u64,
 }
 
 /// Why `run` could not run the loop at all.
@@ -158,6 +170,93 @@ pub fn run(cfg: &DaemonConfig, opts: &RunOptions) -> Result<Status, RunError> {
         .map_err(|e| RunError::Setup(format!("signal handlers: {e}")))?;
     let cycle = Cycle::new(cfg).map_err(RunError::Setup)?;
     let codec = *cycle.codec();
+    let (chan, mailbox) = command::mailbox();
+    let server = cfg.telemetry.enabled.then(|| {
+        let server = command::Server::new(cfg, chan, opts.heartbeat.clone());
+        let c = cfg.clone();
+        std::thread::Builder::new()
+            .name("ehsd-cmd".into())
+            .spawn(move || {
+                if let Err(e) = command::serve(&c, server, stop) {
+                    tracing::error!("command server: {e}");
+                }
+            })
+    });
+    let server = server
+        .transpose()
+        .map_err(|e| RunError::Setup(format!("spawn command thread: {e}")))?;
+    let (telemetry, publisher) = match start_publisher(cfg) {
+        Ok(x) => x,
+        Err(e) => {
+            opts.heartbeat.set_stopped();
+            return Err(e);
+        }
+    };
+    let result = run_bus(cfg, opts, cycle, codec, mailbox, telemetry, stop);
+    // Also when the loop never started (bus or RT set-up failed): the server must leave.
+    opts.heartbeat.set_stopped();
+    if let Some((h, shared_tx)) = publisher {
+        shared_tx();
+        let _ = h.join();
+    }
+    if let Some(h) = server {
+        // The server leaves once the loop reports it stopped.
+        let _ = h.join();
+    }
+    result
+}
+
+/// The publisher thread and the call that tells it to drain and stop.
+type PublisherHandle = (std::thread::JoinHandle<()>, Box<dyn FnOnce() + Send>);
+
+/// Opens the iceoryx2 services on a publisher thread of its own (SCHED_OTHER: spawned from
+/// here, not from the RT thread) and returns the loop's end of the rings.
+fn start_publisher(
+    cfg: &DaemonConfig,
+) -> Result<(Option<TelemetryTx>, Option<PublisherHandle>), RunError> {
+    if !cfg.telemetry.enabled {
+        return Ok((None, None));
+    }
+    let (tx, rx) = publish::channel(&cfg.telemetry, cfg.loop_.rate_hz, StatusStatics::UNKNOWN);
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    let tcfg = cfg.telemetry.clone();
+    let h = std::thread::Builder::new()
+        .name("ehsd-pub".into())
+        .spawn(move || match publish::Publisher::open(&tcfg) {
+            Ok(p) => {
+                let _ = ready_tx.send(Ok(()));
+                p.run(rx);
+            }
+            Err(e) => {
+                let _ = ready_tx.send(Err(e));
+            }
+        })
+        .map_err(|e| RunError::Setup(format!("spawn telemetry thread: {e}")))?;
+    match ready_rx.recv() {
+        Ok(Ok(())) => {}
+        Ok(Err(e)) => {
+            let _ = h.join();
+            return Err(RunError::Setup(format!("telemetry: {e}")));
+        }
+        Err(_) => return Err(RunError::Setup("telemetry thread died".into())),
+    }
+    tracing::info!(
+        "telemetry: iceoryx2 services ehsd/{}/{{telemetry,status,command,supervisor}}",
+        cfg.telemetry.instance
+    );
+    let done = tx.done_signal();
+    Ok((Some(tx), Some((h, Box::new(done)))))
+}
+
+fn run_bus(
+    cfg: &DaemonConfig,
+    opts: &RunOptions,
+    cycle: Cycle,
+    codec: Codec,
+    mailbox: LoopMailbox,
+    telemetry: Option<TelemetryTx>,
+    stop: &'static AtomicBool,
+) -> Result<Status, RunError> {
     match cfg.bus.kind {
         BusKind::Sim => {
             let mut sim = SimBus::new(&cfg.sim, codec, cfg.safety.safe_command_v)
@@ -166,11 +265,11 @@ pub fn run(cfg: &DaemonConfig, opts: &RunOptions) -> Result<Status, RunError> {
             if cfg.loop_.pacing == Pacing::Sensor {
                 sim = sim.self_clocked(cfg.loop_.period_ns());
             }
-            spawn_loop(cfg, opts, cycle, sim, stop)
+            spawn_loop(cfg, opts, cycle, sim, mailbox, telemetry, stop)
         }
         BusKind::Can => {
             let can = open_can(&cfg.bus.interface, &codec)?;
-            spawn_loop(cfg, opts, cycle, can, stop)
+            spawn_loop(cfg, opts, cycle, can, mailbox, telemetry, stop)
         }
     }
 }
@@ -186,13 +285,20 @@ fn spawn_loop<B: Bus + Send + 'static>(
     opts: &RunOptions,
     cycle: Cycle,
     bus: B,
+    mailbox: LoopMailbox,
+    telemetry: Option<TelemetryTx>,
     stop: &'static AtomicBool,
 ) -> Result<Status, RunError> {
     let cfg = cfg.clone();
     let opts = opts.clone();
     let handle = std::thread::Builder::new()
         .name("ehsd-rt".into())
-        .spawn(move || run_loop(&cfg, &opts, cycle, bus, stop))
+        .spawn(move || {
+            let r = run_loop(&cfg, &opts, cycle, bus, mailbox, telemetry, stop);
+            // Whatever happened, the command server and notifier must see the loop is gone.
+            opts.heartbeat.set_stopped();
+            r
+        })
         .map_err(|e| RunError::Setup(format!("spawn loop thread: {e}")))?;
     handle
         .join()
@@ -220,15 +326,46 @@ fn drain<B: Bus>(bus: &mut B, cycle: &mut Cycle, stats: &mut LoopStats) {
     stats.rx_budget_exhausted += 1;
 }
 
+/// Per-cycle telemetry and commands, after the cycle's frames went out: publish the sample,
+/// every `status_every` cycles the status (and the supervisor watch), then apply at most one
+/// waiting command. `work_ns` is the previous cycle's work time.
+#[inline]
+fn after_cycle(
+    ports: &mut Option<TelemetryTx>,
+    mailbox: &mut LoopMailbox,
+    cycle: &mut Cycle,
+    stats: &mut LoopStats,
+    woke_ns: u64,
+    latency_ns: u64,
+    work_ns: u64,
+) {
+    if let Some(p) = ports {
+        p.publish_cycle(cycle, woke_ns, latency_ns, work_ns);
+        if stats.cycles % p.status_every == 0 {
+            if let Some(f) = p.every_status(cycle, stats, woke_ns) {
+                if cycle.fault().is_none() {
+                    cycle.latch_external(f);
+                }
+            }
+        }
+    }
+    mailbox.serve(cycle, woke_ns, &mut stats.commands);
+}
+
 fn run_loop<B: Bus>(
     cfg: &DaemonConfig,
     opts: &RunOptions,
     mut cycle: Cycle,
     mut bus: B,
+    mut mailbox: LoopMailbox,
+    mut ports: Option<TelemetryTx>,
     stop: &'static AtomicBool,
 ) -> Result<Status, RunError> {
     let session = rt::setup_current_thread(&cfg.rt).map_err(|e| RunError::Rt(e.to_string()))?;
     let rt_report = session.report().clone();
+    if let Some(p) = &mut ports {
+        p.set_statics(StatusStatics::new(opts.config_hash, cfg.bus.kind == BusKind::Can, &rt_report));
+    }
     for d in &rt_report.degraded {
         tracing::warn!("running degraded: {d}");
     }
@@ -249,6 +386,10 @@ fn run_loop<B: Bus>(
     let send_sync = cfg.loop_.send_sync;
 
     let hb = &*opts.heartbeat;
+    if let Some(p) = &mut ports {
+        p.start(monotonic_now());
+    }
+    let mut last_work = 0u64;
     hb.set_running();
     // ---- hot loop: no allocation, no locks, no logging below this line ----
     let reason = match cfg.loop_.pacing {
@@ -287,7 +428,9 @@ fn run_loop<B: Bus>(
                 send_output(&mut bus, &out, &mut stats.tx);
                 stats.cycles += 1;
                 hb.beat(stats.cycles, out.state, cycle.fault_bits());
+                after_cycle(&mut ports, &mut mailbox, &mut cycle, &mut stats, tick.woke_ns, tick.latency_ns, last_work);
                 let work = monotonic_now().saturating_sub(tick.woke_ns);
+                last_work = work;
                 stats.work.record(work);
                 stats.long_cycles += u64::from(work > period_ns);
                 if exit_on_fault && out.state == DaemonState::Fault {
@@ -337,7 +480,9 @@ fn run_loop<B: Bus>(
                 send_output(&mut bus, &out, &mut stats.tx);
                 stats.cycles += 1;
                 hb.beat(stats.cycles, out.state, cycle.fault_bits());
+                after_cycle(&mut ports, &mut mailbox, &mut cycle, &mut stats, woke, 0, last_work);
                 let work = monotonic_now().saturating_sub(woke);
+                last_work = work;
                 stats.work.record(work);
                 stats.long_cycles += u64::from(work > period_ns);
                 k += 1;
@@ -354,7 +499,13 @@ fn run_loop<B: Bus>(
     // ---- end of hot loop ----
 
     drop(session);
-    Ok(build_status(reason, &cycle, &stats, &bus, rt_report))
+    if let Some(p) = &ports {
+        p.finish();
+    }
+    let telemetry = ports.as_ref().map(TelemetryTx::counters);
+    let mut status = build_status(reason, &cycle, &stats, &bus, rt_report);
+    status.telemetry = telemetry;
+    Ok(status)
 }
 
 fn build_status<B: Bus>(
@@ -404,6 +555,9 @@ fn build_status<B: Bus>(
         rt_is_realtime: rt.is_realtime(),
         rt,
         bus: bus.report(),
+        telemetry: None,
+        commands_applied: stats.commands.applied,
+        commands_rejected: stats.commands.rejected,
     }
 }
 
@@ -458,4 +612,96 @@ pub fn log_summary(s: &Status) {
         s.rt.memory_locked,
         s.rt.cpu_dma_latency_held
     );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::bus::{Bus, SimBus};
+    use super::command::{mailbox, Envelope};
+    use super::cycle::{Cycle, DaemonState, LoopCommand};
+    use super::publish::{self, StatusStatics};
+    use super::{after_cycle, config::DaemonConfig, LoopStats};
+    use crate::rt::monotonic_now;
+    use crate::telemetry::services::{self, ServiceNames};
+
+    /// The loop's telemetry path (sample every cycle, status every 100, one command) runs
+    /// without allocating, and what it publishes is what the cycle computed.
+    #[test]
+    fn telemetry_and_commands_in_the_loop_do_not_allocate() {
+        let dir = tempfile::tempdir().unwrap();
+        let toml = format!(
+            "[telemetry]\ninstance = \"unit{}\"\nroot_path = \"{}\"\n",
+            std::process::id(),
+            dir.path().display()
+        );
+        let cfg = DaemonConfig::from_toml(&toml).unwrap();
+        let mut cycle = Cycle::new(&cfg).unwrap();
+        let mut bus = SimBus::new(&cfg.sim, *cycle.codec(), 0.0).unwrap();
+        let statics = StatusStatics { config_hash: 7, ..StatusStatics::UNKNOWN };
+        let (tx, mut rx) = publish::channel(&cfg.telemetry, 1000.0, statics);
+        let mut ports = Some(tx);
+        let publisher = publish::Publisher::open(&cfg.telemetry).unwrap();
+        let names = ServiceNames::new(&cfg.telemetry.instance).unwrap();
+        let node = services::create_node("unit-sub", &cfg.telemetry.ipc_options()).unwrap();
+        let sub = services::telemetry_service(&node, &names).unwrap().subscriber_builder().create().unwrap();
+        let status_sub = services::status_service(&node, &names).unwrap().subscriber_builder().create().unwrap();
+        let (mut chan, mut mb) = mailbox();
+        let mut stats = LoopStats::new();
+        let hold = Envelope { seq: 1, deadline_ns: u64::MAX, cmd: LoopCommand::Hold };
+        chan.try_send(hold).unwrap();
+        let mut run = |k: u64, cycle: &mut Cycle, stats: &mut LoopStats| {
+            bus.advance(1e-3);
+            cycle.begin(k);
+            while let Some(f) = bus.recv() {
+                cycle.on_frame(&f);
+            }
+            let out = cycle.finish();
+            bus.send(&out.valve);
+            stats.cycles += 1;
+            after_cycle(&mut ports, &mut mb, cycle, stats, k * 1_000_000, 1000, 2000);
+        };
+        for k in 0..100 {
+            run(k, &mut cycle, &mut stats);
+        }
+        // The Hold was applied in cycle 0 (before the valve enabled): take its reply.
+        let reply = chan.try_recv().expect("the loop answered");
+        assert!(reply.applied.as_ref().unwrap().ok);
+        chan.try_send(Envelope { seq: 2, deadline_ns: u64::MAX, cmd: LoopCommand::Release }).unwrap();
+        let mut received = Vec::with_capacity(4000);
+        assert_no_alloc::reset_violation_count();
+        for chunk in 1..11 {
+            assert_no_alloc::assert_no_alloc(|| {
+                for k in chunk * 100..(chunk + 1) * 100 {
+                    run(k, &mut cycle, &mut stats);
+                }
+            });
+            // The publisher thread's part, here on the test thread (it allocates).
+            publisher.pump(&mut rx);
+        }
+        assert_eq!(assert_no_alloc::violation_count(), 0, "the loop's telemetry path allocated");
+        while let Some(s) = sub.receive().unwrap() {
+            received.push(*s);
+        }
+        assert_eq!(received.len(), 1100, "one sample per cycle");
+        assert!(received.windows(2).all(|w| w[1].cycle == w[0].cycle + 1));
+        let last = received.last().unwrap();
+        assert_eq!((last.cycle, last.state), (1099, DaemonState::Enabled as u8));
+        assert_eq!((last.latency_ns, last.work_ns), (1000, 2000));
+        assert!((last.x1_meas_m - cycle.trace().x1_meas_m).abs() < 1e-12);
+        assert!((last.e_m - cycle.trace().signals.e_m).abs() < 1e-15);
+        assert!(last.rho > 0.0 && last.e_lo_m < last.e_m && last.e_m < last.e_hi_m);
+        let mut statuses = 0;
+        while let Some(s) = status_sub.receive().unwrap() {
+            statuses += 1;
+            assert_eq!(s.config_hash, 7);
+        }
+        assert_eq!(statuses, 11, "status every 100 cycles");
+        let r = chan.try_recv().unwrap();
+        assert_eq!(r.seq, 2);
+        assert!(r.applied.unwrap().ok);
+        assert_eq!(stats.commands.applied, 2);
+        let c = ports.as_ref().unwrap().counters();
+        assert_eq!((c.queued, c.ring_full, c.published, c.status_published), (1100, 0, 1100, 11));
+        let _ = monotonic_now();
+    }
 }

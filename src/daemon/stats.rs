@@ -122,6 +122,22 @@ impl LogHistogram {
         self.max
     }
 
+    /// Folds the buckets into powers of two: `out[i]` counts values in `[2^i, 2^(i+1))`
+    /// (`out[0]` also 0; the last bucket everything above). No allocation.
+    pub fn log2_buckets(&self, out: &mut [u64]) {
+        out.fill(0);
+        let Some(last) = out.len().checked_sub(1) else {
+            return;
+        };
+        for (i, &c) in self.counts.iter().enumerate() {
+            if c > 0 {
+                let v = bucket_high(i);
+                let octave = (63 - v.max(1).leading_zeros()) as usize;
+                out[octave.min(last)] += c;
+            }
+        }
+    }
+
     /// Summary for the status JSON, in µs.
     pub fn summary_us(&self) -> HistSummary {
         let us = |ns: u64| ns as f64 / 1e3;
@@ -251,6 +267,22 @@ impl TrackingStats {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn log2_buckets_count_octaves() {
+        let mut h = LogHistogram::new();
+        for v in [0, 1, 2, 3, 1000, 1023, 1024, 5_000_000_000] {
+            h.record(v);
+        }
+        let mut out = [0u64; 32];
+        h.log2_buckets(&mut out);
+        assert_eq!(out[0], 2, "0 and 1");
+        assert_eq!(out[1], 2, "2 and 3");
+        assert_eq!(out[9], 2, "1000 and 1023");
+        assert_eq!(out[10], 1, "1024");
+        assert_eq!(out[31], 1, "5e9 ns lands in the last bucket");
+        assert_eq!(out.iter().sum::<u64>(), 8);
+    }
 
     #[test]
     fn buckets_are_monotonic_and_contain_their_values() {

@@ -197,6 +197,26 @@ pub fn field_index(name: &str) -> Option<usize> {
     FIELDS.iter().position(|f| f.name == name)
 }
 
+/// The field table of docs/telemetry.md (a test keeps the two identical).
+pub fn markdown_table() -> String {
+    let mut s = String::from("| Offset | Field | Type | Unit | Meaning |\n|---:|---|---|---|---|\n");
+    for f in FIELDS {
+        s.push_str(&format!(
+            "| {} | `{}` | {} | {} | {} |\n",
+            f.offset,
+            f.name,
+            f.ty.name(),
+            f.unit,
+            f.doc
+        ));
+    }
+    s.push_str(&format!(
+        "| {} | `_pad` | u8[11] | - | zero |\n",
+        core::mem::offset_of!(TelemetrySample, _pad)
+    ));
+    s
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -14,7 +14,18 @@
 //! - Fault: a sensor stale for more than `stale_cycles` cycles, a measured position or chamber
 //!   pressure beyond its limit, a non-finite estimate, a sensor-pacing timeout, or (if so
 //!   configured) a PPC envelope violation. Every cycle from then on sends the safe setpoint
-//!   (mode Safe, enable false, command `safe_command_v`); nothing clears it but a restart.
+//!   (mode Safe, enable false, command `safe_command_v`). An operator `reset-fault` (ehs-ctl)
+//!   clears it once the cause is gone; the valve then re-enables through the bumpless start.
+//!
+//! Operator and supervisor commands ([`operator`]) are applied between cycles: disable and
+//! enable, reset, hold/release of the reference, interlock, and bumpless switches of
+//! controller, gains and reference.
+
+mod operator;
+mod trace;
+
+pub use operator::{Applied, Garbage, LoopCommand};
+pub use trace::{controller_code, Trace};
 
 use serde::Serialize;
 
@@ -26,7 +37,7 @@ use crate::control::{
     saturate, AnyController, Controller, ControllerKind, Measurement, Pi, PpcDsc,
 };
 use crate::estimator::{Estimator, SensorSample};
-use crate::reference::Reference;
+use crate::reference::{Demand, Reference};
 
 use super::config::{DaemonConfig, EnvelopeAction, LimitsConfig};
 use super::stats::TrackingStats;
@@ -76,6 +87,10 @@ pub enum FaultKind {
     SensorTimeout = 5,
     /// The state estimate or the demand became NaN/infinite.
     NonFinite = 6,
+    /// A supervisor (or operator) interlock: safe setpoint until `reset-fault`.
+    Interlock = 7,
+    /// `telemetry.supervisor_timeout_ms` passed without a supervisor heartbeat.
+    SupervisorLost = 8,
 }
 
 impl FaultKind {
@@ -173,6 +188,14 @@ pub struct Cycle {
     /// alive counters of every accepted position frame.
     pos_sample_idx: Option<u64>,
     last_pos_counter: Option<u8>,
+    /// `ehs-ctl disable`: stay in WaitingForSensors (valve off) until `enable`.
+    operator_disabled: bool,
+    /// Frozen demand (supervisor "hold"); the reference is restarted on release.
+    hold: Option<Demand>,
+    /// Bumpless controller hand-over in progress: blend from the old command.
+    transfer: Option<operator::Transfer>,
+    /// What this cycle computed, for telemetry.
+    trace: Trace,
 }
 
 /// Builds the controller a `[controller]` section asks for, on the nominal `model`.
@@ -214,6 +237,10 @@ impl Cycle {
             est_idx: 0,
             pos_sample_idx: None,
             last_pos_counter: None,
+            operator_disabled: !c.safety.start_enabled,
+            hold: None,
+            transfer: None,
+            trace: Trace::default(),
         })
     }
 
@@ -302,6 +329,13 @@ impl Cycle {
     /// Ends the cycle: state machine, estimate, control, and the frames to send.
     pub fn finish(&mut self) -> CycleOutput {
         self.counters.cycles += 1;
+        let held = !self.has_fresh_set();
+        self.trace.begin(
+            self.pos.map_or(0.0, |h| h.sample.position_m),
+            self.pres.map_or(0.0, |h| h.sample.p_a_pa),
+            self.pres.map_or(0.0, |h| h.sample.p_b_pa),
+            held,
+        );
         if self.state == DaemonState::Init {
             self.state = DaemonState::WaitingForSensors;
         }
@@ -309,7 +343,10 @@ impl Cycle {
             self.check_limits();
         }
         let t_s = self.cycle as f64 * self.cfg.dt_s;
-        if self.state == DaemonState::WaitingForSensors && self.has_fresh_set() {
+        if self.state == DaemonState::WaitingForSensors
+            && self.has_fresh_set()
+            && !self.operator_disabled
+        {
             let x = self.pos.map_or(0.0, |h| h.sample.position_m);
             self.estimator.reset();
             self.controller.reset();
@@ -318,6 +355,8 @@ impl Cycle {
             self.pos_sample_idx = Some(self.cycle.saturating_sub(1));
             self.est_idx = self.cycle.saturating_sub(1);
             self.reference.start(x, t_s);
+            self.hold = None;
+            self.transfer = None;
             self.enabled_cycle = Some(self.cycle);
             self.prev_cycle = None;
             self.state = DaemonState::Enabled;
@@ -396,7 +435,7 @@ impl Cycle {
             m = self.propagate();
         }
         self.est_idx = self.est_idx.max(now);
-        let d = self.reference.sample(t_s);
+        let d = self.hold.unwrap_or_else(|| self.reference.sample(t_s));
         if !(m.x1_m.is_finite()
             && m.x2_mps.is_finite()
             && m.x3_pa.is_finite()
@@ -405,7 +444,13 @@ impl Cycle {
             self.latch(FaultKind::NonFinite);
             return self.safe_setpoint();
         }
-        let cmd = self.controller.step(&m, &d, periods as f64 * self.cfg.dt_s);
+        let mut cmd = self.controller.step(&m, &d, periods as f64 * self.cfg.dt_s);
+        if let Some(t) = &mut self.transfer {
+            cmd.u_v = t.blend(cmd.u_v);
+            if t.done() {
+                self.transfer = None;
+            }
+        }
         let sat = saturate(cmd.u_v, self.cfg.command_max_v);
         let sp = ValveSetpoint {
             command_v: sat.u_v,
@@ -417,6 +462,7 @@ impl Cycle {
         self.estimator
             .applied(self.codec.quantise_valve(&sp).command_v);
         let sig = *self.controller.signals();
+        self.trace.record_control(&d, &m, &sig, cmd.u_raw_v, sat.u_v, cmd.saturated || sat.saturated);
         self.counters.enabled_cycles += 1;
         self.counters.saturated_cycles += u64::from(cmd.saturated || sat.saturated);
         self.tracking.record(sig.e_m);
@@ -463,6 +509,8 @@ impl Cycle {
         let enc = self.codec.encode_valve(&sp);
         self.counters.valve_encode_clamped += u64::from(enc.clamped);
         self.last_setpoint = sp;
+        self.trace
+            .record_output(&sp, self.hold.is_some(), self.fault == Some(FaultKind::Interlock));
         let every = u64::from(self.cfg.status_every_cycles);
         let status = (every > 0 && self.counters.cycles % every == 1 % every).then(|| {
             let s = ControllerStatus {

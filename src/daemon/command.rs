@@ -1,0 +1,466 @@
+//! The command server: answers `ehsd/<instance>/command` requests on its own thread, outside
+//! the real-time loop, and hands validated commands to the loop through wait-free
+//! single-producer/single-consumer rings (`rtrb`); no lock is shared with the loop.
+//!
+//! A request is parsed and validated here (TOML text, gains bounds, the sampled loop's
+//! stability for new PPC gains, reference files); the loop applies it between two cycles and
+//! answers with [`Applied`]. A command carries a deadline: if the loop has not taken it by
+//! then it is dropped unapplied, so a `Timeout` answer always means "nothing changed".
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use rtrb::{Consumer, Producer, RingBuffer};
+use serde::Deserialize;
+
+use super::config::DaemonConfig;
+use super::cycle::{Applied, Cycle, LoopCommand};
+use super::heartbeat::Heartbeat;
+use crate::analysis::gain_margin;
+use crate::control::{AnyController, ControllerKind, Pi, PpcDsc, PpcGains};
+use crate::reference::{Reference, ReferenceSpec};
+use crate::rt::monotonic_now;
+use crate::scenario::ControllerSpec;
+use crate::telemetry::command::{CommandKind, CommandRequest, CommandResponse, CommandResult};
+use crate::telemetry::services::{self, port_err, IpcError, ServiceNames};
+
+/// Least gain margin of the sampled loop that new PPC gains must keep.
+pub const MIN_GAIN_MARGIN: f64 = 1.5;
+
+/// Slots of each ring (one command is in flight at a time; the rest is margin).
+const RING: usize = 4;
+
+/// A command with its sequence number and the latest time the loop may take it.
+#[derive(Debug)]
+pub struct Envelope {
+    pub seq: u64,
+    pub deadline_ns: u64,
+    pub cmd: LoopCommand,
+}
+
+/// The loop's answer, tagged with the request's sequence number.
+#[derive(Debug)]
+pub struct Reply {
+    pub seq: u64,
+    /// `None`: the deadline had passed; not applied.
+    pub applied: Option<Applied>,
+}
+
+/// Loop side of the rings.
+pub struct LoopMailbox {
+    rx: Consumer<Envelope>,
+    tx: Producer<Reply>,
+}
+
+/// Server side of the rings.
+pub struct ServerChannel {
+    tx: Producer<Envelope>,
+    rx: Consumer<Reply>,
+}
+
+impl ServerChannel {
+    /// Hands a command to the loop (fails if the ring is full).
+    pub fn try_send(&mut self, env: Envelope) -> Result<(), Envelope> {
+        self.tx.push(env).map_err(|rtrb::PushError::Full(e)| e)
+    }
+
+    /// The loop's next reply, if any.
+    pub fn try_recv(&mut self) -> Option<Reply> {
+        self.rx.pop().ok()
+    }
+}
+
+/// The two rings between server and loop.
+pub fn mailbox() -> (ServerChannel, LoopMailbox) {
+    let (ctx, lrx) = RingBuffer::new(RING);
+    let (ltx, crx) = RingBuffer::new(RING);
+    (ServerChannel { tx: ctx, rx: crx }, LoopMailbox { rx: lrx, tx: ltx })
+}
+
+/// Counts of the loop side.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct MailboxCounts {
+    pub applied: u64,
+    pub rejected: u64,
+}
+
+impl LoopMailbox {
+    /// Loop thread, once per cycle: applies at most one waiting command. Wait-free.
+    #[inline]
+    pub fn serve(&mut self, cycle: &mut Cycle, now_ns: u64, counts: &mut MailboxCounts) {
+        let Ok(env) = self.rx.pop() else {
+            return;
+        };
+        let reply = if now_ns > env.deadline_ns {
+            // Too late: the server already answered Timeout. Hand the command back unapplied
+            // (it may own a controller or a reference, which must not be freed here).
+            counts.rejected += 1;
+            Reply { seq: env.seq, applied: None }
+        } else {
+            let a = cycle.apply(env.cmd);
+            if a.ok {
+                counts.applied += 1;
+            } else {
+                counts.rejected += 1;
+            }
+            Reply { seq: env.seq, applied: Some(a) }
+        };
+        if let Err(rtrb::PushError::Full(r)) = self.tx.push(reply) {
+            // Cannot happen (one command in flight, RING slots); never free on this thread.
+            std::mem::forget(r);
+        }
+    }
+}
+
+/// Turns requests into loop commands; keeps the server's view of the controller settings
+/// (only the server changes them, so the view is exact).
+pub struct Translator {
+    cfg: DaemonConfig,
+    spec: ControllerSpec,
+}
+
+impl Translator {
+    pub fn new(cfg: &DaemonConfig) -> Self {
+        Self { cfg: cfg.clone(), spec: cfg.controller.clone() }
+    }
+
+    /// The controller settings in force (after the accepted commands).
+    pub fn spec(&self) -> &ControllerSpec {
+        &self.spec
+    }
+
+    /// Validates `req`. `Ok((cmd, new_spec))`: send `cmd`, and adopt `new_spec` once the loop
+    /// applied it. `Err(message)`: rejected here, nothing sent.
+    pub fn translate(
+        &self,
+        req: &CommandRequest,
+    ) -> Result<(Option<LoopCommand>, Option<ControllerSpec>), String> {
+        let kind = req
+            .command_kind()
+            .ok_or_else(|| format!("unknown command kind {}", req.kind))?;
+        Ok(match kind {
+            CommandKind::Status => (Some(LoopCommand::Status), None),
+            CommandKind::Enable => (Some(LoopCommand::Enable), None),
+            CommandKind::Disable => (Some(LoopCommand::Disable), None),
+            CommandKind::ResetFault => (Some(LoopCommand::ResetFault), None),
+            CommandKind::Hold => (Some(LoopCommand::Hold), None),
+            CommandKind::Release => (Some(LoopCommand::Release), None),
+            CommandKind::Interlock => (Some(LoopCommand::Interlock), None),
+            CommandKind::SelectController => {
+                let want = controller_kind(req.arg_u32)?;
+                if want == self.spec.kind {
+                    return Err(format!("controller {} is already running", want.as_str()));
+                }
+                let spec = ControllerSpec { kind: want, ..self.spec.clone() };
+                (Some(self.controller(&spec)), Some(spec))
+            }
+            CommandKind::SetGains => {
+                let which = controller_kind(req.arg_u32)?;
+                let table = table_of(req.text()?, &["controller", which.as_str()])?;
+                let mut spec = self.spec.clone();
+                match which {
+                    ControllerKind::Ppc => {
+                        spec.ppc = overlay(&self.spec.ppc, table, "controller.ppc")?;
+                        spec.ppc.validate().map_err(|e| format!("controller.ppc: {e}"))?;
+                        self.check_sampled_stability(&spec.ppc)?;
+                    }
+                    ControllerKind::Pi => {
+                        spec.pi = overlay(&self.spec.pi, table, "controller.pi")?;
+                        spec.pi.validate().map_err(|e| format!("controller.pi: {e}"))?;
+                    }
+                }
+                // Gains of the controller not running are stored; they act when it is selected.
+                let cmd = (which == spec.kind).then(|| self.controller(&spec));
+                (cmd, Some(spec))
+            }
+            CommandKind::LoadReference => {
+                let table = table_of(req.text()?, &["reference"])?;
+                let spec = ReferenceSpec::deserialize(toml::Value::Table(table))
+                    .map_err(|e| format!("reference: {}", e.to_string().trim_end()))?;
+                let r = Reference::new(&spec).map_err(|e| e.to_string())?;
+                (Some(LoopCommand::Reference(Box::new(r))), None)
+            }
+        })
+    }
+
+    fn controller(&self, spec: &ControllerSpec) -> LoopCommand {
+        let c = match spec.kind {
+            ControllerKind::Ppc => AnyController::Ppc(PpcDsc::new(spec.ppc, self.cfg.model)),
+            ControllerKind::Pi => AnyController::Pi(Pi::new(spec.pi, &self.cfg.model)),
+        };
+        LoopCommand::Controller(Box::new(c))
+    }
+
+    /// New PPC gains must leave the sampled loop a gain margin of at least
+    /// [`MIN_GAIN_MARGIN`] at rho_inf on the nominal model (src/analysis.rs; docs/control.md,
+    /// "Sampled-loop stability"). The paper's gains have 0.10 at 1 kHz and diverge on a rig;
+    /// the daemon's default has 2.1. Takes about 60 ms, on this thread.
+    fn check_sampled_stability(&self, g: &PpcGains) -> Result<(), String> {
+        let m = self.cfg.model;
+        let margin = gain_margin(*g, m, m, g.rho.rho_inf, self.cfg.loop_.dt_s());
+        if margin >= MIN_GAIN_MARGIN {
+            Ok(())
+        } else {
+            Err(format!(
+                "controller.ppc: at {} Hz the sampled loop would have a gain margin of {margin:.2} \
+                 at rho_inf = {} (at least {MIN_GAIN_MARGIN} required); lower k1..k3",
+                self.cfg.loop_.rate_hz, g.rho.rho_inf
+            ))
+        }
+    }
+}
+
+fn controller_kind(arg: u32) -> Result<ControllerKind, String> {
+    match arg {
+        0 => Ok(ControllerKind::Ppc),
+        1 => Ok(ControllerKind::Pi),
+        v => Err(format!("controller {v}: expected 0 (ppc) or 1 (pi)")),
+    }
+}
+
+/// Parses `text` as TOML; accepts bare keys or the keys nested under `path`
+/// (`[reference]`, `[controller.ppc]`).
+fn table_of(text: &str, path: &[&str]) -> Result<toml::Table, String> {
+    let mut t: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+        format!("not valid TOML: {}", e.message())
+    })?;
+    for key in path {
+        match t.get(*key) {
+            Some(toml::Value::Table(_)) if t.len() == 1 => {
+                let Some(toml::Value::Table(inner)) = t.remove(*key) else {
+                    unreachable!()
+                };
+                t = inner;
+            }
+            _ => break,
+        }
+    }
+    Ok(t)
+}
+
+/// `base` with the keys of `table` replaced; unknown keys are errors naming `section`.
+fn overlay<T>(base: &T, table: toml::Table, section: &str) -> Result<T, String>
+where
+    T: serde::Serialize + serde::de::DeserializeOwned,
+{
+    let mut merged = toml::Table::try_from(base).map_err(|e| format!("{section}: {e}"))?;
+    merge(&mut merged, table);
+    T::deserialize(toml::Value::Table(merged)).map_err(|e| format!("{section}: {}", e.to_string().trim_end()))
+}
+
+fn merge(into: &mut toml::Table, from: toml::Table) {
+    for (k, v) in from {
+        match (into.get_mut(&k), v) {
+            (Some(toml::Value::Table(a)), toml::Value::Table(b)) => merge(a, b),
+            (_, v) => {
+                into.insert(k, v);
+            }
+        }
+    }
+}
+
+/// The response for a rejected or timed-out request.
+fn response(result: CommandResult, message: &str, hb: &Heartbeat) -> CommandResponse {
+    let mut r = CommandResponse::new(result, message);
+    let v = hb.view();
+    r.cycle = v.cycles;
+    r.state = v.state;
+    r.fault_bits = v.fault_bits;
+    r
+}
+
+fn response_of(a: &Applied) -> CommandResponse {
+    let result = if a.ok { CommandResult::Ok } else { CommandResult::Rejected };
+    let mut r = CommandResponse::new(result, a.message);
+    r.cycle = a.cycle;
+    r.state = a.state as u8;
+    r.fault_bits = a.fault_bits;
+    r.controller = a.controller;
+    r.flags = a.flags;
+    r
+}
+
+/// The server: owns the rings' server side and the translator.
+pub struct Server {
+    chan: ServerChannel,
+    translator: Translator,
+    seq: u64,
+    timeout: Duration,
+    heartbeat: Arc<Heartbeat>,
+}
+
+impl Server {
+    pub fn new(cfg: &DaemonConfig, chan: ServerChannel, heartbeat: Arc<Heartbeat>) -> Self {
+        Self {
+            chan,
+            translator: Translator::new(cfg),
+            seq: 0,
+            timeout: Duration::from_secs_f64(cfg.telemetry.command_timeout_ms / 1e3),
+            heartbeat,
+        }
+    }
+
+    /// Handles one request end to end: validate, hand to the loop, wait for its answer.
+    pub fn handle(&mut self, req: &CommandRequest) -> CommandResponse {
+        let (cmd, new_spec) = match self.translator.translate(req) {
+            Ok(x) => x,
+            Err(msg) => return response(CommandResult::Rejected, &msg, &self.heartbeat),
+        };
+        let Some(cmd) = cmd else {
+            // Gains stored for the controller that is not running.
+            if let Some(s) = new_spec {
+                self.translator.spec = s;
+            }
+            return response(CommandResult::Ok, "gains stored; they act when that controller is selected", &self.heartbeat);
+        };
+        if self.heartbeat.view().stopped {
+            return response(CommandResult::Timeout, "the loop has stopped", &self.heartbeat);
+        }
+        self.seq += 1;
+        let seq = self.seq;
+        let deadline_ns = monotonic_now() + self.timeout.as_nanos() as u64;
+        if self.chan.try_send(Envelope { seq, deadline_ns, cmd }).is_err() {
+            return response(CommandResult::Timeout, "the loop's command ring is full", &self.heartbeat);
+        }
+        // Wait for this request's reply; a little past the deadline, so a command taken just
+        // before it is still answered truthfully.
+        let give_up = deadline_ns + 50_000_000;
+        loop {
+            match self.chan.try_recv() {
+                Some(Reply { seq: s, applied }) if s == seq => {
+                    return match applied {
+                        Some(a) => {
+                            if a.ok {
+                                if let Some(spec) = new_spec {
+                                    self.translator.spec = spec;
+                                }
+                            }
+                            response_of(&a)
+                            // `a.garbage` (the replaced controller/reference) is freed here.
+                        }
+                        None => response(
+                            CommandResult::Timeout,
+                            "the loop did not take the command in time; nothing changed",
+                            &self.heartbeat,
+                        ),
+                    };
+                }
+                Some(_stale) => continue,
+                None => {}
+            }
+            if monotonic_now() > give_up {
+                return response(
+                    CommandResult::Timeout,
+                    "the loop did not answer in time (hung?); the command was not applied",
+                    &self.heartbeat,
+                );
+            }
+            std::thread::sleep(Duration::from_micros(200));
+        }
+    }
+}
+
+/// Runs the iceoryx2 command server until `stop` (or the loop stops). Own thread, own node.
+pub fn serve(
+    cfg: &DaemonConfig,
+    mut server: Server,
+    stop: &AtomicBool,
+) -> Result<(), IpcError> {
+    let t = &cfg.telemetry;
+    let names = ServiceNames::new(&t.instance)?;
+    let node = services::create_node(&format!("ehsd-{}-cmd", t.instance), &t.ipc_options())?;
+    let port = services::command_service(&node, &names)?
+        .server_builder()
+        .create()
+        .map_err(|e| port_err(&names.command, e))?;
+    while !stop.load(Ordering::Relaxed) && !server.heartbeat.view().stopped {
+        match port.receive() {
+            Ok(Some(active)) => {
+                let resp = server.handle(&active);
+                let kind = active.command_kind().map_or("unknown", CommandKind::name);
+                match resp.command_result() {
+                    Some(CommandResult::Ok) => tracing::info!(command = kind, source = active.source, "{}", resp.message()),
+                    _ => tracing::warn!(command = kind, source = active.source, "rejected: {}", resp.message()),
+                }
+                if let Err(e) = active.send_copy(resp) {
+                    tracing::warn!(command = kind, "response not delivered: {e:?}");
+                }
+            }
+            Ok(None) => std::thread::sleep(Duration::from_millis(2)),
+            Err(e) => {
+                tracing::warn!("command service: {e:?}");
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::telemetry::command::SOURCE_OPERATOR;
+
+    fn translator() -> Translator {
+        Translator::new(&DaemonConfig::default())
+    }
+
+    fn req(kind: CommandKind, arg: u32, text: &str) -> CommandRequest {
+        CommandRequest::new(kind, SOURCE_OPERATOR).with_arg(arg).with_text(text).unwrap()
+    }
+
+    #[test]
+    fn gains_overlay_keeps_the_other_keys_and_rejects_unknown_ones() {
+        let t = translator();
+        let (_, spec) = t.translate(&req(CommandKind::SetGains, 0, "k1 = 120.0")).unwrap();
+        let spec = spec.unwrap();
+        assert_eq!(spec.ppc.k1, 120.0);
+        assert_eq!(spec.ppc.k2, t.spec().ppc.k2);
+        let e = t.translate(&req(CommandKind::SetGains, 0, "kk1 = 1.0")).unwrap_err();
+        assert!(e.contains("controller.ppc") && e.contains("kk1"), "{e}");
+        let e = t.translate(&req(CommandKind::SetGains, 0, "k1 = -1.0")).unwrap_err();
+        assert!(e.contains("controller.ppc"), "{e}");
+    }
+
+    #[test]
+    fn the_papers_gains_are_refused_as_unstable_at_1khz() {
+        let t = translator();
+        let p = PpcGains::PAPER;
+        let text = format!("k1 = {}\nk2 = {}\nk3 = {}\ngamma = 1.0\ncompensation = 0.0", p.k1, p.k2, p.k3);
+        let e = t.translate(&req(CommandKind::SetGains, 0, &text)).unwrap_err();
+        assert!(e.contains("gain margin of 1.2"), "{e}");
+        // The default gains, sent back unchanged, pass.
+        assert!(t.translate(&req(CommandKind::SetGains, 0, "k1 = 100.0")).is_ok());
+    }
+
+    #[test]
+    fn nested_tables_and_references_parse_with_the_config_syntax() {
+        let t = translator();
+        let (cmd, _) = t
+            .translate(&req(CommandKind::LoadReference, 0, "[reference]\nkind = \"sine\"\namplitude_m = 0.01\nfrequency_hz = 0.5"))
+            .unwrap();
+        assert!(matches!(cmd, Some(LoopCommand::Reference(_))));
+        let e = t.translate(&req(CommandKind::LoadReference, 0, "kind = \"nope\"")).err().unwrap();
+        assert!(e.starts_with("reference"), "{e}");
+        let e = t.translate(&req(CommandKind::LoadReference, 0, "kind = ")).err().unwrap();
+        assert!(e.contains("not valid TOML"), "{e}");
+    }
+
+    #[test]
+    fn selecting_the_running_controller_is_rejected_and_pi_gains_are_stored() {
+        let t = translator();
+        let e = t.translate(&req(CommandKind::SelectController, 0, "")).err().unwrap();
+        assert!(e.contains("already running"), "{e}");
+        let (cmd, spec) = t.translate(&req(CommandKind::SetGains, 1, "kp_per_s = 5.0")).unwrap();
+        assert!(cmd.is_none());
+        assert_eq!(spec.unwrap().pi.kp_per_s, 5.0);
+        assert!(t.translate(&req(CommandKind::SelectController, 7, "")).is_err());
+    }
+
+    #[test]
+    fn gains_of_the_pi_must_be_valid() {
+        let t = translator();
+        assert!(t.translate(&req(CommandKind::SetGains, 1, "kp_per_s = -5.0")).is_err());
+    }
+}
