@@ -185,8 +185,9 @@ pub enum Reject {
     /// CRC-8 over data id + bytes 0..6 does not match byte 7.
     #[error("bad CRC")]
     BadCrc = 2,
-    /// Same alive counter as the last accepted frame of this kind: stale, a repeat.
-    #[error("repeated alive counter")]
+    /// Same alive counter as the last accepted frame of this kind, or 1..=7 behind it: a
+    /// stale frame (repeat or replay; see `rx::CounterTracker`).
+    #[error("repeated or older alive counter")]
     RepeatedCounter = 3,
     /// Counter jumped by more than one: frames were lost. Counted by `RxValidator`, but the
     /// frame itself is accepted (it is the freshest data); never returned as an error.

@@ -176,8 +176,9 @@ proptest! {
         if let Err(e) = r { prop_assert_eq!(e, Reject::OutOfRange); }
     }
 
-    /// Counter classification: +0 repeated (rejected), +1 in order, +2..+15 skipped (accepted,
-    /// counted, `lost` = jump - 1).
+    /// Counter classification against a model: +0 repeated and 1..7 behind (+9..+15) rejected,
+    /// +1 in order, +2..+8 skipped (accepted, counted, `lost` = jump - 1); a frame following a
+    /// rejected backward one resynchronises (accepted, a skip of 0 lost).
     #[test]
     fn counter_classification(start: u8, jumps in proptest::collection::vec(0u8..16, 1..40), f in any_frame()) {
         let c = Codec::default();
@@ -191,19 +192,51 @@ proptest! {
         let verdict = c.decode(&f).err();
         let first = v.accept(&with_counter(start));
         prop_assert_eq!(first.err(), verdict, "any counter is accepted first");
-        let (mut n, mut lost, mut skips, mut repeats) = (start & 0x0F, 0u64, 0u64, 0u64);
+        let (mut n, mut lost, mut skips, mut stale) = (start & 0x0F, 0u64, 0u64, 0u64);
+        let (mut last, mut behind) = (n, None::<u8>);
         for j in jumps {
             n = (n + j) & 0x0F;
             let r = v.accept(&with_counter(n));
-            match j {
-                0 => { repeats += 1; prop_assert_eq!(r, Err(Reject::RepeatedCounter)); }
-                1 => prop_assert_eq!(r.err(), verdict),
-                _ => { skips += 1; lost += u64::from(j - 1); prop_assert_eq!(r.err(), verdict); }
+            if behind.is_some_and(|b| n == (b + 1) & 0x0F) {
+                skips += 1;
+                prop_assert_eq!(r.err(), verdict, "resynchronised");
+                (last, behind) = (n, None);
+                continue;
+            }
+            match n.wrapping_sub(last) & 0x0F {
+                0 => { stale += 1; prop_assert_eq!(r, Err(Reject::RepeatedCounter)); behind = None; }
+                1 => { prop_assert_eq!(r.err(), verdict); (last, behind) = (n, None); }
+                d @ 2..=8 => { skips += 1; lost += u64::from(d - 1); prop_assert_eq!(r.err(), verdict); (last, behind) = (n, None); }
+                _ => { stale += 1; prop_assert_eq!(r, Err(Reject::RepeatedCounter)); behind = Some(n); }
             }
         }
-        prop_assert_eq!(v.rejects().get(Reject::RepeatedCounter), repeats);
+        prop_assert_eq!(v.rejects().get(Reject::RepeatedCounter), stale);
         prop_assert_eq!(v.rejects().get(Reject::SkippedCounter), skips);
         prop_assert_eq!(v.lost(), lost);
+    }
+
+    /// A frame replayed into a live in-order stream (any older counter, 1..7 behind, or the
+    /// same) is rejected and does not disturb the stream: every live frame is accepted in order.
+    #[test]
+    fn a_replay_in_a_live_stream_is_rejected(start: u8, len in 2usize..40, at in 0usize..38, back in 0u8..8, f in any_frame()) {
+        let c = Codec::default();
+        prop_assume!(c.decode(&f).is_ok());
+        let mut v = RxValidator::new(c);
+        let with_counter = |n: u8| {
+            let mut d = f.data;
+            d[6] = (d[6] & 0xF0) | (n & 0x0F);
+            sealed(f.id, d)
+        };
+        let at = at.min(len - 1);
+        for k in 0..len {
+            let n = start.wrapping_add(k as u8) & 0x0F;
+            prop_assert!(v.accept(&with_counter(n)).is_ok(), "live frame {k}");
+            if k == at {
+                prop_assert_eq!(v.accept(&with_counter(n.wrapping_sub(back) & 0x0F)), Err(Reject::RepeatedCounter));
+            }
+        }
+        prop_assert_eq!(v.rejects().get(Reject::SkippedCounter), 0);
+        prop_assert_eq!(v.rejects().get(Reject::RepeatedCounter), 1);
     }
 
     /// Overridden ids and scales are honoured and still round-trip within half a step.

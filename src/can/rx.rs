@@ -16,20 +16,32 @@ pub enum CounterCheck {
     InOrder,
     /// Same as the last: a stale repeat, rejected.
     Repeated,
-    /// Jumped by 2..=15: `lost` frames (1..=14) went missing; the frame is accepted and counted.
+    /// 1..=7 behind the last (a jump of 9..=15): an older frame replayed, rejected. Unless
+    /// the next frame follows it, which means the sender really moved on after a long gap.
+    Backward,
+    /// Jumped by 2..=8: `lost` frames (1..=7) went missing; the frame is accepted and counted.
+    /// Also the first frame after a backward one that it follows (`lost` 0): resynchronised.
     Skipped { lost: u8 },
 }
 
-/// Last alive counter per frame kind. A loss of 16 frames or more in a row aliases to
-/// in-order or a small skip: staleness by time is the daemon's deadline check, not this one.
+/// Last accepted alive counter per frame kind.
+///
+/// A 4-bit counter cannot tell "8 or more frames lost" from "an older frame replayed"; this
+/// tracker reads a jump of 2..=8 as a loss (accepted) and one of 9..=15 as a replay
+/// (rejected), because at the loop's rate a loss of 8 frames has already latched the stale
+/// fault (`safety.stale_cycles`). A sender that really jumped that far is accepted again from
+/// its second frame (two in a row are not a replay). A loss of 16 in a row aliases to
+/// in-order: staleness by time is the daemon's deadline check, not this one.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct CounterTracker {
     last: [Option<u8>; FrameKind::COUNT],
+    /// Counter of the last frame rejected as `Backward`, per kind.
+    behind: [Option<u8>; FrameKind::COUNT],
 }
 
 impl CounterTracker {
     pub const fn new() -> Self {
-        Self { last: [None; FrameKind::COUNT] }
+        Self { last: [None; FrameKind::COUNT], behind: [None; FrameKind::COUNT] }
     }
 
     /// Forget all history (after a restart or a bus timeout).
@@ -40,21 +52,30 @@ impl CounterTracker {
     /// Forget one kind's history, e.g. after that sensor's frames timed out.
     pub fn reset_kind(&mut self, kind: FrameKind) {
         self.last[kind as usize] = None;
+        self.behind[kind as usize] = None;
     }
 
-    /// Classifies `counter` (low 4 bits) and remembers it.
+    /// Classifies `counter` (low 4 bits); remembers it unless it is rejected as backward.
     pub fn check(&mut self, kind: FrameKind, counter: u8) -> CounterCheck {
         let c = counter & 0x0F;
-        let slot = &mut self.last[kind as usize];
-        let result = match *slot {
+        let k = kind as usize;
+        let follows_behind = self.behind[k].is_some_and(|b| c == (b + 1) & 0x0F);
+        let result = match self.last[k] {
             None => CounterCheck::First,
+            Some(_) if follows_behind => CounterCheck::Skipped { lost: 0 },
             Some(last) => match c.wrapping_sub(last) & 0x0F {
                 0 => CounterCheck::Repeated,
                 1 => CounterCheck::InOrder,
-                d => CounterCheck::Skipped { lost: d - 1 },
+                d @ 2..=8 => CounterCheck::Skipped { lost: d - 1 },
+                _ => CounterCheck::Backward,
             },
         };
-        *slot = Some(c);
+        if result == CounterCheck::Backward {
+            self.behind[k] = Some(c);
+        } else {
+            self.behind[k] = None;
+            self.last[k] = Some(c);
+        }
         result
     }
 }
@@ -150,7 +171,9 @@ impl RxValidator {
         let kind = self.codec.check_envelope(f)?;
         if let Some(counter) = Codec::counter_of(kind, f) {
             match self.tracker.check(kind, counter) {
-                CounterCheck::Repeated => return Err(Reject::RepeatedCounter),
+                CounterCheck::Repeated | CounterCheck::Backward => {
+                    return Err(Reject::RepeatedCounter)
+                }
                 CounterCheck::Skipped { lost } => {
                     self.rejects.record(Reject::SkippedCounter);
                     self.lost += u64::from(lost);
@@ -188,7 +211,12 @@ mod tests {
         assert_eq!(t.check(FrameKind::Position, 0), CounterCheck::InOrder, "wraps");
         assert_eq!(t.check(FrameKind::Position, 0), CounterCheck::Repeated);
         assert_eq!(t.check(FrameKind::Position, 3), CounterCheck::Skipped { lost: 2 });
-        assert_eq!(t.check(FrameKind::Position, 2), CounterCheck::Skipped { lost: 14 }, "backwards is a big skip");
+        assert_eq!(t.check(FrameKind::Position, 2), CounterCheck::Backward, "an older frame: replay");
+        assert_eq!(t.check(FrameKind::Position, 4), CounterCheck::InOrder, "the replay did not move the history");
+        assert_eq!(t.check(FrameKind::Position, 12), CounterCheck::Skipped { lost: 7 }, "8 ahead: 7 lost");
+        assert_eq!(t.check(FrameKind::Position, 5), CounterCheck::Backward, "9 ahead reads as 7 behind");
+        assert_eq!(t.check(FrameKind::Position, 6), CounterCheck::Skipped { lost: 0 }, "two in a row: resynchronised");
+        assert_eq!(t.check(FrameKind::Position, 7), CounterCheck::InOrder);
         assert_eq!(t.check(FrameKind::Pressure, 2), CounterCheck::First, "kinds are separate");
         t.reset_kind(FrameKind::Position);
         assert_eq!(t.check(FrameKind::Position, 2), CounterCheck::First);

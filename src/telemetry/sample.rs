@@ -179,7 +179,7 @@ fields! {
     "rejects_unknown_id" => rejects[0]: U32, "frames", "rejected: unknown id";
     "rejects_wrong_dlc" => rejects[1]: U32, "frames", "rejected: wrong DLC";
     "rejects_bad_crc" => rejects[2]: U32, "frames", "rejected: bad CRC";
-    "rejects_repeated_counter" => rejects[3]: U32, "frames", "rejected: repeated alive counter";
+    "rejects_repeated_counter" => rejects[3]: U32, "frames", "rejected: repeated or older alive counter (stale, replay)";
     "rejects_skipped_counter" => rejects[4]: U32, "frames", "accepted after an alive-counter gap";
     "rejects_out_of_range" => rejects[5]: U32, "frames", "rejected: value out of range";
     "rejects_sensor_fault" => rejects[6]: U32, "frames", "rejected: sensor reports fault";
