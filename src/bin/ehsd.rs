@@ -9,6 +9,7 @@ use std::process::ExitCode;
 
 use clap::Parser;
 use ehsd::daemon::config::DaemonConfig;
+use ehsd::daemon::notify::{BusInfo, Notifier, NotifyOptions};
 use ehsd::daemon::{self, RunOptions};
 
 #[derive(Parser, Debug)]
@@ -37,6 +38,10 @@ struct Cli {
     /// Also write the final JSON status to FILE.
     #[arg(long, value_name = "FILE")]
     status_json: Option<PathBuf>,
+    /// Keep a live JSON status in FILE (loop state, cycles, RT report; rewritten about once a
+    /// second, or every WATCHDOG_USEC/4 under systemd), e.g. /run/ehsd/AXIS/status.json.
+    #[arg(long, value_name = "FILE")]
+    status_file: Option<PathBuf>,
 }
 
 fn positive_seconds(s: &str) -> Result<f64, String> {
@@ -48,13 +53,6 @@ fn positive_seconds(s: &str) -> Result<f64, String> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .init();
 
     if let Some(path) = cli.check_config {
         return match DaemonConfig::from_file(&path) {
@@ -79,17 +77,33 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    // ---- systemd: logging level from [log], notifier thread (daemon/notify.rs) ----
+    daemon::logging::init(&cfg.log.level);
     let opts = RunOptions {
         duration_s: cli.duration,
         ..RunOptions::default()
+    };
+    let notify_opts = NotifyOptions {
+        status_file: cli.status_file,
+        bus: BusInfo::of(&cfg),
+    };
+    let notifier = match Notifier::spawn(opts.heartbeat.clone(), notify_opts) {
+        Ok(n) => n,
+        Err(e) => {
+            tracing::error!("notifier thread: {e}");
+            return ExitCode::from(1);
+        }
     };
     let status = match daemon::run(&cfg, &opts) {
         Ok(s) => s,
         Err(e) => {
             tracing::error!("{e}");
+            notifier.finish(None, Some(&e.to_string()));
             return ExitCode::from(1);
         }
     };
+    notifier.finish(Some(&status), None);
+    // ---- end systemd ----
     daemon::log_summary(&status);
     let json = serde_json::to_string(&status).expect("status serialises");
     if let Some(p) = cli.status_json {

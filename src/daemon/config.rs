@@ -224,6 +224,23 @@ pub struct DaemonConfig {
     pub limits: LimitsConfig,
     pub safety: SafetyConfig,
     pub sim: SimConfig,
+    pub log: LogConfig,
+}
+
+/// `[log]`: stderr logging (journald under systemd); `RUST_LOG` overrides `level`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LogConfig {
+    /// `error` | `warn` | `info` | `debug` | `trace`, or `tracing` filter directives.
+    pub level: String,
+}
+
+impl Default for LogConfig {
+    fn default() -> Self {
+        Self {
+            level: "info".into(),
+        }
+    }
 }
 
 /// The paper's low demand, blended in from the measured position over 1 s.
@@ -245,6 +262,7 @@ impl Default for DaemonConfig {
             limits: LimitsConfig::default(),
             safety: SafetyConfig::default(),
             sim: SimConfig::default(),
+            log: LogConfig::default(),
         }
     }
 }
@@ -301,6 +319,7 @@ impl DaemonConfig {
             return Err("bus.interface must name a CAN interface (e.g. \"vcan0\")".into());
         }
         self.can.validate().map_err(|e| format!("can: {e}"))?;
+        super::logging::validate_level(&self.log.level).map_err(|e| format!("log.level {e}"))?;
         if let Some(p) = self.rt.fifo_priority {
             if !(1..=99).contains(&p) {
                 return Err(format!("rt.fifo_priority must be within 1..=99, got {p}"));

@@ -5,6 +5,9 @@
 //! moves lets that watchdog fire (systemd `WatchdogSec=`, docs/daemon.md).
 
 use std::sync::atomic::{AtomicBool, AtomicU16, AtomicU64, AtomicU8, Ordering};
+use std::sync::OnceLock;
+
+use crate::rt::RtReport;
 
 use super::cycle::DaemonState;
 
@@ -20,6 +23,8 @@ pub struct Heartbeat {
     was_enabled: AtomicBool,
     /// The loop left (stop, fault exit, or error).
     stopped: AtomicBool,
+    /// What the loop thread's RT set-up obtained (set once, before `running`).
+    rt: OnceLock<RtReport>,
 }
 
 /// One consistent-enough reading of the heartbeat.
@@ -48,7 +53,18 @@ impl Heartbeat {
             running: AtomicBool::new(false),
             was_enabled: AtomicBool::new(false),
             stopped: AtomicBool::new(false),
+            rt: OnceLock::new(),
         }
+    }
+
+    /// Loop thread, once, after its RT set-up and before the loop (allocates: not in the loop).
+    pub fn set_rt_report(&self, report: RtReport) {
+        let _ = self.rt.set(report);
+    }
+
+    /// What the RT set-up obtained, once the loop thread has done it.
+    pub fn rt_report(&self) -> Option<&RtReport> {
+        self.rt.get()
     }
 
     /// Loop thread: entered the loop after its RT set-up.

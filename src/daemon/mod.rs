@@ -15,6 +15,8 @@ pub mod bus;
 pub mod config;
 pub mod cycle;
 pub mod heartbeat;
+pub mod logging;
+pub mod notify;
 pub mod stats;
 
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -249,6 +251,7 @@ fn run_loop<B: Bus>(
     let send_sync = cfg.loop_.send_sync;
 
     let hb = &*opts.heartbeat;
+    hb.set_rt_report(rt_report.clone()); // for the systemd notifier's status (daemon/notify.rs)
     hb.set_running();
     // ---- hot loop: no allocation, no locks, no logging below this line ----
     let reason = match cfg.loop_.pacing {
