@@ -16,10 +16,23 @@ pub fn filter(level: &str) -> EnvFilter {
     })
 }
 
-/// `Ok` if `level` is a valid filter (`info`, `warn,ehsd=debug`, ...).
+const LEVELS: [&str; 6] = ["off", "error", "warn", "info", "debug", "trace"];
+
+/// `Ok` if `level` is a level or comma-separated `target=level` directives (`info`,
+/// `warn,ehsd::daemon=debug`). Stricter than `EnvFilter`, which reads a bare word such as a
+/// misspelt level as a target name and enables everything for it.
 pub fn validate_level(level: &str) -> Result<(), String> {
+    let bad = || {
+        format!("{level:?}: expected one of off, error, warn, info, debug, trace, or directives like \"info,ehsd::daemon=debug\"")
+    };
     if level.trim().is_empty() {
-        return Err("must name a level (error, warn, info, debug, trace) or filter directives".into());
+        return Err(bad());
+    }
+    for d in level.split(',') {
+        let lvl = d.rsplit_once('=').map_or(d, |(_, l)| l).trim();
+        if !LEVELS.contains(&lvl.to_ascii_lowercase().as_str()) {
+            return Err(bad());
+        }
     }
     EnvFilter::try_new(level).map(|_| ()).map_err(|e| format!("{level:?}: {e}"))
 }
@@ -49,5 +62,7 @@ mod tests {
         assert!(validate_level("warn,ehsd::daemon=debug").is_ok());
         assert!(validate_level("").is_err());
         assert!(validate_level("ehsd=loud").is_err());
+        assert!(validate_level("loud").is_err(), "a bare word is a target for EnvFilter, not a level");
+        assert!(validate_level("info,").is_err());
     }
 }
