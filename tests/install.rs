@@ -8,7 +8,10 @@ fn repo() -> PathBuf {
 }
 
 fn bin_dir() -> PathBuf {
-    Path::new(env!("CARGO_BIN_EXE_ehsd")).parent().unwrap().to_path_buf()
+    Path::new(env!("CARGO_BIN_EXE_ehsd"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
 }
 
 fn tool(name: &str, args: &[&str]) -> (bool, String) {
@@ -32,7 +35,10 @@ fn tree(root: &Path) -> Vec<String> {
             if t.is_dir() {
                 stack.push(e.path());
             } else {
-                out.push(format!("/{}", e.path().strip_prefix(root).unwrap().display()));
+                out.push(format!(
+                    "/{}",
+                    e.path().strip_prefix(root).unwrap().display()
+                ));
             }
         }
     }
@@ -46,8 +52,17 @@ fn install_twice_then_uninstall() {
     let root = tmp.path().to_str().unwrap();
     let from = bin_dir();
     let args = [
-        "--root", root, "--from", from.to_str().unwrap(), "--axis", "axis1", "--axis", "axis2",
-        "--sim", "--enable", "--allow-missing",
+        "--root",
+        root,
+        "--from",
+        from.to_str().unwrap(),
+        "--axis",
+        "axis1",
+        "--axis",
+        "axis2",
+        "--sim",
+        "--enable",
+        "--allow-missing",
     ];
     let (ok, out) = tool("install", &args);
     assert!(ok, "install failed:\n{out}");
@@ -70,7 +85,10 @@ fn install_twice_then_uninstall() {
         "/usr/lib/sysusers.d/ehsd.conf",
         "/usr/lib/tmpfiles.d/ehsd.conf",
     ] {
-        assert!(files.iter().any(|x| x == f), "{f} not installed; tree:\n{files:#?}\n{out}");
+        assert!(
+            files.iter().any(|x| x == f),
+            "{f} not installed; tree:\n{files:#?}\n{out}"
+        );
     }
     // Whatever ehs-logger / ehs-supervisor binaries exist are installed with the others.
     for b in ["ehs-logger", "ehs-supervisor"] {
@@ -86,7 +104,11 @@ fn install_twice_then_uninstall() {
     assert_eq!(c.bus.kind, ehsd::daemon::config::BusKind::Can);
     assert_eq!(c.bus.interface, "vcan0");
     // The enable link points at the template, as systemctl enable would make it.
-    let link = std::fs::read_link(tmp.path().join("etc/systemd/system/multi-user.target.wants/ehsd-rig@axis1.target")).unwrap();
+    let link = std::fs::read_link(
+        tmp.path()
+            .join("etc/systemd/system/multi-user.target.wants/ehsd-rig@axis1.target"),
+    )
+    .unwrap();
     assert_eq!(link, Path::new("/etc/systemd/system/ehsd-rig@.target"));
 
     // Idempotent: the same tree, nothing changed, an edited config kept.
@@ -100,9 +122,7 @@ fn install_twice_then_uninstall() {
     let (ok, out3) = tool("uninstall", &["--root", root]);
     assert!(ok, "uninstall failed:\n{out3}");
     let left = tree(tmp.path());
-    let ours = |f: &&String| {
-        f.contains("ehs") || f.contains("iceoryx2") || f.contains("rig@")
-    };
+    let ours = |f: &&String| f.contains("ehs") || f.contains("iceoryx2") || f.contains("rig@");
     let still: Vec<&String> = left.iter().filter(ours).collect();
     assert!(still.is_empty(), "left after uninstall: {still:?}");
     let passwd = std::fs::read_to_string(tmp.path().join("etc/passwd")).unwrap();
@@ -117,7 +137,12 @@ fn install_refuses_without_the_binaries() {
     let empty = tempfile::tempdir().unwrap();
     let (ok, out) = tool(
         "install",
-        &["--root", tmp.path().to_str().unwrap(), "--from", empty.path().to_str().unwrap()],
+        &[
+            "--root",
+            tmp.path().to_str().unwrap(),
+            "--from",
+            empty.path().to_str().unwrap(),
+        ],
     );
     assert!(!ok, "{out}");
     assert!(out.contains("not built"), "{out}");

@@ -11,9 +11,8 @@ use tracing_subscriber::EnvFilter;
 
 /// The filter: `RUST_LOG` if set and valid, else `level` (already validated by the config).
 pub fn filter(level: &str) -> EnvFilter {
-    EnvFilter::try_from_default_env().unwrap_or_else(|_| {
-        EnvFilter::try_new(level).unwrap_or_else(|_| EnvFilter::new("info"))
-    })
+    EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| EnvFilter::try_new(level).unwrap_or_else(|_| EnvFilter::new("info")))
 }
 
 const LEVELS: [&str; 6] = ["off", "error", "warn", "info", "debug", "trace"];
@@ -34,7 +33,9 @@ pub fn validate_level(level: &str) -> Result<(), String> {
             return Err(bad());
         }
     }
-    EnvFilter::try_new(level).map(|_| ()).map_err(|e| format!("{level:?}: {e}"))
+    EnvFilter::try_new(level)
+        .map(|_| ())
+        .map_err(|e| format!("{level:?}: {e}"))
 }
 
 /// Installs the global subscriber (once per process; later calls do nothing).
@@ -62,7 +63,10 @@ mod tests {
         assert!(validate_level("warn,ehsd::daemon=debug").is_ok());
         assert!(validate_level("").is_err());
         assert!(validate_level("ehsd=loud").is_err());
-        assert!(validate_level("loud").is_err(), "a bare word is a target for EnvFilter, not a level");
+        assert!(
+            validate_level("loud").is_err(),
+            "a bare word is a target for EnvFilter, not a level"
+        );
         assert!(validate_level("info,").is_err());
     }
 }

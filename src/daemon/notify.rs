@@ -104,10 +104,19 @@ pub fn rt_label(rt: &RtReport) -> String {
 
 /// The `STATUS=` text for one view of the loop. `progressed`: the cycle count moved since the
 /// previous check.
-pub fn status_text(v: &HeartbeatView, progressed: bool, rt: Option<&RtReport>, bus: &BusInfo) -> String {
+pub fn status_text(
+    v: &HeartbeatView,
+    progressed: bool,
+    rt: Option<&RtReport>,
+    bus: &BusInfo,
+) -> String {
     let what = if v.stopped {
         match fault_of_bits(v.fault_bits) {
-            Some(f) => format!("stopped after {} cycles, fault {} latched", v.cycles, fault_name(f)),
+            Some(f) => format!(
+                "stopped after {} cycles, fault {} latched",
+                v.cycles,
+                fault_name(f)
+            ),
             None => format!("stopped after {} cycles", v.cycles),
         }
     } else if !v.running {
@@ -121,7 +130,11 @@ pub fn status_text(v: &HeartbeatView, progressed: bool, rt: Option<&RtReport>, b
             }
             DaemonState::Enabled => format!("enabled, cycle {}, no fault", v.cycles),
             DaemonState::Fault => match fault_of_bits(v.fault_bits) {
-                Some(f) => format!("fault {} latched, valve safe, cycle {}", fault_name(f), v.cycles),
+                Some(f) => format!(
+                    "fault {} latched, valve safe, cycle {}",
+                    fault_name(f),
+                    v.cycles
+                ),
                 None => format!("fault latched, valve safe, cycle {}", v.cycles),
             },
         }
@@ -232,8 +245,11 @@ impl Decider {
                     s.exit_code
                 )
                 .to_lowercase(),
-                None => format!("stopped ({:?}) after {} cycles, exit {}", s.exit_reason, s.cycles, s.exit_code)
-                    .to_lowercase(),
+                None => format!(
+                    "stopped ({:?}) after {} cycles, exit {}",
+                    s.exit_reason, s.cycles, s.exit_code
+                )
+                .to_lowercase(),
             },
             (None, None) => "stopped".to_owned(),
         };
@@ -367,7 +383,8 @@ impl Notifier {
             quit: AtomicBool::new(false),
         });
         let decider = Arc::new(std::sync::Mutex::new(Decider::new()));
-        let active = std::env::var_os("NOTIFY_SOCKET").is_some() || shared.opts.status_file.is_some();
+        let active =
+            std::env::var_os("NOTIFY_SOCKET").is_some() || shared.opts.status_file.is_some();
         let thread = if active {
             let (s, d) = (shared.clone(), decider.clone());
             let period = check_period(watchdog);
@@ -388,8 +405,11 @@ impl Notifier {
             None
         };
         if let Some(w) = watchdog {
-            tracing::info!("systemd watchdog {} ms: WATCHDOG=1 every {} ms while the loop progresses",
-                w.as_millis(), check_period(Some(w)).as_millis());
+            tracing::info!(
+                "systemd watchdog {} ms: WATCHDOG=1 every {} ms while the loop progresses",
+                w.as_millis(),
+                check_period(Some(w)).as_millis()
+            );
         }
         Ok(Self {
             shared,
@@ -417,7 +437,14 @@ impl Notifier {
 mod tests {
     use super::*;
 
-    fn view(cycles: u64, state: DaemonState, fault_bits: u16, running: bool, was_enabled: bool, stopped: bool) -> HeartbeatView {
+    fn view(
+        cycles: u64,
+        state: DaemonState,
+        fault_bits: u16,
+        running: bool,
+        was_enabled: bool,
+        stopped: bool,
+    ) -> HeartbeatView {
         HeartbeatView {
             cycles,
             state: state as u8,
@@ -452,7 +479,11 @@ mod tests {
     #[test]
     fn nothing_but_status_before_the_loop_runs() {
         let mut d = Decider::new();
-        let m = d.step(&view(0, DaemonState::Init, 0, false, false, false), None, &can());
+        let m = d.step(
+            &view(0, DaemonState::Init, 0, false, false, false),
+            None,
+            &can(),
+        );
         assert!(!m.ready && !m.watchdog && !m.stopping);
         assert_eq!(m.status.as_deref(), Some("real-time set-up; can vcan0"));
     }
@@ -461,14 +492,22 @@ mod tests {
     fn watchdog_only_while_cycles_advance_even_before_ready() {
         let mut d = Decider::new();
         let rt = fifo();
-        let m = d.step(&view(40, DaemonState::WaitingForSensors, 0, true, false, false), Some(&rt), &can());
+        let m = d.step(
+            &view(40, DaemonState::WaitingForSensors, 0, true, false, false),
+            Some(&rt),
+            &can(),
+        );
         assert!(m.watchdog && !m.ready, "{m:?}");
         assert_eq!(
             m.status.as_deref(),
             Some("waiting for sensors, cycle 40; SCHED_FIFO 80, mlockall, can vcan0")
         );
         // Same count at the next check: the loop hangs -> no WATCHDOG=1, and the status says so.
-        let m = d.step(&view(40, DaemonState::WaitingForSensors, 0, true, false, false), Some(&rt), &can());
+        let m = d.step(
+            &view(40, DaemonState::WaitingForSensors, 0, true, false, false),
+            Some(&rt),
+            &can(),
+        );
         assert!(!m.watchdog);
         assert_eq!(
             m.status.as_deref(),
@@ -476,17 +515,32 @@ mod tests {
         );
         assert!(!d.progressed());
         // It resumes.
-        let m = d.step(&view(41, DaemonState::WaitingForSensors, 0, true, false, false), Some(&rt), &can());
+        let m = d.step(
+            &view(41, DaemonState::WaitingForSensors, 0, true, false, false),
+            Some(&rt),
+            &can(),
+        );
         assert!(m.watchdog && d.progressed());
     }
 
     #[test]
     fn ready_once_after_enable_and_never_again() {
         let mut d = Decider::new();
-        let m = d.step(&view(10, DaemonState::Enabled, 0, true, true, false), None, &can());
+        let m = d.step(
+            &view(10, DaemonState::Enabled, 0, true, true, false),
+            None,
+            &can(),
+        );
         assert!(m.ready && m.watchdog);
-        assert_eq!(m.status.as_deref(), Some("enabled, cycle 10, no fault; can vcan0"));
-        let m = d.step(&view(20, DaemonState::Enabled, 0, true, true, false), None, &can());
+        assert_eq!(
+            m.status.as_deref(),
+            Some("enabled, cycle 10, no fault; can vcan0")
+        );
+        let m = d.step(
+            &view(20, DaemonState::Enabled, 0, true, true, false),
+            None,
+            &can(),
+        );
         assert!(!m.ready && m.watchdog);
         assert!(d.ready_sent());
     }
@@ -494,9 +548,17 @@ mod tests {
     #[test]
     fn a_latched_fault_keeps_feeding_the_watchdog_and_says_which() {
         let mut d = Decider::new();
-        d.step(&view(10, DaemonState::Enabled, 0, true, true, false), None, &can());
+        d.step(
+            &view(10, DaemonState::Enabled, 0, true, true, false),
+            None,
+            &can(),
+        );
         let bits = FaultKind::StalePosition.bit();
-        let m = d.step(&view(30, DaemonState::Fault, bits, true, true, false), None, &can());
+        let m = d.step(
+            &view(30, DaemonState::Fault, bits, true, true, false),
+            None,
+            &can(),
+        );
         assert!(m.watchdog && !m.ready);
         assert_eq!(
             m.status.as_deref(),
@@ -509,7 +571,11 @@ mod tests {
         let mut d = Decider::new();
         let bits = FaultKind::PositionLimit.bit();
         for c in [5, 10, 15] {
-            let m = d.step(&view(c, DaemonState::Fault, bits, true, false, false), None, &can());
+            let m = d.step(
+                &view(c, DaemonState::Fault, bits, true, false, false),
+                None,
+                &can(),
+            );
             assert!(!m.ready && m.watchdog);
         }
         assert!(!d.ready_sent());
@@ -518,11 +584,26 @@ mod tests {
     #[test]
     fn stopping_once_when_the_loop_leaves_and_no_more_watchdog() {
         let mut d = Decider::new();
-        d.step(&view(10, DaemonState::Enabled, 0, true, true, false), None, &can());
-        let m = d.step(&view(12, DaemonState::Enabled, 0, true, true, true), None, &can());
+        d.step(
+            &view(10, DaemonState::Enabled, 0, true, true, false),
+            None,
+            &can(),
+        );
+        let m = d.step(
+            &view(12, DaemonState::Enabled, 0, true, true, true),
+            None,
+            &can(),
+        );
         assert!(m.stopping && !m.watchdog && !m.ready);
-        assert_eq!(m.status.as_deref(), Some("stopped after 12 cycles; can vcan0"));
-        let m = d.step(&view(12, DaemonState::Enabled, 0, true, true, true), None, &can());
+        assert_eq!(
+            m.status.as_deref(),
+            Some("stopped after 12 cycles; can vcan0")
+        );
+        let m = d.step(
+            &view(12, DaemonState::Enabled, 0, true, true, true),
+            None,
+            &can(),
+        );
         assert!(m.is_empty(), "{m:?}");
         let f = d.finish(None, None);
         assert!(!f.stopping, "STOPPING=1 was already sent");
@@ -533,7 +614,10 @@ mod tests {
         let mut d = Decider::new();
         let m = d.finish(None, Some("bus.interface = \"vcan0\": not found"));
         assert!(m.stopping);
-        assert_eq!(m.status.as_deref(), Some("start-up failed: bus.interface = \"vcan0\": not found"));
+        assert_eq!(
+            m.status.as_deref(),
+            Some("start-up failed: bus.interface = \"vcan0\": not found")
+        );
         let states: Vec<String> = m.states().iter().map(ToString::to_string).collect();
         assert_eq!(states[1], "STOPPING=1");
     }
@@ -559,9 +643,18 @@ mod tests {
 
     #[test]
     fn check_period_is_a_quarter_of_the_watchdog() {
-        assert_eq!(check_period(Some(Duration::from_secs(2))), Duration::from_millis(500));
-        assert_eq!(check_period(Some(Duration::from_secs(20))), Duration::from_secs(1));
-        assert_eq!(check_period(Some(Duration::from_millis(20))), Duration::from_millis(10));
+        assert_eq!(
+            check_period(Some(Duration::from_secs(2))),
+            Duration::from_millis(500)
+        );
+        assert_eq!(
+            check_period(Some(Duration::from_secs(20))),
+            Duration::from_secs(1)
+        );
+        assert_eq!(
+            check_period(Some(Duration::from_millis(20))),
+            Duration::from_millis(10)
+        );
         assert_eq!(check_period(None), Duration::from_secs(1));
     }
 }
