@@ -16,6 +16,8 @@ pub mod command;
 pub mod config;
 pub mod cycle;
 pub mod heartbeat;
+pub mod logging;
+pub mod notify;
 pub mod publish;
 pub mod stats;
 
@@ -390,6 +392,7 @@ fn run_loop<B: Bus>(
         p.start(monotonic_now());
     }
     let mut last_work = 0u64;
+    hb.set_rt_report(rt_report.clone()); // for the systemd notifier's status (daemon/notify.rs)
     hb.set_running();
     // ---- hot loop: no allocation, no locks, no logging below this line ----
     let reason = match cfg.loop_.pacing {
