@@ -23,4 +23,5 @@ pub mod rt;
 pub mod scenario;
 pub mod sim;
 pub mod supervisor;
+pub mod tap;
 pub mod telemetry;

@@ -1,0 +1,556 @@
+//! The terminal view: state (a window of recent samples, the latest status, pause, window
+//! length) and one pure function that draws it into a ratatui [`Frame`], so tests render it
+//! into a `TestBackend` buffer. [`super::tui`] owns the real terminal.
+//!
+//! Layout: a pane of current values and loop statistics, then three scrolling charts over
+//! the last `window` seconds: position and demand (mm), the error inside its envelope
+//! e_lo..e_hi (µm, or mm when larger), and the valve command u (V).
+
+use std::collections::VecDeque;
+
+use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
+use ratatui::layout::{Constraint, Layout, Rect};
+use ratatui::style::{Color, Modifier, Style};
+use ratatui::symbols::Marker;
+use ratatui::text::{Line, Span};
+use ratatui::widgets::{Axis, Block, Chart, Dataset, GraphType, LegendPosition, Paragraph};
+use ratatui::Frame;
+
+use crate::daemon::cycle::{DaemonState, FaultKind};
+use crate::telemetry::sample::{
+    FLAG_ENVELOPE_VIOLATION, FLAG_HELD_SAMPLE, FLAG_HOLD, FLAG_INTERLOCK, FLAG_SATURATED, FLAG_VALVE_ENABLE, REJECT_KINDS,
+};
+use crate::telemetry::{StatusSample, TelemetrySample, FIELDS};
+
+use super::gaps::GapCounter;
+
+/// Window lengths `+`/`-` step through (s).
+pub const WINDOWS_S: [f64; 8] = [0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0];
+/// Initial window (index into [`WINDOWS_S`]): 2 s.
+const DEFAULT_WINDOW: usize = 4;
+/// Samples kept: the longest window at 1 kHz.
+pub const MAX_HISTORY: usize = 20_000;
+
+/// Latched-fault names, by bit.
+const FAULTS: [(FaultKind, &str); 7] = [
+    (FaultKind::StalePosition, "stale_position"),
+    (FaultKind::StalePressure, "stale_pressure"),
+    (FaultKind::PositionLimit, "position_limit"),
+    (FaultKind::PressureLimit, "pressure_limit"),
+    (FaultKind::Envelope, "envelope"),
+    (FaultKind::SensorTimeout, "sensor_timeout"),
+    (FaultKind::NonFinite, "non_finite"),
+];
+
+/// `fault_bits` as names (`none` if clear; unknown bits as `bit<N>`).
+pub fn fault_names(bits: u16) -> String {
+    if bits == 0 {
+        return "none".into();
+    }
+    let mut names: Vec<String> = Vec::new();
+    for b in 0..16u16 {
+        if bits & (1 << b) != 0 {
+            match FAULTS.iter().find(|(k, _)| k.bit() == 1 << b) {
+                Some((_, n)) => names.push((*n).into()),
+                None => names.push(format!("bit{b}")),
+            }
+        }
+    }
+    names.join(",")
+}
+
+/// `flags` as short words.
+pub fn flag_names(flags: u8) -> String {
+    let words = [
+        (FLAG_VALVE_ENABLE, "valve"),
+        (FLAG_HELD_SAMPLE, "held"),
+        (FLAG_SATURATED, "sat"),
+        (FLAG_ENVELOPE_VIOLATION, "env-viol"),
+        (FLAG_HOLD, "hold"),
+        (FLAG_INTERLOCK, "interlock"),
+    ];
+    let v: Vec<&str> = words.iter().filter(|(b, _)| flags & b != 0).map(|(_, n)| *n).collect();
+    if v.is_empty() { "-".into() } else { v.join(" ") }
+}
+
+fn state_name(code: u8) -> &'static str {
+    match (code, DaemonState::from_code(code)) {
+        (0..=3, DaemonState::Init) => "init",
+        (0..=3, DaemonState::WaitingForSensors) => "waiting for sensors",
+        (0..=3, DaemonState::Enabled) => "enabled",
+        (0..=3, DaemonState::Fault) => "FAULT",
+        _ => "unknown",
+    }
+}
+
+/// What a key asks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Action {
+    None,
+    Quit,
+}
+
+/// Everything the view shows.
+#[derive(Debug, Clone)]
+pub struct ViewState {
+    /// Service prefix shown in the title (`ehsd/axis1`).
+    pub title: String,
+    history: VecDeque<TelemetrySample>,
+    pub status: Option<StatusSample>,
+    pub gaps: GapCounter,
+    pub paused: bool,
+    window: usize,
+    /// A line about the connection (e.g. the daemon stopped), shown in the top pane.
+    pub note: Option<String>,
+}
+
+impl ViewState {
+    pub fn new(title: impl Into<String>) -> Self {
+        Self {
+            title: title.into(),
+            history: VecDeque::with_capacity(MAX_HISTORY),
+            status: None,
+            gaps: GapCounter::default(),
+            paused: false,
+            window: DEFAULT_WINDOW,
+            note: None,
+        }
+    }
+
+    /// Adds a sample (dropped while paused: the picture stays as it was).
+    pub fn push(&mut self, s: TelemetrySample) {
+        if self.paused {
+            return;
+        }
+        if self.history.len() == MAX_HISTORY {
+            self.history.pop_front();
+        }
+        self.history.push_back(s);
+    }
+
+    pub fn latest(&self) -> Option<&TelemetrySample> {
+        self.history.back()
+    }
+
+    /// Length of the plotted window (s).
+    pub fn window_s(&self) -> f64 {
+        WINDOWS_S[self.window]
+    }
+
+    /// `q`/Esc/Ctrl-C quit, `p` pause, `+` longer window, `-` shorter.
+    pub fn key(&mut self, k: KeyEvent) -> Action {
+        match k.code {
+            KeyCode::Char('q') | KeyCode::Esc => return Action::Quit,
+            KeyCode::Char('c') if k.modifiers.contains(KeyModifiers::CONTROL) => return Action::Quit,
+            KeyCode::Char('p') | KeyCode::Char(' ') => self.paused = !self.paused,
+            KeyCode::Char('+') | KeyCode::Char('=') => self.window = (self.window + 1).min(WINDOWS_S.len() - 1),
+            KeyCode::Char('-') => self.window = self.window.saturating_sub(1),
+            _ => {}
+        }
+        Action::None
+    }
+
+    /// Samples of the window, oldest first, with their time relative to the newest (s, ≤ 0).
+    fn windowed(&self) -> Vec<(f64, &TelemetrySample)> {
+        let Some(newest) = self.history.back() else { return Vec::new() };
+        let w = self.window_s();
+        let mut v: Vec<(f64, &TelemetrySample)> = self
+            .history
+            .iter()
+            .rev()
+            .map(|s| (rel_time_s(s, newest), s))
+            .take_while(|(t, _)| *t >= -w)
+            .collect();
+        v.reverse();
+        v
+    }
+}
+
+/// Time of `s` relative to `newest` (s): from `time_ns`, or at 1 kHz from the cycle when the
+/// publisher sets no time.
+fn rel_time_s(s: &TelemetrySample, newest: &TelemetrySample) -> f64 {
+    if newest.time_ns != 0 {
+        -((newest.time_ns.saturating_sub(s.time_ns)) as f64) * 1e-9
+    } else {
+        -((newest.cycle.saturating_sub(s.cycle)) as f64) * 1e-3
+    }
+}
+
+/// At most `max` points of `(t, f(s))`: every k-th sample, and always the newest.
+fn series(win: &[(f64, &TelemetrySample)], max: usize, f: impl Fn(&TelemetrySample) -> f64) -> Vec<(f64, f64)> {
+    let stride = win.len().div_ceil(max.max(1)).max(1);
+    let mut v: Vec<(f64, f64)> = win.iter().step_by(stride).map(|(t, s)| (*t, f(s))).collect();
+    if let Some((t, s)) = win.last() {
+        if v.last().map(|p| p.0) != Some(*t) {
+            v.push((*t, f(s)));
+        }
+    }
+    v
+}
+
+/// Bounds covering every y of `sets`, padded by 5 % (a flat line gets ±1 % or ±1).
+fn y_bounds(sets: &[&[(f64, f64)]]) -> [f64; 2] {
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for p in sets.iter().flat_map(|s| s.iter()) {
+        if p.1.is_finite() {
+            lo = lo.min(p.1);
+            hi = hi.max(p.1);
+        }
+    }
+    if !lo.is_finite() {
+        return [-1.0, 1.0];
+    }
+    let pad = if hi > lo { 0.05 * (hi - lo) } else if lo != 0.0 { 0.01 * lo.abs() } else { 1.0 };
+    [lo - pad, hi + pad]
+}
+
+fn fmt_axis(v: f64) -> String {
+    let a = v.abs();
+    if a >= 100.0 || a == 0.0 {
+        format!("{v:.0}")
+    } else if a >= 1.0 {
+        format!("{v:.2}")
+    } else {
+        format!("{v:.3}")
+    }
+}
+
+/// Nanoseconds as µs or ms.
+fn fmt_ns(ns: u64) -> String {
+    if ns >= 1_000_000 {
+        format!("{:.2} ms", ns as f64 * 1e-6)
+    } else {
+        format!("{:.1} µs", ns as f64 * 1e-3)
+    }
+}
+
+fn rejects_text(s: &TelemetrySample) -> String {
+    let parts: Vec<String> = (0..REJECT_KINDS)
+        .filter(|&k| s.rejects[k] != 0)
+        .map(|k| {
+            let name = FIELDS.iter().find(|f| f.offset == core::mem::offset_of!(TelemetrySample, rejects) + 4 * k);
+            let name = name.map_or("?", |f| f.name.trim_start_matches("rejects_"));
+            format!("{name} {}", s.rejects[k])
+        })
+        .collect();
+    if parts.is_empty() { "0".into() } else { parts.join(", ") }
+}
+
+fn label(t: &str) -> Span<'_> {
+    Span::styled(t, Style::default().fg(Color::DarkGray))
+}
+
+fn values_lines(st: &ViewState) -> Vec<Line<'static>> {
+    let mut lines = Vec::new();
+    let Some(s) = st.latest() else {
+        lines.push(Line::from("waiting for telemetry samples…"));
+        if let Some(n) = &st.note {
+            lines.push(Line::from(n.clone()));
+        }
+        return lines;
+    };
+    let state_style = match s.state {
+        2 => Style::default().fg(Color::Green),
+        3 => Style::default().fg(Color::Red).add_modifier(Modifier::BOLD),
+        _ => Style::default().fg(Color::Yellow),
+    };
+    let faults = fault_names(s.fault_bits);
+    let fault_style = if s.fault_bits != 0 { Style::default().fg(Color::Red) } else { Style::default() };
+    lines.push(Line::from(vec![
+        label("state "),
+        Span::styled(state_name(s.state).to_string(), state_style),
+        label("  faults "),
+        Span::styled(faults, fault_style),
+        label("  controller "),
+        Span::raw(if s.controller == 0 { "PPC" } else { "PI" }),
+        label("  cycle "),
+        Span::raw(s.cycle.to_string()),
+        label("  flags "),
+        Span::raw(flag_names(s.flags)),
+    ]));
+    lines.push(Line::from(vec![
+        label("yd "),
+        Span::raw(format!("{:.4} mm", s.yd_m * 1e3)),
+        label("  x1 "),
+        Span::raw(format!("{:.4} mm", s.x1_m * 1e3)),
+        label("  e "),
+        Span::raw(format!("{:.2} µm", s.e_m * 1e6)),
+        label(" in "),
+        Span::raw(format!("[{:.2}, {:.2}] µm", s.e_lo_m * 1e6, s.e_hi_m * 1e6)),
+        label("  rho "),
+        Span::raw(format!("{:.4}", s.rho)),
+        label("  u "),
+        Span::raw(format!("{:.3} V", s.u_v)),
+        label("  pA "),
+        Span::raw(format!("{:.2} MPa", s.p_a_pa * 1e-6)),
+        label("  pB "),
+        Span::raw(format!("{:.2} MPa", s.p_b_pa * 1e-6)),
+    ]));
+    let mut l3 = vec![
+        label("rejects "),
+        Span::raw(rejects_text(s)),
+        label("  latency "),
+        Span::raw(fmt_ns(s.latency_ns as u64)),
+        label("  work "),
+        Span::raw(fmt_ns(s.work_ns as u64)),
+    ];
+    if let Some(ss) = &st.status {
+        l3.extend([
+            label("  | loop latency p99 "),
+            Span::raw(fmt_ns(ss.latency.p99_ns)),
+            label(" max "),
+            Span::raw(fmt_ns(ss.latency.max_ns)),
+            label("  work p99 "),
+            Span::raw(fmt_ns(ss.work.p99_ns)),
+            label("  overruns "),
+            Span::raw(ss.overruns.to_string()),
+            label("  missed "),
+            Span::raw(ss.missed_cycles.to_string()),
+            label("  telemetry failed "),
+            Span::raw(ss.telemetry_failed.to_string()),
+            label(if ss.rt_fifo == 1 { "  FIFO " } else { "  not RT" }),
+            Span::raw(if ss.rt_fifo == 1 { ss.rt_priority.to_string() } else { String::new() }),
+        ]);
+    }
+    lines.push(Line::from(l3));
+    let g = &st.gaps;
+    let gap_style = if g.gaps > 0 { Style::default().fg(Color::Yellow) } else { Style::default() };
+    let mut l4 = vec![
+        label("tap: received "),
+        Span::raw(g.received.to_string()),
+        label("  gaps "),
+        Span::styled(format!("{} (lost {})", g.gaps, g.lost), gap_style),
+        label("  restarts "),
+        Span::raw(g.restarts.to_string()),
+        label("  window "),
+        Span::raw(format!("{} s", st.window_s())),
+    ];
+    if st.paused {
+        l4.push(Span::styled("  PAUSED", Style::default().fg(Color::Black).bg(Color::Yellow)));
+    }
+    l4.push(label("   q quit · p pause · +/- window"));
+    lines.push(Line::from(l4));
+    if let Some(n) = &st.note {
+        lines.push(Line::from(Span::styled(n.clone(), Style::default().fg(Color::Yellow))));
+    }
+    lines
+}
+
+/// One chart: `sets` of (name, colour, points) over the window.
+fn chart<'a>(title: String, unit: &str, window_s: f64, sets: &'a [(&'a str, Color, Vec<(f64, f64)>)]) -> Chart<'a> {
+    let pts: Vec<&[(f64, f64)]> = sets.iter().map(|s| s.2.as_slice()).collect();
+    let [lo, hi] = y_bounds(&pts);
+    let datasets = sets
+        .iter()
+        .map(|(name, color, p)| {
+            Dataset::default()
+                .name(*name)
+                .marker(Marker::Braille)
+                .graph_type(GraphType::Line)
+                .style(Style::default().fg(*color))
+                .data(p)
+        })
+        .collect();
+    Chart::new(datasets)
+        .block(Block::bordered().title(title))
+        .legend_position(Some(LegendPosition::TopLeft))
+        .hidden_legend_constraints((Constraint::Ratio(1, 2), Constraint::Ratio(1, 2)))
+        .x_axis(
+            Axis::default()
+                .bounds([-window_s, 0.0])
+                .labels([fmt_axis(-window_s), fmt_axis(-window_s / 2.0), "0 s".to_string()]),
+        )
+        .y_axis(
+            Axis::default()
+                .title(unit.to_string())
+                .bounds([lo, hi])
+                .labels([fmt_axis(lo), fmt_axis(0.5 * (lo + hi)), fmt_axis(hi)]),
+        )
+}
+
+/// Draws the whole view into `f`.
+pub fn render(f: &mut Frame, st: &ViewState) {
+    let area = f.area();
+    let top_h = 2 + 4 + u16::from(st.note.is_some() && st.latest().is_some());
+    let [top, c1, c2, c3] = Layout::vertical([
+        Constraint::Length(top_h),
+        Constraint::Ratio(1, 3),
+        Constraint::Ratio(1, 3),
+        Constraint::Ratio(1, 3),
+    ])
+    .areas(area);
+    let title = format!(" ehs-tap {} ", st.title);
+    f.render_widget(Paragraph::new(values_lines(st)).block(Block::bordered().title(title)), top);
+
+    let win = st.windowed();
+    let w = st.window_s();
+    let max_pts = |r: Rect| 2 * r.width as usize;
+    let pos = [
+        ("yd", Color::Yellow, series(&win, max_pts(c1), |s| s.yd_m * 1e3)),
+        ("x1", Color::Cyan, series(&win, max_pts(c1), |s| s.x1_m * 1e3)),
+    ];
+    f.render_widget(chart("position x1 vs demand yd".into(), "mm", w, &pos), c1);
+
+    let big = win.iter().any(|(_, s)| s.e_lo_m.abs().max(s.e_hi_m.abs()).max(s.e_m.abs()) >= 1e-3);
+    let (scale, unit) = if big { (1e3, "mm") } else { (1e6, "µm") };
+    let err = [
+        ("e_hi", Color::Red, series(&win, max_pts(c2), |s| s.e_hi_m * scale)),
+        ("e_lo", Color::Red, series(&win, max_pts(c2), |s| s.e_lo_m * scale)),
+        ("e", Color::Green, series(&win, max_pts(c2), |s| s.e_m * scale)),
+    ];
+    f.render_widget(chart("error e inside its envelope".into(), unit, w, &err), c2);
+
+    let cmd = [("u", Color::Magenta, series(&win, max_pts(c3), |s| s.u_v))];
+    f.render_widget(chart("valve command u".into(), "V", w, &cmd), c3);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ratatui::backend::TestBackend;
+    use ratatui::crossterm::event::KeyEventKind;
+    use ratatui::Terminal;
+
+    fn key(c: char) -> KeyEvent {
+        KeyEvent::new_with_kind(KeyCode::Char(c), KeyModifiers::NONE, KeyEventKind::Press)
+    }
+
+    fn screen(st: &ViewState, w: u16, h: u16) -> String {
+        let mut t = Terminal::new(TestBackend::new(w, h)).unwrap();
+        t.draw(|f| render(f, st)).unwrap();
+        let buf = t.backend().buffer();
+        (0..h)
+            .map(|y| (0..w).map(|x| buf[(x, y)].symbol()).collect::<String>())
+            .collect::<Vec<_>>()
+            .join("\n")
+    }
+
+    /// 3 s of a 1 kHz run: a 10 mm sine demand tracked with a small error.
+    fn history(st: &mut ViewState) {
+        for k in 0..3000u64 {
+            let t = k as f64 * 1e-3;
+            let yd = 0.01 * (2.0 * std::f64::consts::PI * t).sin();
+            let mut s = TelemetrySample {
+                cycle: 100 + k,
+                time_ns: 5_000_000_000 + k * 1_000_000,
+                yd_m: yd,
+                x1_m: yd + 3e-6,
+                e_m: 3e-6,
+                e_lo_m: -20e-6,
+                e_hi_m: 20e-6,
+                rho: 0.02,
+                u_v: 2.5,
+                p_a_pa: 7.5e6,
+                p_b_pa: 2.25e6,
+                latency_ns: 12_000,
+                work_ns: 31_000,
+                state: 2,
+                controller: 0,
+                flags: FLAG_VALVE_ENABLE,
+                ..Default::default()
+            };
+            s.rejects[2] = 4;
+            st.push(s);
+            st.gaps.observe(s.cycle);
+        }
+    }
+
+    #[test]
+    fn current_values_charts_and_loop_stats_appear() {
+        let mut st = ViewState::new("ehsd/axis1");
+        history(&mut st);
+        st.status = Some(StatusSample {
+            overruns: 7,
+            latency: crate::telemetry::status::HistStats { p99_ns: 35_000, max_ns: 2_100_000, ..Default::default() },
+            ..Default::default()
+        });
+        let text = screen(&st, 200, 40);
+        if std::env::var_os("SHOW_SCREEN").is_some() {
+            println!("{text}");
+        }
+        for want in [
+            "ehs-tap ehsd/axis1",
+            "state enabled",
+            "faults none",
+            "controller PPC",
+            "cycle 3099",
+            "flags valve",
+            "u 2.500 V",
+            "pA 7.50 MPa",
+            "pB 2.25 MPa",
+            "e 3.00 µm in [-20.00, 20.00] µm",
+            "rejects bad_crc 4",
+            "latency 12.0 µs",
+            "work 31.0 µs",
+            "loop latency p99 35.0 µs max 2.10 ms",
+            "overruns 7",
+            "gaps 0 (lost 0)",
+            "window 2 s",
+            "position x1 vs demand yd",
+            "error e inside its envelope",
+            "valve command u",
+            "-2.00",
+        ] {
+            assert!(text.contains(want), "{want:?} not on screen:\n{text}");
+        }
+        // The error axis is in µm and spans the envelope (±20 µm padded by 5 %: ±22 µm).
+        assert!(text.contains("22.00 │µm") && text.contains("-22.00│"), "{text}");
+        // The line is drawn: Braille dots in the chart areas.
+        assert!(text.chars().filter(|c| ('\u{2801}'..='\u{28ff}').contains(c)).count() > 100, "{text}");
+    }
+
+    #[test]
+    fn faults_gaps_and_pause_are_shown() {
+        let mut st = ViewState::new("ehsd/x");
+        history(&mut st);
+        let mut s = *st.latest().unwrap();
+        s.cycle += 11; // 10 lost
+        s.state = 3;
+        s.fault_bits = FaultKind::PositionLimit.bit() | FaultKind::NonFinite.bit() | 1 << 12;
+        st.push(s);
+        st.gaps.observe(s.cycle);
+        assert_eq!(st.key(key('p')), Action::None);
+        st.push(TelemetrySample { cycle: 1, ..s });
+        assert_eq!(st.latest().unwrap().cycle, s.cycle, "paused: no new samples shown");
+        let text = screen(&st, 200, 40);
+        for want in ["state FAULT", "faults position_limit,non_finite,bit12", "gaps 1 (lost 10)", "PAUSED"] {
+            assert!(text.contains(want), "{want:?} not on screen:\n{text}");
+        }
+    }
+
+    #[test]
+    fn keys_change_the_window_and_quit() {
+        let mut st = ViewState::new("x");
+        assert_eq!(st.window_s(), 2.0);
+        st.key(key('+'));
+        assert_eq!(st.window_s(), 5.0);
+        for _ in 0..10 {
+            st.key(key('-'));
+        }
+        assert_eq!(st.window_s(), 0.1);
+        assert_eq!(st.key(key('q')), Action::Quit);
+        let ctrl_c = KeyEvent::new(KeyCode::Char('c'), KeyModifiers::CONTROL);
+        assert_eq!(st.key(ctrl_c), Action::Quit);
+    }
+
+    #[test]
+    fn the_window_holds_only_its_seconds_and_series_are_bounded() {
+        let mut st = ViewState::new("x");
+        history(&mut st);
+        let win = st.windowed();
+        assert_eq!(win.len(), 2001, "2 s at 1 kHz, both ends included");
+        assert_eq!(win.last().unwrap().0, 0.0);
+        let s = series(&win, 300, |s| s.u_v);
+        assert!(s.len() <= 301, "{}", s.len());
+        assert_eq!(s.last().unwrap().0, 0.0, "the newest point is always drawn");
+    }
+
+    #[test]
+    fn an_empty_view_says_it_waits() {
+        let mut st = ViewState::new("ehsd/a");
+        st.note = Some("daemon not publishing".into());
+        let text = screen(&st, 120, 30);
+        assert!(text.contains("waiting for telemetry samples"), "{text}");
+        assert!(text.contains("daemon not publishing"), "{text}");
+    }
+}
