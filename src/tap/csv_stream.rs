@@ -8,6 +8,7 @@ use std::io::{self, Write};
 use crate::telemetry::TelemetrySample;
 
 use super::select;
+use super::source::Sink;
 
 /// Whether the stream wants more samples.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -59,6 +60,18 @@ impl<W: Write> CsvStream<W> {
     /// Rows written so far.
     pub fn written(&self) -> u64 {
         self.written
+    }
+}
+
+impl<W: Write> Sink for CsvStream<W> {
+    fn sample(&mut self, s: &TelemetrySample) -> io::Result<std::ops::ControlFlow<()>> {
+        Ok(match self.push(s)? {
+            Flow::More => std::ops::ControlFlow::Continue(()),
+            Flow::Done => std::ops::ControlFlow::Break(()),
+        })
+    }
+    fn drained(&mut self) -> io::Result<()> {
+        self.flush()
     }
 }
 

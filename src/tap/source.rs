@@ -182,24 +182,36 @@ pub enum End {
     DaemonGone,
 }
 
-/// Receives until `on_sample` breaks, `stop` is set, `deadline` passes or the daemon goes;
-/// `after_batch` runs whenever the subscriber is drained (flush output there).
-pub fn drive(
-    tap: &mut Tap,
-    stop: &AtomicBool,
-    deadline: Option<Instant>,
-    mut on_sample: impl FnMut(&TelemetrySample) -> io::Result<ControlFlow<()>>,
-    mut after_batch: impl FnMut(&Tap) -> io::Result<()>,
-) -> Result<End, TapError> {
+/// Where [`drive`] delivers samples.
+pub trait Sink {
+    /// One received sample; `Break` ends [`drive`] with [`End::Done`].
+    fn sample(&mut self, s: &TelemetrySample) -> io::Result<ControlFlow<()>>;
+    /// The subscriber is drained for now (flush output here).
+    fn drained(&mut self) -> io::Result<()> {
+        Ok(())
+    }
+}
+
+/// A closure as a [`Sink`].
+pub struct FnSink<F>(pub F);
+
+impl<F: FnMut(&TelemetrySample) -> io::Result<ControlFlow<()>>> Sink for FnSink<F> {
+    fn sample(&mut self, s: &TelemetrySample) -> io::Result<ControlFlow<()>> {
+        (self.0)(s)
+    }
+}
+
+/// Receives into `sink` until it breaks, `stop` is set, `deadline` passes or the daemon goes.
+pub fn drive(tap: &mut Tap, stop: &AtomicBool, deadline: Option<Instant>, sink: &mut dyn Sink) -> Result<End, TapError> {
     let mut last_check = Instant::now();
     loop {
         while let Some(s) = tap.receive()? {
-            if on_sample(&s)?.is_break() {
-                after_batch(tap)?;
+            if sink.sample(&s)?.is_break() {
+                sink.drained()?;
                 return Ok(End::Done);
             }
         }
-        after_batch(tap)?;
+        sink.drained()?;
         if stop.load(Ordering::Relaxed) {
             return Ok(End::Signal);
         }
