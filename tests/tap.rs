@@ -312,3 +312,77 @@ fn the_tap_waits_for_the_daemon_and_ends_when_it_stops() {
     assert_eq!(r.len(), 500, "every sample sent before the stop arrives");
     assert_eq!((r[0][0], r[499][0], r[499][1]), (0.0, 499.0, sample(499).u_v));
 }
+
+/// The last 3000 bytes of `s` (at a character boundary).
+fn tail(s: &str) -> &str {
+    let start = (s.len().saturating_sub(3000)..s.len()).find(|&i| s.is_char_boundary(i)).unwrap_or(0);
+    &s[start..]
+}
+
+#[test]
+fn the_terminal_view_draws_on_a_terminal_and_quits_on_q() {
+    use std::io::Write;
+    if Command::new("script").arg("--version").output().is_err() {
+        eprintln!("skipped: util-linux `script` (a pseudo-terminal) is not installed");
+        return;
+    }
+    let mut d = Daemon::new("tui");
+    let cmd = format!(
+        "stty cols 160 rows 48; exec {TAP} --instance {} --root {}",
+        d.names.instance,
+        d.dir.path().display()
+    );
+    let mut child = Command::new("script")
+        .args(["-qec", &cmd, "/dev/null"])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let out = child.stdout.take().unwrap();
+    let (tx, rx) = mpsc::channel::<Vec<u8>>();
+    std::thread::spawn(move || {
+        let mut out = out;
+        let mut buf = [0u8; 65536];
+        while let Ok(n) = out.read(&mut buf) {
+            if n == 0 || tx.send(buf[..n].to_vec()).is_err() {
+                break;
+            }
+        }
+    });
+    d.wait_subscribers(1);
+    let mut screen = Vec::new();
+    let t0 = Instant::now();
+    // The terminal gets cursor moves between words, so look for single words: chart titles,
+    // and values that appear only once samples were received and drawn.
+    let want = ["position", "envelope", "command", "controller", "PPC", "enabled", "bad_crc"];
+    while !want.iter().all(|w| String::from_utf8_lossy(&screen).contains(w)) {
+        let text = String::from_utf8_lossy(&screen);
+        assert!(t0.elapsed() < LIMIT, "not drawn: …{}", tail(&text));
+        for _ in 0..5 {
+            d.send(|_, _| {});
+        }
+        std::thread::sleep(Duration::from_millis(5));
+        while let Ok(b) = rx.try_recv() {
+            screen.extend(b);
+        }
+    }
+    child.stdin.as_mut().unwrap().write_all(b"q").unwrap();
+    let t1 = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(t1.elapsed() < LIMIT, "q did not quit the view");
+        d.send(|_, _| {});
+        std::thread::sleep(Duration::from_millis(2));
+    };
+    assert!(status.success(), "{status:?}");
+    while let Ok(b) = rx.recv_timeout(Duration::from_millis(200)) {
+        screen.extend(b);
+    }
+    let text = String::from_utf8_lossy(&screen);
+    let end = tail(&text);
+    assert!(end.contains("ehs-tap: received") && end.contains("0 gaps (0 lost)"), "summary after quitting: …{end}");
+    assert_eq!(d.send_errors, 0);
+}

@@ -275,7 +275,6 @@ fn run_trigger(
             Ok(if trig.is_stopped() { ControlFlow::Break(()) } else { ControlFlow::Continue(()) })
     });
     let end = drive(tap, stop, deadline, &mut sink)?;
-    drop(sink);
     if trig.captures() > 0 {
         return Ok(ExitCode::SUCCESS);
     }

@@ -336,8 +336,11 @@ fn values_lines(st: &ViewState) -> Vec<Line<'static>> {
     lines
 }
 
-/// One chart: `sets` of (name, colour, points) over the window.
-fn chart<'a>(title: String, unit: &str, window_s: f64, sets: &'a [(&'a str, Color, Vec<(f64, f64)>)]) -> Chart<'a> {
+/// One line of a chart: name, colour, points.
+type Series<'a> = (&'a str, Color, Vec<(f64, f64)>);
+
+/// One chart of `sets` over the window.
+fn chart<'a>(title: String, unit: &str, window_s: f64, sets: &'a [Series<'a>]) -> Chart<'a> {
     let pts: Vec<&[(f64, f64)]> = sets.iter().map(|s| s.2.as_slice()).collect();
     let [lo, hi] = y_bounds(&pts);
     let datasets = sets
