@@ -13,6 +13,8 @@ use ehsd::telemetry::services::{self, IpcOptions, ServiceNames, TelemetryService
 use ehsd::telemetry::{TelemetrySample, FIELDS};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
+use nix::sys::signal::{kill, Signal};
+use nix::unistd::Pid;
 
 const TAP: &str = env!("CARGO_BIN_EXE_ehs-tap");
 const LIMIT: Duration = Duration::from_secs(20);
@@ -385,4 +387,41 @@ fn the_terminal_view_draws_on_a_terminal_and_quits_on_q() {
     let end = tail(&text);
     assert!(end.contains("ehs-tap: received") && end.contains("0 gaps (0 lost)"), "summary after quitting: …{end}");
     assert_eq!(d.send_errors, 0);
+}
+
+#[test]
+fn a_stalled_tap_loses_its_oldest_samples_and_counts_the_gap() {
+    let mut d = Daemon::new("stall");
+    let mut t = d.tap(&["--csv", "--fields", "cycle", "--history", "0"]);
+    d.wait_subscribers(1);
+    let t0 = Instant::now();
+    while t.poll() < 101 {
+        assert!(t0.elapsed() < LIMIT, "tap got {} lines", t.got.len());
+        if d.next < 100 {
+            d.send(|_, _| {});
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let pid = Pid::from_raw(t.child.id() as i32);
+    kill(pid, Signal::SIGSTOP).unwrap();
+    let burst = 3 * services::TELEMETRY_BUFFER as u64;
+    for _ in 0..burst {
+        d.send(|_, _| {});
+    }
+    assert_eq!(d.send_errors, 0, "a stalled subscriber never fails or blocks the publisher");
+    kill(pid, Signal::SIGCONT).unwrap();
+    let last = d.next - 1;
+    let t1 = Instant::now();
+    while t.poll() < 1 + 100 + services::TELEMETRY_BUFFER {
+        assert!(t1.elapsed() < LIMIT, "tap got {} lines after resuming", t.got.len());
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    kill(pid, Signal::SIGTERM).unwrap(); // asks the tap to detach
+    let (code, err) = t.finish(|| {});
+    assert_eq!(code, 0, "{err}");
+    let cycles: Vec<u64> = rows(&t.got).iter().map(|r| r[0] as u64).collect();
+    let lost = burst - services::TELEMETRY_BUFFER as u64;
+    assert_eq!(cycles.len(), 100 + services::TELEMETRY_BUFFER, "the buffer's newest samples");
+    assert_eq!((cycles[99], cycles[100], *cycles.last().unwrap()), (99, 100 + lost, last));
+    assert!(err.contains(&format!("(signal); 1 gaps ({lost} samples lost)")), "{err}");
 }
