@@ -249,6 +249,10 @@ fn a_bad_field_name_exits_2_and_lists_the_valid_names() {
     let out = Command::new(TAP).args(["--trigger", "pos", "--level", "1", "--out", "/tmp/x.csv"]).output().unwrap();
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown field \"pos\""));
+    // The view on a pipe is refused at once (not after waiting for a daemon).
+    let out = Command::new(TAP).args(["--instance", "nobody"]).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("use --csv"), "{out:?}");
 }
 
 #[test]

@@ -166,6 +166,12 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    if !cli.csv && cli.trigger.is_none() {
+        if let Err(e) = ehsd::tap::tui::check_terminal() {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    }
     let stop = match stop_flag() {
         Ok(s) => s,
         Err(e) => {

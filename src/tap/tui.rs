@@ -14,13 +14,18 @@ const FRAME: Duration = Duration::from_millis(50);
 /// Key poll timeout: also the receive period of the loop.
 const KEY_POLL: Duration = Duration::from_millis(5);
 
+/// The view needs a terminal on stdout (checked before waiting for the daemon).
+pub fn check_terminal() -> Result<(), String> {
+    if std::io::stdout().is_terminal() {
+        Ok(())
+    } else {
+        Err("the terminal view needs a terminal on stdout; use --csv to stream rows to a pipe or file".into())
+    }
+}
+
 /// Runs until `q` or a signal.
 pub fn run(tap: &mut Tap, stop: &AtomicBool) -> Result<(), TapError> {
-    if !std::io::stdout().is_terminal() {
-        return Err(TapError::Io(std::io::Error::other(
-            "the terminal view needs a terminal on stdout; use --csv to stream rows to a pipe or file",
-        )));
-    }
+    check_terminal().map_err(|e| TapError::Io(std::io::Error::other(e)))?;
     let title = tap.names().telemetry.trim_end_matches("/telemetry").to_string();
     let mut terminal = ratatui::try_init()?;
     let r = event_loop(&mut terminal, tap, stop, ViewState::new(title));
