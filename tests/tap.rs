@@ -194,21 +194,26 @@ fn csv_rows_carry_the_published_values_and_every_decimates() {
     assert_eq!(d.send_errors, 0);
 }
 
+/// Runs `ehs-tap --trigger yd_m --level 0.5 ARGS` against yd_m = `yd(cycle)` from cycle 0;
+/// returns the capture file's lines and the tap's stderr (after checking it exited 0).
+fn capture(tag: &str, args: &[&str], yd: impl Fn(u64) -> f64) -> (Vec<String>, String) {
+    let mut d = Daemon::new(tag);
+    let out = d.dir.path().join(format!("{tag}.csv"));
+    let mut t = d.tap(&[&["--trigger", "yd_m", "--level", "0.5", "--history", "0", "--out", out.to_str().unwrap()], args].concat());
+    d.wait_subscribers(1);
+    let (code, err) = t.finish(|| d.send(|k, s| s.yd_m = yd(k)));
+    assert_eq!(code, 0, "{err}");
+    let text = std::fs::read_to_string(&out).unwrap();
+    (text.lines().map(String::from).collect(), err)
+}
+
 #[test]
 fn a_trigger_saves_pre_and_post_samples_around_the_crossing() {
-    let mut d = Daemon::new("trig");
-    let out = d.dir.path().join("rise.csv");
-    let mut t = d.tap(&[
-        "--trigger", "yd_m", "--level", "0.5", "--edge", "rising", "--pre", "20", "--post", "30",
-        "--out", out.to_str().unwrap(), "--fields", "cycle,yd_m", "--history", "0",
-    ]);
-    d.wait_subscribers(1);
     // A ramp of 0.01 per cycle: 0.49 at cycle 49, 0.5 at cycle 50.
-    let (code, err) = t.finish(|| d.send(|k, s| s.yd_m = k as f64 * 0.01));
-    assert_eq!(code, 0, "{err}");
+    let (lines, err) = capture("rise", &["--edge", "rising", "--pre", "20", "--post", "30", "--fields", "cycle,yd_m"], |k| {
+        k as f64 * 0.01
+    });
     assert!(err.contains("triggered at cycle 50 (yd_m = 0.5): saved 20 pre + 30 post samples"), "{err}");
-    let text = std::fs::read_to_string(&out).unwrap();
-    let lines: Vec<String> = text.lines().map(String::from).collect();
     assert_eq!(lines[0], "rel,cycle,yd_m");
     let r = rows(&lines);
     assert_eq!(r.len(), 50);
@@ -221,17 +226,9 @@ fn a_trigger_saves_pre_and_post_samples_around_the_crossing() {
 
 #[test]
 fn a_trigger_with_fewer_samples_before_it_keeps_them_all() {
-    let mut d = Daemon::new("fall");
-    let out = d.dir.path().join("fall.csv");
-    let mut t = d.tap(&[
-        "--trigger", "yd_m", "--level", "0.5", "--edge", "falling", "--pre", "100", "--post", "5",
-        "--out", out.to_str().unwrap(), "--fields", "cycle", "--history", "0",
-    ]);
-    d.wait_subscribers(1);
-    let (code, err) = t.finish(|| d.send(|k, s| s.yd_m = 1.0 - k as f64 * 0.01));
-    assert_eq!(code, 0, "{err}");
-    let text = std::fs::read_to_string(&out).unwrap();
-    let lines: Vec<String> = text.lines().map(String::from).collect();
+    let (lines, _) = capture("fall", &["--edge", "falling", "--pre", "100", "--post", "5", "--fields", "cycle"], |k| {
+        1.0 - k as f64 * 0.01
+    });
     let r = rows(&lines);
     assert_eq!(r.len(), 55, "50 samples preceded the crossing at cycle 50, then 5 post");
     assert_eq!((r[0][0], r[0][1], r[50][0], r[50][1]), (-50.0, 0.0, 0.0, 50.0));
