@@ -32,7 +32,7 @@ const DEFAULT_WINDOW: usize = 4;
 pub const MAX_HISTORY: usize = 20_000;
 
 /// Latched-fault names, by bit.
-const FAULTS: [(FaultKind, &str); 7] = [
+const FAULTS: [(FaultKind, &str); 9] = [
     (FaultKind::StalePosition, "stale_position"),
     (FaultKind::StalePressure, "stale_pressure"),
     (FaultKind::PositionLimit, "position_limit"),
@@ -40,6 +40,8 @@ const FAULTS: [(FaultKind, &str); 7] = [
     (FaultKind::Envelope, "envelope"),
     (FaultKind::SensorTimeout, "sensor_timeout"),
     (FaultKind::NonFinite, "non_finite"),
+    (FaultKind::Interlock, "interlock"),
+    (FaultKind::SupervisorLost, "supervisor_lost"),
 ];
 
 /// `fault_bits` as names (`none` if clear; unknown bits as `bit<N>`).
@@ -518,6 +520,14 @@ mod tests {
         let text = screen(&st, 200, 40);
         for want in ["state FAULT", "faults position_limit,non_finite,bit12", "gaps 1 (lost 10)", "PAUSED"] {
             assert!(text.contains(want), "{want:?} not on screen:\n{text}");
+        }
+    }
+
+    #[test]
+    fn fault_names_are_the_daemons_own() {
+        for (k, name) in FAULTS {
+            assert_eq!(serde_json::to_value(k).unwrap(), *name, "{k:?}");
+            assert_eq!(fault_names(k.bit()), *name);
         }
     }
 
