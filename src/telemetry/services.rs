@@ -85,9 +85,11 @@ pub struct IpcOptions {
     pub root_path: Option<std::path::PathBuf>,
 }
 
-/// The iceoryx2 config for `opts`: defaults, with the root path replaced.
+/// The iceoryx2 config for `opts`: iceoryx2's global one (its config file, e.g.
+/// `/etc/iceoryx2/iceoryx2.toml` written by tools/install, or its defaults), with the root
+/// path replaced if `opts` names one.
 pub fn ipc_config(opts: &IpcOptions) -> Result<Config, IpcError> {
-    let mut cfg = Config::default();
+    let mut cfg = Config::global_config().clone();
     if let Some(root) = &opts.root_path {
         let mut s = root.to_string_lossy().into_owned();
         if !s.ends_with('/') {
