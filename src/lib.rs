@@ -23,6 +23,7 @@ pub mod rt;
 pub mod scenario;
 pub mod sim;
 pub mod supervisor;
+pub mod tap;
 pub mod telemetry;
 
 // Lib unit tests count allocations inside `assert_no_alloc` scopes (the loop's no-allocation
