@@ -1,9 +1,24 @@
-//! ehs-logger: records every telemetry sample (MCAP, CSV). Placeholder: filled in by the
-//! logger work (issue 4).
+//! ehs-logger: records every telemetry sample to disk (docs/telemetry.md, "ehs-logger").
+//!
+//! - [`config`]: `[logger]` of the shared config file.
+//! - [`gaps`]: lost samples from the cycle counter (pure).
+//! - [`json`], [`status_json`], [`events`]: message encodings and their JSON Schemas.
+//! - [`mcap_writer`], [`csv_writer`]: one file each; [`rotate`]: naming and rotation.
+//! - [`recorder`]: the writer thread's side (gaps → events, files, rotation).
+//! - [`run`]: the receive loop (iceoryx2 subscriber → bounded queue → writer thread).
+//! - [`read`]: reading a log back.
 
-use serde::{Deserialize, Serialize};
+pub mod config;
+pub mod csv_writer;
+pub mod events;
+pub mod gaps;
+pub mod json;
+pub mod mcap_writer;
+pub mod read;
+pub mod recorder;
+pub mod rotate;
+pub mod run;
+pub mod status_json;
 
-/// `[logger]` of the shared config file.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct LoggerConfig {}
+pub use config::{Format, LoggerConfig};
+pub use run::{run, RunSettings, RunSummary};

@@ -1,0 +1,123 @@
+//! ehs-logger: records every telemetry sample of one ehsd instance to MCAP and/or CSV
+//! (docs/telemetry.md, "ehs-logger").
+//!
+//! Exit codes: 0 stopped cleanly (SIGTERM/SIGINT or --duration), 1 failed while running
+//! (iceoryx2, disk), 2 bad command line or config file.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use clap::Parser;
+use ehsd::daemon::config::DaemonConfig;
+use ehsd::logger::{self, Format, RunSettings};
+use ehsd::telemetry::services::validate_instance;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "ehs-logger",
+    version,
+    about = "Records every ehsd telemetry sample to MCAP (Foxglove, PlotJuggler) and/or CSV",
+    long_about = "Subscribes to the telemetry and status services of one ehsd instance over \
+iceoryx2 and writes every sample to disk: MCAP with JSON messages and JSON Schemas (channels \
+/ehsd/<instance>/telemetry, /status and /logger_events), and/or CSV. Lost samples are found from \
+the cycle counter and written to the log as gap events. Files are named \
+<instance>-<UTC start>-<seq>.mcap and rotate by size or age ([logger] rotate_mb, rotate_s).\n\n\
+Settings come from the shared ehsd config file: [telemetry] (instance, root_path; env \
+EHSD_IPC_ROOT overrides the root) and [logger] (dir, format, rotate_mb, rotate_s, csv_fields, \
+poll_ms, queue_samples, flush_ms, compress, record_history). Without --config the defaults apply.\n\n\
+SIGTERM/SIGINT (or the end of --duration): drain what is buffered, write the stop event, finish \
+every file (MCAP summary and index), print one JSON summary line on stdout (samples, gaps, lost \
+samples, files, receipt latency) and exit 0.\n\n\
+Exit codes: 0 clean stop, 1 failure while running (iceoryx2, disk), 2 bad arguments or config."
+)]
+struct Cli {
+    /// The shared ehsd config file (TOML; [telemetry] and [logger] are used).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Folder of the log files (overrides logger.dir).
+    #[arg(long, value_name = "DIR")]
+    dir: Option<PathBuf>,
+    /// mcap, csv or both (overrides logger.format).
+    #[arg(long, value_name = "FORMAT")]
+    format: Option<Format>,
+    /// ehsd instance to record (overrides telemetry.instance).
+    #[arg(long, value_name = "NAME")]
+    instance: Option<String>,
+    /// Stop after S seconds (default: until SIGTERM/SIGINT).
+    #[arg(long, value_name = "S", value_parser = positive_seconds)]
+    duration: Option<f64>,
+}
+
+fn positive_seconds(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err(format!("expected a positive number of seconds, got {s:?}")),
+    }
+}
+
+fn settings(cli: Cli) -> Result<RunSettings, String> {
+    let cfg = match &cli.config {
+        Some(p) => DaemonConfig::from_file(p).map_err(|e| e.to_string())?,
+        None => DaemonConfig::default(),
+    };
+    let shown = cli.config.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "defaults".into());
+    let mut lg = cfg.logger.clone();
+    if let Some(d) = cli.dir {
+        lg.dir = d;
+    }
+    if let Some(f) = cli.format {
+        lg.format = f;
+    }
+    lg.validate().map_err(|e| format!("{shown}: {e}"))?;
+    let instance = cli.instance.unwrap_or(cfg.telemetry.instance.clone());
+    validate_instance(&instance).map_err(|e| format!("--instance {instance:?}: {e}"))?;
+    Ok(RunSettings {
+        instance,
+        ipc: cfg.telemetry.ipc_options(),
+        logger: lg,
+        duration: cli.duration.map(Duration::from_secs_f64),
+    })
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let s = match settings(cli) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let stop = match ehsd::rt::install_shutdown_handler() {
+        Ok(f) => f,
+        Err(e) => {
+            eprintln!("error: signal handlers: {e}");
+            return ExitCode::from(1);
+        }
+    };
+    match logger::run(&s, stop) {
+        Ok(sum) => {
+            let r = &sum.recorder;
+            eprintln!(
+                "ehs-logger {}: {} samples (cycles {:?}..{:?}), {} gaps, {} lost, {} queue drops, files: {}",
+                sum.instance,
+                r.samples,
+                r.first_cycle,
+                r.last_cycle,
+                r.gaps,
+                r.lost_samples,
+                sum.queue_dropped,
+                r.files.iter().map(|f| f.display().to_string()).collect::<Vec<_>>().join(" ")
+            );
+            let line = serde_json::to_string(&sum).expect("summary serialises");
+            let _ = writeln!(std::io::stdout(), "{line}");
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(1)
+        }
+    }
+}

@@ -1,0 +1,65 @@
+//! Reading a log back (tests, tools): every message of an MCAP file, decoded, also from a
+//! file a killed logger left without its summary (up to its last flushed chunk).
+
+use std::path::Path;
+
+use mcap::read::Options;
+use serde_json::Value;
+
+use super::json::{decode_sample, Decoded};
+
+/// The contents of one MCAP log.
+#[derive(Debug, Default)]
+pub struct LogContents {
+    /// Telemetry messages in file order: (log_time, decoded sample).
+    pub telemetry: Vec<(u64, Decoded)>,
+    pub status: Vec<Value>,
+    pub events: Vec<Value>,
+    /// The file ends with a summary section holding statistics and a chunk index (a clean close).
+    pub indexed: bool,
+    /// Message count in the summary's statistics (if indexed).
+    pub summary_messages: Option<u64>,
+    /// Why reading stopped early (a truncated file), if it did.
+    pub truncated: Option<String>,
+}
+
+impl LogContents {
+    /// Events of `kind` ("gap", "start", ...).
+    pub fn events_of(&self, kind: &str) -> Vec<&Value> {
+        self.events.iter().filter(|e| e["kind"] == kind).collect()
+    }
+}
+
+/// Reads `path`; errors name the file and the message that failed to decode.
+pub fn read_mcap(path: &Path) -> Result<LogContents, String> {
+    let buf = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut out = LogContents::default();
+    if let Ok(Some(s)) = mcap::Summary::read(&buf) {
+        out.indexed = s.stats.is_some() && !s.chunk_indexes.is_empty();
+        out.summary_messages = s.stats.map(|st| st.message_count);
+    }
+    let stream = mcap::MessageStream::new_with_options(&buf, Options::IgnoreEndMagic.into())
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    for m in stream {
+        let m = match m {
+            Ok(m) => m,
+            Err(e) => {
+                out.truncated = Some(e.to_string());
+                break;
+            }
+        };
+        let topic = m.channel.topic.as_str();
+        let bad = |e: String| format!("{}: {topic} message {}: {e}", path.display(), m.sequence);
+        if topic.ends_with("/telemetry") {
+            out.telemetry.push((m.log_time, decode_sample(&m.data).map_err(bad)?));
+        } else {
+            let v: Value = serde_json::from_slice(&m.data).map_err(|e| bad(e.to_string()))?;
+            if topic.ends_with("/logger_events") {
+                out.events.push(v);
+            } else {
+                out.status.push(v);
+            }
+        }
+    }
+    Ok(out)
+}

@@ -1,0 +1,168 @@
+//! The receive loop: a telemetry and a status subscriber polled every `poll_ms`, samples
+//! handed to the writer thread through a bounded queue (a disk stall fills the queue, never
+//! the iceoryx2 buffer), stop on the shutdown flag or after the duration.
+//!
+//! The daemon never notifies per cycle (a `notify()` costs more than the whole publish), so
+//! the logger polls: at 5 ms a poll drains about 5 samples; the subscriber buffer holds 2 s.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{self, RecvTimeoutError, TrySendError};
+use std::time::Duration;
+
+use serde::Serialize;
+
+use super::config::LoggerConfig;
+use super::recorder::{Recorder, RecorderStats};
+use crate::daemon::stats::{HistSummary, LogHistogram};
+use crate::rt::monotonic_now;
+use crate::telemetry::services::{self, port_err, IpcOptions, ServiceNames, TELEMETRY_BUFFER};
+use crate::telemetry::{StatusSample, TelemetrySample};
+
+/// What to record from where, for how long.
+#[derive(Debug, Clone)]
+pub struct RunSettings {
+    pub instance: String,
+    pub ipc: IpcOptions,
+    pub logger: LoggerConfig,
+    /// Stop after this long (None: until the stop flag).
+    pub duration: Option<Duration>,
+}
+
+/// The final one-line summary.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunSummary {
+    pub instance: String,
+    /// `signal` or `duration`.
+    pub exit_reason: &'static str,
+    /// Telemetry samples received from iceoryx2.
+    pub received: u64,
+    /// Samples dropped because the writer's queue was full (they also show as gaps).
+    pub queue_dropped: u64,
+    #[serde(flatten)]
+    pub recorder: RecorderStats,
+    /// CLOCK_MONOTONIC at receipt − the sample's `time_ns` (its cycle's wake-up), live
+    /// samples only (not the history handed over at connect).
+    pub receipt_latency: HistSummary,
+    pub elapsed_s: f64,
+}
+
+enum Msg {
+    Telemetry(TelemetrySample, bool),
+    Status(StatusSample),
+}
+
+fn writer_thread(
+    mut rec: Recorder,
+    rx: mpsc::Receiver<Msg>,
+    flush_ns: u64,
+) -> Result<(Recorder, u64), String> {
+    let mut next_flush = monotonic_now() + flush_ns;
+    loop {
+        let now = monotonic_now();
+        let wait = Duration::from_nanos(next_flush.saturating_sub(now));
+        match rx.recv_timeout(wait) {
+            Ok(Msg::Telemetry(s, history)) => rec.telemetry(&s, history)?,
+            Ok(Msg::Status(s)) => rec.status(&s)?,
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => return Ok((rec, monotonic_now())),
+        }
+        let now = monotonic_now();
+        if now >= next_flush {
+            rec.tick(now)?;
+            next_flush = now + flush_ns;
+        }
+    }
+}
+
+/// Records until `stop` is set or the duration has passed; drains what is buffered, closes
+/// the files (summary and index) and returns the summary.
+pub fn run(settings: &RunSettings, stop: &AtomicBool) -> Result<RunSummary, String> {
+    let cfg = &settings.logger;
+    cfg.validate()?;
+    let names = ServiceNames::new(&settings.instance).map_err(|e| e.to_string())?;
+    // Node creation also removes what dead nodes (a kill -9ed logger) left behind.
+    let node = services::create_node("ehs-logger", &settings.ipc).map_err(|e| e.to_string())?;
+    let tel = services::telemetry_service(&node, &names).map_err(|e| e.to_string())?;
+    let sta = services::status_service(&node, &names).map_err(|e| e.to_string())?;
+    let connect_ns = monotonic_now();
+    let sub = tel
+        .subscriber_builder()
+        .buffer_size(TELEMETRY_BUFFER)
+        .create()
+        .map_err(|e| port_err(&names.telemetry, e).to_string())?;
+    let status_sub = sta.subscriber_builder().create().map_err(|e| port_err(&names.status, e).to_string())?;
+
+    let rec = Recorder::open(cfg, &settings.instance, connect_ns)?;
+    let (tx, rx) = mpsc::sync_channel::<Msg>(cfg.queue_samples);
+    let flush_ns = (cfg.flush_ms * 1e6) as u64;
+    let writer = std::thread::Builder::new()
+        .name("ehs-logger-wr".into())
+        .spawn(move || writer_thread(rec, rx, flush_ns))
+        .map_err(|e| format!("writer thread: {e}"))?;
+
+    let poll = Duration::from_secs_f64(cfg.poll_ms / 1e3);
+    let end_ns = settings.duration.map(|d| connect_ns + d.as_nanos() as u64);
+    let mut latency = LogHistogram::new();
+    let (mut received, mut dropped) = (0u64, 0u64);
+    let mut exit_reason = "signal";
+    let mut receive_error = None;
+    loop {
+        let done = stop.load(Ordering::Relaxed);
+        let timed_out = end_ns.is_some_and(|e| monotonic_now() >= e);
+        // Drain after the stop request too: what arrived until now is recorded.
+        loop {
+            match sub.receive() {
+                Ok(Some(s)) => {
+                    let now = monotonic_now();
+                    let s: TelemetrySample = *s;
+                    received += 1;
+                    let history = s.time_ns < connect_ns;
+                    if !history {
+                        latency.record(now.saturating_sub(s.time_ns));
+                    }
+                    if history && !cfg.record_history {
+                        continue;
+                    }
+                    match tx.try_send(Msg::Telemetry(s, history)) {
+                        Ok(()) => {}
+                        Err(TrySendError::Full(_)) => dropped += 1,
+                        Err(TrySendError::Disconnected(_)) => break,
+                    }
+                }
+                Ok(None) => break,
+                Err(e) => {
+                    receive_error = Some(format!("{}: receive: {e:?}", names.telemetry));
+                    break;
+                }
+            }
+        }
+        while let Ok(Some(s)) = status_sub.receive() {
+            let _ = tx.try_send(Msg::Status(*s));
+        }
+        if done || timed_out || receive_error.is_some() || writer.is_finished() {
+            if timed_out && !done {
+                exit_reason = "duration";
+            }
+            break;
+        }
+        // Interrupted by a signal: the flag says what to do.
+        let _ = node.wait(poll);
+    }
+    drop(tx);
+    let (rec, now) = writer
+        .join()
+        .map_err(|_| "writer thread panicked".to_string())??;
+    if let Some(e) = receive_error {
+        return Err(e);
+    }
+    let recorder = rec.close(now, &format!("logger stopped ({exit_reason})"))?;
+    Ok(RunSummary {
+        instance: settings.instance.clone(),
+        exit_reason,
+        received,
+        queue_dropped: dropped,
+        recorder,
+        receipt_latency: latency.summary_us(),
+        elapsed_s: (now - connect_ns) as f64 / 1e9,
+    })
+}
