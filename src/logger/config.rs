@@ -123,12 +123,12 @@ impl LoggerConfig {
 
     /// Size limit in bytes, if any.
     pub fn rotate_bytes(&self) -> Option<u64> {
-        (self.rotate_mb > 0.0).then(|| (self.rotate_mb * 1024.0 * 1024.0) as u64)
+        (self.rotate_mb > 0.0).then_some((self.rotate_mb * 1024.0 * 1024.0) as u64)
     }
 
     /// Age limit in ns, if any.
     pub fn rotate_ns(&self) -> Option<u64> {
-        (self.rotate_s > 0.0).then(|| (self.rotate_s * 1e9) as u64)
+        (self.rotate_s > 0.0).then_some((self.rotate_s * 1e9) as u64)
     }
 
     /// Indexes into `FIELDS` of the CSV columns (validated names; all if empty).

@@ -46,9 +46,12 @@ pub struct RunSummary {
     pub elapsed_s: f64,
 }
 
+// Telemetry by value: no allocation per sample at 1 kHz.
+#[allow(clippy::large_enum_variant)]
 enum Msg {
     Telemetry(TelemetrySample, bool),
-    Status(StatusSample),
+    /// Boxed: 10 Hz, and it keeps the queue's slots at the telemetry sample's size.
+    Status(Box<StatusSample>),
 }
 
 fn writer_thread(
@@ -137,7 +140,7 @@ pub fn run(settings: &RunSettings, stop: &AtomicBool) -> Result<RunSummary, Stri
             }
         }
         while let Ok(Some(s)) = status_sub.receive() {
-            let _ = tx.try_send(Msg::Status(*s));
+            let _ = tx.try_send(Msg::Status(Box::new(*s)));
         }
         if done || timed_out || receive_error.is_some() || writer.is_finished() {
             if timed_out && !done {

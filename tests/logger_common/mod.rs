@@ -95,7 +95,7 @@ pub fn synth(c: u64, time_ns: u64) -> TelemetrySample {
         yd_m: (x * 1e-3).sin() * 0.01,
         yd_dot_mps: (x * 1e-3).cos() * 1e-2 / 3.0,
         x1_m: 0.02 + x * 1e-9,
-        x3_pa: x * 1234.567_891,
+        x3_pa: x * 1234.567891,
         e_m: (x * 0.37).cos() * 1e-5 / 7.0,
         rho: 1.0 / (1.0 + x),
         z3: -1e-300 * x,
