@@ -114,6 +114,15 @@ fn a_jump_in_the_cycle_counter_is_one_gap_event_with_the_lost_count() {
     // The event sits in time order: at the sample after the gap.
     let t150 = log.telemetry.iter().find(|(_, s)| s.cycle == 150).unwrap().0;
     assert_eq!(gaps[0]["time_ns"].as_u64(), Some(t150));
+    // --check recomputes the same from the cycle sequence.
+    let o = Command::new(LOGGER).arg("--check").arg(&setup.files("mcap")[0]).output().unwrap();
+    assert_eq!(o.status.code(), Some(0));
+    let c: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!((c["samples"].as_u64(), c["gaps"].as_u64(), c["lost_samples"].as_u64(), c["gap_events_lost"].as_u64()), (Some(151), Some(1), Some(49), Some(49)), "{c}");
+    assert_eq!((c["first_cycle"].as_u64(), c["last_cycle"].as_u64(), c["indexed"].as_bool()), (Some(0), Some(199), Some(true)));
+    let o = Command::new(LOGGER).args(["--check", "/nonexistent.mcap"]).output().unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("/nonexistent.mcap"));
 }
 
 #[test]

@@ -2,7 +2,7 @@
 //! (docs/telemetry.md, "ehs-logger").
 //!
 //! Exit codes: 0 stopped cleanly (SIGTERM/SIGINT or --duration), 1 failed while running
-//! (iceoryx2, disk), 2 bad command line or config file.
+//! (iceoryx2, disk) or a `--check` file unreadable, 2 bad command line or config file.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -30,6 +30,7 @@ poll_ms, queue_samples, flush_ms, compress, record_history). Without --config th
 SIGTERM/SIGINT (or the end of --duration): drain what is buffered, write the stop event, finish \
 every file (MCAP summary and index), print one JSON summary line on stdout (samples, gaps, lost \
 samples, files, receipt latency) and exit 0.\n\n\
+--check FILE... reads logs back instead (one JSON line per file).\n\n\
 Exit codes: 0 clean stop, 1 failure while running (iceoryx2, disk), 2 bad arguments or config."
 )]
 struct Cli {
@@ -48,6 +49,10 @@ struct Cli {
     /// Stop after S seconds (default: until SIGTERM/SIGINT).
     #[arg(long, value_name = "S", value_parser = positive_seconds)]
     duration: Option<f64>,
+    /// Do not record: read these MCAP logs back and print one JSON line per file (samples,
+    /// first/last cycle, gaps and lost samples in its cycle sequence, whether it is indexed).
+    #[arg(long, value_name = "FILE", num_args = 1.., conflicts_with_all = ["config", "dir", "format", "instance", "duration"])]
+    check: Vec<PathBuf>,
 }
 
 fn positive_seconds(s: &str) -> Result<f64, String> {
@@ -81,8 +86,25 @@ fn settings(cli: Cli) -> Result<RunSettings, String> {
     })
 }
 
+fn check(files: &[PathBuf]) -> ExitCode {
+    let mut code = ExitCode::SUCCESS;
+    for f in files {
+        match logger::read::check(f) {
+            Ok(c) => println!("{}", serde_json::to_string(&c).expect("check serialises")),
+            Err(e) => {
+                eprintln!("error: {e}");
+                code = ExitCode::from(1);
+            }
+        }
+    }
+    code
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    if !cli.check.is_empty() {
+        return check(&cli.check);
+    }
     let s = match settings(cli) {
         Ok(s) => s,
         Err(e) => {

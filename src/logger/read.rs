@@ -63,3 +63,54 @@ pub fn read_mcap(path: &Path) -> Result<LogContents, String> {
     }
     Ok(out)
 }
+
+/// What `ehs-logger --check` reports of one file.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct FileCheck {
+    pub file: String,
+    pub indexed: bool,
+    pub truncated: Option<String>,
+    pub samples: u64,
+    pub first_cycle: Option<u64>,
+    pub last_cycle: Option<u64>,
+    /// Gaps and lost samples in the file's cycle sequence (recomputed, not the events).
+    pub gaps: u64,
+    pub lost_samples: u64,
+    pub restarts: u64,
+    pub status_samples: u64,
+    /// Lost samples the file's gap events report (should equal `lost_samples`).
+    pub gap_events_lost: u64,
+    pub max_abs_e_m: f64,
+}
+
+/// Reads `path` back and checks its cycle sequence.
+pub fn check(path: &Path) -> Result<FileCheck, String> {
+    let l = read_mcap(path)?;
+    let mut g = super::gaps::GapDetector::new();
+    let mut max_e = 0.0f64;
+    let e_i = crate::telemetry::sample::field_index("e_m").expect("e_m is a field");
+    for (_, d) in &l.telemetry {
+        g.observe(d.cycle, d.time_ns);
+        max_e = max_e.max(d.values[e_i].abs());
+    }
+    let gap_events_lost = l
+        .events
+        .iter()
+        .filter(|e| e["kind"] == "gap" || e["kind"] == "restart")
+        .filter_map(|e| e["lost"].as_u64())
+        .sum();
+    Ok(FileCheck {
+        file: path.display().to_string(),
+        indexed: l.indexed,
+        truncated: l.truncated.clone(),
+        samples: l.telemetry.len() as u64,
+        first_cycle: l.telemetry.first().map(|t| t.1.cycle),
+        last_cycle: l.telemetry.last().map(|t| t.1.cycle),
+        gaps: g.gaps,
+        lost_samples: g.lost,
+        restarts: g.restarts,
+        status_samples: l.status.len() as u64,
+        gap_events_lost,
+        max_abs_e_m: max_e,
+    })
+}
