@@ -37,7 +37,8 @@ struct Cli {
     /// The shared ehsd config file (TOML; [telemetry] and [logger] are used).
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
-    /// Folder of the log files (overrides logger.dir).
+    /// Folder of the log files (overrides logger.dir; relative to the working directory,
+    /// where a relative logger.dir is taken from the config file's folder).
     #[arg(long, value_name = "DIR")]
     dir: Option<PathBuf>,
     /// mcap, csv or both (overrides logger.format).
@@ -69,6 +70,12 @@ fn settings(cli: Cli) -> Result<RunSettings, String> {
     };
     let shown = cli.config.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "defaults".into());
     let mut lg = cfg.logger.clone();
+    // A relative logger.dir is taken from the config file's folder (like the daemon's paths).
+    if let Some(p) = &cli.config {
+        if lg.dir.is_relative() {
+            lg.dir = p.parent().unwrap_or(std::path::Path::new(".")).join(&lg.dir);
+        }
+    }
     if let Some(d) = cli.dir {
         lg.dir = d;
     }
