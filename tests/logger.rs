@@ -63,10 +63,7 @@ fn every_sample_arrives_bit_for_bit_in_an_indexed_mcap() {
     for k in 0..3u64 {
         st_pub.send_copy(StatusSample { cycle: 1000 * k, overruns: k, time_ns: monotonic_now(), ..Default::default() }).unwrap();
     }
-    std::thread::sleep(Duration::from_millis(50));
-    sigterm(&logger);
-    let (code, sum, _) = finish(logger);
-    assert_eq!(code, 0, "{sum}");
+    let sum = stop(logger);
     assert_eq!((sum["samples"].as_u64(), sum["history_samples"].as_u64()), (Some(3000), Some(500)), "{sum}");
     assert_eq!((sum["gaps"].as_u64(), sum["lost_samples"].as_u64(), sum["queue_dropped"].as_u64()), (Some(0), Some(0), Some(0)));
     assert_eq!(sum["exit_reason"], "signal");
@@ -102,10 +99,7 @@ fn a_jump_in_the_cycle_counter_is_one_gap_event_with_the_lost_count() {
     let logger = setup.start_logger(&[], 0, "mcap");
     // Cycles 0 to 100, then 150 to 199: 101..=149 (49 samples) never published.
     d.publish((0..=100).chain(150..200));
-    std::thread::sleep(Duration::from_millis(30));
-    sigterm(&logger);
-    let (code, sum, _) = finish(logger);
-    assert_eq!(code, 0);
+    let sum = stop(logger);
     assert_eq!((sum["samples"].as_u64(), sum["gaps"].as_u64(), sum["lost_samples"].as_u64()), (Some(151), Some(1), Some(49)), "{sum}");
     let log = read(&setup.files("mcap")[0]);
     let gaps = log.events_of("gap");
@@ -132,10 +126,7 @@ fn a_restarted_daemon_is_a_new_run_not_a_gap() {
     let logger = setup.start_logger(&[], 0, "mcap");
     d.publish(0..300);
     d.publish(0..200);
-    std::thread::sleep(Duration::from_millis(30));
-    sigterm(&logger);
-    let (code, sum, _) = finish(logger);
-    assert_eq!(code, 0);
+    let sum = stop(logger);
     assert_eq!((sum["samples"].as_u64(), sum["gaps"].as_u64(), sum["restarts"].as_u64()), (Some(500), Some(0), Some(1)), "{sum}");
     let log = read(&setup.files("mcap")[0]);
     let r = log.events_of("restart");
@@ -155,10 +146,7 @@ fn kill_9_and_restart_of_the_logger_never_disturbs_the_publisher() {
     d.publish(2000..3500);
     let b = setup.start_logger(&[], 1, "mcap");
     d.publish(3500..5000);
-    std::thread::sleep(Duration::from_millis(30));
-    sigterm(&b);
-    let (code, sum, _) = finish(b);
-    assert_eq!(code, 0, "{sum}");
+    let sum = stop(b);
 
     let files = setup.files("mcap");
     assert_eq!(files.len(), 2, "{files:?}");
@@ -189,10 +177,7 @@ fn csv_mode_writes_the_header_and_a_row_per_sample() {
     let mut d = Daemonish::new(&setup);
     let logger = setup.start_logger(&["--format", "csv"], 0, "csv");
     d.publish(0..700);
-    std::thread::sleep(Duration::from_millis(30));
-    sigterm(&logger);
-    let (code, sum, _) = finish(logger);
-    assert_eq!(code, 0, "{sum}");
+    let sum = stop(logger);
     assert!(setup.files("mcap").is_empty());
     let csvs = setup.files("csv");
     let (data, events): (Vec<_>, Vec<_>) = csvs.iter().partition(|p| !p.to_str().unwrap().ends_with(".events.csv"));

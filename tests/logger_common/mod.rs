@@ -121,3 +121,13 @@ pub fn read(p: &Path) -> LogContents {
 pub fn cycles(l: &LogContents) -> Vec<u64> {
     l.telemetry.iter().map(|(_, d)| d.cycle).collect()
 }
+
+/// Lets the logger drain what was just published, SIGTERMs it, checks it exited 0 and
+/// returns its summary.
+pub fn stop(child: Child) -> Value {
+    std::thread::sleep(Duration::from_millis(30));
+    sigterm(&child);
+    let (code, sum, o) = finish(child);
+    assert_eq!(code, 0, "{sum}; stderr: {}", String::from_utf8_lossy(&o.stderr));
+    sum
+}
