@@ -178,6 +178,7 @@ fn csv_mode_writes_the_header_and_a_row_per_sample() {
     let logger = setup.start_logger(&["--format", "csv"], 0, "csv");
     d.publish(0..700);
     let sum = stop(logger);
+    assert_eq!(sum["samples"], 700);
     assert!(setup.files("mcap").is_empty());
     let csvs = setup.files("csv");
     let (data, events): (Vec<_>, Vec<_>) = csvs.iter().partition(|p| !p.to_str().unwrap().ends_with(".events.csv"));
