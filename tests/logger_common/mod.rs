@@ -21,11 +21,16 @@ pub struct Setup {
 impl Setup {
     /// A fresh root and log folder; `logger_toml` goes into `[logger]`.
     pub fn new(tag: &str, logger_toml: &str) -> Self {
+        Self::with_daemon(tag, logger_toml, "")
+    }
+
+    /// Like [`Setup::new`], with more sections (`[bus]`, `[rt]`, ...) for a real ehsd.
+    pub fn with_daemon(tag: &str, logger_toml: &str, daemon_toml: &str) -> Self {
         let dir = tempfile::tempdir().unwrap();
         let instance = format!("l{}-{tag}", std::process::id());
         let config = dir.path().join("ehsd.toml");
         let toml = format!(
-            "[telemetry]\ninstance = \"{instance}\"\nroot_path = \"{}\"\n\n[logger]\ndir = \"{}\"\n{logger_toml}\n",
+            "{daemon_toml}\n[telemetry]\ninstance = \"{instance}\"\nroot_path = \"{}\"\n\n[logger]\ndir = \"{}\"\n{logger_toml}\n",
             dir.path().join("iox").display(),
             dir.path().join("log").display()
         );
