@@ -135,7 +135,11 @@ impl Recorder {
             }
             Step::Gap { after, cycle, lost } => {
                 self.event(
-                    LoggerEvent::new(EventKind::Gap, t, format!("cycles {} to {} missing", after + 1, cycle - 1))
+                    LoggerEvent::new(EventKind::Gap, t, format!(
+                        "cycles {} to {} missing (samples lost, or periods the daemon missed: status missed_cycles)",
+                        after + 1,
+                        cycle - 1
+                    ))
                         .cycle(cycle)
                         .after(after)
                         .lost(lost),
