@@ -45,26 +45,28 @@ fn a_10_s_run_is_logged_cycle_for_cycle_with_the_daemons_values() {
     let logger = setup.start_logger(&[], 0, "mcap");
     let st = daemon_status(ehsd(&setup, 10.0));
     let sum = stop(logger);
-    // Timer pacing: `cycle` is the grid period, so the periods the daemon missed (a host
-    // stall) have no sample: the log must hold every cycle the daemon ran, and lack exactly
-    // the periods it missed.
+    // The log holds every cycle the daemon ran (periods it missed in a host stall are
+    // no cycles: `cycle` counts executed cycles, `period` shows the stall).
     let (n, missed) = (st["cycles"].as_u64().unwrap(), st["missed_cycles"].as_u64().unwrap());
     assert_eq!(n + missed, 10_000, "{st}");
     assert_eq!((sum["samples"].as_u64(), sum["queue_dropped"].as_u64()), (Some(n), Some(0)), "{sum}");
-    assert_eq!(sum["lost_samples"].as_u64(), Some(missed), "cycle gaps are the daemon's missed periods: {sum}");
+    assert_eq!(sum["lost_samples"].as_u64(), Some(0), "no sample lost: {sum}");
     let files = setup.files("mcap");
     assert_eq!(files.len(), 1);
     let l = read(&files[0]);
     assert!(l.indexed);
     let c = cycles(&l);
     assert_eq!(c.len() as u64, n, "every cycle the daemon ran");
-    assert!(c.windows(2).all(|w| w[0] < w[1]) && c[0] == 0 && *c.last().unwrap() == 9999);
+    assert!(c.windows(2).all(|w| w[1] == w[0] + 1) && c[0] == 0 && *c.last().unwrap() == n - 1);
+    let pi = ehsd::telemetry::sample::field_index("period").unwrap();
+    let periods: Vec<u64> = l.telemetry.iter().map(|(_, d)| d.values[pi] as u64).collect();
+    assert_eq!(periods.last().unwrap() - periods[0] + 1, n + missed, "periods span the run, stalls included");
     // The values are the daemon's: its tracking maximum (e while enabled) is the log's.
     let max_e = max_abs_e_enabled(&l);
     let daemon_max = st["tracking"]["max_abs_m"].as_f64().unwrap();
     assert_eq!(max_e, daemon_max, "max |e| while enabled: log {max_e}, daemon {daemon_max}");
     assert!(l.status.len() >= 90, "10 Hz status: {}", l.status.len());
-    assert_eq!(l.events_of("gap").iter().map(|g| g["lost"].as_u64().unwrap()).sum::<u64>(), missed);
+    assert!(l.events_of("gap").is_empty());
 }
 
 #[test]
@@ -91,10 +93,9 @@ fn kill_9_and_restart_of_the_logger_mid_run_leaves_the_daemon_undisturbed() {
     let increasing = |c: &[u64]| c.windows(2).all(|w| w[0] < w[1]);
     assert!(increasing(&ca) && ca[0] == 0, "the killed file is clean up to its last flush");
     let first_b = cb[0];
-    assert!(increasing(&cb) && *cb.last().unwrap() == 5999, "the new file: every cycle from its first on");
-    // Its gaps (if any) are periods the daemon missed, never more than those.
+    assert!(increasing(&cb) && *cb.last().unwrap() == n - 1, "the new file: every cycle from its first on");
     assert_eq!(sum["first_cycle"].as_u64(), Some(first_b), "{sum}");
-    assert!(sum["lost_samples"].as_u64().unwrap() <= missed, "{sum} / missed {missed}");
+    assert_eq!(sum["lost_samples"].as_u64(), Some(0), "{sum} (daemon missed {missed} periods)");
     assert!(first_b > 0, "the second logger started mid-run");
     let fs = lb.events_of("first_sample");
     assert!(fs[0]["detail"].as_str().unwrap().contains("history"), "{fs:?}");

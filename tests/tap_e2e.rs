@@ -1,6 +1,6 @@
 //! ehs-tap against the real ehsd on its simulation bus: a CSV tap attaches mid-run, is killed
 //! with -9, and a second one attaches; the daemon runs every cycle undisturbed and each tap's
-//! rows have consecutive cycles (but for periods the daemon itself missed in a host stall).
+//! rows have consecutive cycles.
 //!
 //! No timing asserts (the host stalls now and then); the checks are counts.
 
@@ -100,17 +100,16 @@ fn kill_9_and_restart_of_a_tap_leaves_the_daemon_undisturbed() {
     let json = d_rx.iter().last().expect("status line");
     let v: Value = serde_json::from_str(&json).unwrap();
     let n = |k: &str| v.pointer(k).and_then(Value::as_u64).unwrap_or_else(|| panic!("{k} missing in {json}"));
-    // Every period of the 5 s ran; a host stall (platform notes) shows as missed periods,
-    // whose cycle numbers are skipped, never as a lost telemetry sample.
+    // Every period of the 5 s ran; a host stall (platform notes) shows as missed periods
+    // (no cycle, so no sample), never as a lost telemetry sample.
     let (cycles, missed) = (n("/cycles"), n("/missed_cycles"));
     assert_eq!(cycles + missed, 5000, "{json}");
     assert_eq!((n("/telemetry/queued"), n("/telemetry/published")), (cycles, cycles), "{json}");
     assert_eq!((n("/telemetry/ring_full"), n("/telemetry/failed")), (0, 0), "{json}");
 
-    // The taps got every published sample of their span: their cycles skip no more than
-    // the daemon's missed periods (with none missed, they are consecutive).
+    // The taps got every published sample of their span: consecutive cycles.
     for (c, what) in [(&a_cycles, "killed tap"), (&b_cycles, "re-attached tap")] {
-        assert!(lost(c) <= missed, "{what} lost {} samples; the daemon missed {missed} periods", lost(c));
+        assert_eq!(lost(c), 0, "{what} lost samples (the daemon missed {missed} periods)");
     }
     assert!(
         b_cycles[0] <= *a_cycles.last().unwrap(),
@@ -118,7 +117,7 @@ fn kill_9_and_restart_of_a_tap_leaves_the_daemon_undisturbed() {
         b_cycles[0],
         a_cycles.last().unwrap()
     );
-    assert_eq!(*b_cycles.last().unwrap(), 4999, "the tap saw the daemon's last cycle");
+    assert_eq!(*b_cycles.last().unwrap(), cycles - 1, "the tap saw the daemon's last cycle");
     eprintln!(
         "killed tap: {} rows from cycle {}; second tap: {} rows from cycle {}; daemon cycles {cycles}, missed {missed}, work {} latency {}",
         a_cycles.len(),

@@ -342,7 +342,7 @@ fn after_cycle(
     work_ns: u64,
 ) {
     if let Some(p) = ports {
-        p.publish_cycle(cycle, woke_ns, latency_ns, work_ns);
+        p.publish_cycle(cycle, stats.cycles.saturating_sub(1), woke_ns, latency_ns, work_ns);
         if stats.cycles % p.status_every == 0 {
             if let Some(f) = p.every_status(cycle, stats, woke_ns) {
                 if cycle.fault().is_none() {

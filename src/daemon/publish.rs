@@ -148,10 +148,13 @@ impl TelemetryTx {
     }
 
     /// Queues the cycle's sample: one copy into the ring; dropped and counted if full.
+    /// `executed` is the number of cycles run before this one (the sample's `cycle`).
     #[inline]
-    pub fn publish_cycle(&mut self, cycle: &Cycle, time_ns: u64, latency_ns: u64, work_ns: u64) {
+    pub fn publish_cycle(&mut self, cycle: &Cycle, executed: u64, time_ns: u64, latency_ns: u64, work_ns: u64) {
         let mut v = TelemetrySample::default();
         cycle.fill_telemetry(&mut v);
+        v.period = v.cycle;
+        v.cycle = executed;
         v.time_ns = time_ns;
         v.latency_ns = latency_ns.min(u64::from(u32::MAX)) as u32;
         v.work_ns = work_ns.min(u64::from(u32::MAX)) as u32;

@@ -20,6 +20,7 @@ pub const TELEMETRY_SCHEMA_NAME: &str = "ehsd.TelemetrySample.v1";
 fn exact_u64(s: &TelemetrySample, name: &str) -> Option<u64> {
     match name {
         "cycle" => Some(s.cycle),
+        "period" => Some(s.period),
         "time_ns" => Some(s.time_ns),
         _ => None,
     }
@@ -163,7 +164,7 @@ mod tests {
     #[test]
     fn the_u64_fields_are_exactly_cycle_and_time_ns() {
         let names: Vec<_> = FIELDS.iter().filter(|f| f.ty == FieldType::U64).map(|f| f.name).collect();
-        assert_eq!(names, ["cycle", "time_ns"], "exact_u64 must list every u64 field");
+        assert_eq!(names, ["cycle", "period", "time_ns"], "exact_u64 must list every u64 field");
     }
 
     #[test]
@@ -210,7 +211,7 @@ mod tests {
                 if v.is_finite() { v } else { k as f64 * 0.1 }
             };
             let s = TelemetrySample {
-                cycle, time_ns: t, yd_m: f(0), yd_dot_mps: f(1), x1_meas_m: f(2), x1_m: f(3), x2_mps: f(4),
+                cycle, period: cycle / 2, time_ns: t, yd_m: f(0), yd_dot_mps: f(1), x1_meas_m: f(2), x1_m: f(3), x2_mps: f(4),
                 x3_pa: f(5), p_a_pa: f(6), p_b_pa: f(7), p_l_pa: f(8), e_m: f(9), rho: f(10), e_lo_m: f(11),
                 e_hi_m: f(12), z1: f(13), z2: f(14), z3: f(15), s1: f(16), s2: f(17), u_raw_v: f(18), u_v: f(19),
                 rejects: [r; 7], latency_ns: r, work_ns: r / 3, version: 1, fault_bits: r as u16, state: st,

@@ -9,7 +9,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Layout version carried in every sample.
-pub const SAMPLE_VERSION: u32 = 1;
+pub const SAMPLE_VERSION: u32 = 2;
 
 /// Number of frame-reject counters (one per `can::Reject` kind).
 pub const REJECT_KINDS: usize = crate::can::Reject::COUNT;
@@ -30,10 +30,14 @@ pub const FLAG_INTERLOCK: u8 = 1 << 5;
 /// One control cycle, as the loop saw it. SI units; `*_ns` are nanoseconds.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("ehsd.TelemetrySample.v1")]
+#[type_name("ehsd.TelemetrySample.v2")]
 pub struct TelemetrySample {
-    /// Cycle index since the daemon started (consecutive; a jump is a lost sample).
+    /// Cycles the loop executed before this one (0, 1, 2, … without holes: a jump is a
+    /// sample lost between the loop and the reader).
     pub cycle: u64,
+    /// The pacer's period index of this cycle (timer pacing: it jumps over periods the loop
+    /// missed in a stall; sensor pacing: equal to `cycle`).
+    pub period: u64,
     /// CLOCK_MONOTONIC at the cycle's wake-up (ns).
     pub time_ns: u64,
     /// Demand yd (m) and its derivative (m/s).
@@ -154,7 +158,8 @@ macro_rules! fields {
 }
 
 fields! {
-    "cycle" => cycle: U64, "-", "cycle index since start; consecutive";
+    "cycle" => cycle: U64, "-", "cycles executed before this one; consecutive (a jump is a lost sample)";
+    "period" => period: U64, "-", "pacer period index (jumps over periods missed in a stall)";
     "time_ns" => time_ns: U64, "ns", "CLOCK_MONOTONIC at wake-up";
     "yd_m" => yd_m: F64, "m", "demand yd";
     "yd_dot_mps" => yd_dot_mps: F64, "m/s", "demand derivative";
@@ -229,7 +234,7 @@ mod tests {
             end = f.offset + f.ty.size();
         }
         assert_eq!(end + 11, core::mem::size_of::<TelemetrySample>(), "only _pad after the last field");
-        assert_eq!(core::mem::size_of::<TelemetrySample>(), 232);
+        assert_eq!(core::mem::size_of::<TelemetrySample>(), 240);
         assert_eq!(REJECT_KINDS, 7, "the rejects_* names above list 7 kinds");
     }
 

@@ -84,7 +84,8 @@ impl Cycle {
     }
 
     /// Fills the telemetry sample of the cycle just finished (everything but the loop's own
-    /// timing fields `time_ns`, `latency_ns`, `work_ns`).
+    /// timing fields `time_ns`, `latency_ns`, `work_ns`). `cycle` gets the period index; the
+    /// loop moves it to `period` and sets the executed-cycle count.
     pub fn fill_telemetry(&self, s: &mut TelemetrySample) {
         let t = &self.trace;
         let sig = &t.signals;
