@@ -6,6 +6,7 @@
 //! - [`config`]: `[telemetry]` of the shared config file.
 //! - [`services`]: service names per instance, node creation, QoS; shared by every process.
 
+pub mod client;
 pub mod command;
 pub mod config;
 pub mod sample;
