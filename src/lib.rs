@@ -8,6 +8,7 @@ pub mod analysis;
 pub mod can;
 pub mod canbus;
 pub mod control;
+pub mod ctl;
 pub mod daemon;
 pub mod estimator;
 pub mod load;
