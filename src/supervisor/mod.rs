@@ -211,7 +211,11 @@ pub fn run(opts: &RunOptions, shutdown: &AtomicBool, log: &mut dyn FnMut(serde_j
             c.tick(now, actions.fallback_active());
         }
         if now >= next_hb_ns {
-            next_hb_ns = now + hb_period_ns;
+            // On the grid (no drift from the tick); after a stall, from now.
+            next_hb_ns += hb_period_ns;
+            if next_hb_ns <= now {
+                next_hb_ns = now + hb_period_ns;
+            }
             let mut level = rules.level();
             if actions.fallback_active() {
                 level = crate::telemetry::status::ActionLevel::Interlock;
