@@ -45,6 +45,7 @@ struct Cli {
 }
 
 #[derive(Subcommand, Debug)]
+#[allow(clippy::large_enum_variant)] // parsed once per run
 enum Cmd {
     /// The daemon's state, controller, faults and flags (changes nothing).
     Status,

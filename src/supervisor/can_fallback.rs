@@ -23,7 +23,7 @@ impl CounterFollower {
     }
 
     /// The counter for our next frame (remembered as the last one).
-    pub fn next(&mut self) -> u8 {
+    pub fn take_next(&mut self) -> u8 {
         let c = self.last.map_or(0, next_counter);
         self.last = Some(c);
         c
@@ -96,7 +96,7 @@ impl CanFallback {
 
     /// The next safe frame.
     pub fn next_frame(&mut self) -> RawFrame {
-        let sp = safe_setpoint(self.safe_command_v, self.follower.next());
+        let sp = safe_setpoint(self.safe_command_v, self.follower.take_next());
         self.codec.encode_valve(&sp).frame
     }
 
@@ -141,7 +141,7 @@ mod tests {
                 c = next_counter(c);
             }
             for _ in 0..20 {
-                let f = codec.encode_valve(&safe_setpoint(0.0, follower.next())).frame;
+                let f = codec.encode_valve(&safe_setpoint(0.0, follower.take_next())).frame;
                 match plant.accept(&f) {
                     Ok(Decoded::Valve(v)) => {
                         assert!(!v.enable);
@@ -161,7 +161,7 @@ mod tests {
         let mut plant = RxValidator::new(codec);
         let mut f = CounterFollower::default();
         for _ in 0..3 {
-            assert!(plant.accept(&codec.encode_valve(&safe_setpoint(0.1, f.next())).frame).is_ok());
+            assert!(plant.accept(&codec.encode_valve(&safe_setpoint(0.1, f.take_next())).frame).is_ok());
         }
     }
 }

@@ -17,6 +17,11 @@ use crate::telemetry::{StatusSample, TelemetrySample};
 /// `DaemonState::Enabled` code in telemetry.
 const STATE_ENABLED: u8 = 2;
 
+/// `v` beyond `max`, NaN included (the safe side).
+fn above(v: f64, max: f64) -> bool {
+    v.is_nan() || v > max
+}
+
 /// The limits, with their bit in `SupervisorHeartbeat::active_limits` (`1 << limit`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 #[repr(u8)]
@@ -305,12 +310,12 @@ impl Rules {
             let q = self.cfg.pressure;
             let pmax = s.p_a_pa.max(s.p_b_pa);
             let pmax = if s.p_a_pa.is_nan() || s.p_b_pa.is_nan() { f64::NAN } else { pmax };
-            self.step(Limit::Pressure, !(pmax <= q.max_pa), pmax <= q.max_pa - q.hysteresis_pa, pmax, q.max_pa, out);
+            self.step(Limit::Pressure, above(pmax, q.max_pa), pmax <= q.max_pa - q.hysteresis_pa, pmax, q.max_pa, out);
         }
         if s.state == STATE_ENABLED {
             let t = self.cfg.tracking_error;
             let e = s.e_m.abs();
-            self.step(Limit::TrackingError, !(e <= t.max_m), e <= t.max_m - t.hysteresis_m, e, t.max_m, out);
+            self.step(Limit::TrackingError, above(e, t.max_m), e <= t.max_m - t.hysteresis_m, e, t.max_m, out);
         }
         true
     }

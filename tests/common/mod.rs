@@ -23,6 +23,7 @@ pub fn opts(dir: &Path) -> IpcOptions {
 
 /// How the fake daemon answers.
 #[derive(Clone, Copy)]
+#[allow(clippy::large_enum_variant)] // a test's answer, copied a few times
 pub enum Answer {
     /// With this response (its `cycle` is set to the request's sequence number).
     With(CommandResponse),
