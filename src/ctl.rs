@@ -10,8 +10,17 @@ use crate::telemetry::status::{STATUS_HOLD, STATUS_INTERLOCK, STATUS_OPERATOR_DI
 use crate::telemetry::{CommandKind, CommandResponse, CommandResult, StatusSample};
 
 /// Names of the daemon's fault bits (`1 << FaultKind`), in bit order.
-pub const FAULT_NAMES: [&str; 7] =
-    ["stale_position", "stale_pressure", "position_limit", "pressure_limit", "envelope", "sensor_timeout", "non_finite"];
+pub const FAULT_NAMES: [&str; 9] = [
+    "stale_position",
+    "stale_pressure",
+    "position_limit",
+    "pressure_limit",
+    "envelope",
+    "sensor_timeout",
+    "non_finite",
+    "interlock",
+    "supervisor_lost",
+];
 
 /// `DaemonState` code → name.
 pub fn state_name(code: u8) -> &'static str {
@@ -232,7 +241,7 @@ mod tests {
     #[test]
     fn names_of_bits() {
         assert_eq!(fault_names(0b100_0100), ["position_limit", "non_finite"]);
-        assert_eq!(fault_names(1 << 9), ["bit9"]);
+        assert_eq!(fault_names(1 << 7 | 1 << 9), ["interlock", "bit9"]);
         assert_eq!(flag_names(STATUS_INTERLOCK | STATUS_SUPERVISOR_ALIVE), ["interlock", "supervisor_alive"]);
         let mut r = CommandResponse::new(CommandResult::Rejected, "k1: out of bounds");
         r.state = 2;
