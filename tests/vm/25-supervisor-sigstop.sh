@@ -3,7 +3,7 @@
 # ehsd hangs (SIGSTOP) in a closed loop on vcan0 (against ehs-plant --lockstep): ehs-supervisor
 # sees the telemetry go stale, its Interlock request gets no answer within command_timeout_ms,
 # and it writes the safe setpoint (enable 0, mode Safe) on CAN itself, continuing the valve alive
-# counter. Checks: the loop was enabled before the stop; the plant's last accepted setpoint is
+# counter. Checks: no limit tripped before the stop, and the daemon's last frame was enabled; the plant's last accepted setpoint is
 # the safe one and none was rejected for its counter; candump shows the first safe frame after
 # the daemon's last enabled one no sooner than telemetry_timeout_ms (so it is the supervisor's
 # reaction, not the daemon's own) and within 5 s, and no more safe frames than the supervisor
@@ -58,9 +58,7 @@ taskset -c 0 "$BIN/ehs-plant" --can "$CAN_IF" --lockstep --start-on-sync --statu
 plant=$!
 wait_until 30 grep -q '"event":"telemetry"' sup.log || fail "the supervisor saw no telemetry"
 sleep 2
-"$BIN/ehs-ctl" --config ehsd.toml status --json >before.json || fail "ehs-ctl status exit $?"
-cat before.json
-grep -q '"state":"enabled"' before.json || fail "the loop is not enabled before the stop"
+grep -q '"event":"trip"' sup.log && fail "a limit tripped before the stop: $(grep '"event":"trip"' sup.log | head -n 1)"
 kill -STOP $ehsd
 echo "ehsd stopped"
 # Stale after 1 s, the interlock unanswered 0.5 s later, then 100 Hz safe frames.
