@@ -67,6 +67,9 @@ pub struct RtConfig {
     pub prefault_stack_bytes: usize,
     /// Hold /dev/cpu_dma_latency at 0 µs. Always best effort: its absence only warns.
     pub cpu_dma_latency: bool,
+    /// With `cpus` set: keep the daemon's helper threads (telemetry publisher, command server)
+    /// off those CPUs, on the rest of the process's CPUs (if any remain).
+    pub helpers_off_rt_cpus: bool,
 }
 
 impl Default for RtConfig {
@@ -78,6 +81,7 @@ impl Default for RtConfig {
             lock_memory: true,
             prefault_stack_bytes: 256 * 1024,
             cpu_dma_latency: true,
+            helpers_off_rt_cpus: true,
         }
     }
 }

@@ -16,6 +16,7 @@ pub mod command;
 pub mod config;
 pub mod cycle;
 pub mod heartbeat;
+pub mod helpers;
 pub mod logging;
 pub mod notify;
 pub mod publish;
@@ -179,6 +180,7 @@ pub fn run(cfg: &DaemonConfig, opts: &RunOptions) -> Result<Status, RunError> {
         std::thread::Builder::new()
             .name("ehsd-cmd".into())
             .spawn(move || {
+                helpers::pin_helper_thread(&c.rt, "ehsd-cmd");
                 if let Err(e) = command::serve(&c, server, stop) {
                     tracing::error!("command server: {e}");
                 }
@@ -222,15 +224,19 @@ fn start_publisher(
     let (tx, rx) = publish::channel(&cfg.telemetry, cfg.loop_.rate_hz, StatusStatics::UNKNOWN);
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
     let tcfg = cfg.telemetry.clone();
+    let rtcfg = cfg.rt.clone();
     let h = std::thread::Builder::new()
         .name("ehsd-pub".into())
-        .spawn(move || match publish::Publisher::open(&tcfg) {
-            Ok(p) => {
-                let _ = ready_tx.send(Ok(()));
-                p.run(rx);
-            }
-            Err(e) => {
-                let _ = ready_tx.send(Err(e));
+        .spawn(move || {
+            helpers::pin_helper_thread(&rtcfg, "ehsd-pub");
+            match publish::Publisher::open(&tcfg) {
+                Ok(p) => {
+                    let _ = ready_tx.send(Ok(()));
+                    p.run(rx);
+                }
+                Err(e) => {
+                    let _ = ready_tx.send(Err(e));
+                }
             }
         })
         .map_err(|e| RunError::Setup(format!("spawn telemetry thread: {e}")))?;
