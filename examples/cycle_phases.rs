@@ -124,7 +124,7 @@ fn main() {
                     black_box(bus.send(s));
                 }
                 t[5] = monotonic_now();
-                tx.publish_cycle(&cycle, t[0], 0, 0);
+                tx.publish_cycle(&cycle, k, t[0], 0, 0);
                 t[6] = monotonic_now();
                 mb.serve(&mut cycle, t[0], &mut counts);
                 t[7] = monotonic_now();

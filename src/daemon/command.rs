@@ -260,13 +260,15 @@ fn merge(into: &mut toml::Table, from: toml::Table) {
     }
 }
 
-/// The response for a rejected or timed-out request.
-fn response(result: CommandResult, message: &str, hb: &Heartbeat) -> CommandResponse {
+/// The response for a request the loop did not answer (rejected here, or timed out): the
+/// state from the heartbeat, the controller from the server's view (it alone changes it).
+fn response(result: CommandResult, message: &str, hb: &Heartbeat, kind: ControllerKind) -> CommandResponse {
     let mut r = CommandResponse::new(result, message);
     let v = hb.view();
     r.cycle = v.cycles;
     r.state = v.state;
     r.fault_bits = v.fault_bits;
+    r.controller = crate::daemon::cycle::controller_code(kind);
     r
 }
 
@@ -305,23 +307,23 @@ impl Server {
     pub fn handle(&mut self, req: &CommandRequest) -> CommandResponse {
         let (cmd, new_spec) = match self.translator.translate(req) {
             Ok(x) => x,
-            Err(msg) => return response(CommandResult::Rejected, &msg, &self.heartbeat),
+            Err(msg) => return response(CommandResult::Rejected, &msg, &self.heartbeat, self.translator.spec.kind),
         };
         let Some(cmd) = cmd else {
             // Gains stored for the controller that is not running.
             if let Some(s) = new_spec {
                 self.translator.spec = s;
             }
-            return response(CommandResult::Ok, "gains stored; they act when that controller is selected", &self.heartbeat);
+            return response(CommandResult::Ok, "gains stored; they act when that controller is selected", &self.heartbeat, self.translator.spec.kind);
         };
         if self.heartbeat.view().stopped {
-            return response(CommandResult::Timeout, "the loop has stopped", &self.heartbeat);
+            return response(CommandResult::Timeout, "the loop has stopped", &self.heartbeat, self.translator.spec.kind);
         }
         self.seq += 1;
         let seq = self.seq;
         let deadline_ns = monotonic_now() + self.timeout.as_nanos() as u64;
         if self.chan.try_send(Envelope { seq, deadline_ns, cmd }).is_err() {
-            return response(CommandResult::Timeout, "the loop's command ring is full", &self.heartbeat);
+            return response(CommandResult::Timeout, "the loop's command ring is full", &self.heartbeat, self.translator.spec.kind);
         }
         // Wait for this request's reply; a little past the deadline, so a command taken just
         // before it is still answered truthfully.
@@ -343,6 +345,7 @@ impl Server {
                             CommandResult::Timeout,
                             "the loop did not take the command in time; nothing changed",
                             &self.heartbeat,
+                            self.translator.spec.kind,
                         ),
                     };
                 }
@@ -354,6 +357,7 @@ impl Server {
                     CommandResult::Timeout,
                     "the loop did not answer in time (hung?); the command was not applied",
                     &self.heartbeat,
+                    self.translator.spec.kind,
                 );
             }
             std::thread::sleep(Duration::from_micros(200));

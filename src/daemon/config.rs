@@ -330,6 +330,9 @@ impl DaemonConfig {
     /// Checks values serde cannot; every message starts with the field's dotted path.
     pub fn validate(&self) -> Result<(), String> {
         self.telemetry.validate(self.loop_.rate_hz)?;
+        // The other programs' sections of the shared file: --check-config checks them too.
+        self.logger.validate()?;
+        self.supervisor.validate()?;
         if self.bus.kind == BusKind::Can && self.bus.interface.is_empty() {
             return Err("bus.interface must name a CAN interface (e.g. \"vcan0\")".into());
         }
