@@ -41,7 +41,13 @@ fn event_loop(
 ) -> Result<(), TapError> {
     let mut last_draw: Option<Instant> = None;
     let mut last_sample = Instant::now();
+    // A view whose parent died (the terminal emulator, ssh, `script`) has lost its terminal:
+    // leave instead of spinning on a hung-up tty.
+    let parent = std::os::unix::process::parent_id();
     loop {
+        if stop.load(Ordering::Relaxed) || std::os::unix::process::parent_id() != parent {
+            return Ok(());
+        }
         while let Some(s) = tap.receive()? {
             st.push(s);
             last_sample = Instant::now();
