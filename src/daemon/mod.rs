@@ -508,9 +508,7 @@ fn run_loop<B: Bus>(
     // ---- end of hot loop ----
 
     drop(session);
-    if let Some(p) = &ports {
-        p.finish();
-    }
+    // `run` tells the publisher thread to drain and stop once this thread has returned.
     let telemetry = ports.as_ref().map(TelemetryTx::counters);
     let mut status = build_status(reason, &cycle, &stats, &bus, rt_report);
     status.telemetry = telemetry;

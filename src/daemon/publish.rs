@@ -194,12 +194,8 @@ impl TelemetryTx {
         }
     }
 
-    /// Tells the publisher thread to drain the ring and stop.
-    pub fn finish(&self) {
-        self.shared.done.store(true, Ordering::Release);
-    }
-
-    /// [`Self::finish`] as a closure for whoever outlives the loop thread.
+    /// The call that tells the publisher thread to drain the rings and stop, for whoever
+    /// outlives the loop thread.
     pub fn done_signal(&self) -> impl FnOnce() + Send + 'static {
         let shared = self.shared.clone();
         move || shared.done.store(true, Ordering::Release)
@@ -303,18 +299,10 @@ impl Publisher {
     pub fn pump(&self, rx: &mut TelemetryRx) {
         let sh = &rx.shared;
         while let Ok(v) = rx.samples.pop() {
-            let ok = match self.telemetry.loan_uninit() {
-                Ok(l) => l.write_payload(v).send().is_ok(),
-                Err(_) => false,
-            };
-            count(ok, &sh.published, &sh.failed);
+            count(send_loaned(&self.telemetry, v), &sh.published, &sh.failed);
         }
         while let Ok(v) = rx.status.pop() {
-            let ok = match self.status.loan_uninit() {
-                Ok(l) => l.write_payload(v).send().is_ok(),
-                Err(_) => false,
-            };
-            count(ok, &sh.status_published, &sh.failed);
+            count(send_loaned(&self.status, v), &sh.status_published, &sh.failed);
         }
         let mut beat = false;
         while let Ok(Some(_)) = self.heartbeat.receive() {
@@ -326,13 +314,24 @@ impl Publisher {
         }
     }
 
-    /// Runs until the loop calls [`TelemetryTx::finish`], then drains the rings.
+    /// Runs until told to stop ([`TelemetryTx::done_signal`]), then drains the rings.
     pub fn run(self, mut rx: TelemetryRx) {
         while !rx.shared.done.load(Ordering::Acquire) {
             self.pump(&mut rx);
             std::thread::sleep(PUBLISH_POLL);
         }
         self.pump(&mut rx);
+    }
+}
+
+/// One sample through a loan from shared memory; false if the loan or the send failed.
+fn send_loaned<T: Copy + std::fmt::Debug + iceoryx2::prelude::ZeroCopySend>(
+    port: &iceoryx2::port::publisher::Publisher<iceoryx2::service::ipc::Service, T, ()>,
+    v: T,
+) -> bool {
+    match port.loan_uninit() {
+        Ok(l) => l.write_payload(v).send().is_ok(),
+        Err(_) => false,
     }
 }
 

@@ -1,7 +1,7 @@
 //! What one cycle measured and computed, kept for the telemetry sample (plain copies, no
 //! allocation).
 
-use super::{Cycle, DaemonState};
+use super::Cycle;
 use crate::can::{Reject, ValveSetpoint};
 use crate::control::{ControllerKind, Measurement, Signals};
 use crate::reference::Demand;
@@ -112,7 +112,7 @@ impl Cycle {
         s.u_raw_v = t.u_raw_v;
         s.u_v = t.u_v;
         for r in Reject::ALL {
-            s.rejects[r as usize] = self.rx_rejects(r) as u32;
+            s.rejects[r as usize] = self.rejects().get(r) as u32;
         }
         s.fault_bits = self.fault_bits();
         s.state = self.state as u8;
@@ -120,14 +120,6 @@ impl Cycle {
         s.flags = t.flags;
     }
 
-    fn rx_rejects(&self, r: Reject) -> u64 {
-        self.rejects().get(r)
-    }
-
-    /// Whether the controller output is live (for callers that skip stale traces).
-    pub fn is_enabled(&self) -> bool {
-        self.state == DaemonState::Enabled
-    }
 }
 
 /// Telemetry code of a controller kind (0 PPC, 1 PI).
