@@ -451,11 +451,25 @@ fn run_loop<B: Bus>(
             let timeout_ns = (cfg.loop_.sensor_timeout_ms * 1e6).round() as u64;
             let start = monotonic_now();
             let end = opts.duration_s.map(|d| start + (d * 1e9).round() as u64);
+            // A SYNC producer is periodic (CANopen's communication cycle): with `send_sync`
+            // each cycle starts on the rate_hz grid (skip, keep phase), then waits for the
+            // sensors. Otherwise a plant that answers at once (ehs-plant --lockstep, a sensor
+            // triggered by SYNC) would run the loop flat out, faster than the controller's
+            // discretisation, and keep its CPU 100 % busy at FIFO priority (in the VM that
+            // starved the CPU's timer threads: SCHED_OTHER sleeps there never ended). The
+            // cycle index still counts sensor sets, not grid periods: a lockstep plant
+            // advances one period per setpoint whatever the wall clock did.
+            let mut pacer = send_sync.then(|| Periodic::new(period_ns));
             let mut k = 0u64;
             let mut last_start: Option<u64> = None;
             loop {
                 if stop.load(Ordering::Relaxed) {
                     break ExitReason::Signal;
+                }
+                if let Some(p) = &mut pacer {
+                    let tick = p.next();
+                    stats.latency.record(tick.latency_ns);
+                    stats.overruns += u64::from(tick.missed > 0);
                 }
                 let t0 = monotonic_now();
                 if end.is_some_and(|e| t0 >= e) {
@@ -710,5 +724,63 @@ mod tests {
         let c = ports.as_ref().unwrap().counters();
         assert_eq!((c.queued, c.ring_full, c.published, c.status_published), (1100, 0, 1100, 11));
         let _ = monotonic_now();
+    }
+
+    /// A plant that answers every SYNC at once, as `ehs-plant --lockstep` does: one period of
+    /// plant time per SYNC, the sensor set readable immediately.
+    struct Lockstep {
+        sim: SimBus,
+        sync_id: u32,
+    }
+
+    impl Bus for Lockstep {
+        fn recv(&mut self) -> Option<crate::can::RawFrame> {
+            self.sim.recv()
+        }
+        fn send(&mut self, f: &crate::can::RawFrame) -> crate::canbus::SendOutcome {
+            let r = self.sim.send(f);
+            if f.id == self.sync_id {
+                self.sim.advance(1e-3);
+            }
+            r
+        }
+        fn wait_readable_until(&mut self, deadline_ns: u64) -> bool {
+            self.sim.wait_readable_until(deadline_ns)
+        }
+        fn report(&self) -> serde_json::Value {
+            self.sim.report()
+        }
+    }
+
+    /// Sensor pacing with SYNC against a plant that answers at once: the SYNCs go out on the
+    /// 1 kHz grid, not as fast as the plant answers (which ran the loop flat out and starved
+    /// the timer threads of its CPU in the VM), and the loop still tracks, one period per set.
+    #[test]
+    fn sensor_pacing_with_sync_never_runs_faster_than_the_rate() {
+        let mut cfg = DaemonConfig::from_toml(
+            "[loop]\npacing = \"sensor\"\nsend_sync = true\n[telemetry]\nenabled = false\n",
+        )
+        .unwrap();
+        cfg.rt = crate::rt::RtConfig {
+            fifo_priority: None,
+            lock_memory: false,
+            prefault_stack_bytes: 0,
+            cpu_dma_latency: false,
+            ..crate::rt::RtConfig::default()
+        };
+        let cycle = Cycle::new(&cfg).unwrap();
+        let sim = SimBus::new(&cfg.sim, *cycle.codec(), 0.0).unwrap();
+        let bus = Lockstep { sim, sync_id: cycle.sync_frame().id };
+        let opts = super::RunOptions { duration_s: Some(0.5), ..Default::default() };
+        let (_chan, mb) = mailbox();
+        let stop: &'static std::sync::atomic::AtomicBool = Box::leak(Box::default());
+        let st = super::run_loop(&cfg, &opts, cycle, bus, mb, None, stop).unwrap();
+        // 0.5 s on a 1 ms grid whose first deadline is one period after the start.
+        assert!(st.cycles <= 500, "{} cycles in 0.5 s: faster than 1 kHz", st.cycles);
+        assert!(st.cycles >= 100, "only {} cycles in 0.5 s", st.cycles);
+        assert!(st.fault.is_none(), "{:?}", st.fault);
+        assert_eq!(st.state, DaemonState::Enabled);
+        // Lockstep: every cycle is one period of plant time, so it tracks as in the sim.
+        assert!(st.tracking.max_abs_m < 1e-4, "max |e| {} m", st.tracking.max_abs_m);
     }
 }

@@ -38,6 +38,9 @@ action = "indicate"
 action = "indicate"
 [supervisor.pressure]
 action = "indicate"
+# Under TCG a cycle takes more than its millisecond, so most SYNC grid points are missed.
+[supervisor.overrun_rate]
+max_per_s = 1000.0
 TOML
 
 candump -L "$CAN_IF,201:7FF" >valve.log 2>&1 &
