@@ -458,6 +458,11 @@ fn lockstep_start_on_sync_waits_for_the_first_sync_and_then_ignores_sync() {
     let c = RigConfig { lockstep_start_on_sync: true, ..cfg(Pacing::Lockstep) };
     let mut rig = Rig::new(c, plant(), T0).unwrap();
     assert!(drain(&mut rig, T0).is_empty(), "no y(t0) before the SYNC");
+    // The setpoint of a cycle that began before the plant listened: ignored, counted.
+    rig.on_frame(T0, &enabled(10.0, 15));
+    assert!(drain(&mut rig, T0).is_empty(), "no answer to a setpoint before the SYNC");
+    assert_eq!((rig.status().lockstep_steps, rig.status().setpoints_before_start), (0, 1));
+    assert_eq!(rig.plant().t_s, 0.0);
     rig.on_frame(T0 + MS, &codec.encode_sync());
     let mut frames = drain(&mut rig, T0 + MS);
     assert_eq!(frames.len(), 2, "y(t0) on the first SYNC");

@@ -78,7 +78,10 @@ pub struct RigConfig {
     pub noise: SensorNoise,
     pub faults: FaultConfig,
     /// Lockstep only: publish y(t0) on the first SYNC frame instead of at start, so the plant can
-    /// start before a controller that opens the cycle with a SYNC. Later SYNCs are ignored.
+    /// start before a controller that opens the cycle with a SYNC. Later SYNCs are ignored, and
+    /// so are setpoints before the first SYNC (counted in `setpoints_before_start`): they belong
+    /// to a cycle whose start the plant did not see, and stepping on one would put the plant a
+    /// period ahead of the controller.
     pub lockstep_start_on_sync: bool,
 }
 
@@ -144,6 +147,8 @@ pub struct RigStatus {
     /// Sensor pairs sampled (published or dropped by fault injection).
     pub samples: u64,
     pub lockstep_steps: u64,
+    /// Lockstep with start on SYNC: setpoints ignored because no SYNC had started the plant.
+    pub setpoints_before_start: u64,
     pub watchdog_trips: u64,
     pub watchdog_tripped: bool,
     pub applied_command_v: f64,
@@ -190,6 +195,7 @@ struct Counts {
     pressure_sent: u64,
     samples: u64,
     lockstep_steps: u64,
+    before_start: u64,
 }
 
 impl Rig {
@@ -305,8 +311,11 @@ impl Rig {
         let (u, source) = self.command_for(&sp);
         if self.cfg.pacing == Pacing::Lockstep {
             if !self.started {
-                // A setpoint before the starting SYNC: y(t0) first, then the normal answer.
-                self.start_lockstep(now_ns);
+                // Only with start on SYNC (else y(t0) went out at start): a cycle begun
+                // before this plant listened. Stepping on it would put the plant one period
+                // ahead of the controller (measured in tests/vm/20: 2.3 µm off ehs-sim).
+                self.n.before_start += 1;
+                return;
             }
             self.publish(now_ns);
             self.applied_v = u;
@@ -481,6 +490,7 @@ impl Rig {
             pressure_frames_sent: self.n.pressure_sent,
             samples: self.n.samples,
             lockstep_steps: self.n.lockstep_steps,
+            setpoints_before_start: self.n.before_start,
             watchdog_trips: self.trips,
             watchdog_tripped: self.tripped,
             applied_command_v: self.applied_v,

@@ -3,7 +3,8 @@
 # Closed loop over the real vcan0 in lockstep: ehsd (sensor pacing, SYNC) against ehs-plant
 # --lockstep --start-on-sync on the paper's low demand, nominal plant, x1(0) = 20 mm. The plant
 # advances 1 ms per setpoint, so the loop must reproduce the offline simulator exactly: after N
-# steps the plant's x1 equals ehs-sim's x1 at t = N ms to within 1 µm. A candump -L log of the
+# steps the plant's x1 equals ehs-sim's x1 at t = N ms to within 1 nm (same code,
+# same arithmetic: in practice every digit agrees). A candump -L log of the
 # run goes to $OUT for the host-side DBC check (tools/decode-candump).
 set -eu
 
@@ -44,9 +45,9 @@ dur=$(awk -v n="$n" 'BEGIN { printf "%.3f", (n + 2) / 1000 }')
 # CSV data row k (file line k + 2) holds x1 at t = k ms, before step k: after N steps it is row N.
 x1_sim=$(awk -F, -v n="$n" 'NR == n + 2 { print $3 }' sim.csv)
 cp sim.txt "$OUT/"
-echo "lockstep steps $n: plant x1 $x1 m, ehs-sim x1 $x1_sim m"
-awk -v a="$x1" -v b="$x1_sim" 'BEGIN { d = a - b; if (d < 0) d = -d; exit !(d < 1e-6) }' ||
-    fail "lockstep x1 $x1 differs from ehs-sim $x1_sim by 1 µm or more"
+echo "lockstep steps $n (setpoints before the starting SYNC, ignored: $(jget setpoints_before_start plant.json)): plant x1 $x1 m, ehs-sim x1 $x1_sim m"
+awk -v a="$x1" -v b="$x1_sim" 'BEGIN { d = a - b; if (d < 0) d = -d; exit !(d < 1e-9) }' ||
+    fail "lockstep x1 $x1 differs from ehs-sim $x1_sim by 1 nm or more"
 case "$(jget state ehsd.json)" in fault | enabled) ;; *) fail "ehsd state $(jget state ehsd.json)" ;; esac
 [ "$(jget bad_crc ehsd.json)" = 0 ] || fail "CRC rejects in a clean run"
-echo "lockstep over vcan0 matches ehs-sim to < 1 um after $n steps"
+echo "lockstep over vcan0 matches ehs-sim to < 1 nm after $n steps"
