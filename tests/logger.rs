@@ -156,16 +156,27 @@ fn kill_9_and_restart_of_the_logger_never_disturbs_the_publisher() {
     let ca = cycles(&la);
     assert!(ca.len() >= 1000, "a killed logger keeps what it flushed: {} samples", ca.len());
     assert_eq!(ca, (0..ca.len() as u64).collect::<Vec<_>>());
-    // The new one starts clean with the oldest sample of the history (3500 - 1000) and has
-    // every cycle from there on.
+    // The new one starts with the oldest sample of the history (3500 - 1000) and has every
+    // cycle from there on.
     let lb = read(&files[1]);
     assert!(lb.indexed);
     assert_eq!(cycles(&lb), (2500..5000).collect::<Vec<_>>());
-    assert_eq!(lb.events_of("first_sample")[0]["cycle"], 2500);
-    assert_eq!((sum["first_cycle"].as_u64(), sum["gaps"].as_u64()), (Some(2500), Some(0)), "{sum}");
-    // Where no recorder was up (and the history could not cover it): what neither file has.
+    let first = &lb.events_of("first_sample")[0];
+    assert_eq!(first["cycle"], 2500);
+    assert!(first["detail"].as_str().unwrap().contains("continues"), "{first}");
+    // Where no recorder was up (and the history could not cover it): what neither file has,
+    // and the new file says so, from where the killed logger's last flush ended.
     let missing = 2500 - ca.len() as u64;
     assert!(missing > 0 && missing <= 1500, "{missing}");
+    let gaps = lb.events_of("gap");
+    assert_eq!(gaps.len(), 1, "{gaps:?}");
+    assert_eq!((gaps[0]["after_cycle"].as_u64(), gaps[0]["lost"].as_u64()), (ca.last().copied(), Some(missing)));
+    assert!(gaps[0]["detail"].as_str().unwrap().contains("no logger was recording"), "{}", gaps[0]);
+    assert_eq!(
+        (sum["first_cycle"].as_u64(), sum["gaps"].as_u64(), sum["lost_samples"].as_u64()),
+        (Some(2500), Some(1), Some(missing)),
+        "{sum}"
+    );
     for (dec, s) in lb.telemetry.iter().map(|(_, x)| x).zip(&d.sent[2500..]) {
         assert!(dec.matches(s));
     }

@@ -5,6 +5,7 @@
 //! - [`json`], [`status_json`], [`events`]: message encodings and their JSON Schemas.
 //! - [`mcap_writer`], [`csv_writer`]: one file each; [`rotate`]: naming and rotation.
 //! - [`recorder`]: the writer thread's side (gaps → events, files, rotation).
+//! - [`resume`]: where the previous recording ended, for a restarted logger.
 //! - [`run`]: the receive loop (iceoryx2 subscriber → bounded queue → writer thread).
 //! - [`read`]: reading a log back.
 
@@ -16,6 +17,7 @@ pub mod json;
 pub mod mcap_writer;
 pub mod read;
 pub mod recorder;
+pub mod resume;
 pub mod rotate;
 pub mod run;
 pub mod status_json;

@@ -9,6 +9,7 @@ use super::csv_writer::{events_path, CsvLog};
 use super::events::{EventKind, LoggerEvent};
 use super::gaps::{GapDetector, Step};
 use super::mcap_writer::{ClockInfo, McapLog};
+use super::resume::{self, Mark};
 use super::rotate::{free_stem, RotatePolicy};
 use crate::telemetry::{StatusSample, TelemetrySample};
 
@@ -48,6 +49,15 @@ pub struct Recorder {
     gaps: GapDetector,
     stats: RecorderStats,
     realtime_minus_monotonic_ns: i128,
+    /// Where the previous recording of this instance ended (see [`resume`]); decided on the
+    /// first sample: `pending` until then, `resumed` if it continues that recording.
+    pending: Option<Mark>,
+    resumed: Option<Mark>,
+    /// The cycle of the mark last written, so that an idle flush does not rewrite it.
+    marked: Option<u64>,
+    boot_id: Option<String>,
+    /// The MCAP (else CSV) file being written, for the mark.
+    current: String,
 }
 
 fn realtime_minus_monotonic(now_mono_ns: u64) -> i128 {
@@ -69,6 +79,11 @@ impl Recorder {
             gaps: GapDetector::new(),
             stats: RecorderStats::default(),
             realtime_minus_monotonic_ns: realtime_minus_monotonic(now_ns),
+            pending: resume::read(&cfg.dir, instance),
+            resumed: None,
+            marked: None,
+            boot_id: resume::boot_id(),
+            current: String::new(),
         };
         r.open_files(now_ns, "logger started".into())?;
         Ok(r)
@@ -102,6 +117,11 @@ impl Recorder {
         } else {
             None
         };
+        self.current = match (&mcap, &csv) {
+            (Some(m), _) => m.path().display().to_string(),
+            (None, Some(c)) => c.path().display().to_string(),
+            (None, None) => String::new(),
+        };
         self.files = Some(Files { mcap, csv, opened_ns: now_ns });
         self.event(LoggerEvent::new(EventKind::Start, now_ns, why))
     }
@@ -123,23 +143,35 @@ impl Recorder {
 
     /// Records one telemetry sample (`history`: handed over at connect, not live).
     pub fn telemetry(&mut self, s: &TelemetrySample, history: bool) -> Result<(), String> {
+        if let Some(m) = self.pending.take() {
+            if m.same_run(s.cycle, s.time_ns) {
+                self.gaps = GapDetector::resume_after(m.cycle, m.time_ns);
+                self.resumed = Some(m);
+            }
+        }
         let step = self.gaps.observe(s.cycle, s.time_ns);
         let t = s.time_ns;
+        if !step.keep() {
+            return Ok(());
+        }
+        if self.stats.first_cycle.is_none() {
+            let from = if history { "from the service history (recorded before the logger connected)" } else { "live" };
+            let cont = match &self.resumed {
+                Some(m) => format!("; continues {} (last recorded cycle {})", m.file, m.cycle),
+                None => String::new(),
+            };
+            self.stats.first_cycle = Some(s.cycle);
+            self.event(LoggerEvent::new(EventKind::FirstSample, t, format!("first sample {from}{cont}")).cycle(s.cycle))?;
+        }
         match step {
-            Step::Stale => return Ok(()),
-            Step::Next => {}
-            Step::First { cycle } => {
-                let from = if history { "from the service history (recorded before the logger connected)" } else { "live" };
-                self.stats.first_cycle = Some(cycle);
-                self.event(LoggerEvent::new(EventKind::FirstSample, t, format!("first sample {from}")).cycle(cycle))?;
-            }
+            Step::Stale | Step::Next | Step::First { .. } => {}
             Step::Gap { after, cycle, lost } => {
+                let why = match &self.resumed {
+                    Some(m) if m.cycle == after && self.stats.samples == 0 => "no logger was recording",
+                    _ => "samples lost, or periods the daemon missed: status missed_cycles",
+                };
                 self.event(
-                    LoggerEvent::new(EventKind::Gap, t, format!(
-                        "cycles {} to {} missing (samples lost, or periods the daemon missed: status missed_cycles)",
-                        after + 1,
-                        cycle - 1
-                    ))
+                    LoggerEvent::new(EventKind::Gap, t, format!("cycles {} to {} missing ({why})", after + 1, cycle - 1))
                         .cycle(cycle)
                         .after(after)
                         .lost(lost),
@@ -176,7 +208,8 @@ impl Recorder {
         }
     }
 
-    /// Flushes (a killed logger loses at most what came since) and rotates when due.
+    /// Flushes (a killed logger loses at most what came since), marks where the flushed
+    /// recording ends, and rotates when due.
     pub fn tick(&mut self, now_ns: u64) -> Result<(), String> {
         let f = self.files();
         let mut bytes = 0;
@@ -189,6 +222,7 @@ impl Recorder {
             bytes = bytes.max(c.bytes());
         }
         let opened = f.opened_ns;
+        self.mark()?;
         if self.policy.due(bytes, opened, now_ns) {
             let why = if self.policy.max_bytes.is_some_and(|m| bytes >= m) {
                 format!("rotated: {bytes} bytes >= rotate_mb")
@@ -222,9 +256,24 @@ impl Recorder {
         Ok(format!("from {name}"))
     }
 
+    /// Writes the resume mark (see [`resume`]) once the files hold a cycle it does not.
+    fn mark(&mut self) -> Result<(), String> {
+        let (Some((cycle, time_ns)), Some(boot_id)) = (self.gaps.last(), &self.boot_id) else {
+            return Ok(());
+        };
+        if self.marked == Some(cycle) {
+            return Ok(());
+        }
+        let file = self.current.clone();
+        resume::write(&self.cfg.dir, &self.instance, &Mark { boot_id: boot_id.clone(), cycle, time_ns, file })?;
+        self.marked = Some(cycle);
+        Ok(())
+    }
+
     /// Closes the files with a stop event naming `reason`, and returns the counts.
     pub fn close(mut self, now_ns: u64, reason: &str) -> Result<RecorderStats, String> {
         self.close_files(now_ns, reason)?;
+        self.mark()?;
         let g = &self.gaps;
         self.stats.gaps = g.gaps;
         self.stats.lost_samples = g.lost;
