@@ -9,19 +9,6 @@ use serde_json::json;
 use crate::telemetry::status::{STATUS_HOLD, STATUS_INTERLOCK, STATUS_OPERATOR_DISABLED, STATUS_SUPERVISOR_ALIVE};
 use crate::telemetry::{CommandKind, CommandResponse, CommandResult, StatusSample};
 
-/// Names of the daemon's fault bits (`1 << FaultKind`), in bit order.
-pub const FAULT_NAMES: [&str; 9] = [
-    "stale_position",
-    "stale_pressure",
-    "position_limit",
-    "pressure_limit",
-    "envelope",
-    "sensor_timeout",
-    "non_finite",
-    "interlock",
-    "supervisor_lost",
-];
-
 /// `DaemonState` code → name.
 pub fn state_name(code: u8) -> &'static str {
     match code {
@@ -43,10 +30,7 @@ pub fn controller_name(code: u8) -> &'static str {
 
 /// Names of the set fault bits; bits without a name read `bitN`.
 pub fn fault_names(bits: u16) -> Vec<String> {
-    (0..16)
-        .filter(|i| bits & (1 << i) != 0)
-        .map(|i| FAULT_NAMES.get(i).map_or_else(|| format!("bit{i}"), |s| (*s).to_owned()))
-        .collect()
+    crate::daemon::cycle::FaultKind::names_of_bits(bits)
 }
 
 /// Names of the set `STATUS_*` flags.
@@ -241,7 +225,7 @@ mod tests {
     #[test]
     fn names_of_bits() {
         assert_eq!(fault_names(0b100_0100), ["position_limit", "non_finite"]);
-        assert_eq!(fault_names(1 << 7 | 1 << 9), ["interlock", "bit9"]);
+        assert_eq!(fault_names(1 << 7 | 1 << 9 | 1 << 12), ["interlock", "stall", "bit12"]);
         assert_eq!(flag_names(STATUS_INTERLOCK | STATUS_SUPERVISOR_ALIVE), ["interlock", "supervisor_alive"]);
         let mut r = CommandResponse::new(CommandResult::Rejected, "k1: out of bounds");
         r.state = 2;

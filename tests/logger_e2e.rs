@@ -26,11 +26,16 @@ fn ehsd(setup: &Setup, secs: f64) -> std::process::Child {
         .expect("ehsd starts")
 }
 
+/// The daemon's final status: a clean run, or one the host stalled for more than
+/// `safety.max_missed_periods` (exit 3, fault `stall`: the host's doing, not the logger's; the
+/// log must hold every cycle either way). Any other fault fails.
 fn daemon_status(child: std::process::Child) -> Value {
     let o = child.wait_with_output().unwrap();
-    assert_eq!(o.status.code(), Some(0), "ehsd: {}", String::from_utf8_lossy(&o.stderr));
     let out = String::from_utf8_lossy(&o.stdout);
-    serde_json::from_str(out.lines().last().unwrap()).unwrap()
+    let st: Value = out.lines().last().and_then(|l| serde_json::from_str(l).ok()).unwrap_or(Value::Null);
+    let host_stall = o.status.code() == Some(3) && st["fault"] == "stall";
+    assert!(o.status.code() == Some(0) || host_stall, "ehsd: {}", String::from_utf8_lossy(&o.stderr));
+    st
 }
 
 /// max |e_m| over the enabled cycles of a log (what the daemon's `tracking.max_abs_m` covers).
@@ -103,4 +108,8 @@ fn kill_9_and_restart_of_the_logger_mid_run_leaves_the_daemon_undisturbed() {
     // new logger was handed covers it, so the two files hold every cycle.
     let all: BTreeSet<u64> = ca.iter().chain(&cb).copied().collect();
     assert_eq!(all.len() as u64, n, "cycles up to {} and from {first_b}: some recorded by neither logger", ca.last().unwrap());
+    // And none by both: the new logger continued where the killed one's last flush ended
+    // (its resume mark), skipping the history that was recorded already.
+    assert_eq!(first_b, ca.last().unwrap() + 1, "the new file starts right after the killed one");
+    assert!(sum["stale_samples"].as_u64().unwrap() > 0, "{sum}");
 }

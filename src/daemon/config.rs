@@ -152,6 +152,10 @@ pub struct SafetyConfig {
     pub envelope_violation: EnvelopeAction,
     /// Enable the valve by itself once sensors are fresh; false: wait for `ehs-ctl enable`.
     pub start_enabled: bool,
+    /// Timer pacing: more periods than this missed in one stall while enabled latch `stall`
+    /// (0 = never). 15 is what the sensors' 4-bit alive counters can still count, and less
+    /// than a valve amplifier's typical 20 ms watchdog (docs/daemon.md, "Missed periods").
+    pub max_missed_periods: u32,
 }
 
 impl Default for SafetyConfig {
@@ -162,6 +166,7 @@ impl Default for SafetyConfig {
             on_fault: OnFault::Latch,
             envelope_violation: EnvelopeAction::Count,
             start_enabled: true,
+            max_missed_periods: 15,
         }
     }
 }

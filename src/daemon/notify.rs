@@ -32,28 +32,14 @@ use super::heartbeat::{Heartbeat, HeartbeatView};
 use super::Status;
 use crate::rt::{RtReport, SchedPolicy};
 
-/// Every fault, in bit order (`FaultKind::bit`).
-const FAULTS: [FaultKind; 7] = [
-    FaultKind::StalePosition,
-    FaultKind::StalePressure,
-    FaultKind::PositionLimit,
-    FaultKind::PressureLimit,
-    FaultKind::Envelope,
-    FaultKind::SensorTimeout,
-    FaultKind::NonFinite,
-];
-
 /// The snake_case name of a fault (as in the status JSON).
 pub fn fault_name(k: FaultKind) -> String {
-    serde_json::to_value(k)
-        .ok()
-        .and_then(|v| v.as_str().map(str::to_owned))
-        .unwrap_or_else(|| format!("{k:?}"))
+    k.name().to_owned()
 }
 
 /// The latched fault of a `CtrlFaults` bit set (the lowest bit; only one ever latches).
 pub fn fault_of_bits(bits: u16) -> Option<FaultKind> {
-    FAULTS.into_iter().find(|k| bits & k.bit() != 0)
+    FaultKind::of_bits(bits)
 }
 
 /// What the bus side of the daemon is, for the status text and file.
@@ -633,9 +619,10 @@ mod tests {
     #[test]
     fn fault_bits_map_to_names_in_bit_order() {
         assert_eq!(fault_of_bits(0), None);
-        for (i, k) in FAULTS.iter().enumerate() {
+        for (i, k) in FaultKind::ALL.iter().enumerate() {
             assert_eq!(k.bit(), 1 << i);
             assert_eq!(fault_of_bits(k.bit()), Some(*k));
+            assert_eq!(serde_json::to_value(k).unwrap(), k.name(), "serde and name() agree");
         }
         assert_eq!(fault_name(FaultKind::NonFinite), "non_finite");
         assert_eq!(fault_name(FaultKind::SensorTimeout), "sensor_timeout");

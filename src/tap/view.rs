@@ -31,34 +31,12 @@ const DEFAULT_WINDOW: usize = 4;
 /// Samples kept: the longest window at 1 kHz.
 pub const MAX_HISTORY: usize = 20_000;
 
-/// Latched-fault names, by bit.
-const FAULTS: [(FaultKind, &str); 9] = [
-    (FaultKind::StalePosition, "stale_position"),
-    (FaultKind::StalePressure, "stale_pressure"),
-    (FaultKind::PositionLimit, "position_limit"),
-    (FaultKind::PressureLimit, "pressure_limit"),
-    (FaultKind::Envelope, "envelope"),
-    (FaultKind::SensorTimeout, "sensor_timeout"),
-    (FaultKind::NonFinite, "non_finite"),
-    (FaultKind::Interlock, "interlock"),
-    (FaultKind::SupervisorLost, "supervisor_lost"),
-];
-
 /// `fault_bits` as names (`none` if clear; unknown bits as `bit<N>`).
 pub fn fault_names(bits: u16) -> String {
     if bits == 0 {
         return "none".into();
     }
-    let mut names: Vec<String> = Vec::new();
-    for b in 0..16u16 {
-        if bits & (1 << b) != 0 {
-            match FAULTS.iter().find(|(k, _)| k.bit() == 1 << b) {
-                Some((_, n)) => names.push((*n).into()),
-                None => names.push(format!("bit{b}")),
-            }
-        }
-    }
-    names.join(",")
+    FaultKind::names_of_bits(bits).join(",")
 }
 
 /// `flags` as short words.
@@ -525,9 +503,9 @@ mod tests {
 
     #[test]
     fn fault_names_are_the_daemons_own() {
-        for (k, name) in FAULTS {
-            assert_eq!(serde_json::to_value(k).unwrap(), *name, "{k:?}");
-            assert_eq!(fault_names(k.bit()), *name);
+        for k in FaultKind::ALL {
+            assert_eq!(serde_json::to_value(k).unwrap(), k.name(), "{k:?}");
+            assert_eq!(fault_names(k.bit()), k.name());
         }
     }
 

@@ -91,11 +91,56 @@ pub enum FaultKind {
     Interlock = 7,
     /// `telemetry.supervisor_timeout_ms` passed without a supervisor heartbeat.
     SupervisorLost = 8,
+    /// The loop missed more than `safety.max_missed_periods` periods in a row while enabled.
+    Stall = 9,
 }
 
 impl FaultKind {
+    /// Every fault, in bit order.
+    pub const ALL: [FaultKind; 10] = [
+        Self::StalePosition,
+        Self::StalePressure,
+        Self::PositionLimit,
+        Self::PressureLimit,
+        Self::Envelope,
+        Self::SensorTimeout,
+        Self::NonFinite,
+        Self::Interlock,
+        Self::SupervisorLost,
+        Self::Stall,
+    ];
+
     pub const fn bit(self) -> u16 {
         1 << self as u8
+    }
+
+    /// The snake_case name, as in the status JSON, the telemetry docs and every tool.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Self::StalePosition => "stale_position",
+            Self::StalePressure => "stale_pressure",
+            Self::PositionLimit => "position_limit",
+            Self::PressureLimit => "pressure_limit",
+            Self::Envelope => "envelope",
+            Self::SensorTimeout => "sensor_timeout",
+            Self::NonFinite => "non_finite",
+            Self::Interlock => "interlock",
+            Self::SupervisorLost => "supervisor_lost",
+            Self::Stall => "stall",
+        }
+    }
+
+    /// The latched fault of a `CtrlFaults` / `fault_bits` set (the lowest; only one latches).
+    pub fn of_bits(bits: u16) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| bits & k.bit() != 0)
+    }
+
+    /// Names of the set bits in bit order; bits without a fault read `bitN`.
+    pub fn names_of_bits(bits: u16) -> Vec<String> {
+        (0..16u8)
+            .filter(|b| bits & (1 << b) != 0)
+            .map(|b| Self::ALL.get(usize::from(b)).map_or_else(|| format!("bit{b}"), |k| k.name().to_owned()))
+            .collect()
     }
 }
 
@@ -104,6 +149,8 @@ impl FaultKind {
 pub struct CycleConfig {
     pub dt_s: f64,
     pub stale_cycles: u32,
+    /// 0 = off.
+    pub max_missed_periods: u32,
     pub safe_command_v: f64,
     pub command_max_v: f64,
     pub limits: LimitsConfig,
@@ -117,6 +164,7 @@ impl CycleConfig {
         Self {
             dt_s: c.loop_.dt_s(),
             stale_cycles: c.safety.stale_cycles,
+            max_missed_periods: c.safety.max_missed_periods,
             safe_command_v: c.safety.safe_command_v,
             command_max_v: c.command_max_v(),
             limits: c.limits,
@@ -392,6 +440,14 @@ impl Cycle {
             .prev_cycle
             .map_or(1, |p| self.cycle.saturating_sub(p).max(1));
         self.prev_cycle = Some(self.cycle);
+        let max_missed = u64::from(self.cfg.max_missed_periods);
+        if max_missed > 0 && periods - 1 > max_missed {
+            // The valve held one command for the whole stall (a real amplifier's watchdog has
+            // gone fail-safe by now), and the 4-bit alive counters cannot tell how many
+            // samples were lost: the estimate no longer describes the plant.
+            self.latch(FaultKind::Stall);
+            return self.safe_setpoint();
+        }
         // Sample timing, in periods on the pacer's grid (docs/daemon.md, "Missed periods"):
         // the newest position sample was taken at `sample_idx` (counted from its alive counter),
         // the estimator's last output is the state at `est_idx`. Propagate without correction
@@ -749,6 +805,30 @@ mod tests {
         run(&mut c, 0, &[s.position(0.02), s.pressure(5e6, 5e6)]);
         // The pacer skipped cycles 1..=4: the held samples are 5 periods old.
         assert_eq!(run(&mut c, 5, &[]).state, DaemonState::Fault);
+    }
+
+    #[test]
+    fn a_stall_of_more_than_max_missed_periods_latches_stall() {
+        let on = || [DaemonState::Enabled, DaemonState::Fault];
+        for (missed, toml, want) in [
+            (15, "", on()[0]),
+            (16, "", on()[1]),
+            (100, "[safety]\nmax_missed_periods = 0\n", on()[0]),
+        ] {
+            let mut c = cycle(toml);
+            let mut s = Sensors::new();
+            for k in 0..3 {
+                run(&mut c, k, &[s.position(0.02), s.pressure(5e6, 5e6)]);
+            }
+            assert_eq!(c.state(), DaemonState::Enabled);
+            // Fresh samples after the stall: only the missed periods can trip.
+            let out = run(&mut c, 3 + missed, &[s.position(0.02), s.pressure(5e6, 5e6)]);
+            assert_eq!(out.state, want, "{missed} missed periods, config {toml:?}");
+            if want == DaemonState::Fault {
+                assert_eq!(c.fault(), Some(FaultKind::Stall));
+                assert!(!out.setpoint.enable, "the safe setpoint in the same cycle");
+            }
+        }
     }
 
     #[test]
