@@ -33,7 +33,8 @@ Modes:
               before and --post from the crossing on (crossing at row --pre) to --out.
                 ehs-tap --config ehsd.toml --trigger e_m --level 50e-6 --edge either \\
                         --pre 200 --post 800 --out step.csv
-              With --rearm every crossing after a capture is saved again, to step-0001.csv, ...
+              With --rearm every crossing after a capture is saved again, to step-0001.csv, ...;
+              --hysteresis 10e-6 keeps noise around the level from firing it again and again.
 
 The tap only subscribes: a slow or killed tap loses its own oldest samples, never the loop's
 time. Lost samples show as jumps of the cycle counter (counted as gaps). If the daemon is not
@@ -88,6 +89,11 @@ struct Cli {
     /// Trigger edge: rising, falling or either.
     #[arg(long, value_name = "EDGE", default_value = "rising", value_parser = parse_edge)]
     edge: Edge,
+    /// Noise reject, in the field's unit: after an edge the signal must leave the band
+    /// level ± H (below it for the next rising edge, above it for the next falling one)
+    /// before the next edge fires. 0: every crossing counts.
+    #[arg(long, value_name = "H", default_value_t = 0.0, requires = "trigger")]
+    hysteresis: f64,
     /// Samples kept before the crossing.
     #[arg(long, value_name = "N", default_value_t = 500)]
     pre: usize,
@@ -197,6 +203,7 @@ fn main() -> ExitCode {
             field,
             level: cli.level.expect("clap requires --level with --trigger"),
             edge: cli.edge,
+            hysteresis: cli.hysteresis,
             pre: cli.pre,
             post: cli.post as usize,
             rearm: cli.rearm,

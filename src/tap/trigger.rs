@@ -3,7 +3,10 @@
 //! `post` samples from the crossing on. The crossing sample is the first post sample, so a
 //! full capture has `pre + post` samples with the crossing at index `pre`; if fewer than
 //! `pre` samples came before the crossing, all of them are kept and the crossing sits at
-//! their count. Single-shot, or re-armed after every capture.
+//! their count. Single-shot, or re-armed after every capture. With a hysteresis (a scope's
+//! noise reject) a rising edge fires only once the signal has been below `level - hysteresis`
+//! since the last rising edge, a falling one once it has been above `level + hysteresis`: noise
+//! around the level does not fire a re-armed trigger over and over.
 //!
 //! Pure logic; [`write_capture`] saves a capture as CSV.
 
@@ -55,6 +58,9 @@ pub struct TriggerSpec {
     pub field: usize,
     pub level: f64,
     pub edge: Edge,
+    /// Band around the level the signal must leave before the next edge fires (>= 0; 0: every
+    /// crossing counts).
+    pub hysteresis: f64,
     /// Samples kept before the crossing.
     pub pre: usize,
     /// Samples kept from the crossing on (at least 1: the crossing itself).
@@ -70,6 +76,9 @@ impl TriggerSpec {
         }
         if !self.level.is_finite() {
             return Err(format!("--level {}: must be a finite number", self.level));
+        }
+        if !(self.hysteresis.is_finite() && self.hysteresis >= 0.0) {
+            return Err(format!("--hysteresis {}: must be a finite number >= 0", self.hysteresis));
         }
         if self.post == 0 {
             return Err("--post must be at least 1 (the crossing sample)".into());
@@ -106,14 +115,24 @@ pub struct Trigger {
     spec: TriggerSpec,
     /// The last `pre` samples (capacity fixed at `pre`, never grows).
     ring: VecDeque<TelemetrySample>,
-    prev: Option<f64>,
+    /// Below `level - hysteresis` since the last rising edge / above `level + hysteresis`
+    /// since the last falling one (NaN arms nothing and fires nothing).
+    armed_low: bool,
+    armed_high: bool,
     phase: Phase,
     captures: u64,
 }
 
 impl Trigger {
     pub fn new(spec: TriggerSpec) -> Self {
-        Self { spec, ring: VecDeque::with_capacity(spec.pre), prev: None, phase: Phase::Armed, captures: 0 }
+        Self {
+            spec,
+            ring: VecDeque::with_capacity(spec.pre),
+            armed_low: false,
+            armed_high: false,
+            phase: Phase::Armed,
+            captures: 0,
+        }
     }
 
     pub fn spec(&self) -> &TriggerSpec {
@@ -135,11 +154,24 @@ impl Trigger {
         matches!(self.phase, Phase::Capturing(_))
     }
 
+    /// Whether `v` is an edge, and the arming it leaves. Tracked for every sample, also while
+    /// capturing. With hysteresis 0 this is [`crosses`] between consecutive samples.
+    fn edge(&mut self, v: f64) -> bool {
+        let (l, h) = (self.spec.level, self.spec.hysteresis);
+        let rising = self.armed_low && v >= l;
+        let falling = self.armed_high && v <= l;
+        self.armed_low = (self.armed_low && !rising) || v < l - h;
+        self.armed_high = (self.armed_high && !falling) || v > l + h;
+        match self.spec.edge {
+            Edge::Rising => rising,
+            Edge::Falling => falling,
+            Edge::Either => rising || falling,
+        }
+    }
+
     /// Takes the next sample; returns a capture when its last post sample arrives.
     pub fn push(&mut self, s: &TelemetrySample) -> Option<Capture> {
-        let v = s.value(self.spec.field);
-        let fired = self.prev.is_some_and(|p| crosses(self.spec.edge, self.spec.level, p, v));
-        self.prev = Some(v);
+        let fired = self.edge(s.value(self.spec.field));
         let mut done = None;
         match &mut self.phase {
             Phase::Armed if fired => {
@@ -210,7 +242,7 @@ mod tests {
     }
 
     fn spec(edge: Edge, pre: usize, post: usize, rearm: bool) -> TriggerSpec {
-        TriggerSpec { field: field_index("yd_m").unwrap(), level: 0.5, edge, pre, post, rearm }
+        TriggerSpec { field: field_index("yd_m").unwrap(), level: 0.5, edge, hysteresis: 0.0, pre, post, rearm }
     }
 
     /// Feeds `values` (cycle = index) and returns the captures.
@@ -260,6 +292,27 @@ mod tests {
         }
         let either = run(spec(Edge::Either, 0, 1, true), &square);
         assert_eq!(either.len(), 9, "rising at 10,30,..,90 and falling at 20,..,80");
+    }
+
+    #[test]
+    fn hysteresis_rejects_noise_around_the_level() {
+        // A clean step up through 0.5 at 5, noise of ±0.04 around the level, up to 0.9 at 45,
+        // a real fall to 0.2 at 47 and a step up again at 49.
+        let mut v: Vec<f64> = vec![0.0; 5];
+        v.extend((0..40).map(|k| if k % 2 == 0 { 0.54 } else { 0.46 }));
+        v.extend([0.9, 0.9, 0.2, 0.2, 0.9]);
+        let fires = |h: f64, edge: Edge| {
+            let mut sp = spec(edge, 0, 1, true);
+            sp.hysteresis = h;
+            run(sp, &v).iter().map(|c| c.trigger_sample().cycle).collect::<Vec<_>>()
+        };
+        assert_eq!(fires(0.0, Edge::Rising).len(), 22, "without hysteresis every noisy crossing fires");
+        assert_eq!(fires(0.1, Edge::Rising), [5, 49], "the step, and the step after the real fall");
+        assert_eq!(fires(0.1, Edge::Falling), [47], "only the real fall");
+        assert_eq!(fires(0.1, Edge::Either), [5, 47, 49]);
+        let mut bad = spec(Edge::Rising, 0, 1, true);
+        bad.hysteresis = -0.1;
+        assert!(bad.validate().unwrap_err().contains("--hysteresis"));
     }
 
     #[test]
