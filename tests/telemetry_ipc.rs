@@ -6,6 +6,7 @@ use std::time::{Duration, Instant};
 
 use ehsd::telemetry::services::{self, IpcOptions, ServiceNames};
 use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::service::port_factory::PortFactory;
 use ehsd::telemetry::{CommandKind, CommandRequest, CommandResponse, CommandResult, TelemetrySample};
 
 fn opts(dir: &tempfile::TempDir) -> IpcOptions {
@@ -23,6 +24,11 @@ fn samples_arrive_intact_and_late_subscribers_get_history() {
     let names = ServiceNames::new(&unique("pub")).unwrap();
     let node = services::create_node("pub", &o).unwrap();
     let svc = services::telemetry_service(&node, &names).unwrap();
+    // The payload's iceoryx2 type name is what other languages subscribe by, and the logger's
+    // MCAP schema carries the same name and version.
+    let payload = svc.static_config().message_type_details().payload.type_name().to_string();
+    assert_eq!(payload, "ehsd.TelemetrySample.v2");
+    assert_eq!(payload, ehsd::logger::json::TELEMETRY_SCHEMA_NAME);
     let publisher = svc.publisher_builder().create().unwrap();
     let early = svc.subscriber_builder().create().unwrap();
     for k in 0..10u64 {

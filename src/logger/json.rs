@@ -14,7 +14,7 @@ use crate::telemetry::sample::{field_index, FieldType};
 use crate::telemetry::{TelemetrySample, FIELDS};
 
 /// Schema name of the telemetry channel (the iceoryx2 type name).
-pub const TELEMETRY_SCHEMA_NAME: &str = "ehsd.TelemetrySample.v1";
+pub const TELEMETRY_SCHEMA_NAME: &str = "ehsd.TelemetrySample.v2";
 
 /// The u64 fields, written from the struct (exact beyond 2^53, where `value()` is not).
 fn exact_u64(s: &TelemetrySample, name: &str) -> Option<u64> {
