@@ -246,6 +246,13 @@ fn a_bad_field_name_exits_2_and_lists_the_valid_names() {
     let out = Command::new(TAP).args(["--trigger", "pos", "--level", "1", "--out", "/tmp/x.csv"]).output().unwrap();
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown field \"pos\""));
+    // A bad trigger setting, named, before any wait for a daemon.
+    let out = Command::new(TAP)
+        .args(["--instance", "nobody", "--trigger", "yd_m", "--level", "1", "--hysteresis", "-0.1", "--out", "/tmp/x.csv"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--hysteresis -0.1: must be a finite number >= 0"), "{out:?}");
     // The view on a pipe is refused at once (not after waiting for a daemon).
     let out = Command::new(TAP).args(["--instance", "nobody"]).output().unwrap();
     assert_eq!(out.status.code(), Some(2));

@@ -92,7 +92,7 @@ struct Cli {
     /// Noise reject, in the field's unit: after an edge the signal must leave the band
     /// level ± H (below it for the next rising edge, above it for the next falling one)
     /// before the next edge fires. 0: every crossing counts.
-    #[arg(long, value_name = "H", default_value_t = 0.0, requires = "trigger")]
+    #[arg(long, value_name = "H", default_value_t = 0.0, allow_negative_numbers = true, requires = "trigger")]
     hysteresis: f64,
     /// Samples kept before the crossing.
     #[arg(long, value_name = "N", default_value_t = 500)]
@@ -178,6 +178,20 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     }
+    // A bad trigger is refused at once, not after waiting for a daemon.
+    let trigger = cli.trigger.map(|field| TriggerSpec {
+        field,
+        level: cli.level.expect("clap requires --level with --trigger"),
+        edge: cli.edge,
+        hysteresis: cli.hysteresis,
+        pre: cli.pre,
+        post: cli.post as usize,
+        rearm: cli.rearm,
+    });
+    if let Some(Err(e)) = trigger.as_ref().map(TriggerSpec::validate) {
+        eprintln!("error: {e}");
+        return ExitCode::from(2);
+    }
     let stop = match stop_flag() {
         Ok(s) => s,
         Err(e) => {
@@ -198,20 +212,7 @@ fn main() -> ExitCode {
     let result = if cli.csv {
         note(&format!("attached to {}", names.telemetry));
         run_csv(&mut tap, &stop, deadline, fields, &cli)
-    } else if let Some(field) = cli.trigger {
-        let spec = TriggerSpec {
-            field,
-            level: cli.level.expect("clap requires --level with --trigger"),
-            edge: cli.edge,
-            hysteresis: cli.hysteresis,
-            pre: cli.pre,
-            post: cli.post as usize,
-            rearm: cli.rearm,
-        };
-        if let Err(e) = spec.validate() {
-            eprintln!("error: {e}");
-            return ExitCode::from(2);
-        }
+    } else if let Some(spec) = trigger {
         let out = cli.out.clone().expect("clap requires --out with --trigger");
         run_trigger(&mut tap, &stop, deadline, spec, &fields, &out)
     } else {
