@@ -153,8 +153,8 @@ pub struct SafetyConfig {
     /// Enable the valve by itself once sensors are fresh; false: wait for `ehs-ctl enable`.
     pub start_enabled: bool,
     /// Timer pacing: more periods than this missed in one stall while enabled latch `stall`
-    /// (0 = never). 15 is what the sensors' 4-bit alive counters can still count, and less
-    /// than a valve amplifier's typical 20 ms watchdog (docs/daemon.md, "Missed periods").
+    /// (0 = never). 40: the loop was measured to bridge stalls of up to 43 periods and to run
+    /// away after 70; the estimator propagates at most 50 (docs/daemon.md, "Why `stall`").
     pub max_missed_periods: u32,
 }
 
@@ -166,7 +166,7 @@ impl Default for SafetyConfig {
             on_fault: OnFault::Latch,
             envelope_violation: EnvelopeAction::Count,
             start_enabled: true,
-            max_missed_periods: 15,
+            max_missed_periods: 40,
         }
     }
 }

@@ -442,9 +442,9 @@ impl Cycle {
         self.prev_cycle = Some(self.cycle);
         let max_missed = u64::from(self.cfg.max_missed_periods);
         if max_missed > 0 && periods - 1 > max_missed {
-            // The valve held one command for the whole stall (a real amplifier's watchdog has
-            // gone fail-safe by now), and the 4-bit alive counters cannot tell how many
-            // samples were lost: the estimate no longer describes the plant.
+            // The valve held one command for the whole stall. Beyond what the estimator can
+            // bridge (measured: 43 periods bridged, 70 ran away; it propagates at most 50) the
+            // estimate no longer describes the plant.
             self.latch(FaultKind::Stall);
             return self.safe_setpoint();
         }
@@ -811,8 +811,9 @@ mod tests {
     fn a_stall_of_more_than_max_missed_periods_latches_stall() {
         let on = || [DaemonState::Enabled, DaemonState::Fault];
         for (missed, toml, want) in [
-            (15, "", on()[0]),
-            (16, "", on()[1]),
+            (40, "", on()[0]),
+            (41, "", on()[1]),
+            (16, "[safety]\nmax_missed_periods = 15\n", on()[1]),
             (100, "[safety]\nmax_missed_periods = 0\n", on()[0]),
         ] {
             let mut c = cycle(toml);
