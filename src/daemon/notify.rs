@@ -32,16 +32,6 @@ use super::heartbeat::{Heartbeat, HeartbeatView};
 use super::Status;
 use crate::rt::{RtReport, SchedPolicy};
 
-/// The snake_case name of a fault (as in the status JSON).
-pub fn fault_name(k: FaultKind) -> String {
-    k.name().to_owned()
-}
-
-/// The latched fault of a `CtrlFaults` bit set (the lowest bit; only one ever latches).
-pub fn fault_of_bits(bits: u16) -> Option<FaultKind> {
-    FaultKind::of_bits(bits)
-}
-
 /// What the bus side of the daemon is, for the status text and file.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize)]
 pub struct BusInfo {
@@ -97,11 +87,11 @@ pub fn status_text(
     bus: &BusInfo,
 ) -> String {
     let what = if v.stopped {
-        match fault_of_bits(v.fault_bits) {
+        match FaultKind::of_bits(v.fault_bits) {
             Some(f) => format!(
                 "stopped after {} cycles, fault {} latched",
                 v.cycles,
-                fault_name(f)
+                f.name()
             ),
             None => format!("stopped after {} cycles", v.cycles),
         }
@@ -115,10 +105,10 @@ pub fn status_text(
                 format!("waiting for sensors, cycle {}", v.cycles)
             }
             DaemonState::Enabled => format!("enabled, cycle {}, no fault", v.cycles),
-            DaemonState::Fault => match fault_of_bits(v.fault_bits) {
+            DaemonState::Fault => match FaultKind::of_bits(v.fault_bits) {
                 Some(f) => format!(
                     "fault {} latched, valve safe, cycle {}",
-                    fault_name(f),
+                    f.name(),
                     v.cycles
                 ),
                 None => format!("fault latched, valve safe, cycle {}", v.cycles),
@@ -227,7 +217,7 @@ impl Decider {
                     "stopped ({:?}) after {} cycles, fault {} latched, exit {}",
                     s.exit_reason,
                     s.cycles,
-                    fault_name(f),
+                    f.name(),
                     s.exit_code
                 )
                 .to_lowercase(),
@@ -322,7 +312,7 @@ impl Shared {
                 ready: d.ready_sent(),
                 stopped: v.stopped || exit.is_some(),
                 state: v.state(),
-                fault: fault_of_bits(v.fault_bits),
+                fault: FaultKind::of_bits(v.fault_bits),
                 cycles: v.cycles,
                 progressing: d.progressed(),
                 status: &status,
@@ -618,14 +608,14 @@ mod tests {
 
     #[test]
     fn fault_bits_map_to_names_in_bit_order() {
-        assert_eq!(fault_of_bits(0), None);
+        assert_eq!(FaultKind::of_bits(0), None);
         for (i, k) in FaultKind::ALL.iter().enumerate() {
             assert_eq!(k.bit(), 1 << i);
-            assert_eq!(fault_of_bits(k.bit()), Some(*k));
+            assert_eq!(FaultKind::of_bits(k.bit()), Some(*k));
             assert_eq!(serde_json::to_value(k).unwrap(), k.name(), "serde and name() agree");
         }
-        assert_eq!(fault_name(FaultKind::NonFinite), "non_finite");
-        assert_eq!(fault_name(FaultKind::SensorTimeout), "sensor_timeout");
+        assert_eq!(FaultKind::NonFinite.name(), "non_finite");
+        assert_eq!(FaultKind::SensorTimeout.name(), "sensor_timeout");
     }
 
     #[test]

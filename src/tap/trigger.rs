@@ -40,17 +40,6 @@ impl std::str::FromStr for Edge {
     }
 }
 
-/// Whether going from `prev` to `cur` crosses `level` on `edge` (NaN never crosses).
-pub fn crosses(edge: Edge, level: f64, prev: f64, cur: f64) -> bool {
-    let rising = prev < level && cur >= level;
-    let falling = prev > level && cur <= level;
-    match edge {
-        Edge::Rising => rising,
-        Edge::Falling => falling,
-        Edge::Either => rising || falling,
-    }
-}
-
 /// What to trigger on and how much to keep.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TriggerSpec {
@@ -155,7 +144,8 @@ impl Trigger {
     }
 
     /// Whether `v` is an edge, and the arming it leaves. Tracked for every sample, also while
-    /// capturing. With hysteresis 0 this is [`crosses`] between consecutive samples.
+    /// capturing. With hysteresis 0 this is a crossing between consecutive samples (the
+    /// tests' `crosses`).
     fn edge(&mut self, v: f64) -> bool {
         let (l, h) = (self.spec.level, self.spec.hysteresis);
         let rising = self.armed_low && v >= l;
@@ -236,6 +226,18 @@ mod tests {
     use super::*;
     use crate::telemetry::sample::field_index;
     use proptest::prelude::*;
+
+    /// The plain crossing from `prev` to `cur` (NaN never crosses): the oracle the trigger
+    /// is checked against at hysteresis 0.
+    fn crosses(edge: Edge, level: f64, prev: f64, cur: f64) -> bool {
+        let rising = prev < level && cur >= level;
+        let falling = prev > level && cur <= level;
+        match edge {
+            Edge::Rising => rising,
+            Edge::Falling => falling,
+            Edge::Either => rising || falling,
+        }
+    }
 
     fn yd(k: u64, v: f64) -> TelemetrySample {
         TelemetrySample { cycle: k, yd_m: v, ..Default::default() }
