@@ -2,7 +2,9 @@
 //! Targets (docs/BENCHMARKS.md): step ≤ 200 ns median; 20 s scenario ≥ 1000× real time.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use ehsd::control::{Controller, ControllerKind, Demand, Measurement, Pi, PiGains, PpcDsc, PpcGains};
+use ehsd::control::{
+    Controller, ControllerKind, Demand, Measurement, Pi, PiGains, PpcDsc, PpcGains,
+};
 use ehsd::estimator::{Estimator, EstimatorTuning, SensorSample};
 use ehsd::load::Load;
 use ehsd::params::PlantParams;
@@ -14,10 +16,20 @@ fn controller_step(c: &mut Criterion) {
     let model = PlantParams::nominal();
     let mut ppc = PpcDsc::new(PpcGains::default(), model);
     let mut pi = Pi::new(PiGains::default(), &model);
-    let m = Measurement { x1_m: 0.0201, x2_mps: 0.01, x3_pa: 2.0e5, delta2_mps2: 1.0, delta3_paps: 1.0e4 };
+    let m = Measurement {
+        x1_m: 0.0201,
+        x2_mps: 0.01,
+        x3_pa: 2.0e5,
+        delta2_mps2: 1.0,
+        delta3_paps: 1.0e4,
+    };
     let d = Demand { yd_m: 0.02, yd_dot_mps: 0.05, yd_ddot_mps2: 0.1 };
-    c.bench_function("ppc_step", |b| b.iter(|| black_box(ppc.step(black_box(&m), black_box(&d), 1e-3))));
-    c.bench_function("pi_step", |b| b.iter(|| black_box(pi.step(black_box(&m), black_box(&d), 1e-3))));
+    c.bench_function("ppc_step", |b| {
+        b.iter(|| black_box(ppc.step(black_box(&m), black_box(&d), 1e-3)))
+    });
+    c.bench_function("pi_step", |b| {
+        b.iter(|| black_box(pi.step(black_box(&m), black_box(&d), 1e-3)))
+    });
     let mut est = Estimator::new(model, EstimatorTuning::default(), 1e-3);
     let s = SensorSample { position_m: 0.02, p_a_pa: 5.1e6, p_b_pa: 4.9e6 };
     c.bench_function("estimator_step", |b| {
@@ -30,7 +42,11 @@ fn controller_step(c: &mut Criterion) {
 }
 
 fn plant_step(c: &mut Criterion) {
-    let mut plant = Plant::new(PlantParams::nominal(), Load::Sine { amplitude_n: 500.0, frequency_hz: 1.0 }, State::new(0.02, 0.0, 0.0));
+    let mut plant = Plant::new(
+        PlantParams::nominal(),
+        Load::Sine { amplitude_n: 500.0, frequency_hz: 1.0 },
+        State::new(0.02, 0.0, 0.0),
+    );
     c.bench_function("plant_step_1ms", |b| b.iter(|| plant.step(black_box(1.0), 1e-3)));
 }
 
@@ -38,7 +54,9 @@ fn scenario(c: &mut Criterion) {
     let mut g = c.benchmark_group("scenario");
     g.sample_size(10);
     let s = Scenario::paper(ControllerKind::Ppc, PaperDemand::High, PaperPlant::Uncertain);
-    g.bench_function("paper_ppc_high_uncertain_20s", |b| b.iter(|| black_box(s.run(|_| {}).unwrap())));
+    g.bench_function("paper_ppc_high_uncertain_20s", |b| {
+        b.iter(|| black_box(s.run(|_| {}).unwrap()))
+    });
     g.finish();
 }
 

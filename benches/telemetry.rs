@@ -26,7 +26,8 @@ fn case(subscribers: usize, samples: usize) -> (LogHistogram, u64) {
     let ready = Arc::new(Barrier::new(subscribers + 1));
     let threads: Vec<_> = (0..subscribers)
         .map(|k| {
-            let (opts, names, stop, ready) = (opts.clone(), names.clone(), stop.clone(), ready.clone());
+            let (opts, names, stop, ready) =
+                (opts.clone(), names.clone(), stop.clone(), ready.clone());
             std::thread::spawn(move || {
                 let node = services::create_node(&format!("bench-sub{k}"), &opts).unwrap();
                 let svc = services::telemetry_service(&node, &names).unwrap();
@@ -54,7 +55,12 @@ fn case(subscribers: usize, samples: usize) -> (LogHistogram, u64) {
     for c in 0..(warmup + samples) as u64 {
         deadline += 1_000_000;
         sleep_until(deadline);
-        let s = TelemetrySample { cycle: c, time_ns: monotonic_now(), rho: c as f64, ..Default::default() };
+        let s = TelemetrySample {
+            cycle: c,
+            time_ns: monotonic_now(),
+            rho: c as f64,
+            ..Default::default()
+        };
         let t0 = Instant::now();
         let loan = publisher.loan_uninit().unwrap();
         let loan = loan.write_payload(s);
@@ -71,7 +77,8 @@ fn case(subscribers: usize, samples: usize) -> (LogHistogram, u64) {
 }
 
 fn main() {
-    let samples: usize = std::env::var("TELEMETRY_BENCH_SAMPLES").ok().and_then(|v| v.parse().ok()).unwrap_or(5000);
+    let samples: usize =
+        std::env::var("TELEMETRY_BENCH_SAMPLES").ok().and_then(|v| v.parse().ok()).unwrap_or(5000);
     println!("| subscribers | samples | p50 (µs) | p99 (µs) | p99.9 (µs) | max (µs) | received by all subscribers |");
     println!("|---|---|---|---|---|---|---|");
     for subs in [0, 1, 3] {
@@ -79,7 +86,12 @@ fn main() {
         let s = h.summary_us();
         println!(
             "| {subs} | {} | {:.2} | {:.2} | {:.2} | {:.1} | {got} of {} |",
-            s.count, s.p50_us, s.p99_us, s.p999_us, s.max_us, (samples + 500) * subs
+            s.count,
+            s.p50_us,
+            s.p99_us,
+            s.p999_us,
+            s.max_us,
+            (samples + 500) * subs
         );
     }
 }

@@ -25,7 +25,8 @@ use ehsd::daemon::cycle::Cycle;
 use ehsd::daemon::publish::{self, StatusStatics};
 use ehsd::rt::{self, monotonic_now, sleep_until, RtConfig, RtPolicy};
 
-const PHASES: [&str; 8] = ["clock", "advance", "drain", "finish", "send", "telemetry", "serve", "total"];
+const PHASES: [&str; 8] =
+    ["clock", "advance", "drain", "finish", "send", "telemetry", "serve", "total"];
 const MODES: [&str; 3] = ["warm", "sleep", "spin"];
 /// Cycles per block; modes alternate block by block.
 const BLOCK: usize = 500;
@@ -46,7 +47,11 @@ fn pct(v: &mut [u32], q: f64) -> f64 {
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let seconds = arg(&args, "--seconds", 20.0);
-    let cpu = arg(&args, "--cpu", (std::thread::available_parallelism().map_or(1, |n| n.get()) - 1) as f64) as usize;
+    let cpu = arg(
+        &args,
+        "--cpu",
+        (std::thread::available_parallelism().map_or(1, |n| n.get()) - 1) as f64,
+    ) as usize;
     let prio = arg(&args, "--prio", 80.0) as u8;
 
     let dir = tempfile::tempdir().expect("tempdir");
@@ -73,7 +78,8 @@ fn main() {
 
     // Per mode: one row of phase times (ns) per cycle, allocated before the loop.
     let per_mode = ((seconds * cfg.loop_.rate_hz) as usize).div_ceil(3 * BLOCK) * BLOCK;
-    let mut rows: Vec<Vec<[u32; PHASES.len()]>> = (0..3).map(|_| Vec::with_capacity(per_mode)).collect();
+    let mut rows: Vec<Vec<[u32; PHASES.len()]>> =
+        (0..3).map(|_| Vec::with_capacity(per_mode)).collect();
 
     let rtc = RtConfig {
         policy: RtPolicy::BestEffort,

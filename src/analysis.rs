@@ -19,7 +19,13 @@ use crate::ppc::PerformanceFunction;
 /// perturbation of every plant state (late enough that the slowest stable mode has not masked a
 /// growing one started by round-off).
 /// Below 1: stable; above 1: the loop diverges (in the real loop, until saturation).
-pub fn spectral_radius(gains: PpcGains, truth: PlantParams, model: PlantParams, rho: f64, dt_s: f64) -> f64 {
+pub fn spectral_radius(
+    gains: PpcGains,
+    truth: PlantParams,
+    model: PlantParams,
+    rho: f64,
+    dt_s: f64,
+) -> f64 {
     let g = PpcGains { rho: PerformanceFunction { rho0: rho, rho_inf: rho, ..gains.rho }, ..gains };
     let mut controller = PpcDsc::new(g, model);
     let mut estimator = Estimator::new(model, EstimatorTuning::default(), dt_s);
@@ -29,7 +35,11 @@ pub fn spectral_radius(gains: PpcGains, truth: PlantParams, model: PlantParams, 
     let mut peak = [0.0f64; 2];
     for k in 0..4000 {
         let now = plant.sensors();
-        let m = estimator.estimate(&SensorSample { position_m: last.position_m, p_a_pa: last.p_a_pa, p_b_pa: last.p_b_pa });
+        let m = estimator.estimate(&SensorSample {
+            position_m: last.position_m,
+            p_a_pa: last.p_a_pa,
+            p_b_pa: last.p_b_pa,
+        });
         let u = controller.step(&m, &demand, dt_s).u_v;
         estimator.applied(u);
         last = now;
@@ -53,8 +63,19 @@ pub fn spectral_radius(gains: PpcGains, truth: PlantParams, model: PlantParams, 
 
 /// Gain margin of the sampled loop at a frozen rho: the largest factor κ by which k1, k2, k3
 /// can all be multiplied before the spectral radius reaches 1 (bisection over 0.05..20).
-pub fn gain_margin(gains: PpcGains, truth: PlantParams, model: PlantParams, rho: f64, dt_s: f64) -> f64 {
-    let scaled = |kappa: f64| PpcGains { k1: gains.k1 * kappa, k2: gains.k2 * kappa, k3: gains.k3 * kappa, ..gains };
+pub fn gain_margin(
+    gains: PpcGains,
+    truth: PlantParams,
+    model: PlantParams,
+    rho: f64,
+    dt_s: f64,
+) -> f64 {
+    let scaled = |kappa: f64| PpcGains {
+        k1: gains.k1 * kappa,
+        k2: gains.k2 * kappa,
+        k3: gains.k3 * kappa,
+        ..gains
+    };
     let stable = |kappa: f64| spectral_radius(scaled(kappa), truth, model, rho, dt_s) < 0.9999;
     let (mut lo, mut hi) = (0.05f64, 20.0f64);
     if !stable(lo) {
@@ -65,7 +86,11 @@ pub fn gain_margin(gains: PpcGains, truth: PlantParams, model: PlantParams, rho:
     }
     for _ in 0..12 {
         let mid = (lo * hi).sqrt();
-        if stable(mid) { lo = mid } else { hi = mid }
+        if stable(mid) {
+            lo = mid
+        } else {
+            hi = mid
+        }
     }
     lo
 }

@@ -94,15 +94,9 @@ pub struct CanBus {
 /// Maps an open/bind error to the message an operator can act on.
 pub fn open_error(ifname: &str, e: io::Error) -> CanBusError {
     match e.raw_os_error() {
-        Some(libc::ENODEV) => CanBusError::NoDevice {
-            ifname: ifname.to_owned(),
-        },
+        Some(libc::ENODEV) => CanBusError::NoDevice { ifname: ifname.to_owned() },
         Some(libc::EAFNOSUPPORT) => CanBusError::NoCanSupport,
-        _ => CanBusError::Io {
-            ifname: ifname.to_owned(),
-            op: "open",
-            source: e,
-        },
+        _ => CanBusError::Io { ifname: ifname.to_owned(), op: "open", source: e },
     }
 }
 
@@ -110,24 +104,14 @@ impl CanBus {
     /// Opens a raw CAN socket on `ifname` (e.g. "can0", "vcan0") in non-blocking mode.
     pub fn open(ifname: &str) -> Result<Self, CanBusError> {
         let sock = CanSocket::open(ifname).map_err(|e| open_error(ifname, e))?;
-        let bus = Self {
-            sock,
-            ifname: ifname.to_owned(),
-            stats: CanStats::default(),
-            bus_off: false,
-        };
-        bus.sock
-            .set_nonblocking(true)
-            .map_err(|e| bus.io("set_nonblocking", e))?;
+        let bus =
+            Self { sock, ifname: ifname.to_owned(), stats: CanStats::default(), bus_off: false };
+        bus.sock.set_nonblocking(true).map_err(|e| bus.io("set_nonblocking", e))?;
         Ok(bus)
     }
 
     fn io(&self, op: &'static str, source: io::Error) -> CanBusError {
-        CanBusError::Io {
-            ifname: self.ifname.clone(),
-            op,
-            source,
-        }
+        CanBusError::Io { ifname: self.ifname.clone(), op, source }
     }
 
     pub fn ifname(&self) -> &str {
@@ -140,22 +124,15 @@ impl CanBus {
     /// An empty list receives no data frames. Set-up only (allocates).
     pub fn set_filters(&self, ids: &[u32]) -> Result<(), CanBusError> {
         if ids.is_empty() {
-            return self
-                .sock
-                .set_filter_drop_all()
-                .map_err(|e| self.io("set_filters", e));
+            return self.sock.set_filter_drop_all().map_err(|e| self.io("set_filters", e));
         }
         let filters: Vec<CanFilter> = ids.iter().map(|&id| filter_for(id)).collect();
-        self.sock
-            .set_filters(&filters)
-            .map_err(|e| self.io("set_filters", e))
+        self.sock.set_filters(&filters).map_err(|e| self.io("set_filters", e))
     }
 
     /// Receives every data frame (the kernel default).
     pub fn set_filter_accept_all(&self) -> Result<(), CanBusError> {
-        self.sock
-            .set_filter_accept_all()
-            .map_err(|e| self.io("set_filter_accept_all", e))
+        self.sock.set_filter_accept_all().map_err(|e| self.io("set_filter_accept_all", e))
     }
 
     /// Asks for error frames on controller problems, bus-off and restarts, so
@@ -170,8 +147,7 @@ impl CanBus {
     /// and caps it at net.core.rmem_max).
     pub fn set_recv_buffer_bytes(&self, bytes: usize) -> Result<usize, CanBusError> {
         let raw = self.sock.as_raw_socket();
-        raw.set_recv_buffer_size(bytes)
-            .map_err(|e| self.io("SO_RCVBUF", e))?;
+        raw.set_recv_buffer_size(bytes).map_err(|e| self.io("SO_RCVBUF", e))?;
         raw.recv_buffer_size().map_err(|e| self.io("SO_RCVBUF", e))
     }
 
@@ -204,11 +180,7 @@ impl CanBus {
                     } else {
                         id & CAN_SFF_MASK
                     };
-                    return Ok(Some(RawFrame {
-                        id,
-                        len: f.can_dlc.min(8),
-                        data: f.data,
-                    }));
+                    return Ok(Some(RawFrame { id, len: f.can_dlc.min(8), data: f.data }));
                 }
                 Err(e) if e.kind() == io::ErrorKind::WouldBlock => return Ok(None),
                 Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
@@ -230,15 +202,10 @@ impl CanBus {
     /// Queues one data frame without blocking. A full queue drops the frame, a downed link
     /// reports [`SendOutcome::LinkDown`]; both are counted, neither blocks.
     pub fn send_raw(&mut self, frame: &RawFrame) -> Result<SendOutcome, CanBusError> {
-        let can_id = tx_can_id(frame.id).ok_or(CanBusError::InvalidFrame {
-            id: frame.id,
-            len: frame.len,
-        })?;
+        let can_id = tx_can_id(frame.id)
+            .ok_or(CanBusError::InvalidFrame { id: frame.id, len: frame.len })?;
         if frame.len > 8 {
-            return Err(CanBusError::InvalidFrame {
-                id: frame.id,
-                len: frame.len,
-            });
+            return Err(CanBusError::InvalidFrame { id: frame.id, len: frame.len });
         }
         let mut raw = can_frame_default();
         raw.can_id = can_id;

@@ -6,7 +6,9 @@ use std::path::Path;
 
 use serde_json::json;
 
-use crate::telemetry::status::{STATUS_HOLD, STATUS_INTERLOCK, STATUS_OPERATOR_DISABLED, STATUS_SUPERVISOR_ALIVE};
+use crate::telemetry::status::{
+    STATUS_HOLD, STATUS_INTERLOCK, STATUS_OPERATOR_DISABLED, STATUS_SUPERVISOR_ALIVE,
+};
 use crate::telemetry::{CommandKind, CommandResponse, CommandResult, StatusSample};
 
 /// `DaemonState` code → name.
@@ -58,7 +60,11 @@ pub fn result_name(r: &CommandResponse) -> &'static str {
 }
 
 /// The response as one JSON object (plus the status sample, if one was read).
-pub fn response_json(kind: CommandKind, r: &CommandResponse, status: Option<&StatusSample>) -> serde_json::Value {
+pub fn response_json(
+    kind: CommandKind,
+    r: &CommandResponse,
+    status: Option<&StatusSample>,
+) -> serde_json::Value {
     let mut v = json!({
         "command": kind.name(),
         "result": result_name(r),
@@ -90,7 +96,11 @@ pub fn response_json(kind: CommandKind, r: &CommandResponse, status: Option<&Sta
 }
 
 /// The response as text lines.
-pub fn response_text(kind: CommandKind, r: &CommandResponse, status: Option<&StatusSample>) -> String {
+pub fn response_text(
+    kind: CommandKind,
+    r: &CommandResponse,
+    status: Option<&StatusSample>,
+) -> String {
     let faults = fault_names(r.fault_bits);
     let flags = flag_names(r.flags);
     let mut s = format!(
@@ -122,9 +132,9 @@ pub fn response_text(kind: CommandKind, r: &CommandResponse, status: Option<&Sta
 /// A TOML key as ehs-ctl accepts it: bare words joined by dots (`k1`, `rho.rho_inf`).
 pub fn check_key(key: &str) -> Result<(), String> {
     let ok = !key.is_empty()
-        && key
-            .split('.')
-            .all(|w| !w.is_empty() && w.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-'));
+        && key.split('.').all(|w| {
+            !w.is_empty() && w.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+        });
     if ok {
         Ok(())
     } else {
@@ -159,7 +169,8 @@ pub fn table_text(lines: &[String]) -> Result<String, String> {
 pub fn reference_from_file(path: &Path) -> Result<String, String> {
     let shown = path.display();
     let text = std::fs::read_to_string(path).map_err(|e| format!("{shown}: {e}"))?;
-    let mut doc: toml::Table = toml::from_str(&text).map_err(|e| format!("{shown}: {}", e.to_string().trim_end()))?;
+    let mut doc: toml::Table =
+        toml::from_str(&text).map_err(|e| format!("{shown}: {}", e.to_string().trim_end()))?;
     let mut table = match doc.remove("reference") {
         Some(toml::Value::Table(t)) => t,
         Some(_) => return Err(format!("{shown}: `reference` must be a table ([reference])")),
@@ -169,7 +180,8 @@ pub fn reference_from_file(path: &Path) -> Result<String, String> {
         let p = Path::new(p);
         if p.is_relative() {
             let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
-            let abs = std::path::absolute(dir.join(p)).map_err(|e| format!("{shown}: path: {e}"))?;
+            let abs =
+                std::path::absolute(dir.join(p)).map_err(|e| format!("{shown}: path: {e}"))?;
             table.insert("path".into(), toml::Value::String(abs.to_string_lossy().into_owned()));
         }
     }
@@ -209,7 +221,11 @@ mod tests {
     fn reference_file_table_is_extracted_and_paths_made_absolute() {
         let dir = tempfile::tempdir().unwrap();
         let f = dir.path().join("ref.toml");
-        std::fs::write(&f, "[reference]\nkind = \"profile\"\npath = \"p.csv\"\nblend_s = 0.5\n[other]\nx = 1\n").unwrap();
+        std::fs::write(
+            &f,
+            "[reference]\nkind = \"profile\"\npath = \"p.csv\"\nblend_s = 0.5\n[other]\nx = 1\n",
+        )
+        .unwrap();
         let text = reference_from_file(&f).unwrap();
         let t: toml::Table = toml::from_str(&text).unwrap();
         assert_eq!(t["kind"].as_str(), Some("profile"));
@@ -226,11 +242,18 @@ mod tests {
     fn names_of_bits() {
         assert_eq!(fault_names(0b100_0100), ["position_limit", "non_finite"]);
         assert_eq!(fault_names(1 << 7 | 1 << 9 | 1 << 12), ["interlock", "stall", "bit12"]);
-        assert_eq!(flag_names(STATUS_INTERLOCK | STATUS_SUPERVISOR_ALIVE), ["interlock", "supervisor_alive"]);
+        assert_eq!(
+            flag_names(STATUS_INTERLOCK | STATUS_SUPERVISOR_ALIVE),
+            ["interlock", "supervisor_alive"]
+        );
         let mut r = CommandResponse::new(CommandResult::Rejected, "k1: out of bounds");
         r.state = 2;
         let v = response_json(CommandKind::SetGains, &r, None);
-        assert_eq!((v["result"].as_str(), v["state"].as_str()), (Some("rejected"), Some("enabled")));
-        assert!(response_text(CommandKind::SetGains, &r, None).starts_with("set-gains: rejected: k1: out of bounds"));
+        assert_eq!(
+            (v["result"].as_str(), v["state"].as_str()),
+            (Some("rejected"), Some("enabled"))
+        );
+        assert!(response_text(CommandKind::SetGains, &r, None)
+            .starts_with("set-gains: rejected: k1: out of bounds"));
     }
 }

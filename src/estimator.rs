@@ -134,7 +134,13 @@ impl Estimator {
             self.prior = posterior; // propagated in `applied`
             posterior
         };
-        Measurement { x1_m: out[0], x2_mps: out[1], x3_pa: out[2], delta2_mps2: out[3], delta3_paps: out[4] }
+        Measurement {
+            x1_m: out[0],
+            x2_mps: out[1],
+            x3_pa: out[2],
+            delta2_mps2: out[3],
+            delta3_paps: out[4],
+        }
     }
 
     /// Tell the estimator which command was really applied this sample (after saturation).
@@ -148,7 +154,6 @@ impl Estimator {
     fn predict(&self, x: &Vector5, u_v: f64) -> Vector5 {
         self.phi * x + self.gamma * valve_flow_m3ps(&self.model, u_v, x[2])
     }
-
 
     pub fn reset(&mut self) {
         self.initialised = false;
@@ -165,7 +170,10 @@ fn steady_state_gain(phi: &Matrix5, t: &EstimatorTuning) -> Matrix5x2 {
         t.delta2_process_mps2.powi(2),
         t.delta3_process_paps.powi(2),
     ));
-    let r = Matrix2::from_diagonal(&Vector2::new(t.position_noise_m.powi(2), t.pressure_noise_pa.powi(2)));
+    let r = Matrix2::from_diagonal(&Vector2::new(
+        t.position_noise_m.powi(2),
+        t.pressure_noise_pa.powi(2),
+    ));
     let mut h = SMatrix::<f64, 2, 5>::zeros();
     h[(0, 0)] = 1.0;
     h[(1, 2)] = 1.0;

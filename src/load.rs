@@ -38,7 +38,11 @@ pub enum Load {
 impl Load {
     pub fn from_spec(spec: &LoadSpec) -> Result<Self, String> {
         let finite = |name: &str, v: f64| {
-            if v.is_finite() { Ok(()) } else { Err(format!("load.{name} must be finite, got {v}")) }
+            if v.is_finite() {
+                Ok(())
+            } else {
+                Err(format!("load.{name} must be finite, got {v}"))
+            }
         };
         Ok(match spec {
             LoadSpec::None => Load::None,
@@ -55,7 +59,8 @@ impl Load {
             LoadSpec::File { path } => {
                 let text = std::fs::read_to_string(path)
                     .map_err(|e| format!("load.path {}: {e}", path.display()))?;
-                Self::parse_table(&text).map_err(|e| format!("load.path {}: {e}", path.display()))?
+                Self::parse_table(&text)
+                    .map_err(|e| format!("load.path {}: {e}", path.display()))?
             }
         })
     }
@@ -70,7 +75,9 @@ impl Load {
         });
         match lines.next() {
             Some((_, h)) if h.replace(' ', "") == "t,force" => {}
-            Some((n, h)) => return Err(format!("line {}: expected header `t,force`, got `{h}`", n + 1)),
+            Some((n, h)) => {
+                return Err(format!("line {}: expected header `t,force`, got `{h}`", n + 1))
+            }
             None => return Err("empty file".into()),
         }
         for (n, line) in lines {
@@ -96,9 +103,15 @@ impl Load {
     pub fn force_n(&self, t_s: f64) -> f64 {
         match self {
             Load::None => 0.0,
-            Load::Sine { amplitude_n, frequency_hz } => amplitude_n * (TAU * frequency_hz * t_s).sin(),
+            Load::Sine { amplitude_n, frequency_hz } => {
+                amplitude_n * (TAU * frequency_hz * t_s).sin()
+            }
             Load::Step { force_n, at_s } => {
-                if t_s >= *at_s { *force_n } else { 0.0 }
+                if t_s >= *at_s {
+                    *force_n
+                } else {
+                    0.0
+                }
             }
             Load::Table { t_s: ts, force_n: fs } => {
                 let i = ts.partition_point(|&x| x <= t_s);
@@ -190,7 +203,11 @@ mod tests {
 
     #[test]
     fn grid_sampler_matches_direct_evaluation() {
-        for load in [Load::Sine { amplitude_n: 500.0, frequency_hz: 1.0 }, Load::Step { force_n: 3.0, at_s: 12.0005 }, Load::None] {
+        for load in [
+            Load::Sine { amplitude_n: 500.0, frequency_hz: 1.0 },
+            Load::Step { force_n: 3.0, at_s: 12.0005 },
+            Load::None,
+        ] {
             let mut g = load.grid(12.0, 5e-5);
             for k in 0..21 {
                 let direct = load.force_n(12.0 + k as f64 * 5e-5);

@@ -137,10 +137,7 @@ impl PlantParams {
             }
         }
         if self.pr_pa >= self.ps_pa {
-            return Err(format!(
-                "pr_pa ({}) must be below ps_pa ({})",
-                self.pr_pa, self.ps_pa
-            ));
+            return Err(format!("pr_pa ({}) must be below ps_pa ({})", self.pr_pa, self.ps_pa));
         }
         Ok(())
     }

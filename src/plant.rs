@@ -109,7 +109,14 @@ pub struct SensorValues {
 
 impl Plant {
     pub fn new(params: PlantParams, load: Load, x0: State) -> Self {
-        Self { coeff: Coefficients::of(&params), params, load, x: x0, t_s: 0.0, substep_s: DEFAULT_SUBSTEP_S }
+        Self {
+            coeff: Coefficients::of(&params),
+            params,
+            load,
+            x: x0,
+            t_s: 0.0,
+            substep_s: DEFAULT_SUBSTEP_S,
+        }
     }
 
     /// The true parameters this plant integrates.
@@ -238,9 +245,16 @@ mod tests {
         // piecewise command).
         for (coarse, fine) in [(e100, e50), (e50, e25)] {
             let ratio = coarse / fine;
-            assert!((10.0..24.0).contains(&ratio), "ratio {ratio} (e100 {e100}, e50 {e50}, e25 {e25})");
+            assert!(
+                (10.0..24.0).contains(&ratio),
+                "ratio {ratio} (e100 {e100}, e50 {e50}, e25 {e25})"
+            );
         }
-        assert!(err(DEFAULT_SUBSTEP_S) < 1e-9, "default sub-step error {} m", err(DEFAULT_SUBSTEP_S));
+        assert!(
+            err(DEFAULT_SUBSTEP_S) < 1e-9,
+            "default sub-step error {} m",
+            err(DEFAULT_SUBSTEP_S)
+        );
         let p_err = (run_with_substep(DEFAULT_SUBSTEP_S)[2] - reference[2]).abs();
         assert!(p_err < 50.0, "default sub-step pressure error {p_err} Pa");
     }

@@ -28,7 +28,8 @@ pub fn load_font() -> Option<&'static Path> {
         if env.as_deref().is_some_and(|v| v.is_empty() || v == "none") {
             return None;
         }
-        let candidates = env.map(PathBuf::from).into_iter().chain(FONT_PATHS.iter().map(PathBuf::from));
+        let candidates =
+            env.map(PathBuf::from).into_iter().chain(FONT_PATHS.iter().map(PathBuf::from));
         for p in candidates {
             let Ok(bytes) = std::fs::read(&p) else { continue };
             // register_font needs 'static bytes: the font lives for the whole process anyway.
@@ -84,7 +85,8 @@ pub fn plot_trace(path: &Path, rows: &[TraceRow], info: &PlotInfo) -> Result<(),
         return Err(PlotError::Empty(shown));
     }
     let labelled = load_font().is_some();
-    draw(path, rows, info, labelled).map_err(|e| PlotError::Draw { path: shown, message: e.to_string() })
+    draw(path, rows, info, labelled)
+        .map_err(|e| PlotError::Draw { path: shown, message: e.to_string() })
 }
 
 type DrawResult = Result<(), Box<dyn std::error::Error>>;
@@ -110,14 +112,29 @@ fn draw(path: &Path, rows: &[TraceRow], info: &PlotInfo, labelled: bool) -> Draw
     panel(&panels[0], labelled, "position (mm)", all, (lo, hi), &series)?;
 
     // Panel 2: error with the whole envelope rho·[e_min, e_max].
-    let env = |r: &&TraceRow| info.envelope && r.rho > 0.0 && r.e_lo_m.is_finite() && r.e_hi_m.is_finite();
+    let env = |r: &&TraceRow| {
+        info.envelope && r.rho > 0.0 && r.e_lo_m.is_finite() && r.e_hi_m.is_finite()
+    };
     let (lo, hi) = range(
-        rows.iter().map(|r| mm(r.e_m)).chain(rows.iter().filter(env).flat_map(|r| [mm(r.e_lo_m), mm(r.e_hi_m)])),
+        rows.iter()
+            .map(|r| mm(r.e_m))
+            .chain(rows.iter().filter(env).flat_map(|r| [mm(r.e_lo_m), mm(r.e_hi_m)])),
     );
-    let mut series = vec![Line::new("error e = x1 - yd", RED, 2, rows.iter().map(|r| (r.t_s, mm(r.e_m))))];
+    let mut series =
+        vec![Line::new("error e = x1 - yd", RED, 2, rows.iter().map(|r| (r.t_s, mm(r.e_m))))];
     if info.envelope {
-        series.push(Line::new("rho*e_max", green, 2, rows.iter().filter(env).map(|r| (r.t_s, mm(r.e_hi_m)))));
-        series.push(Line::new("rho*e_min", green, 2, rows.iter().filter(env).map(|r| (r.t_s, mm(r.e_lo_m)))));
+        series.push(Line::new(
+            "rho*e_max",
+            green,
+            2,
+            rows.iter().filter(env).map(|r| (r.t_s, mm(r.e_hi_m))),
+        ));
+        series.push(Line::new(
+            "rho*e_min",
+            green,
+            2,
+            rows.iter().filter(env).map(|r| (r.t_s, mm(r.e_lo_m))),
+        ));
     }
     panel(&panels[1], labelled, "error (mm)", all, (lo, hi), &series)?;
 
@@ -150,7 +167,11 @@ fn tick(v: &f64) -> String {
     } else {
         let decimals = (3 - a.log10().floor() as i32).clamp(0, 6) as usize;
         let s = format!("{v:.decimals$}");
-        if s.contains('.') { s.trim_end_matches('0').trim_end_matches('.').to_string() } else { s }
+        if s.contains('.') {
+            s.trim_end_matches('0').trim_end_matches('.').to_string()
+        } else {
+            s
+        }
     }
 }
 
@@ -163,8 +184,18 @@ struct Line<'a> {
 }
 
 impl<'a> Line<'a> {
-    fn new(name: &'a str, color: RGBColor, width: u32, points: impl Iterator<Item = (f64, f64)>) -> Self {
-        Self { name, color, width, points: points.filter(|(t, v)| t.is_finite() && v.is_finite()).collect() }
+    fn new(
+        name: &'a str,
+        color: RGBColor,
+        width: u32,
+        points: impl Iterator<Item = (f64, f64)>,
+    ) -> Self {
+        Self {
+            name,
+            color,
+            width,
+            points: points.filter(|(t, v)| t.is_finite() && v.is_finite()).collect(),
+        }
     }
 }
 
@@ -185,7 +216,12 @@ fn panel(
     let mut mesh = chart.configure_mesh();
     mesh.light_line_style(WHITE.mix(0.0)).bold_line_style(BLACK.mix(0.12));
     if labelled {
-        mesh.x_label_formatter(&tick).y_label_formatter(&tick).x_desc("time (s)").y_desc(y_desc).label_style(("sans-serif", 16)).axis_desc_style(("sans-serif", 18));
+        mesh.x_label_formatter(&tick)
+            .y_label_formatter(&tick)
+            .x_desc("time (s)")
+            .y_desc(y_desc)
+            .label_style(("sans-serif", 16))
+            .axis_desc_style(("sans-serif", 18));
     } else {
         mesh.x_labels(0).y_labels(0);
     }
@@ -194,7 +230,8 @@ fn panel(
         let style = line.color.stroke_width(line.width);
         let s = chart.draw_series(LineSeries::new(line.points.iter().copied(), style))?;
         if labelled {
-            s.label(line.name).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
+            s.label(line.name)
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
         }
     }
     if labelled {
@@ -239,7 +276,17 @@ mod tests {
         let rows: Vec<TraceRow> = (0..500)
             .map(|k| {
                 let t = k as f64 * 1e-3;
-                TraceRow { t_s: t, yd_m: t.sin(), x1_m: t.sin() + 1e-4, e_m: 1e-4, rho: 0.5, e_lo_m: -0.05, e_hi_m: 0.05, u_v: 1.0, ..Default::default() }
+                TraceRow {
+                    t_s: t,
+                    yd_m: t.sin(),
+                    x1_m: t.sin() + 1e-4,
+                    e_m: 1e-4,
+                    rho: 0.5,
+                    e_lo_m: -0.05,
+                    e_hi_m: 0.05,
+                    u_v: 1.0,
+                    ..Default::default()
+                }
             })
             .collect();
         plot_trace(&p, &rows, &PlotInfo { title: "t".into(), envelope: true }).unwrap();

@@ -82,7 +82,11 @@ impl ErrorBounds {
     pub const PAPER: Self = Self { e_min_m: -0.1, e_max_m: 0.1 };
 
     pub fn validate(&self) -> Result<(), String> {
-        if !(self.e_min_m < 0.0 && self.e_max_m > 0.0 && self.e_max_m.is_finite() && self.e_min_m.is_finite()) {
+        if !(self.e_min_m < 0.0
+            && self.e_max_m > 0.0
+            && self.e_max_m.is_finite()
+            && self.e_min_m.is_finite())
+        {
             return Err(format!(
                 "need e_min_m < 0 < e_max_m (eq. 5), got e_min_m = {}, e_max_m = {}",
                 self.e_min_m, self.e_max_m

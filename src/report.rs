@@ -100,7 +100,12 @@ impl PaperCase {
 
     /// `paper-ppc-low-nominal` etc., the name of the scenario and of its shipped file.
     pub fn name(&self) -> String {
-        format!("paper-{}-{}-{}", self.controller.as_str(), self.demand.as_str(), self.plant.as_str())
+        format!(
+            "paper-{}-{}-{}",
+            self.controller.as_str(),
+            self.demand.as_str(),
+            self.plant.as_str()
+        )
     }
 }
 
@@ -190,7 +195,10 @@ impl CaseOutcome {
 }
 
 /// Run `scenario`, keeping every trace row when `keep_trace`.
-pub fn run_scenario(scenario: &Scenario, keep_trace: bool) -> Result<(Metrics, Option<Vec<TraceRow>>), ScenarioError> {
+pub fn run_scenario(
+    scenario: &Scenario,
+    keep_trace: bool,
+) -> Result<(Metrics, Option<Vec<TraceRow>>), ScenarioError> {
     if keep_trace {
         let n = (scenario.duration_s / scenario.timing.dt_s).round() as usize;
         let mut rows = Vec::with_capacity(n);
@@ -224,11 +232,13 @@ pub fn run_parallel<E: Send>(
                         let i = next.fetch_add(1, Ordering::Relaxed);
                         let Some(case) = cases.get(i) else { break };
                         let scenario = case.scenario(gains, duration_s);
-                        let r = run_scenario(&scenario, keep_trace).map_err(CaseError::Scenario).and_then(|(metrics, trace)| {
-                            let o = CaseOutcome { case: *case, scenario, metrics, trace };
-                            after(&o).map_err(CaseError::After)?;
-                            Ok(o)
-                        });
+                        let r = run_scenario(&scenario, keep_trace)
+                            .map_err(CaseError::Scenario)
+                            .and_then(|(metrics, trace)| {
+                                let o = CaseOutcome { case: *case, scenario, metrics, trace };
+                                after(&o).map_err(CaseError::After)?;
+                                Ok(o)
+                            });
                         done.push((i, r));
                     }
                     done
@@ -270,7 +280,16 @@ pub fn paper_table(outcomes: &[CaseOutcome], gains: GainSet) -> String {
     let _ = writeln!(
         s,
         "{:<4} {:<6} {:<9} {:>12} {:>10} {:>10} {:>10} {:>7} {:>9} {:>5}",
-        "ctrl", "demand", "plant", "steady(mm)", "paper(mm)", "rms(mm)", "max|u|(V)", "sat%", "env.viol", "fig"
+        "ctrl",
+        "demand",
+        "plant",
+        "steady(mm)",
+        "paper(mm)",
+        "rms(mm)",
+        "max|u|(V)",
+        "sat%",
+        "env.viol",
+        "fig"
     );
     for o in outcomes {
         let m = &o.metrics;
@@ -297,7 +316,12 @@ pub fn metrics_text(scenario: &Scenario, m: &Metrics) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "scenario            {}", scenario.name);
     let _ = writeln!(s, "controller          {}", scenario.controller.kind.as_str());
-    let _ = writeln!(s, "duration            {} s{}", m.duration_s, if m.diverged { " (DIVERGED, stopped)" } else { "" });
+    let _ = writeln!(
+        s,
+        "duration            {} s{}",
+        m.duration_s,
+        if m.diverged { " (DIVERGED, stopped)" } else { "" }
+    );
     let _ = writeln!(
         s,
         "steady max |e|      {} mm (last {} s)",
@@ -335,16 +359,29 @@ mod tests {
         figs.sort();
         assert_eq!(figs, (3..=10).collect::<Vec<_>>());
         // Figure 3 is PI, low demand, nominal; Figure 10 PPC, high, uncertain.
-        let c = PaperCase { controller: ControllerKind::Pi, demand: PaperDemand::Low, plant: PaperPlant::Nominal };
+        let c = PaperCase {
+            controller: ControllerKind::Pi,
+            demand: PaperDemand::Low,
+            plant: PaperPlant::Nominal,
+        };
         assert_eq!(c.paper_figure(), 3);
-        let c = PaperCase { controller: ControllerKind::Ppc, demand: PaperDemand::High, plant: PaperPlant::Uncertain };
+        let c = PaperCase {
+            controller: ControllerKind::Ppc,
+            demand: PaperDemand::High,
+            plant: PaperPlant::Uncertain,
+        };
         assert_eq!(c.paper_figure(), 10);
     }
 
     #[test]
     fn diverged_metrics_serialise_as_null_not_invalid_json() {
         let s = Scenario::default();
-        let m = Metrics { steady_max_error_m: f64::INFINITY, rms_error_m: f64::INFINITY, diverged: true, ..Default::default() };
+        let m = Metrics {
+            steady_max_error_m: f64::INFINITY,
+            rms_error_m: f64::INFINITY,
+            diverged: true,
+            ..Default::default()
+        };
         let j: serde_json::Value = serde_json::from_str(&Record::new(&s, &m).to_json()).unwrap();
         assert!(j["steady_max_error_m"].is_null());
         assert_eq!(j["diverged"], true);

@@ -168,9 +168,10 @@ impl Scenario {
     /// Read a scenario TOML file; relative profile paths are taken from the file's folder.
     pub fn from_file(path: &Path) -> Result<Self, ScenarioError> {
         let shown = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read { path: shown.clone(), source })?;
-        let mut s: Scenario =
-            toml::from_str(&text).map_err(|e| ScenarioError::Parse { path: shown.clone(), message: e.to_string() })?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| ScenarioError::Read { path: shown.clone(), source })?;
+        let mut s: Scenario = toml::from_str(&text)
+            .map_err(|e| ScenarioError::Parse { path: shown.clone(), message: e.to_string() })?;
         let dir = path.parent().unwrap_or(Path::new("."));
         s.reference = s.reference.with_base_dir(dir);
         if let LoadSpec::File { path: p } = &s.load {
@@ -189,7 +190,10 @@ impl Scenario {
         }
         self.plant.validate().map_err(|e| format!("plant.{e}"))?;
         self.model.validate().map_err(|e| format!("model.{e}"))?;
-        self.plant.with_uncertainty(&self.uncertainty).validate().map_err(|e| format!("uncertainty makes plant.{e}"))?;
+        self.plant
+            .with_uncertainty(&self.uncertainty)
+            .validate()
+            .map_err(|e| format!("uncertainty makes plant.{e}"))?;
         self.controller.ppc.validate().map_err(|e| format!("controller.ppc.{e}"))?;
         self.controller.pi.validate().map_err(|e| format!("controller.{e}"))?;
         let t = self.timing;
@@ -199,7 +203,10 @@ impl Scenario {
         if t.delay_samples > 1 {
             return Err(format!("timing.delay_samples must be 0 or 1, got {}", t.delay_samples));
         }
-        for (name, v) in [("sensors.position_noise_m", self.sensors.position_noise_m), ("sensors.pressure_noise_pa", self.sensors.pressure_noise_pa)] {
+        for (name, v) in [
+            ("sensors.position_noise_m", self.sensors.position_noise_m),
+            ("sensors.pressure_noise_pa", self.sensors.pressure_noise_pa),
+        ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!("{name} must be a non-negative number, got {v}"));
             }
@@ -228,12 +235,23 @@ impl Scenario {
         let mut controller = self.build_controller();
         let tuning = EstimatorTuning { delay_samples: self.timing.delay_samples, ..self.estimator };
         let mut estimator = Estimator::new(self.model, tuning, self.timing.dt_s);
-        let codec = Codec::new(self.can).map_err(|e| ScenarioError::Invalid(format!("can: {e}")))?;
+        let codec =
+            Codec::new(self.can).map_err(|e| ScenarioError::Invalid(format!("can: {e}")))?;
         let mut bus = Bus::new(codec, self.sensors);
-        let mut reference = Reference::new(&self.reference).map_err(|e| ScenarioError::Invalid(e.to_string()))?;
+        let mut reference =
+            Reference::new(&self.reference).map_err(|e| ScenarioError::Invalid(e.to_string()))?;
         reference.start(i.x1_m, 0.0);
         let timing = Timing { dt_s: self.timing.dt_s, delay_samples: self.timing.delay_samples };
-        Ok(sim::run(&mut plant, &mut controller, &mut estimator, &mut bus, timing, self.duration_s, |t| reference.sample(t), on_row))
+        Ok(sim::run(
+            &mut plant,
+            &mut controller,
+            &mut estimator,
+            &mut bus,
+            timing,
+            self.duration_s,
+            |t| reference.sample(t),
+            on_row,
+        ))
     }
 }
 
@@ -253,7 +271,8 @@ mod tests {
     fn unknown_field_is_named() {
         let e = toml::from_str::<Scenario>("[plant]\nbeta = 3\n").unwrap_err().to_string();
         assert!(e.contains("beta"), "{e}");
-        let e = toml::from_str::<Scenario>("[controller]\nkind = \"lqr\"\n").unwrap_err().to_string();
+        let e =
+            toml::from_str::<Scenario>("[controller]\nkind = \"lqr\"\n").unwrap_err().to_string();
         assert!(e.contains("lqr"), "{e}");
     }
 

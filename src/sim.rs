@@ -39,22 +39,42 @@ pub struct Bus {
 
 impl Bus {
     pub fn new(codec: Codec, noise: SensorNoise) -> Self {
-        Self { codec, rng: SmallRng::seed_from_u64(noise.seed), noise, rejected: 0, last: SensorSample::default() }
+        Self {
+            codec,
+            rng: SmallRng::seed_from_u64(noise.seed),
+            noise,
+            rejected: 0,
+            last: SensorSample::default(),
+        }
     }
 
     fn gauss(&mut self, sigma: f64) -> f64 {
-        if sigma > 0.0 { Normal::new(0.0, sigma).map(|n| n.sample(&mut self.rng)).unwrap_or(0.0) } else { 0.0 }
+        if sigma > 0.0 {
+            Normal::new(0.0, sigma).map(|n| n.sample(&mut self.rng)).unwrap_or(0.0)
+        } else {
+            0.0
+        }
     }
 
     /// What the controller receives for the plant's sensor values.
     pub fn read(&mut self, v: &SensorValues) -> SensorSample {
-        let (nx, na, nb) = (self.gauss(self.noise.position_noise_m), self.gauss(self.noise.pressure_noise_pa), self.gauss(self.noise.pressure_noise_pa));
+        let (nx, na, nb) = (
+            self.gauss(self.noise.position_noise_m),
+            self.gauss(self.noise.pressure_noise_pa),
+            self.gauss(self.noise.pressure_noise_pa),
+        );
         let pos = PositionSample { position_m: v.position_m + nx, sensor_fault: false, counter: 0 };
-        let pre = PressureSample { p_a_pa: v.p_a_pa + na, p_b_pa: v.p_b_pa + nb, p_s_pa: v.p_s_pa, counter: 0 };
+        let pre = PressureSample {
+            p_a_pa: v.p_a_pa + na,
+            p_b_pa: v.p_b_pa + nb,
+            p_s_pa: v.p_s_pa,
+            counter: 0,
+        };
         match self.codec.quantise_position(&pos) {
             Ok(p) => {
                 let q = self.codec.quantise_pressure(&pre);
-                self.last = SensorSample { position_m: p.position_m, p_a_pa: q.p_a_pa, p_b_pa: q.p_b_pa };
+                self.last =
+                    SensorSample { position_m: p.position_m, p_a_pa: q.p_a_pa, p_b_pa: q.p_b_pa };
             }
             Err(_) => self.rejected += 1,
         }
@@ -63,7 +83,8 @@ impl Bus {
 
     /// The command the valve receives for `u_v`.
     pub fn command(&self, u_v: f64) -> f64 {
-        let s = ValveSetpoint { command_v: u_v, enable: true, mode: ValveMode::ClosedLoop, counter: 0 };
+        let s =
+            ValveSetpoint { command_v: u_v, enable: true, mode: ValveMode::ClosedLoop, counter: 0 };
         self.codec.quantise_valve(&s).command_v
     }
 }

@@ -37,14 +37,25 @@ fn paper_cases_at_1khz() {
                 PaperPlant::Uncertain => 0.5e-3,
             };
             if ppc.steady_max_error_m > limit {
-                failures.push(format!("{case}: PPC steady {:.4} mm > {:.3} mm", ppc.steady_max_error_m * 1e3, limit * 1e3));
+                failures.push(format!(
+                    "{case}: PPC steady {:.4} mm > {:.3} mm",
+                    ppc.steady_max_error_m * 1e3,
+                    limit * 1e3
+                ));
             }
             if ppc.envelope_violations != 0 {
-                failures.push(format!("{case}: PPC left its envelope {} times", ppc.envelope_violations));
+                failures.push(format!(
+                    "{case}: PPC left its envelope {} times",
+                    ppc.envelope_violations
+                ));
             }
             let p = paper_pi(demand, plant);
             if !(p / 2.0..=p * 2.0).contains(&pi.steady_max_error_m) {
-                failures.push(format!("{case}: PI steady {:.3} mm not within 2x of the paper's {:.1} mm", pi.steady_max_error_m * 1e3, p * 1e3));
+                failures.push(format!(
+                    "{case}: PI steady {:.3} mm not within 2x of the paper's {:.1} mm",
+                    pi.steady_max_error_m * 1e3,
+                    p * 1e3
+                ));
             }
             if ppc.steady_max_error_m >= pi.steady_max_error_m {
                 failures.push(format!("{case}: PPC does not beat PI"));
@@ -60,7 +71,10 @@ fn standstill_holds_after_rho_reaches_rho_inf() {
     let s = Scenario {
         name: "standstill".into(),
         duration_s: 60.0,
-        reference: ReferenceSpec { blend_s: 0.0, ..ReferenceSpec::new(Waveform::Constant { position_m: 0.01 }) },
+        reference: ReferenceSpec {
+            blend_s: 0.0,
+            ..ReferenceSpec::new(Waveform::Constant { position_m: 0.01 })
+        },
         ..Scenario::paper(ControllerKind::Ppc, PaperDemand::Low, PaperPlant::Nominal)
     };
     let m = run(&s);
@@ -74,7 +88,10 @@ fn standstill_holds_on_the_uncertain_plant() {
     let s = Scenario {
         duration_s: 60.0,
         load: ehsd::load::LoadSpec::None,
-        reference: ReferenceSpec { blend_s: 0.0, ..ReferenceSpec::new(Waveform::Constant { position_m: -0.01 }) },
+        reference: ReferenceSpec {
+            blend_s: 0.0,
+            ..ReferenceSpec::new(Waveform::Constant { position_m: -0.01 })
+        },
         ..Scenario::paper(ControllerKind::Ppc, PaperDemand::Low, PaperPlant::Uncertain)
     };
     let m = run(&s);
@@ -89,14 +106,20 @@ fn paper_gains_fail_at_1khz() {
     let mut s = Scenario::paper(ControllerKind::Ppc, PaperDemand::Low, PaperPlant::Nominal);
     s.controller.ppc = PpcGains::PAPER;
     let m = s.run(|_| {}).unwrap();
-    assert!(m.envelope_violations > 0 || m.diverged, "expected the paper's gains to fail at 1 kHz: {m:?}");
+    assert!(
+        m.envelope_violations > 0 || m.diverged,
+        "expected the paper's gains to fail at 1 kHz: {m:?}"
+    );
     assert!(m.steady_max_error_m > 1e-3);
 }
 
 #[test]
 fn long_run_stays_inside_the_envelope() {
     // 120 s of the high demand on the uncertain plant: no drift, no late instability.
-    let s = Scenario { duration_s: 120.0, ..Scenario::paper(ControllerKind::Ppc, PaperDemand::High, PaperPlant::Uncertain) };
+    let s = Scenario {
+        duration_s: 120.0,
+        ..Scenario::paper(ControllerKind::Ppc, PaperDemand::High, PaperPlant::Uncertain)
+    };
     let m = run(&s);
     assert_eq!(m.envelope_violations, 0);
     assert!(m.steady_max_error_m < 0.5e-3);
@@ -109,7 +132,10 @@ fn large_initial_error_recovers_on_the_uncertain_plant() {
     for x0 in [0.045, -0.045] {
         let s = Scenario {
             duration_s: 10.0,
-            reference: ReferenceSpec { blend_s: 0.0, ..ReferenceSpec::new(Waveform::Constant { position_m: 0.0 }) },
+            reference: ReferenceSpec {
+                blend_s: 0.0,
+                ..ReferenceSpec::new(Waveform::Constant { position_m: 0.0 })
+            },
             initial: ehsd::scenario::InitialState { x1_m: x0, ..Default::default() },
             ..Scenario::paper(ControllerKind::Ppc, PaperDemand::Low, PaperPlant::Uncertain)
         };

@@ -16,7 +16,8 @@ use ehsd::telemetry::{CommandKind, CommandRequest, CommandResponse, CommandResul
 
 fn ctl(dir: &Path, instance: &str, args: &[&str]) -> Output {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_ehs-ctl"));
-    cmd.args(["--instance", instance, "--root", dir.to_str().unwrap(), "--timeout-ms", "500"]).args(args);
+    cmd.args(["--instance", instance, "--root", dir.to_str().unwrap(), "--timeout-ms", "500"])
+        .args(args);
     run_with_timeout(&mut cmd, Duration::from_secs(10))
 }
 
@@ -57,9 +58,18 @@ fn simple_commands_send_their_kind_from_the_operator() {
     ] {
         let (out, req) = exchange(&[arg], ok("done"));
         let req = req.unwrap_or_else(|| panic!("{arg}: no request"));
-        assert_eq!((req.command_kind(), req.source, req.text_len), (Some(kind), SOURCE_OPERATOR, 0), "{arg}");
+        assert_eq!(
+            (req.command_kind(), req.source, req.text_len),
+            (Some(kind), SOURCE_OPERATOR, 0),
+            "{arg}"
+        );
         assert_eq!(out.status.code(), Some(0), "{arg}: {}", stderr(&out));
-        assert!(stdout(&out).starts_with(&format!("{}: ok: done\nstate enabled, controller pi", kind.name())), "{}", stdout(&out));
+        assert!(
+            stdout(&out)
+                .starts_with(&format!("{}: ok: done\nstate enabled, controller pi", kind.name())),
+            "{}",
+            stdout(&out)
+        );
     }
 }
 
@@ -83,10 +93,18 @@ fn status_json_carries_state_flags_and_faults() {
 
 #[test]
 fn a_rejected_command_exits_1_with_the_daemons_reason() {
-    let r = CommandResponse::new(CommandResult::Rejected, "reset-fault: position 0.12 m still beyond limits");
+    let r = CommandResponse::new(
+        CommandResult::Rejected,
+        "reset-fault: position 0.12 m still beyond limits",
+    );
     let (out, _) = exchange(&["reset"], Answer::With(r));
     assert_eq!(out.status.code(), Some(1));
-    assert!(stdout(&out).contains("reset-fault: rejected: reset-fault: position 0.12 m still beyond limits"), "{}", stdout(&out));
+    assert!(
+        stdout(&out)
+            .contains("reset-fault: rejected: reset-fault: position 0.12 m still beyond limits"),
+        "{}",
+        stdout(&out)
+    );
 }
 
 #[test]
@@ -96,7 +114,19 @@ fn controller_and_gains_carry_their_argument_and_table() {
     assert_eq!((req.command_kind(), req.arg_u32), (Some(CommandKind::SelectController), 1));
     assert_eq!(out.status.code(), Some(0));
 
-    let (out, req) = exchange(&["gains", "ppc", "--set", "k1=150", "--set", "tau1_s=0.001", "--set", "rho.rho_inf=0.0005"], ok(""));
+    let (out, req) = exchange(
+        &[
+            "gains",
+            "ppc",
+            "--set",
+            "k1=150",
+            "--set",
+            "tau1_s=0.001",
+            "--set",
+            "rho.rho_inf=0.0005",
+        ],
+        ok(""),
+    );
     assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
     let req = req.unwrap();
     assert_eq!((req.command_kind(), req.arg_u32), (Some(CommandKind::SetGains), 0));
@@ -109,14 +139,27 @@ fn controller_and_gains_carry_their_argument_and_table() {
 #[test]
 fn references_from_flags_file_and_csv_parse_as_reference_specs() {
     let (out, req) = exchange(
-        &["reference", "--kind", "sine", "--amplitude-m", "0.01", "--frequency-hz", "0.5", "--blend-s", "0"],
+        &[
+            "reference",
+            "--kind",
+            "sine",
+            "--amplitude-m",
+            "0.01",
+            "--frequency-hz",
+            "0.5",
+            "--blend-s",
+            "0",
+        ],
         ok("loaded"),
     );
     assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
     let req = req.unwrap();
     assert_eq!(req.command_kind(), Some(CommandKind::LoadReference));
     let spec: ReferenceSpec = toml::from_str(req.text().unwrap()).unwrap();
-    assert_eq!(spec.waveform, Waveform::Sine { amplitude_m: 0.01, frequency_hz: 0.5, phase_rad: 0.0 });
+    assert_eq!(
+        spec.waveform,
+        Waveform::Sine { amplitude_m: 0.01, frequency_hz: 0.5, phase_rad: 0.0 }
+    );
     assert_eq!(spec.blend_s, 0.0);
 
     let dir = tempfile::tempdir().unwrap();
@@ -129,7 +172,10 @@ fn references_from_flags_file_and_csv_parse_as_reference_specs() {
 
     let csv = dir.path().join("p.csv");
     std::fs::write(&csv, "t,position\n0,0\n1,0.01\n").unwrap();
-    let (out, req) = exchange(&["reference", "--csv", csv.to_str().unwrap(), "--offset-m", "0.001"], ok("loaded"));
+    let (out, req) = exchange(
+        &["reference", "--csv", csv.to_str().unwrap(), "--offset-m", "0.001"],
+        ok("loaded"),
+    );
     assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
     let spec: ReferenceSpec = toml::from_str(req.unwrap().text().unwrap()).unwrap();
     match spec.waveform {
@@ -158,7 +204,11 @@ fn bad_arguments_exit_2_and_send_nothing() {
         assert!(!stderr(&out).is_empty());
     }
     let (out, _) = exchange(&["gains", "ppc", "--set", "k1=fast"], ok(""));
-    assert!(stderr(&out).contains("\"k1=fast\"") && stderr(&out).contains("not a TOML value"), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("\"k1=fast\"") && stderr(&out).contains("not a TOML value"),
+        "{}",
+        stderr(&out)
+    );
 }
 
 #[test]
@@ -185,13 +235,20 @@ fn a_hung_daemon_exits_3_after_the_timeout() {
     let (out, req) = exchange(&["disable"], Answer::Never);
     assert!(req.is_some(), "the request reached the server");
     assert_eq!(out.status.code(), Some(3));
-    assert!(stderr(&out).contains("no response on") && stderr(&out).contains("500 ms"), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("no response on") && stderr(&out).contains("500 ms"),
+        "{}",
+        stderr(&out)
+    );
     assert!(t0.elapsed() >= Duration::from_millis(500));
 }
 
 #[test]
 fn a_daemon_timeout_answer_exits_3() {
-    let (out, _) = exchange(&["enable"], Answer::With(CommandResponse::new(CommandResult::Timeout, "loop busy")));
+    let (out, _) = exchange(
+        &["enable"],
+        Answer::With(CommandResponse::new(CommandResult::Timeout, "loop busy")),
+    );
     assert_eq!(out.status.code(), Some(3));
     assert!(stdout(&out).contains("enable: timeout: loop busy"));
 }

@@ -9,7 +9,9 @@ use std::time::{Duration, Instant};
 use ehsd::telemetry::command::SOURCE_OPERATOR;
 use ehsd::telemetry::sample::{FLAG_HOLD, FLAG_INTERLOCK, FLAG_VALVE_ENABLE};
 use ehsd::telemetry::services::{self, IpcOptions, ServiceNames};
-use ehsd::telemetry::{CommandKind, CommandRequest, CommandResponse, CommandResult, TelemetrySample};
+use ehsd::telemetry::{
+    CommandKind, CommandRequest, CommandResponse, CommandResult, TelemetrySample,
+};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
@@ -45,7 +47,12 @@ fn start(tag: &str, extra: &str, telemetry: &str, secs: f64) -> Daemon {
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    Daemon { child, _dir: dir, names: ServiceNames::new(&instance).unwrap(), opts: IpcOptions { root_path: Some(root) } }
+    Daemon {
+        child,
+        _dir: dir,
+        names: ServiceNames::new(&instance).unwrap(),
+        opts: IpcOptions { root_path: Some(root) },
+    }
 }
 
 struct Client {
@@ -63,7 +70,10 @@ impl Client {
         loop {
             // The services may exist before the daemon's server port does (whoever comes
             // first creates them): a request sent then reaches nobody.
-            if let (Ok(t), Ok(c)) = (services::telemetry_service(&node, &d.names), services::command_service(&node, &d.names)) {
+            if let (Ok(t), Ok(c)) = (
+                services::telemetry_service(&node, &d.names),
+                services::command_service(&node, &d.names),
+            ) {
                 if c.dynamic_config().number_of_servers() == 0 {
                     std::thread::sleep(Duration::from_millis(20));
                     continue;
@@ -96,7 +106,11 @@ impl Client {
                     return *s;
                 }
             }
-            assert!(t0.elapsed() < Duration::from_secs(10), "timed out waiting for: {what}; last {:?}", self.last);
+            assert!(
+                t0.elapsed() < Duration::from_secs(10),
+                "timed out waiting for: {what}; last {:?}",
+                self.last
+            );
             std::thread::sleep(Duration::from_millis(5));
         }
     }
@@ -143,12 +157,25 @@ fn operator_commands_act_in_the_loop_and_bad_ones_change_nothing() {
     c.wait_for("hold released", |s| s.flags & FLAG_HOLD == 0);
 
     // Bad gains (paper gains: unstable sampled loop; unknown key; not TOML) change nothing.
-    for (text, expect) in [("k1 = 100.0\nk2 = 1200.0\nk3 = 6000.0\ngamma = 1.0\ncompensation = 0.0", "gain margin"), ("kk = 1.0", "kk"), ("k1 = ", "TOML")] {
-        let r = c.send(CommandRequest::new(CommandKind::SetGains, SOURCE_OPERATOR).with_arg(0).with_text(text).unwrap());
+    for (text, expect) in [
+        ("k1 = 100.0\nk2 = 1200.0\nk3 = 6000.0\ngamma = 1.0\ncompensation = 0.0", "gain margin"),
+        ("kk = 1.0", "kk"),
+        ("k1 = ", "TOML"),
+    ] {
+        let r = c.send(
+            CommandRequest::new(CommandKind::SetGains, SOURCE_OPERATOR)
+                .with_arg(0)
+                .with_text(text)
+                .unwrap(),
+        );
         assert_eq!(r.command_result(), Some(CommandResult::Rejected), "{text}");
         assert!(r.message().contains(expect), "{text}: {}", r.message());
     }
-    let r = c.send(CommandRequest::new(CommandKind::LoadReference, SOURCE_OPERATOR).with_text("kind = \"sine\"\namplitude_m = 0.01\nfrequency_hz = -1.0").unwrap());
+    let r = c.send(
+        CommandRequest::new(CommandKind::LoadReference, SOURCE_OPERATOR)
+            .with_text("kind = \"sine\"\namplitude_m = 0.01\nfrequency_hz = -1.0")
+            .unwrap(),
+    );
     assert_eq!(r.command_result(), Some(CommandResult::Rejected), "{}", r.message());
     assert!(r.message().contains("frequency_hz"), "{}", r.message());
     let s = c.latest();
@@ -165,9 +192,15 @@ fn operator_commands_act_in_the_loop_and_bad_ones_change_nothing() {
     assert_eq!(r.command_result(), Some(CommandResult::Ok), "{}", r.message());
 
     // A new reference: a 5 mm constant, reached through the blend.
-    let r = c.send(CommandRequest::new(CommandKind::LoadReference, SOURCE_OPERATOR).with_text("[reference]\nkind = \"constant\"\nposition_m = 0.005\nblend_s = 0.5").unwrap());
+    let r = c.send(
+        CommandRequest::new(CommandKind::LoadReference, SOURCE_OPERATOR)
+            .with_text("[reference]\nkind = \"constant\"\nposition_m = 0.005\nblend_s = 0.5")
+            .unwrap(),
+    );
     assert_eq!(r.command_result(), Some(CommandResult::Ok), "{}", r.message());
-    let s = c.wait_for("at the new constant", |s| s.controller == 0 && (s.yd_m - 0.005).abs() < 1e-12 && (s.x1_meas_m - 0.005).abs() < 5e-5);
+    let s = c.wait_for("at the new constant", |s| {
+        s.controller == 0 && (s.yd_m - 0.005).abs() < 1e-12 && (s.x1_meas_m - 0.005).abs() < 5e-5
+    });
     assert_eq!(s.state, ENABLED);
 
     // Interlock: safe setpoint, latched; enable is refused; reset re-enables bumplessly.
@@ -181,7 +214,11 @@ fn operator_commands_act_in_the_loop_and_bad_ones_change_nothing() {
     assert_eq!(r.command_result(), Some(CommandResult::Ok), "{}", r.message());
     let s = c.wait_for("re-enabled", |s| s.state == ENABLED && s.flags & FLAG_VALVE_ENABLE != 0);
     assert_eq!(s.fault_bits, 0);
-    assert_eq!(c.cmd(CommandKind::ResetFault).command_result(), Some(CommandResult::Rejected), "nothing to reset");
+    assert_eq!(
+        c.cmd(CommandKind::ResetFault).command_result(),
+        Some(CommandResult::Rejected),
+        "nothing to reset"
+    );
 
     // Disable: valve off until enable.
     assert_eq!(c.cmd(CommandKind::Disable).command_result(), Some(CommandResult::Ok));

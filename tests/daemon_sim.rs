@@ -48,51 +48,35 @@ fn text(b: &[u8]) -> String {
 /// The JSON status: the last stdout line.
 fn status_of(o: &Output) -> Value {
     let out = text(&o.stdout);
-    let line = out
-        .lines()
-        .last()
-        .unwrap_or_else(|| panic!("no stdout; stderr:\n{}", text(&o.stderr)));
+    let line =
+        out.lines().last().unwrap_or_else(|| panic!("no stdout; stderr:\n{}", text(&o.stderr)));
     serde_json::from_str(line).unwrap_or_else(|e| panic!("bad status JSON {e}: {line}"))
 }
 
 /// Runs a config for `secs` and returns (exit code, status).
 fn run_for(toml: &str, secs: f64) -> (i32, Value) {
     let (_dir, path) = config_file(toml);
-    let o = run_ehsd(&[
-        "--config",
-        path.to_str().unwrap(),
-        "--duration",
-        &secs.to_string(),
-    ]);
+    let o = run_ehsd(&["--config", path.to_str().unwrap(), "--duration", &secs.to_string()]);
     let status = status_of(&o);
     (o.status.code().expect("exited, not killed"), status)
 }
 
 fn u(v: &Value, ptr: &str) -> u64 {
-    v.pointer(ptr)
-        .and_then(Value::as_u64)
-        .unwrap_or_else(|| panic!("{ptr} missing in {v}"))
+    v.pointer(ptr).and_then(Value::as_u64).unwrap_or_else(|| panic!("{ptr} missing in {v}"))
 }
 
 fn f(v: &Value, ptr: &str) -> f64 {
-    v.pointer(ptr)
-        .and_then(Value::as_f64)
-        .unwrap_or_else(|| panic!("{ptr} missing in {v}"))
+    v.pointer(ptr).and_then(Value::as_f64).unwrap_or_else(|| panic!("{ptr} missing in {v}"))
 }
 
 fn s<'a>(v: &'a Value, ptr: &str) -> &'a str {
-    v.pointer(ptr)
-        .and_then(Value::as_str)
-        .unwrap_or_else(|| panic!("{ptr} missing in {v}"))
+    v.pointer(ptr).and_then(Value::as_str).unwrap_or_else(|| panic!("{ptr} missing in {v}"))
 }
 
 /// The last valve frame the simulated amplifier received was the safe setpoint.
 fn assert_last_valve_safe(st: &Value) {
     assert_eq!(s(st, "/bus/sim/last_valve/mode"), "Safe", "{st}");
-    assert_eq!(
-        st.pointer("/bus/sim/last_valve/enable"),
-        Some(&Value::Bool(false))
-    );
+    assert_eq!(st.pointer("/bus/sim/last_valve/enable"), Some(&Value::Bool(false)));
     assert_eq!(f(st, "/bus/sim/last_valve/command_v"), 0.0);
 }
 
@@ -126,10 +110,7 @@ fn sim_run_tracks_the_paper_demand_without_fault() {
     // Enabled from the first cycle after the first sensor sample, and the plant followed.
     assert_eq!(u(&st, "/enabled_cycle"), 0);
     // Free-running sensors: a frame per period, also for periods a stall skipped.
-    assert_eq!(
-        u(&st, "/frames_accepted_position"),
-        u(&st, "/bus/sim/sensor_samples")
-    );
+    assert_eq!(u(&st, "/frames_accepted_position"), u(&st, "/bus/sim/sensor_samples"));
     assert_eq!(u(&st, "/bus/sim/sensor_samples"), 3000);
     assert_eq!(u(&st, "/rejects/bad_crc"), 0);
     // Measured here: 5–10 µm in the last second without stalls.
@@ -145,12 +126,7 @@ fn sigterm_sends_the_safe_setpoint_and_exits_0() {
     let (_dir, path) = config_file(BASE);
     let status_path = path.with_file_name("status.json");
     let child = Command::new(EHSD)
-        .args([
-            "--config",
-            path.to_str().unwrap(),
-            "--status-json",
-            status_path.to_str().unwrap(),
-        ])
+        .args(["--config", path.to_str().unwrap(), "--status-json", status_path.to_str().unwrap()])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -165,16 +141,10 @@ fn sigterm_sends_the_safe_setpoint_and_exits_0() {
     assert_eq!(o.status.code(), Some(0), "stderr:\n{}", text(&o.stderr));
     let st = status_of(&o);
     assert_eq!(s(&st, "/exit_reason"), "signal");
-    assert!(
-        u(&st, "/cycles") > 500,
-        "ran a while before the signal: {st}"
-    );
+    assert!(u(&st, "/cycles") > 500, "ran a while before the signal: {st}");
     // Enabled until the signal, then the safe setpoint was the last frame on the bus.
     assert_eq!(s(&st, "/state"), "enabled");
-    assert_eq!(
-        st.pointer("/bus/sim/last_valve/counter"),
-        st.pointer("/last_setpoint/counter")
-    );
+    assert_eq!(st.pointer("/bus/sim/last_valve/counter"), st.pointer("/last_setpoint/counter"));
     assert_last_valve_safe(&st);
     // --status-json holds the same report.
     let file: Value =
@@ -193,26 +163,13 @@ fn stopped_sensors_latch_a_stale_fault_within_n_plus_1_cycles() {
     let missed = u(&st, "/missed_cycles");
     // Age is counted on the pacer's grid: exactly N+1 periods after the last sample, later only
     // if a host stall skipped the cycle that would have seen it.
-    assert!(
-        at >= last + 4,
-        "fault at {at}, last sample {last}: too early"
-    );
-    assert!(
-        at <= last + 4 + missed,
-        "fault at {at}, last sample {last}, {missed} missed"
-    );
-    assert!(
-        (900..=1100).contains(&last),
-        "sensors stopped near 1 s: last sample in cycle {last}"
-    );
+    assert!(at >= last + 4, "fault at {at}, last sample {last}: too early");
+    assert!(at <= last + 4 + missed, "fault at {at}, last sample {last}, {missed} missed");
+    assert!((900..=1100).contains(&last), "sensors stopped near 1 s: last sample in cycle {last}");
     assert!(st["bus"]["sim"]["sensors_stopped"].as_bool().unwrap());
     // Safe setpoints from the fault on, and the last one safe as well.
     assert_last_valve_safe(&st);
-    assert_eq!(
-        s(&st, "/exit_reason"),
-        "duration",
-        "on_fault = latch keeps running"
-    );
+    assert_eq!(s(&st, "/exit_reason"), "duration", "on_fault = latch keeps running");
 }
 
 #[test]
@@ -222,7 +179,10 @@ fn with_the_default_config_stopped_sensors_give_the_safe_setpoint_in_the_third_c
     assert_eq!(code, 3, "{st}");
     let (last, at) = (u(&st, "/last_position_cycle"), u(&st, "/fault_cycle"));
     let missed = u(&st, "/missed_cycles");
-    assert!(at >= last + 3 && at <= last + 3 + missed, "fault at {at}, last sample {last}, {missed} missed");
+    assert!(
+        at >= last + 3 && at <= last + 3 + missed,
+        "fault at {at}, last sample {last}, {missed} missed"
+    );
     assert_last_valve_safe(&st);
 }
 
@@ -245,22 +205,12 @@ fn corrupted_frames_are_rejected_by_kind_and_the_loop_keeps_running() {
     assert_eq!(s(&st, "/state"), "enabled");
     let corrupted = u(&st, "/bus/sim/corrupted_frames");
     assert!(corrupted > 200, "{corrupted}");
-    assert_eq!(
-        u(&st, "/rejects/bad_crc"),
-        corrupted,
-        "every corrupted frame rejected as bad_crc"
-    );
+    assert_eq!(u(&st, "/rejects/bad_crc"), corrupted, "every corrupted frame rejected as bad_crc");
     // Each leaves a counter gap (exact unless a >32 ms stall overflowed the sim queue).
     let skipped = u(&st, "/rejects/skipped_counter");
-    assert!(
-        skipped.abs_diff(corrupted) <= 2,
-        "{skipped} gaps for {corrupted} corrupted frames"
-    );
+    assert!(skipped.abs_diff(corrupted) <= 2, "{skipped} gaps for {corrupted} corrupted frames");
     assert!(u(&st, "/frames_lost") >= corrupted);
-    assert_eq!(
-        u(&st, "/rejects/unknown_id") + u(&st, "/rejects/wrong_dlc"),
-        0
-    );
+    assert_eq!(u(&st, "/rejects/unknown_id") + u(&st, "/rejects/wrong_dlc"), 0);
     // A cycle runs on a predicted position when its newest position frame was the bad one
     // (after a stall a newer good frame may be queued behind it).
     let held = u(&st, "/counters/held_sample_cycles");
@@ -282,19 +232,13 @@ fn position_limit_trips_and_the_valve_goes_safe() {
     assert_eq!(code, 3, "{st}");
     assert_eq!(s(&st, "/fault"), "position_limit");
     let at = u(&st, "/fault_cycle");
-    assert!(
-        (200..1000).contains(&at),
-        "tripped during the blend, cycle {at}"
-    );
+    assert!((200..1000).contains(&at), "tripped during the blend, cycle {at}");
     assert_last_valve_safe(&st);
     // The amplifier followed the controller only until the trip (plant steps with the valve
     // enabled = cycles before the fault), and the piston never got far past the limit: with
     // the valve centred, the load spring pushes it back through the leakage.
     let driven = u(&st, "/bus/sim/driven_steps");
-    assert!(
-        driven <= at + 1,
-        "valve enabled for {driven} steps, fault in cycle {at}"
-    );
+    assert!(driven <= at + 1, "valve enabled for {driven} steps, fault in cycle {at}");
     let x = f(&st, "/bus/sim/plant_position_m");
     assert!(x < 0.026, "piston at {x} m");
 }
@@ -306,10 +250,7 @@ fn sensor_pacing_runs_and_times_out_into_a_fault() {
     assert_eq!(code, 0, "{st}");
     assert_eq!(s(&st, "/state"), "enabled");
     let cycles = u(&st, "/cycles");
-    assert!(
-        cycles > 100 && cycles <= 2001,
-        "{cycles} cycles in 2 s: paced by the 1 kHz sensors"
-    );
+    assert!(cycles > 100 && cycles <= 2001, "{cycles} cycles in 2 s: paced by the 1 kHz sensors");
     assert_tracking(&st);
 
     let toml = format!("{toml}[sim]\nstop_sensors_after_s = 1.0\n");
@@ -340,10 +281,7 @@ fn repo_file(rel: &str) -> PathBuf {
 
 #[test]
 fn check_config_accepts_the_shipped_file_and_names_bad_fields() {
-    let o = run_ehsd(&[
-        "--check-config",
-        repo_file("config/ehsd.toml").to_str().unwrap(),
-    ]);
+    let o = run_ehsd(&["--check-config", repo_file("config/ehsd.toml").to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(0), "{}", text(&o.stderr));
     assert!(text(&o.stdout).contains("bus: sim"), "{}", text(&o.stdout));
 
@@ -355,10 +293,7 @@ fn check_config_accepts_the_shipped_file_and_names_bad_fields() {
         ("[safety]\nstale_cycles = 0\n", "safety.stale_cycles"),
         ("[sim]\ncorrupt_every = 0\n", "sim.corrupt_every"),
         ("[can]\nvalve_id = 0x900\n", "can:"),
-        (
-            "[reference]\nkind = \"sine\"\namplitude_m = 0.01\n",
-            "frequency_hz",
-        ),
+        ("[reference]\nkind = \"sine\"\namplitude_m = 0.01\n", "frequency_hz"),
         ("[controller.ppc]\nk1 = -3\n", "controller.ppc.gains.k1"),
         ("[rt]\nfifo_priority = 120\n", "rt.fifo_priority"),
     ] {
@@ -366,10 +301,7 @@ fn check_config_accepts_the_shipped_file_and_names_bad_fields() {
         let o = run_ehsd(&["--check-config", path.to_str().unwrap()]);
         let err = text(&o.stderr);
         assert_eq!(o.status.code(), Some(2), "{toml}: {err}");
-        assert!(
-            err.contains(field),
-            "{toml}: error does not name {field}: {err}"
-        );
+        assert!(err.contains(field), "{toml}: error does not name {field}: {err}");
         assert!(err.contains("ehsd.toml"), "error names the file: {err}");
     }
     let o = run_ehsd(&["--check-config", "/nonexistent/ehsd.toml"]);
@@ -382,13 +314,7 @@ fn help_explains_the_modes() {
     let o = run_ehsd(&["--help"]);
     assert_eq!(o.status.code(), Some(0));
     let h = text(&o.stdout);
-    for word in [
-        "--config",
-        "--check-config",
-        "--duration",
-        "--status-json",
-        "Exit codes",
-    ] {
+    for word in ["--config", "--check-config", "--duration", "--status-json", "Exit codes"] {
         assert!(h.contains(word), "--help lacks {word}:\n{h}");
     }
     assert_eq!(run_ehsd(&[]).status.code(), Some(2), "a mode is required");
@@ -424,11 +350,7 @@ fn lockstep_cycles_over_the_sim_bus_track_and_do_not_allocate() {
             states[one_cycle(&mut cycle, &mut bus, k) as usize] += 1;
         }
     });
-    assert_eq!(
-        assert_no_alloc::violation_count(),
-        0,
-        "the cycle or the sim bus allocated"
-    );
+    assert_eq!(assert_no_alloc::violation_count(), 0, "the cycle or the sim bus allocated");
     assert_eq!(states[DaemonState::Enabled as usize], 2900);
     // Without stalls the loop tracks to a few µm (the tighter bound the binary tests cannot use).
     let e = cycle.tracking().summary().max_abs_last_1s_m;
@@ -448,10 +370,7 @@ fn missing_can_interface_fails_start_up_with_exit_1() {
     assert_eq!(o.status.code(), Some(1), "stdout {}", text(&o.stdout));
     let err = text(&o.stderr);
     assert!(err.contains("ehsdnone0"), "names the interface: {err}");
-    assert!(
-        o.stdout.is_empty(),
-        "no status line when the loop never ran"
-    );
+    assert!(o.stdout.is_empty(), "no status line when the loop never ran");
 }
 
 #[test]
@@ -495,10 +414,7 @@ fn lockstep_on_the_uncertain_plant_matches_the_offline_simulator() {
         assert_eq!(one_cycle(&mut cycle, &mut bus, k), DaemonState::Enabled);
     }
     let e = cycle.tracking().summary().max_abs_last_5s_m;
-    assert!(
-        (0.08e-3..0.17e-3).contains(&e),
-        "steady error {e} m, offline simulator 0.124 mm"
-    );
+    assert!((0.08e-3..0.17e-3).contains(&e), "steady error {e} m, offline simulator 0.124 mm");
 }
 
 #[test]
@@ -546,8 +462,5 @@ fn lockstep_tolerates_a_third_of_a_period_of_valve_latency() {
         assert_eq!(one_cycle(&mut cycle, &mut bus, k), DaemonState::Enabled);
     }
     let e = cycle.tracking().summary().max_abs_last_1s_m;
-    assert!(
-        e < 2e-5,
-        "max |e| over the last second {e} m with 0.3 ms valve latency"
-    );
+    assert!(e < 2e-5, "max |e| over the last second {e} m with 0.3 ms valve latency");
 }

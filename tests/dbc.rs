@@ -70,7 +70,12 @@ fn every_message_and_signal_matches_the_codec_table() {
     for spec in &MESSAGES {
         let m = dbc_message(&dbc, spec);
         assert_eq!(m.id, MessageId::Standard(spec.default_id as u16), "{} id", spec.name);
-        assert_eq!(spec.default_id, CanProtocol::default().id(spec.kind), "{} default id", spec.name);
+        assert_eq!(
+            spec.default_id,
+            CanProtocol::default().id(spec.kind),
+            "{} default id",
+            spec.name
+        );
         assert_eq!(m.size, u64::from(spec.dlc), "{} DLC", spec.name);
         assert_eq!(m.signals.len(), spec.signals.len(), "{} signal count", spec.name);
         for s in spec.signals {
@@ -100,7 +105,9 @@ fn every_message_and_signal_matches_the_codec_table() {
 fn default_scaling_is_the_dbc_scaling() {
     let dbc = load();
     let c = Codec::default();
-    let factor = |id: u32, name: &str| dbc.signal_by_name(MessageId::Standard(id as u16), name).unwrap().factor;
+    let factor = |id: u32, name: &str| {
+        dbc.signal_by_name(MessageId::Standard(id as u16), name).unwrap().factor
+    };
     assert!(close(factor(0x181, "Position"), c.position_m_per_bit()));
     assert!(close(factor(0x182, "PressureA"), c.pressure_pa_per_bit()));
     assert!(close(factor(0x201, "ValveCommand"), c.valve_v_per_bit()));
@@ -111,10 +118,13 @@ fn default_scaling_is_the_dbc_scaling() {
 #[test]
 fn valve_mode_value_table_matches_enum() {
     let dbc = load();
-    let vals = dbc.value_descriptions_for_signal(MessageId::Standard(0x201), "ValveMode").expect("VAL_ ValveMode");
+    let vals = dbc
+        .value_descriptions_for_signal(MessageId::Standard(0x201), "ValveMode")
+        .expect("VAL_ ValveMode");
     assert_eq!(vals.len(), ValveMode::ALL.len());
     for mode in ValveMode::ALL {
-        let v = vals.iter().find(|v| v.id == mode as i64).unwrap_or_else(|| panic!("{mode:?} missing"));
+        let v =
+            vals.iter().find(|v| v.id == mode as i64).unwrap_or_else(|| panic!("{mode:?} missing"));
         assert_eq!(v.description, mode.name());
         assert_eq!(ValveMode::from_bits(mode as u8), mode);
     }
@@ -125,7 +135,9 @@ fn crc_comments_name_the_polynomial() {
     let dbc = load();
     for spec in MESSAGES.iter().filter(|m| m.kind.has_counter_and_crc()) {
         let crc = spec.signals.iter().find(|s| s.name.ends_with("Crc")).unwrap();
-        let c = dbc.signal_comment(MessageId::Standard(spec.default_id as u16), crc.name).unwrap_or_default();
+        let c = dbc
+            .signal_comment(MessageId::Standard(spec.default_id as u16), crc.name)
+            .unwrap_or_default();
         assert!(c.contains("SAE-J1850") && c.contains("0x1D"), "{}: {c}", crc.name);
     }
 }

@@ -42,8 +42,10 @@ const REQUIRED_KEYS: [&str; 11] = [
 fn paper_json_has_eight_cases_and_ppc_beats_pi_in_each_pair() {
     let o = ehs_sim(&["paper", "--json", "--duration", "6"]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let lines: Vec<serde_json::Value> =
-        stdout(&o).lines().map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}"))).collect();
+    let lines: Vec<serde_json::Value> = stdout(&o)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}")))
+        .collect();
     assert_eq!(lines.len(), 8);
     for j in &lines {
         for k in REQUIRED_KEYS {
@@ -53,14 +55,20 @@ fn paper_json_has_eight_cases_and_ppc_beats_pi_in_each_pair() {
         assert_eq!(j["diverged"], false, "{j}");
     }
     let get = |c: &str, d: &str, p: &str| {
-        let hits: Vec<_> = lines.iter().filter(|j| j["controller"] == c && j["demand"] == d && j["plant"] == p).collect();
+        let hits: Vec<_> = lines
+            .iter()
+            .filter(|j| j["controller"] == c && j["demand"] == d && j["plant"] == p)
+            .collect();
         assert_eq!(hits.len(), 1, "{c} {d} {p}");
         hits[0].clone()
     };
     for d in ["low", "high"] {
         for p in ["nominal", "uncertain"] {
             let (ppc, pi) = (get("ppc", d, p), get("pi", d, p));
-            let (e_ppc, e_pi) = (ppc["steady_max_error_m"].as_f64().unwrap(), pi["steady_max_error_m"].as_f64().unwrap());
+            let (e_ppc, e_pi) = (
+                ppc["steady_max_error_m"].as_f64().unwrap(),
+                pi["steady_max_error_m"].as_f64().unwrap(),
+            );
             assert!(e_ppc < e_pi, "{d}/{p}: PPC {e_ppc} m is not better than PI {e_pi} m");
         }
     }
@@ -74,9 +82,13 @@ fn paper_table_lists_every_case_next_to_the_paper_figure() {
     let o = ehs_sim(&["paper", "--duration", "2"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let text = stdout(&o);
-    let rows: Vec<&str> = text.lines().filter(|l| l.starts_with("ppc ") || l.starts_with("pi ")).collect();
+    let rows: Vec<&str> =
+        text.lines().filter(|l| l.starts_with("ppc ") || l.starts_with("pi ")).collect();
     assert_eq!(rows.len(), 8, "{text}");
-    let row = rows.iter().find(|l| l.contains("uncertain") && l.starts_with("pi ") && l.contains("high")).unwrap();
+    let row = rows
+        .iter()
+        .find(|l| l.contains("uncertain") && l.starts_with("pi ") && l.contains("high"))
+        .unwrap();
     // paper column: PI uncertain is 5 mm; figure 9.
     let cols: Vec<&str> = row.split_whitespace().collect();
     assert_eq!(cols[4], "5", "{row}");
@@ -124,7 +136,10 @@ fn bad_scenario_files_exit_2_naming_the_field() {
         assert_eq!(o.status.code(), Some(2), "{text}: {err}");
         assert!(err.contains(field), "{text}: stderr does not name {field}: {err}");
         assert!(err.contains("bad.toml"), "{err}");
-        assert!(!err.contains("panicked") && !err.contains("Parse {") && !err.contains("backtrace"), "{err}");
+        assert!(
+            !err.contains("panicked") && !err.contains("Parse {") && !err.contains("backtrace"),
+            "{err}"
+        );
         assert!(o.stdout.is_empty());
     }
     let o = ehs_sim(&["run", "--scenario", "/nonexistent/x.toml"]);
@@ -137,7 +152,16 @@ fn run_csv_has_the_exact_header_and_one_row_per_sample() {
     let dir = tempfile::tempdir().unwrap();
     let csv = dir.path().join("trace.csv");
     let scenario = scenarios_dir().join("paper-ppc-low-nominal.toml");
-    let o = ehs_sim(&["run", "--scenario", scenario.to_str().unwrap(), "--duration", "0.5", "--csv", csv.to_str().unwrap(), "--json"]);
+    let o = ehs_sim(&[
+        "run",
+        "--scenario",
+        scenario.to_str().unwrap(),
+        "--duration",
+        "0.5",
+        "--csv",
+        csv.to_str().unwrap(),
+        "--json",
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let j: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
     assert_eq!(j["duration_s"].as_f64().unwrap(), 0.5);
@@ -145,7 +169,8 @@ fn run_csv_has_the_exact_header_and_one_row_per_sample() {
     let text = std::fs::read_to_string(&csv).unwrap();
     let mut lines = text.lines();
     assert_eq!(lines.next(), Some("t,yd,x1,x2,x3,u,e,rho"));
-    let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|v| v.parse::<f64>().unwrap()).collect()).collect();
+    let rows: Vec<Vec<f64>> =
+        lines.map(|l| l.split(',').map(|v| v.parse::<f64>().unwrap()).collect()).collect();
     assert_eq!(rows.len(), 500, "0.5 s at dt = 1 ms");
     assert!(rows.iter().all(|r| r.len() == 8));
     // SI units: t in s, x1(0) = 20 mm = 0.02 m, e = x1 − yd, rho(0) = 0.95.
@@ -163,11 +188,19 @@ fn standstill_holds_and_rho_reaches_rho_inf() {
     let dir = tempfile::tempdir().unwrap();
     let csv = dir.path().join("s.csv");
     let scenario = scenarios_dir().join("standstill.toml");
-    let o = ehs_sim(&["run", "--scenario", scenario.to_str().unwrap(), "--csv", csv.to_str().unwrap(), "--json"]);
+    let o = ehs_sim(&[
+        "run",
+        "--scenario",
+        scenario.to_str().unwrap(),
+        "--csv",
+        csv.to_str().unwrap(),
+        "--json",
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let text = std::fs::read_to_string(&csv).unwrap();
     assert_eq!(text.lines().count(), 1 + 60_000);
-    let last: Vec<f64> = text.lines().last().unwrap().split(',').map(|v| v.parse().unwrap()).collect();
+    let last: Vec<f64> =
+        text.lines().last().unwrap().split(',').map(|v| v.parse().unwrap()).collect();
     assert!((last[7] - 0.03).abs() < 1e-6, "rho(60 s) = {}", last[7]);
     assert!((last[1] - 0.010).abs() < 1e-12, "demand held at 10 mm, got {}", last[1]);
     let j: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
@@ -181,7 +214,10 @@ fn plots_are_written() {
     let plots = dir.path().join("figs");
     let o = ehs_sim(&["paper", "--duration", "1", "--plot-dir", plots.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let mut names: Vec<String> = std::fs::read_dir(&plots).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
+    let mut names: Vec<String> = std::fs::read_dir(&plots)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
     names.sort();
     assert_eq!(names.len(), 8, "{names:?}");
     assert_eq!(names[0], "fig03-pi-low-nominal.png");
@@ -191,14 +227,30 @@ fn plots_are_written() {
     }
     let png = dir.path().join("one.png");
     let scenario = scenarios_dir().join("paper-pi-low-nominal.toml");
-    let o = ehs_sim(&["run", "--scenario", scenario.to_str().unwrap(), "--duration", "1", "--plot", png.to_str().unwrap()]);
+    let o = ehs_sim(&[
+        "run",
+        "--scenario",
+        scenario.to_str().unwrap(),
+        "--duration",
+        "1",
+        "--plot",
+        png.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
     // Without a font the plot is still drawn, unlabelled, with a warning.
     let plain = dir.path().join("plain.png");
     let o = Command::new(env!("CARGO_BIN_EXE_ehs-sim"))
         .env("EHS_SIM_FONT", "none")
-        .args(["run", "--scenario", scenario.to_str().unwrap(), "--duration", "1", "--plot", plain.to_str().unwrap()])
+        .args([
+            "run",
+            "--scenario",
+            scenario.to_str().unwrap(),
+            "--duration",
+            "1",
+            "--plot",
+            plain.to_str().unwrap(),
+        ])
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
@@ -232,7 +284,12 @@ fn shipped_paper_files_are_the_built_in_cases() {
                 let path = scenarios_dir().join(format!("{}.toml", case.name()));
                 let file = Scenario::from_file(&path).unwrap_or_else(|e| panic!("{e}"));
                 let builtin = case.scenario(GainSet::Sampled, 20.0);
-                assert_eq!(file, Scenario::paper(case.controller, case.demand, case.plant), "{}", path.display());
+                assert_eq!(
+                    file,
+                    Scenario::paper(case.controller, case.demand, case.plant),
+                    "{}",
+                    path.display()
+                );
                 assert_eq!(file, builtin, "{}", path.display());
                 let (a, b) = (file.run(|_| {}).unwrap(), builtin.run(|_| {}).unwrap());
                 assert_eq!(a, b, "{}", path.display());

@@ -8,17 +8,11 @@ fn repo() -> PathBuf {
 }
 
 fn bin_dir() -> PathBuf {
-    Path::new(env!("CARGO_BIN_EXE_ehsd"))
-        .parent()
-        .unwrap()
-        .to_path_buf()
+    Path::new(env!("CARGO_BIN_EXE_ehsd")).parent().unwrap().to_path_buf()
 }
 
 fn tool(name: &str, args: &[&str]) -> (bool, String) {
-    let o = Command::new(repo().join("tools").join(name))
-        .args(args)
-        .output()
-        .expect("run tool");
+    let o = Command::new(repo().join("tools").join(name)).args(args).output().expect("run tool");
     let mut s = String::from_utf8_lossy(&o.stdout).into_owned();
     s.push_str(&String::from_utf8_lossy(&o.stderr));
     (o.status.success(), s)
@@ -35,10 +29,7 @@ fn tree(root: &Path) -> Vec<String> {
             if t.is_dir() {
                 stack.push(e.path());
             } else {
-                out.push(format!(
-                    "/{}",
-                    e.path().strip_prefix(root).unwrap().display()
-                ));
+                out.push(format!("/{}", e.path().strip_prefix(root).unwrap().display()));
             }
         }
     }
@@ -85,10 +76,7 @@ fn install_twice_then_uninstall() {
         "/usr/lib/sysusers.d/ehsd.conf",
         "/usr/lib/tmpfiles.d/ehsd.conf",
     ] {
-        assert!(
-            files.iter().any(|x| x == f),
-            "{f} not installed; tree:\n{files:#?}\n{out}"
-        );
+        assert!(files.iter().any(|x| x == f), "{f} not installed; tree:\n{files:#?}\n{out}");
     }
     // Whatever ehs-logger / ehs-supervisor binaries exist are installed with the others.
     for b in ["ehs-logger", "ehs-supervisor"] {
@@ -105,8 +93,7 @@ fn install_twice_then_uninstall() {
     assert_eq!(c.bus.interface, "vcan0");
     // The enable link points at the template, as systemctl enable would make it.
     let link = std::fs::read_link(
-        tmp.path()
-            .join("etc/systemd/system/multi-user.target.wants/ehsd-rig@axis1.target"),
+        tmp.path().join("etc/systemd/system/multi-user.target.wants/ehsd-rig@axis1.target"),
     )
     .unwrap();
     assert_eq!(link, Path::new("/etc/systemd/system/ehsd-rig@.target"));
@@ -137,12 +124,7 @@ fn install_refuses_without_the_binaries() {
     let empty = tempfile::tempdir().unwrap();
     let (ok, out) = tool(
         "install",
-        &[
-            "--root",
-            tmp.path().to_str().unwrap(),
-            "--from",
-            empty.path().to_str().unwrap(),
-        ],
+        &["--root", tmp.path().to_str().unwrap(), "--from", empty.path().to_str().unwrap()],
     );
     assert!(!ok, "{out}");
     assert!(out.contains("not built"), "{out}");

@@ -13,7 +13,8 @@ use ehsd::telemetry::{StatusSample, TelemetrySample, FIELDS};
 use iceoryx2::port::update_connections::UpdateConnections;
 use logger_common::*;
 
-type Publisher = iceoryx2::port::publisher::Publisher<iceoryx2::prelude::ipc::Service, TelemetrySample, ()>;
+type Publisher =
+    iceoryx2::port::publisher::Publisher<iceoryx2::prelude::ipc::Service, TelemetrySample, ()>;
 
 struct Daemonish {
     _node: iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
@@ -38,7 +39,9 @@ impl Daemonish {
         self.publisher.update_connections().unwrap();
         for (k, c) in cycles.into_iter().enumerate() {
             let s = synth(c, monotonic_now());
-            self.publisher.send_copy(s).expect("the publisher never fails, whatever the logger does");
+            self.publisher
+                .send_copy(s)
+                .expect("the publisher never fails, whatever the logger does");
             self.sent.push(s);
             if k % 10 == 9 {
                 std::thread::sleep(Duration::from_millis(1));
@@ -53,26 +56,47 @@ fn every_sample_arrives_bit_for_bit_in_an_indexed_mcap() {
     let mut d = Daemonish::new(&setup);
     // 500 before the logger runs: handed over as history at connect.
     d.publish(0..500);
-    let status_node = services::create_node("fake-status", &IpcOptions { root_path: Some(setup.root()) }).unwrap();
-    let st_svc = services::status_service(&status_node, &ServiceNames::new(&setup.instance).unwrap()).unwrap();
+    let status_node =
+        services::create_node("fake-status", &IpcOptions { root_path: Some(setup.root()) })
+            .unwrap();
+    let st_svc =
+        services::status_service(&status_node, &ServiceNames::new(&setup.instance).unwrap())
+            .unwrap();
     let st_pub = st_svc.publisher_builder().create().unwrap();
 
     let logger = setup.start_logger(&[], 0, "mcap");
     d.publish(500..3000);
     st_pub.update_connections().unwrap();
     for k in 0..3u64 {
-        st_pub.send_copy(StatusSample { cycle: 1000 * k, overruns: k, time_ns: monotonic_now(), ..Default::default() }).unwrap();
+        st_pub
+            .send_copy(StatusSample {
+                cycle: 1000 * k,
+                overruns: k,
+                time_ns: monotonic_now(),
+                ..Default::default()
+            })
+            .unwrap();
     }
     let sum = stop(logger);
-    assert_eq!((sum["samples"].as_u64(), sum["history_samples"].as_u64()), (Some(3000), Some(500)), "{sum}");
-    assert_eq!((sum["gaps"].as_u64(), sum["lost_samples"].as_u64(), sum["queue_dropped"].as_u64()), (Some(0), Some(0), Some(0)));
+    assert_eq!(
+        (sum["samples"].as_u64(), sum["history_samples"].as_u64()),
+        (Some(3000), Some(500)),
+        "{sum}"
+    );
+    assert_eq!(
+        (sum["gaps"].as_u64(), sum["lost_samples"].as_u64(), sum["queue_dropped"].as_u64()),
+        (Some(0), Some(0), Some(0))
+    );
     assert_eq!(sum["exit_reason"], "signal");
     assert!(sum["receipt_latency"]["count"].as_u64().unwrap() >= 2500, "live samples timed: {sum}");
 
     let files = setup.files("mcap");
     assert_eq!(files.len(), 1);
     let name = files[0].file_name().unwrap().to_str().unwrap().to_owned();
-    assert!(name.starts_with(&format!("{}-", setup.instance)) && name.ends_with("-0000.mcap"), "{name}");
+    assert!(
+        name.starts_with(&format!("{}-", setup.instance)) && name.ends_with("-0000.mcap"),
+        "{name}"
+    );
     assert_eq!(sum["files"][0].as_str(), files[0].to_str());
     let log = read(&files[0]);
     assert!(log.indexed, "summary and chunk index written on SIGTERM");
@@ -100,11 +124,18 @@ fn a_jump_in_the_cycle_counter_is_one_gap_event_with_the_lost_count() {
     // Cycles 0 to 100, then 150 to 199: 101..=149 (49 samples) never published.
     d.publish((0..=100).chain(150..200));
     let sum = stop(logger);
-    assert_eq!((sum["samples"].as_u64(), sum["gaps"].as_u64(), sum["lost_samples"].as_u64()), (Some(151), Some(1), Some(49)), "{sum}");
+    assert_eq!(
+        (sum["samples"].as_u64(), sum["gaps"].as_u64(), sum["lost_samples"].as_u64()),
+        (Some(151), Some(1), Some(49)),
+        "{sum}"
+    );
     let log = read(&setup.files("mcap")[0]);
     let gaps = log.events_of("gap");
     assert_eq!(gaps.len(), 1);
-    assert_eq!((gaps[0]["after_cycle"].as_u64(), gaps[0]["cycle"].as_u64(), gaps[0]["lost"].as_u64()), (Some(100), Some(150), Some(49)));
+    assert_eq!(
+        (gaps[0]["after_cycle"].as_u64(), gaps[0]["cycle"].as_u64(), gaps[0]["lost"].as_u64()),
+        (Some(100), Some(150), Some(49))
+    );
     // The event sits in time order: at the sample after the gap.
     let t150 = log.telemetry.iter().find(|(_, s)| s.cycle == 150).unwrap().0;
     assert_eq!(gaps[0]["time_ns"].as_u64(), Some(t150));
@@ -112,8 +143,20 @@ fn a_jump_in_the_cycle_counter_is_one_gap_event_with_the_lost_count() {
     let o = Command::new(LOGGER).arg("--check").arg(&setup.files("mcap")[0]).output().unwrap();
     assert_eq!(o.status.code(), Some(0));
     let c: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    assert_eq!((c["samples"].as_u64(), c["gaps"].as_u64(), c["lost_samples"].as_u64(), c["gap_events_lost"].as_u64()), (Some(151), Some(1), Some(49), Some(49)), "{c}");
-    assert_eq!((c["first_cycle"].as_u64(), c["last_cycle"].as_u64(), c["indexed"].as_bool()), (Some(0), Some(199), Some(true)));
+    assert_eq!(
+        (
+            c["samples"].as_u64(),
+            c["gaps"].as_u64(),
+            c["lost_samples"].as_u64(),
+            c["gap_events_lost"].as_u64()
+        ),
+        (Some(151), Some(1), Some(49), Some(49)),
+        "{c}"
+    );
+    assert_eq!(
+        (c["first_cycle"].as_u64(), c["last_cycle"].as_u64(), c["indexed"].as_bool()),
+        (Some(0), Some(199), Some(true))
+    );
     let o = Command::new(LOGGER).args(["--check", "/nonexistent.mcap"]).output().unwrap();
     assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stderr).contains("/nonexistent.mcap"));
@@ -127,10 +170,17 @@ fn a_restarted_daemon_is_a_new_run_not_a_gap() {
     d.publish(0..300);
     d.publish(0..200);
     let sum = stop(logger);
-    assert_eq!((sum["samples"].as_u64(), sum["gaps"].as_u64(), sum["restarts"].as_u64()), (Some(500), Some(0), Some(1)), "{sum}");
+    assert_eq!(
+        (sum["samples"].as_u64(), sum["gaps"].as_u64(), sum["restarts"].as_u64()),
+        (Some(500), Some(0), Some(1)),
+        "{sum}"
+    );
     let log = read(&setup.files("mcap")[0]);
     let r = log.events_of("restart");
-    assert_eq!((r.len(), r[0]["after_cycle"].as_u64(), r[0]["cycle"].as_u64(), r[0]["lost"].as_u64()), (1, Some(299), Some(0), Some(0)));
+    assert_eq!(
+        (r.len(), r[0]["after_cycle"].as_u64(), r[0]["cycle"].as_u64(), r[0]["lost"].as_u64()),
+        (1, Some(299), Some(0), Some(0))
+    );
 }
 
 #[test]
@@ -170,7 +220,10 @@ fn kill_9_and_restart_of_the_logger_never_disturbs_the_publisher() {
     assert!(missing > 0 && missing <= 1500, "{missing}");
     let gaps = lb.events_of("gap");
     assert_eq!(gaps.len(), 1, "{gaps:?}");
-    assert_eq!((gaps[0]["after_cycle"].as_u64(), gaps[0]["lost"].as_u64()), (ca.last().copied(), Some(missing)));
+    assert_eq!(
+        (gaps[0]["after_cycle"].as_u64(), gaps[0]["lost"].as_u64()),
+        (ca.last().copied(), Some(missing))
+    );
     assert!(gaps[0]["detail"].as_str().unwrap().contains("no logger was recording"), "{}", gaps[0]);
     assert_eq!(
         (sum["first_cycle"].as_u64(), sum["gaps"].as_u64(), sum["lost_samples"].as_u64()),
@@ -192,7 +245,8 @@ fn csv_mode_writes_the_header_and_a_row_per_sample() {
     assert_eq!(sum["samples"], 700);
     assert!(setup.files("mcap").is_empty());
     let csvs = setup.files("csv");
-    let (data, events): (Vec<_>, Vec<_>) = csvs.iter().partition(|p| !p.to_str().unwrap().ends_with(".events.csv"));
+    let (data, events): (Vec<_>, Vec<_>) =
+        csvs.iter().partition(|p| !p.to_str().unwrap().ends_with(".events.csv"));
     let text = std::fs::read_to_string(data[0]).unwrap();
     let mut lines = text.lines();
     assert_eq!(lines.next(), Some("cycle,e_m,u_raw_v,flags"));
@@ -212,7 +266,11 @@ fn csv_mode_writes_the_header_and_a_row_per_sample() {
     let l2 = setup2.start_logger(&["--format", "both"], 0, "mcap");
     sigterm(&l2);
     assert_eq!(finish(l2).0, 0);
-    let p = setup2.files("csv").into_iter().find(|p| !p.to_str().unwrap().ends_with(".events.csv")).unwrap();
+    let p = setup2
+        .files("csv")
+        .into_iter()
+        .find(|p| !p.to_str().unwrap().ends_with(".events.csv"))
+        .unwrap();
     let header = std::fs::read_to_string(&p).unwrap().lines().next().unwrap().to_owned();
     assert_eq!(header, FIELDS.iter().map(|f| f.name).collect::<Vec<_>>().join(","));
     assert_eq!(p.file_stem(), setup2.files("mcap")[0].file_stem(), "both formats share the stem");
@@ -240,7 +298,11 @@ fn rotation_by_time_closes_each_file_with_its_index_and_loses_nothing() {
         assert!(f.to_str().unwrap().ends_with(&format!("-{k:04}.mcap")));
         let starts = l.events_of("start");
         if k > 0 {
-            assert!(starts[0]["detail"].as_str().unwrap().contains("continues from"), "{:?}", starts);
+            assert!(
+                starts[0]["detail"].as_str().unwrap().contains("continues from"),
+                "{:?}",
+                starts
+            );
         }
         assert_eq!(l.events.last().unwrap()["kind"], "stop");
         all.extend(cycles(&l));
@@ -267,7 +329,10 @@ fn bad_input_is_named() {
     let setup = Setup::new("bad2", "poll_ms = 5000");
     let o = Command::new(LOGGER).arg("--config").arg(&setup.config).output().unwrap();
     let e = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.code() == Some(2) && e.contains("logger.poll_ms") && e.contains("ehsd.toml"), "{e}");
+    assert!(
+        o.status.code() == Some(2) && e.contains("logger.poll_ms") && e.contains("ehsd.toml"),
+        "{e}"
+    );
 }
 
 #[test]

@@ -32,16 +32,25 @@ fn ehsd(setup: &Setup, secs: f64) -> std::process::Child {
 fn daemon_status(child: std::process::Child) -> Value {
     let o = child.wait_with_output().unwrap();
     let out = String::from_utf8_lossy(&o.stdout);
-    let st: Value = out.lines().last().and_then(|l| serde_json::from_str(l).ok()).unwrap_or(Value::Null);
+    let st: Value =
+        out.lines().last().and_then(|l| serde_json::from_str(l).ok()).unwrap_or(Value::Null);
     let host_stall = o.status.code() == Some(3) && st["fault"] == "stall";
-    assert!(o.status.code() == Some(0) || host_stall, "ehsd: {}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.code() == Some(0) || host_stall,
+        "ehsd: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     st
 }
 
 /// max |e_m| over the enabled cycles of a log (what the daemon's `tracking.max_abs_m` covers).
 fn max_abs_e_enabled(l: &ehsd::logger::read::LogContents) -> f64 {
     let (e, st) = (field_index("e_m").unwrap(), field_index("state").unwrap());
-    l.telemetry.iter().filter(|(_, d)| d.values[st] == 2.0).map(|(_, d)| d.values[e].abs()).fold(0.0, f64::max)
+    l.telemetry
+        .iter()
+        .filter(|(_, d)| d.values[st] == 2.0)
+        .map(|(_, d)| d.values[e].abs())
+        .fold(0.0, f64::max)
 }
 
 #[test]
@@ -54,7 +63,11 @@ fn a_10_s_run_is_logged_cycle_for_cycle_with_the_daemons_values() {
     // no cycles: `cycle` counts executed cycles, `period` shows the stall).
     let (n, missed) = (st["cycles"].as_u64().unwrap(), st["missed_cycles"].as_u64().unwrap());
     assert_eq!(n + missed, 10_000, "{st}");
-    assert_eq!((sum["samples"].as_u64(), sum["queue_dropped"].as_u64()), (Some(n), Some(0)), "{sum}");
+    assert_eq!(
+        (sum["samples"].as_u64(), sum["queue_dropped"].as_u64()),
+        (Some(n), Some(0)),
+        "{sum}"
+    );
     assert_eq!(sum["lost_samples"].as_u64(), Some(0), "no sample lost: {sum}");
     let files = setup.files("mcap");
     assert_eq!(files.len(), 1);
@@ -65,7 +78,11 @@ fn a_10_s_run_is_logged_cycle_for_cycle_with_the_daemons_values() {
     assert!(c.windows(2).all(|w| w[1] == w[0] + 1) && c[0] == 0 && *c.last().unwrap() == n - 1);
     let pi = ehsd::telemetry::sample::field_index("period").unwrap();
     let periods: Vec<u64> = l.telemetry.iter().map(|(_, d)| d.values[pi] as u64).collect();
-    assert_eq!(periods.last().unwrap() - periods[0] + 1, n + missed, "periods span the run, stalls included");
+    assert_eq!(
+        periods.last().unwrap() - periods[0] + 1,
+        n + missed,
+        "periods span the run, stalls included"
+    );
     // The values are the daemon's: its tracking maximum (e while enabled) is the log's.
     let max_e = max_abs_e_enabled(&l);
     let daemon_max = st["tracking"]["max_abs_m"].as_f64().unwrap();
@@ -98,7 +115,10 @@ fn kill_9_and_restart_of_the_logger_mid_run_leaves_the_daemon_undisturbed() {
     let increasing = |c: &[u64]| c.windows(2).all(|w| w[0] < w[1]);
     assert!(increasing(&ca) && ca[0] == 0, "the killed file is clean up to its last flush");
     let first_b = cb[0];
-    assert!(increasing(&cb) && *cb.last().unwrap() == n - 1, "the new file: every cycle from its first on");
+    assert!(
+        increasing(&cb) && *cb.last().unwrap() == n - 1,
+        "the new file: every cycle from its first on"
+    );
     assert_eq!(sum["first_cycle"].as_u64(), Some(first_b), "{sum}");
     assert_eq!(sum["lost_samples"].as_u64(), Some(0), "{sum} (daemon missed {missed} periods)");
     assert!(first_b > 0, "the second logger started mid-run");
@@ -107,7 +127,12 @@ fn kill_9_and_restart_of_the_logger_mid_run_leaves_the_daemon_undisturbed() {
     // Down for about 0.3 s (its last flush, the pause, the start): the 1 s of history the
     // new logger was handed covers it, so the two files hold every cycle.
     let all: BTreeSet<u64> = ca.iter().chain(&cb).copied().collect();
-    assert_eq!(all.len() as u64, n, "cycles up to {} and from {first_b}: some recorded by neither logger", ca.last().unwrap());
+    assert_eq!(
+        all.len() as u64,
+        n,
+        "cycles up to {} and from {first_b}: some recorded by neither logger",
+        ca.last().unwrap()
+    );
     // And none by both: the new logger continued where the killed one's last flush ended
     // (its resume mark), skipping the history that was recorded already.
     assert_eq!(first_b, ca.last().unwrap() + 1, "the new file starts right after the killed one");

@@ -1,7 +1,9 @@
 //! The `ehs-plant` rig logic (`ehsd::rig`) driven with synthetic frames and a fake clock: no CAN,
 //! no real time. Times are plain u64 nanoseconds.
 
-use ehsd::can::{Codec, Decoded, FrameKind, RawFrame, Reject, RxValidator, ValveMode, ValveSetpoint};
+use ehsd::can::{
+    Codec, Decoded, FrameKind, RawFrame, Reject, RxValidator, ValveMode, ValveSetpoint,
+};
 use ehsd::control::Controller;
 use ehsd::estimator::{Estimator, EstimatorTuning, SensorSample};
 use ehsd::load::Load;
@@ -64,7 +66,11 @@ fn pairs(frames: &[RawFrame]) -> Vec<(f64, f64, f64, u8)> {
 #[test]
 fn watchdog_trips_after_n_ms_and_only_an_enabled_setpoint_recovers() {
     let fail_safe = -3.0;
-    let c = RigConfig { watchdog_ns: Some(20 * MS), fail_safe_v: fail_safe, ..cfg(Pacing::FreeRunning) };
+    let c = RigConfig {
+        watchdog_ns: Some(20 * MS),
+        fail_safe_v: fail_safe,
+        ..cfg(Pacing::FreeRunning)
+    };
     let mut rig = Rig::new(c, plant(), T0).unwrap();
     // Not armed before the first setpoint: 100 ms of silence is no trip.
     for k in 1..=100 {
@@ -95,7 +101,11 @@ fn watchdog_trips_after_n_ms_and_only_an_enabled_setpoint_recovers() {
     reference.step(u, 0.020);
     reference.step(fail_safe, 0.001);
     let x = rig.plant().x;
-    assert!((x - reference.x).norm() < 1e-9 * (1.0 + reference.x.norm()), "{x:?} vs {:?}", reference.x);
+    assert!(
+        (x - reference.x).norm() < 1e-9 * (1.0 + reference.x.norm()),
+        "{x:?} vs {:?}",
+        reference.x
+    );
 
     // A valid but disabled setpoint feeds the timer but does not recover.
     let t = t_sp + 30 * MS;
@@ -134,7 +144,11 @@ fn disabled_off_and_safe_setpoints_apply_the_fail_safe_position() {
     for (k, (frame, source, u)) in cases.iter().enumerate() {
         rig.on_frame(T0 + k as u64 * MS, frame);
         assert_eq!(rig.command_source(), *source, "case {k}");
-        assert!((rig.applied_command_v() - u).abs() < 2e-3, "case {k}: {} vs {u}", rig.applied_command_v());
+        assert!(
+            (rig.applied_command_v() - u).abs() < 2e-3,
+            "case {k}: {} vs {u}",
+            rig.applied_command_v()
+        );
     }
     assert_eq!(rig.status().setpoints_accepted, cases.len() as u64);
     assert!(!rig.watchdog_tripped());
@@ -154,7 +168,14 @@ fn lockstep_advances_one_ms_per_setpoint_and_answers_with_the_previous_state() {
     for k in 0..n {
         let u_v = 30.0 * ((k as f64) * 0.3).sin();
         let f = enabled(u_v, (k % 16) as u8);
-        let u = codec.quantise_valve(&ValveSetpoint { command_v: u_v, enable: true, mode: ValveMode::ClosedLoop, counter: 0 }).command_v;
+        let u = codec
+            .quantise_valve(&ValveSetpoint {
+                command_v: u_v,
+                enable: true,
+                mode: ValveMode::ClosedLoop,
+                counter: 0,
+            })
+            .command_v;
         // Wall time means nothing in lockstep: long gaps neither move the plant nor trip.
         let now = T0 + k * 100 * MS;
         rig.on_tick(now);
@@ -172,8 +193,15 @@ fn lockstep_advances_one_ms_per_setpoint_and_answers_with_the_previous_state() {
     for (j, (pos, pa, pb, counter)) in got.iter().enumerate() {
         let x = &states[j.saturating_sub(1)];
         let s = x.sensors();
-        assert!((pos - s.position_m).abs() <= 0.5e-7 + 1e-12, "pair {j}: {pos} vs {}", s.position_m);
-        assert!((pa - s.p_a_pa).abs() <= 500.0 + 1e-6 && (pb - s.p_b_pa).abs() <= 500.0 + 1e-6, "pair {j}");
+        assert!(
+            (pos - s.position_m).abs() <= 0.5e-7 + 1e-12,
+            "pair {j}: {pos} vs {}",
+            s.position_m
+        );
+        assert!(
+            (pa - s.p_a_pa).abs() <= 500.0 + 1e-6 && (pb - s.p_b_pa).abs() <= 500.0 + 1e-6,
+            "pair {j}"
+        );
         assert_eq!(*counter as usize, j % 16);
     }
     let st = rig.status();
@@ -190,7 +218,8 @@ fn lockstep_advances_one_ms_per_setpoint_and_answers_with_the_previous_state() {
 /// sensor-paced daemon over vcan0 relies on to match `ehs-sim`.
 #[test]
 fn lockstep_closed_loop_reproduces_the_offline_simulation_exactly() {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenarios/paper-ppc-high-uncertain.toml");
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("config/scenarios/paper-ppc-high-uncertain.toml");
     let mut s = Scenario::from_file(&path).unwrap();
     s.duration_s = 0.6;
     s.sensors.position_noise_m = 0.5e-6;
@@ -203,7 +232,8 @@ fn lockstep_closed_loop_reproduces_the_offline_simulation_exactly() {
     // The plant side, as ehs-plant --scenario --lockstep builds it.
     let truth = s.plant.with_uncertainty(&s.uncertainty);
     let i = s.initial;
-    let p = Plant::new(truth, Load::from_spec(&s.load).unwrap(), State::new(i.x1_m, i.x2_mps, i.x3_pa));
+    let p =
+        Plant::new(truth, Load::from_spec(&s.load).unwrap(), State::new(i.x1_m, i.x2_mps, i.x3_pa));
     let noise = s.sensors;
     let c = RigConfig { protocol: s.can, noise, ..cfg(Pacing::Lockstep) };
     let mut rig = Rig::new(c, p, T0).unwrap();
@@ -235,7 +265,12 @@ fn lockstep_closed_loop_reproduces_the_offline_simulation_exactly() {
         let m = estimator.estimate(&seen);
         let d = reference.sample(k as f64 * s.timing.dt_s);
         let cmd = controller.step(&m, &d, s.timing.dt_s);
-        let sp = ValveSetpoint { command_v: cmd.u_v, enable: true, mode: ValveMode::ClosedLoop, counter: (k % 16) as u8 };
+        let sp = ValveSetpoint {
+            command_v: cmd.u_v,
+            enable: true,
+            mode: ValveMode::ClosedLoop,
+            counter: (k % 16) as u8,
+        };
         let u = codec.quantise_valve(&sp).command_v;
         estimator.applied(u);
         assert_eq!(u, row.u_v, "u at step {k}");
@@ -293,7 +328,8 @@ fn free_running_frames(faults: FaultConfig, ticks: u64) -> (Rig, Vec<(u64, RawFr
 
 #[test]
 fn corrupt_every_n_gives_bad_crc_at_the_receiver() {
-    let (rig, frames) = free_running_frames(FaultConfig { corrupt_every: 3, ..Default::default() }, 30);
+    let (rig, frames) =
+        free_running_frames(FaultConfig { corrupt_every: 3, ..Default::default() }, 30);
     assert_eq!(frames.len(), 60);
     let codec = Codec::default();
     for (j, (_, f)) in frames.iter().enumerate() {
@@ -309,7 +345,8 @@ fn corrupt_every_n_gives_bad_crc_at_the_receiver() {
 
 #[test]
 fn stale_counter_every_n_gives_repeated_counter_at_the_receiver() {
-    let (rig, frames) = free_running_frames(FaultConfig { stale_counter_every: 4, ..Default::default() }, 30);
+    let (rig, frames) =
+        free_running_frames(FaultConfig { stale_counter_every: 4, ..Default::default() }, 30);
     let mut v = RxValidator::new(Codec::default());
     for (j, (_, f)) in frames.iter().enumerate() {
         let r = v.accept(f);
@@ -327,12 +364,16 @@ fn stale_counter_every_n_gives_repeated_counter_at_the_receiver() {
 #[test]
 fn drop_freeze_and_delay() {
     // Drop after 10 ms: ticks at 1..=9 ms publish, then nothing.
-    let (rig, frames) = free_running_frames(FaultConfig { drop_sensors_after_s: Some(0.0095), ..Default::default() }, 30);
+    let (rig, frames) = free_running_frames(
+        FaultConfig { drop_sensors_after_s: Some(0.0095), ..Default::default() },
+        30,
+    );
     assert_eq!(frames.len(), 2 * 9);
     assert_eq!(rig.status().faults.dropped_samples, 21);
 
     // Freeze after 10 ms: values stop changing, counters keep going (valid frames).
-    let (_, frames) = free_running_frames(FaultConfig { freeze_after_s: Some(0.0095), ..Default::default() }, 30);
+    let (_, frames) =
+        free_running_frames(FaultConfig { freeze_after_s: Some(0.0095), ..Default::default() }, 30);
     let fs: Vec<RawFrame> = frames.iter().map(|(_, f)| *f).collect();
     let got = pairs(&fs);
     assert_eq!(got.len(), 30);
@@ -340,7 +381,10 @@ fn drop_freeze_and_delay() {
     assert!(got[9..].iter().all(|p| p.0 == got[9].0 && p.1 == got[9].1), "frozen after it");
 
     // Delay 5 ms: a pair sampled at t is due at t + 5 ms, not before.
-    let c = RigConfig { faults: FaultConfig { delay_ns: 5 * MS, ..Default::default() }, ..cfg(Pacing::FreeRunning) };
+    let c = RigConfig {
+        faults: FaultConfig { delay_ns: 5 * MS, ..Default::default() },
+        ..cfg(Pacing::FreeRunning)
+    };
     let mut rig = Rig::new(c, plant(), T0).unwrap();
     rig.on_tick(T0 + MS);
     assert_eq!(rig.next_release_ns(), Some(T0 + 6 * MS));
@@ -361,18 +405,34 @@ fn setpoint_text_round_trips_through_the_cansend_syntax() {
     assert_eq!(rig::parse_cansend_text(&format!("(1734000000.000001) vcan0 {text}")), Some(f));
     assert_eq!(rig::parse_cansend_text("080#").map(|f| (f.id, f.len)), Some((0x080, 0)));
     assert!(rig::parse_cansend_text("181#0").is_none());
-    assert!(rig::encode_setpoint(&Default::default(), &ValveSetpoint { command_v: 1e6, ..Default::default() }).is_err());
+    assert!(rig::encode_setpoint(
+        &Default::default(),
+        &ValveSetpoint { command_v: 1e6, ..Default::default() }
+    )
+    .is_err());
     assert_eq!(Codec::default().kind_of(f.id), Some(FrameKind::Valve));
 }
 
 #[test]
 fn the_per_frame_and_per_tick_calls_do_not_allocate() {
-    let faults = FaultConfig { corrupt_every: 7, stale_counter_every: 5, delay_ns: 3 * MS, ..Default::default() };
+    let faults = FaultConfig {
+        corrupt_every: 7,
+        stale_counter_every: 5,
+        delay_ns: 3 * MS,
+        ..Default::default()
+    };
     let noise = ehsd::sim::SensorNoise { position_noise_m: 1e-6, pressure_noise_pa: 1e3, seed: 3 };
     let codec = Codec::default();
     let mut rigs: Vec<Rig> = [Pacing::FreeRunning, Pacing::Sync, Pacing::Lockstep]
         .into_iter()
-        .map(|pacing| Rig::new(RigConfig { pacing, faults, noise, watchdog_ns: Some(5 * MS), ..cfg(pacing) }, plant(), T0).unwrap())
+        .map(|pacing| {
+            Rig::new(
+                RigConfig { pacing, faults, noise, watchdog_ns: Some(5 * MS), ..cfg(pacing) },
+                plant(),
+                T0,
+            )
+            .unwrap()
+        })
         .collect();
     let mut sent = 0u64;
     assert_no_alloc::reset_violation_count();
@@ -402,7 +462,10 @@ fn cli_encode_setpoint_and_check_dump_agree_with_the_codec() {
     use std::io::Write;
     use std::process::{Command, Stdio};
     let exe = env!("CARGO_BIN_EXE_ehs-plant");
-    let out = Command::new(exe).args(["encode-setpoint", "--command-v", "-12.5", "--counter", "9", "--mode", "test"]).output().unwrap();
+    let out = Command::new(exe)
+        .args(["encode-setpoint", "--command-v", "-12.5", "--counter", "9", "--mode", "test"])
+        .output()
+        .unwrap();
     assert!(out.status.success());
     let text = String::from_utf8(out.stdout).unwrap();
     let f = rig::parse_cansend_text(text.trim()).unwrap();
@@ -416,8 +479,22 @@ fn cli_encode_setpoint_and_check_dump_agree_with_the_codec() {
 
     // A dump with two good position frames, a repeat and a corrupted pressure frame.
     let c = Codec::default();
-    let pos = |k: u8| c.encode_position(&ehsd::can::PositionSample { position_m: 0.01 * f64::from(k), sensor_fault: false, counter: k }).frame;
-    let mut bad = c.encode_pressure(&ehsd::can::PressureSample { p_a_pa: 5e6, p_b_pa: 5e6, p_s_pa: 1e7, counter: 0 }).frame;
+    let pos = |k: u8| {
+        c.encode_position(&ehsd::can::PositionSample {
+            position_m: 0.01 * f64::from(k),
+            sensor_fault: false,
+            counter: k,
+        })
+        .frame
+    };
+    let mut bad = c
+        .encode_pressure(&ehsd::can::PressureSample {
+            p_a_pa: 5e6,
+            p_b_pa: 5e6,
+            p_s_pa: 1e7,
+            counter: 0,
+        })
+        .frame;
     bad.data[2] ^= 0x10;
     let dump: String = [pos(1), pos(2), pos(2), bad]
         .iter()
@@ -425,12 +502,25 @@ fn cli_encode_setpoint_and_check_dump_agree_with_the_codec() {
         .map(|(i, f)| format!("(1734000000.{i:06}) vcan0 {}\n", rig::cansend_text(f)))
         .collect::<String>()
         + "garbage\n";
-    let mut child = Command::new(exe).arg("check-dump").stdin(Stdio::piped()).stdout(Stdio::piped()).spawn().unwrap();
+    let mut child = Command::new(exe)
+        .arg("check-dump")
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
     child.stdin.take().unwrap().write_all(dump.as_bytes()).unwrap();
     let out = child.wait_with_output().unwrap();
     assert!(out.status.success());
     let report = String::from_utf8(out.stdout).unwrap();
-    for line in ["frames 4", "unparsed 1", "accepted_SensorPosition 2", "reject_repeated_counter 1", "reject_bad_crc 1", "first_position_m 0.01", "last_position_m 0.02"] {
+    for line in [
+        "frames 4",
+        "unparsed 1",
+        "accepted_SensorPosition 2",
+        "reject_repeated_counter 1",
+        "reject_bad_crc 1",
+        "first_position_m 0.01",
+        "last_position_m 0.02",
+    ] {
         assert!(report.lines().any(|l| l == line), "missing `{line}` in:\n{report}");
     }
 }
@@ -439,14 +529,18 @@ fn cli_encode_setpoint_and_check_dump_agree_with_the_codec() {
 fn cli_usage_errors_exit_2_and_a_missing_interface_exits_1() {
     use std::process::Command;
     let exe = env!("CARGO_BIN_EXE_ehs-plant");
-    let out = Command::new(exe).args(["--scenario", "/nonexistent/scenario.toml"]).output().unwrap();
+    let out =
+        Command::new(exe).args(["--scenario", "/nonexistent/scenario.toml"]).output().unwrap();
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/scenario.toml"));
     let out = Command::new(exe).args(["--noise-position-m", "-1"]).output().unwrap();
     assert_eq!(out.status.code(), Some(2));
     // This host has no CAN at all (platform notes); a rig with vcan0 would have it, so use a name
     // no machine has.
-    let out = Command::new(exe).args(["--can", "nosuchcan9", "--no-rt", "--duration", "0.1"]).output().unwrap();
+    let out = Command::new(exe)
+        .args(["--can", "nosuchcan9", "--no-rt", "--duration", "0.1"])
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(1), "{}", String::from_utf8_lossy(&out.stderr));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("nosuchcan9") || err.contains("no CAN"), "{err}");

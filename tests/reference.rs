@@ -9,11 +9,7 @@ use ehsd::reference::{
 use proptest::prelude::*;
 
 fn raw(w: Waveform) -> Reference {
-    Reference::new(&ReferenceSpec {
-        blend_s: 0.0,
-        ..ReferenceSpec::new(w)
-    })
-    .unwrap()
+    Reference::new(&ReferenceSpec { blend_s: 0.0, ..ReferenceSpec::new(w) }).unwrap()
 }
 
 /// Central differences of yd and yd_dot at t; returns (|Δ velocity|, |Δ acceleration|).
@@ -31,46 +27,15 @@ fn smooth_waveforms() -> Vec<Waveform> {
         Waveform::PaperHigh {},
         Waveform::Multisine {
             components: vec![
-                SineComponent {
-                    amplitude_m: 0.01,
-                    frequency_hz: 1.3,
-                    phase_rad: 0.4,
-                },
-                SineComponent {
-                    amplitude_m: -0.004,
-                    frequency_hz: 3.0,
-                    phase_rad: 0.0,
-                },
+                SineComponent { amplitude_m: 0.01, frequency_hz: 1.3, phase_rad: 0.4 },
+                SineComponent { amplitude_m: -0.004, frequency_hz: 3.0, phase_rad: 0.0 },
             ],
         },
-        Waveform::Sine {
-            amplitude_m: 0.02,
-            frequency_hz: 2.0,
-            phase_rad: 1.0,
-        },
-        Waveform::SweepLinear {
-            amplitude_m: 0.01,
-            f0_hz: 0.5,
-            f1_hz: 5.0,
-            duration_s: 8.0,
-        },
-        Waveform::SweepLog {
-            amplitude_m: 0.01,
-            f0_hz: 0.2,
-            f1_hz: 5.0,
-            duration_s: 8.0,
-        },
-        Waveform::SweepLog {
-            amplitude_m: 0.01,
-            f0_hz: 4.0,
-            f1_hz: 0.5,
-            duration_s: 8.0,
-        },
-        Waveform::Step {
-            height_m: 0.01,
-            at_s: 1.0,
-            rise_s: 0.5,
-        },
+        Waveform::Sine { amplitude_m: 0.02, frequency_hz: 2.0, phase_rad: 1.0 },
+        Waveform::SweepLinear { amplitude_m: 0.01, f0_hz: 0.5, f1_hz: 5.0, duration_s: 8.0 },
+        Waveform::SweepLog { amplitude_m: 0.01, f0_hz: 0.2, f1_hz: 5.0, duration_s: 8.0 },
+        Waveform::SweepLog { amplitude_m: 0.01, f0_hz: 4.0, f1_hz: 0.5, duration_s: 8.0 },
+        Waveform::Step { height_m: 0.01, at_s: 1.0, rise_s: 0.5 },
     ]
 }
 
@@ -151,20 +116,10 @@ fn zero_blend_is_the_raw_waveform_from_the_first_sample() {
 
 #[test]
 fn before_start_time_the_demand_holds_still() {
-    let mut r = raw(Waveform::Sine {
-        amplitude_m: 0.01,
-        frequency_hz: 1.0,
-        phase_rad: 0.5,
-    });
+    let mut r = raw(Waveform::Sine { amplitude_m: 0.01, frequency_hz: 1.0, phase_rad: 0.5 });
     r.start(0.0, 10.0);
     let d = r.sample(9.0);
-    assert_eq!(
-        d,
-        Demand {
-            yd_m: 0.01 * 0.5f64.sin(),
-            ..Demand::default()
-        }
-    );
+    assert_eq!(d, Demand { yd_m: 0.01 * 0.5f64.sin(), ..Demand::default() });
     assert_eq!(r.sample(10.25).yd_m, 0.01 * (0.5 * PI + 0.5).sin());
 }
 
@@ -178,72 +133,26 @@ fn non_finite_measurement_does_not_poison_the_demand() {
 #[test]
 fn constant_step_and_ramp_values() {
     let c = raw(Waveform::Constant { position_m: 0.012 });
-    assert_eq!(
-        c.sample(5.0),
-        Demand {
-            yd_m: 0.012,
-            ..Demand::default()
-        }
-    );
+    assert_eq!(c.sample(5.0), Demand { yd_m: 0.012, ..Demand::default() });
 
-    let s = raw(Waveform::Step {
-        height_m: 0.01,
-        at_s: 1.0,
-        rise_s: 0.0,
-    });
+    let s = raw(Waveform::Step { height_m: 0.01, at_s: 1.0, rise_s: 0.0 });
     assert_eq!(s.sample(0.999), Demand::default());
-    assert_eq!(
-        s.sample(1.0),
-        Demand {
-            yd_m: 0.01,
-            ..Demand::default()
-        }
-    );
-    assert_eq!(
-        s.sample(7.0),
-        Demand {
-            yd_m: 0.01,
-            ..Demand::default()
-        }
-    );
+    assert_eq!(s.sample(1.0), Demand { yd_m: 0.01, ..Demand::default() });
+    assert_eq!(s.sample(7.0), Demand { yd_m: 0.01, ..Demand::default() });
 
-    let sr = raw(Waveform::Step {
-        height_m: 0.01,
-        at_s: 1.0,
-        rise_s: 0.2,
-    });
+    let sr = raw(Waveform::Step { height_m: 0.01, at_s: 1.0, rise_s: 0.2 });
     assert_eq!(sr.sample(1.0).yd_m, 0.0);
     assert!((sr.sample(1.1).yd_m - 0.005).abs() < 1e-15);
     assert!((sr.sample(1.1).yd_dot_mps - 1.875 * 0.01 / 0.2).abs() < 1e-12);
-    assert_eq!(
-        sr.sample(1.2001),
-        Demand {
-            yd_m: 0.01,
-            ..Demand::default()
-        }
-    );
+    assert_eq!(sr.sample(1.2001), Demand { yd_m: 0.01, ..Demand::default() });
 
-    let r = raw(Waveform::Ramp {
-        rate_mps: 0.002,
-        start_s: 1.0,
-        duration_s: Some(5.0),
-    });
+    let r = raw(Waveform::Ramp { rate_mps: 0.002, start_s: 1.0, duration_s: Some(5.0) });
     assert_eq!(r.sample(0.5), Demand::default());
     let mid = r.sample(3.0);
     assert!((mid.yd_m - 0.004).abs() < 1e-15 && mid.yd_dot_mps == 0.002);
-    assert_eq!(
-        r.sample(10.0),
-        Demand {
-            yd_m: 0.01,
-            ..Demand::default()
-        }
-    );
+    assert_eq!(r.sample(10.0), Demand { yd_m: 0.01, ..Demand::default() });
 
-    let unending = raw(Waveform::Ramp {
-        rate_mps: -0.001,
-        start_s: 0.0,
-        duration_s: None,
-    });
+    let unending = raw(Waveform::Ramp { rate_mps: -0.001, start_s: 0.0, duration_s: None });
     assert!((unending.sample(100.0).yd_m + 0.1).abs() < 1e-12);
 }
 
@@ -266,18 +175,8 @@ fn scale_and_offset_apply_to_value_and_derivatives() {
 #[test]
 fn sweeps_run_phase_continuously_past_their_end() {
     for w in [
-        Waveform::SweepLinear {
-            amplitude_m: 0.01,
-            f0_hz: 1.0,
-            f1_hz: 3.0,
-            duration_s: 2.0,
-        },
-        Waveform::SweepLog {
-            amplitude_m: 0.01,
-            f0_hz: 1.0,
-            f1_hz: 3.0,
-            duration_s: 2.0,
-        },
+        Waveform::SweepLinear { amplitude_m: 0.01, f0_hz: 1.0, f1_hz: 3.0, duration_s: 2.0 },
+        Waveform::SweepLog { amplitude_m: 0.01, f0_hz: 1.0, f1_hz: 3.0, duration_s: 2.0 },
     ] {
         let r = raw(w);
         let (a, b) = (r.sample(2.0 - 1e-9), r.sample(2.0 + 1e-9));
@@ -287,36 +186,23 @@ fn sweeps_run_phase_continuously_past_their_end() {
         assert!((p.yd_m - q.yd_m).abs() < 1e-12 && (p.yd_dot_mps - q.yd_dot_mps).abs() < 1e-9);
     }
     // Linear chirp phase at T: 2π(f0·T + (f1−f0)·T/2) = 2π·4 → sin = 0, velocity A·2π·f1.
-    let lin = raw(Waveform::SweepLinear {
-        amplitude_m: 0.01,
-        f0_hz: 1.0,
-        f1_hz: 3.0,
-        duration_s: 2.0,
-    });
+    let lin =
+        raw(Waveform::SweepLinear { amplitude_m: 0.01, f0_hz: 1.0, f1_hz: 3.0, duration_s: 2.0 });
     assert!(lin.sample(2.0).yd_m.abs() < 1e-12);
     assert!((lin.sample(2.0).yd_dot_mps - 0.01 * 2.0 * PI * 3.0).abs() < 1e-12);
 }
 
 fn write_profile(dir: &tempfile::TempDir, text: &str) -> std::path::PathBuf {
     let path = dir.path().join("p.csv");
-    std::fs::File::create(&path)
-        .unwrap()
-        .write_all(text.as_bytes())
-        .unwrap();
+    std::fs::File::create(&path).unwrap().write_all(text.as_bytes()).unwrap();
     path
 }
 
 #[test]
 fn profile_linear_interpolation_and_hold() {
     let dir = tempfile::tempdir().unwrap();
-    let path = write_profile(
-        &dir,
-        "t,position\n# comment\n0.0, 0.0\n1.0, 0.010\n3.0, 0.0\n",
-    );
-    let r = raw(Waveform::Profile {
-        path,
-        interpolation: Interpolation::Linear,
-    });
+    let path = write_profile(&dir, "t,position\n# comment\n0.0, 0.0\n1.0, 0.010\n3.0, 0.0\n");
+    let r = raw(Waveform::Profile { path, interpolation: Interpolation::Linear });
     let d = r.sample(0.25);
     assert!((d.yd_m - 0.0025).abs() < 1e-15 && (d.yd_dot_mps - 0.01).abs() < 1e-15);
     let d = r.sample(2.0);
@@ -328,26 +214,14 @@ fn profile_linear_interpolation_and_hold() {
 #[test]
 fn profile_cubic_is_smooth_and_matches_finite_differences() {
     let dir = tempfile::tempdir().unwrap();
-    let path = write_profile(
-        &dir,
-        "t,position\n0,0\n0.5,0.004\n1.2,0.010\n2,0.002\n3,0.006\n",
-    );
-    let r = raw(Waveform::Profile {
-        path,
-        interpolation: Interpolation::Cubic,
-    });
+    let path = write_profile(&dir, "t,position\n0,0\n0.5,0.004\n1.2,0.010\n2,0.002\n3,0.006\n");
+    let r = raw(Waveform::Profile { path, interpolation: Interpolation::Cubic });
     assert!((r.sample(1.2).yd_m - 0.010).abs() < 1e-15);
     for t in [0.1, 0.45, 0.9, 1.7, 2.6] {
         let (ev, ea) = fd_error(&r, t, 1e-5);
         assert!(ev < 1e-8 && ea < 1e-5, "t={t}: {ev} {ea}");
     }
-    assert_eq!(
-        r.sample(4.0),
-        Demand {
-            yd_m: 0.006,
-            ..Demand::default()
-        }
-    );
+    assert_eq!(r.sample(4.0), Demand { yd_m: 0.006, ..Demand::default() });
 }
 
 #[test]
@@ -380,49 +254,23 @@ fn bad_field(spec: ReferenceSpec) -> String {
 #[test]
 fn bad_specs_name_the_field() {
     let sine = |a: f64, f: f64| {
-        ReferenceSpec::new(Waveform::Sine {
-            amplitude_m: a,
-            frequency_hz: f,
-            phase_rad: 0.0,
-        })
+        ReferenceSpec::new(Waveform::Sine { amplitude_m: a, frequency_hz: f, phase_rad: 0.0 })
     };
     assert_eq!(bad_field(sine(0.01, -1.0)), "frequency_hz");
     assert_eq!(bad_field(sine(f64::NAN, 1.0)), "amplitude_m");
-    assert_eq!(
-        bad_field(ReferenceSpec {
-            blend_s: -1.0,
-            ..sine(0.01, 1.0)
-        }),
-        "blend_s"
-    );
-    assert_eq!(
-        bad_field(ReferenceSpec {
-            offset_m: f64::INFINITY,
-            ..sine(0.01, 1.0)
-        }),
-        "offset_m"
-    );
+    assert_eq!(bad_field(ReferenceSpec { blend_s: -1.0, ..sine(0.01, 1.0) }), "blend_s");
+    assert_eq!(bad_field(ReferenceSpec { offset_m: f64::INFINITY, ..sine(0.01, 1.0) }), "offset_m");
     assert_eq!(
         bad_field(ReferenceSpec::new(Waveform::Multisine {
             components: vec![
-                SineComponent {
-                    amplitude_m: 0.01,
-                    frequency_hz: 1.0,
-                    phase_rad: 0.0
-                },
-                SineComponent {
-                    amplitude_m: 0.01,
-                    frequency_hz: 0.0,
-                    phase_rad: 0.0
-                },
+                SineComponent { amplitude_m: 0.01, frequency_hz: 1.0, phase_rad: 0.0 },
+                SineComponent { amplitude_m: 0.01, frequency_hz: 0.0, phase_rad: 0.0 },
             ]
         })),
         "components[1].frequency_hz"
     );
     assert_eq!(
-        bad_field(ReferenceSpec::new(Waveform::Multisine {
-            components: vec![]
-        })),
+        bad_field(ReferenceSpec::new(Waveform::Multisine { components: vec![] })),
         "components"
     );
     let log = |f0, f1| {
@@ -444,11 +292,7 @@ fn bad_specs_name_the_field() {
         "duration_s"
     );
     assert_eq!(
-        bad_field(ReferenceSpec::new(Waveform::Step {
-            height_m: 0.1,
-            at_s: 0.0,
-            rise_s: -0.1
-        })),
+        bad_field(ReferenceSpec::new(Waveform::Step { height_m: 0.1, at_s: 0.0, rise_s: -0.1 })),
         "rise_s"
     );
 }
@@ -456,34 +300,21 @@ fn bad_specs_name_the_field() {
 #[test]
 fn bad_profiles_are_rejected() {
     let dir = tempfile::tempdir().unwrap();
-    let spec = |path| {
-        ReferenceSpec::new(Waveform::Profile {
-            path,
-            interpolation: Interpolation::Cubic,
-        })
-    };
+    let spec =
+        |path| ReferenceSpec::new(Waveform::Profile { path, interpolation: Interpolation::Cubic });
 
     let unsorted = write_profile(&dir, "t,position\n0,0\n2,0.01\n1,0.02\n");
     let e = Reference::new(&spec(unsorted)).unwrap_err();
     assert_eq!(e.field(), Some("profile row 3: t"), "{e}");
 
     let nan = write_profile(&dir, "t,position\n0,0\n1,NaN\n");
-    assert_eq!(
-        Reference::new(&spec(nan)).unwrap_err().field(),
-        Some("profile row 2: position")
-    );
+    assert_eq!(Reference::new(&spec(nan)).unwrap_err().field(), Some("profile row 2: position"));
 
     let short = write_profile(&dir, "t,position\n0,0\n");
-    assert_eq!(
-        Reference::new(&spec(short)).unwrap_err().field(),
-        Some("path")
-    );
+    assert_eq!(Reference::new(&spec(short)).unwrap_err().field(), Some("path"));
 
     let wrong_header = write_profile(&dir, "time,pos\n0,0\n1,1\n");
-    assert!(matches!(
-        Reference::new(&spec(wrong_header)),
-        Err(ReferenceError::ProfileRead { .. })
-    ));
+    assert!(matches!(Reference::new(&spec(wrong_header)), Err(ReferenceError::ProfileRead { .. })));
 
     let missing = Reference::new(&spec(dir.path().join("nope.csv"))).unwrap_err();
     assert!(matches!(missing, ReferenceError::ProfileRead { .. }));
@@ -499,18 +330,11 @@ fn toml_paper_case_with_defaults() {
     let s: Scenario = toml::from_str("[reference]\nkind = \"paper_low\"\nblend_s = 0.0\n").unwrap();
     assert_eq!(
         s.reference,
-        ReferenceSpec {
-            blend_s: 0.0,
-            ..ReferenceSpec::new(Waveform::PaperLow {})
-        }
+        ReferenceSpec { blend_s: 0.0, ..ReferenceSpec::new(Waveform::PaperLow {}) }
     );
     let s: Scenario = toml::from_str("[reference]\nkind = \"paper_high\"\nblend_s = 2\n").unwrap();
     assert_eq!(
-        (
-            s.reference.blend_s,
-            s.reference.amplitude_scale,
-            s.reference.offset_m
-        ),
+        (s.reference.blend_s, s.reference.amplitude_scale, s.reference.offset_m),
         (2.0, 1.0, 0.0)
     );
     let s: Scenario = toml::from_str("[reference]\nkind = \"constant\"\n").unwrap();
@@ -519,10 +343,8 @@ fn toml_paper_case_with_defaults() {
 
 #[test]
 fn toml_round_trip_of_every_kind() {
-    let mut specs: Vec<ReferenceSpec> = smooth_waveforms()
-        .into_iter()
-        .map(ReferenceSpec::new)
-        .collect();
+    let mut specs: Vec<ReferenceSpec> =
+        smooth_waveforms().into_iter().map(ReferenceSpec::new).collect();
     specs.push(ReferenceSpec {
         offset_m: 0.01,
         amplitude_scale: 2.0,
@@ -575,9 +397,7 @@ fn paper_demands_peak_above_the_paper_stroke_limits() {
     // Section 4), so the paper's constraint is violated unless the scale or stroke is changed.
     for w in [Waveform::PaperLow {}, Waveform::PaperHigh {}] {
         let r = raw(w);
-        let peak = (0..200_000)
-            .map(|k| r.sample(k as f64 * 1e-4).yd_m.abs())
-            .fold(0.0, f64::max);
+        let peak = (0..200_000).map(|k| r.sample(k as f64 * 1e-4).yd_m.abs()).fold(0.0, f64::max);
         assert!(peak > 0.0557 && peak < 0.0559, "peak {peak}");
     }
 }

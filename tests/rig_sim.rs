@@ -26,7 +26,11 @@ fn spawn(mut c: Command) -> Child {
 }
 
 fn term(c: &Child) {
-    nix::sys::signal::kill(nix::unistd::Pid::from_raw(c.id() as i32), nix::sys::signal::Signal::SIGTERM).unwrap();
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(c.id() as i32),
+        nix::sys::signal::Signal::SIGTERM,
+    )
+    .unwrap();
 }
 
 /// The last JSON line of a process that exited 0 (or 3 with the daemon's `stall` fault: see
@@ -34,9 +38,17 @@ fn term(c: &Child) {
 fn last_json(c: Child) -> Value {
     let out = c.wait_with_output().unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
-    let line = text.lines().rev().find(|l| l.starts_with('{')).unwrap_or_else(|| panic!("no JSON line in {text}"));
+    let line = text
+        .lines()
+        .rev()
+        .find(|l| l.starts_with('{'))
+        .unwrap_or_else(|| panic!("no JSON line in {text}"));
     let v: Value = serde_json::from_str(line).unwrap();
-    assert!(out.status.success() || (out.status.code() == Some(3) && v["fault"] == "stall"), "exit {:?}: {v}", out.status);
+    assert!(
+        out.status.success() || (out.status.code() == Some(3) && v["fault"] == "stall"),
+        "exit {:?}: {v}",
+        out.status
+    );
     v
 }
 
@@ -106,16 +118,32 @@ fn ehsd_logger_supervisor_and_tap_for_10_s() {
     assert!(st["fault"].is_null() || st["fault"] == "stall", "{st}");
     assert_eq!(st["telemetry"]["ring_full"], 0);
     // The logger: every cycle, no gap.
-    assert_eq!((log["samples"].as_u64(), log["gaps"].as_u64(), log["lost_samples"].as_u64()), (Some(n), Some(0), Some(0)), "{log}");
+    assert_eq!(
+        (log["samples"].as_u64(), log["gaps"].as_u64(), log["lost_samples"].as_u64()),
+        (Some(n), Some(0), Some(0)),
+        "{log}"
+    );
     // Reopened with the MCAP reader: indexed, cycles 0..n, and the daemon's tracking maximum.
-    let files: Vec<_> = std::fs::read_dir(&logs).unwrap().map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|e| e == "mcap")).collect();
+    let files: Vec<_> = std::fs::read_dir(&logs)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .collect();
     assert_eq!(files.len(), 1, "{files:?}");
     let l = ehsd::logger::read::read_mcap(&files[0]).unwrap();
     assert!(l.indexed);
     let cycles: Vec<u64> = l.telemetry.iter().map(|(_, d)| d.cycle).collect();
     assert_eq!(cycles, (0..n).collect::<Vec<_>>());
-    let (ei, si) = (ehsd::telemetry::sample::field_index("e_m").unwrap(), ehsd::telemetry::sample::field_index("state").unwrap());
-    let max_e = l.telemetry.iter().filter(|(_, d)| d.values[si] == 2.0).map(|(_, d)| d.values[ei].abs()).fold(0.0, f64::max);
+    let (ei, si) = (
+        ehsd::telemetry::sample::field_index("e_m").unwrap(),
+        ehsd::telemetry::sample::field_index("state").unwrap(),
+    );
+    let max_e = l
+        .telemetry
+        .iter()
+        .filter(|(_, d)| d.values[si] == 2.0)
+        .map(|(_, d)| d.values[ei].abs())
+        .fold(0.0, f64::max);
     assert_eq!(max_e, st["tracking"]["max_abs_m"].as_f64().unwrap());
     // The tap: consecutive cycles, ending at the daemon's last.
     assert!(rows.len() > 5000, "tap rows {}", rows.len());
@@ -126,9 +154,13 @@ fn ehsd_logger_supervisor_and_tap_for_10_s() {
     // of overruns is the host's, not the daemon's. An overrun-rate trip must then be one the
     // daemon's own count allows (more than the default 20 per 1 s window).
     let trips = sup["trips"].as_object().unwrap();
-    let others: u64 = trips.iter().filter(|(k, _)| *k != "overrun_rate").map(|(_, v)| v.as_u64().unwrap()).sum();
+    let others: u64 =
+        trips.iter().filter(|(k, _)| *k != "overrun_rate").map(|(_, v)| v.as_u64().unwrap()).sum();
     assert_eq!(others, 0, "{sup}");
     if trips["overrun_rate"].as_u64().unwrap() > 0 {
-        assert!(st["overruns"].as_u64().unwrap() > 20, "overrun trip without the overruns: {sup} {st}");
+        assert!(
+            st["overruns"].as_u64().unwrap() > 20,
+            "overrun trip without the overruns: {sup} {st}"
+        );
     }
 }

@@ -42,16 +42,9 @@ fn periodic_deadlines_lie_on_the_grid() {
     let ticks: Vec<_> = (0..6).map(|_| p.next()).collect();
     let mut prev: Option<rt::Tick> = None;
     for t in &ticks {
-        assert!(
-            t.woke_ns >= t.deadline_ns,
-            "woke before its deadline: {t:?}"
-        );
+        assert!(t.woke_ns >= t.deadline_ns, "woke before its deadline: {t:?}");
         assert_eq!(t.latency_ns, t.woke_ns - t.deadline_ns);
-        assert_eq!(
-            t.deadline_ns,
-            first + t.cycle * period,
-            "off the grid: {t:?}"
-        );
+        assert_eq!(t.deadline_ns, first + t.cycle * period, "off the grid: {t:?}");
         if let Some(q) = prev {
             assert!(t.deadline_ns > q.deadline_ns);
             // Consecutive ticks are one period apart plus any skipped periods.
@@ -60,10 +53,7 @@ fn periodic_deadlines_lie_on_the_grid() {
         }
         prev = Some(*t);
     }
-    assert_eq!(
-        p.missed_total(),
-        ticks.iter().map(|t| t.missed).sum::<u64>()
-    );
+    assert_eq!(p.missed_total(), ticks.iter().map(|t| t.missed).sum::<u64>());
 }
 
 #[test]
@@ -81,10 +71,7 @@ fn periodic_counts_a_forced_overrun() {
     assert!(t.missed >= 3, "expected >= 3 missed deadlines, got {t:?}");
     assert_eq!(p.overruns(), overruns_before + 1);
     assert!(p.missed_total() >= 3);
-    assert!(
-        t.deadline_ns > busy_until,
-        "skipped to a past deadline: {t:?}"
-    );
+    assert!(t.deadline_ns > busy_until, "skipped to a past deadline: {t:?}");
     assert_eq!(t.cycle, t0.cycle + 1 + t.missed);
     assert_eq!((t.deadline_ns - t0.deadline_ns) % period, 0, "phase lost");
 }
@@ -92,14 +79,7 @@ fn periodic_counts_a_forced_overrun() {
 #[test]
 fn sleep_until_never_returns_early() {
     let now = rt::monotonic_now();
-    for d in [
-        now.saturating_sub(MS),
-        now,
-        now + 1,
-        now + 50_000,
-        now + 300_000,
-        now + 2 * MS,
-    ] {
+    for d in [now.saturating_sub(MS), now, now + 1, now + 50_000, now + 300_000, now + 2 * MS] {
         rt::sleep_until(d);
         assert!(rt::monotonic_now() >= d);
     }
@@ -145,10 +125,7 @@ fn set_fifo_reports_fifo_or_names_the_reason() {
         }
         Err(e) => {
             eprintln!("set_fifo refused, diagnosed as: {e}");
-            assert!(
-                !is_root(),
-                "root must get SCHED_FIFO here (platform notes): {e}"
-            );
+            assert!(!is_root(), "root must get SCHED_FIFO here (platform notes): {e}");
             assert!(
                 matches!(
                     e,
@@ -166,14 +143,8 @@ fn set_fifo_reports_fifo_or_names_the_reason() {
 #[test]
 fn set_fifo_rejects_out_of_range_priorities() {
     on_thread(|| {
-        assert!(matches!(
-            rt::set_fifo(0),
-            Err(RtError::InvalidPriority { requested: 0, .. })
-        ));
-        assert!(matches!(
-            rt::set_fifo(100),
-            Err(RtError::InvalidPriority { requested: 100, .. })
-        ));
+        assert!(matches!(rt::set_fifo(0), Err(RtError::InvalidPriority { requested: 0, .. })));
+        assert!(matches!(rt::set_fifo(100), Err(RtError::InvalidPriority { requested: 100, .. })));
         assert_eq!(rt::current_sched().unwrap().policy, SchedPolicy::Other);
     });
 }
@@ -187,18 +158,13 @@ fn affinity_pins_and_reports() {
         assert_eq!(rt::set_affinity(&[last]).unwrap(), vec![last]);
         assert_eq!(rt::current_affinity().unwrap(), vec![last]);
         match rt::set_affinity(&[100_000]) {
-            Err(RtError::Affinity {
-                cpus, allowed: a, ..
-            }) => {
+            Err(RtError::Affinity { cpus, allowed: a, .. }) => {
                 assert_eq!(cpus, vec![100_000]);
                 assert_eq!(a, vec![last]);
             }
             other => panic!("expected Affinity error, got {other:?}"),
         }
-        assert!(matches!(
-            rt::set_affinity(&[]),
-            Err(RtError::Affinity { .. })
-        ));
+        assert!(matches!(rt::set_affinity(&[]), Err(RtError::Affinity { .. })));
     });
 }
 
@@ -207,18 +173,12 @@ fn lock_memory_locks_pages() {
     let _g = mlock_guard();
     match rt::lock_memory() {
         Ok(()) => {
-            assert!(
-                rt::locked_memory_kib().unwrap() > 0,
-                "VmLck is 0 after mlockall"
-            );
+            assert!(rt::locked_memory_kib().unwrap() > 0, "VmLck is 0 after mlockall");
             rt::unlock_memory().unwrap();
         }
         Err(e) => {
             assert!(!is_root(), "root must be able to mlockall: {e}");
-            assert!(
-                matches!(e, RtError::MemlockLimit { .. } | RtError::MemlockDenied),
-                "{e:?}"
-            );
+            assert!(matches!(e, RtError::MemlockLimit { .. } | RtError::MemlockDenied), "{e:?}");
         }
     }
 }
@@ -226,34 +186,24 @@ fn lock_memory_locks_pages() {
 #[test]
 fn cpu_dma_latency_writes_a_binary_zero_and_holds() {
     // A missing device degrades to None.
-    assert!(
-        rt::CpuDmaLatency::request_at(Path::new("/nonexistent/cpu_dma_latency"), 0)
-            .unwrap()
-            .is_none()
-    );
+    assert!(rt::CpuDmaLatency::request_at(Path::new("/nonexistent/cpu_dma_latency"), 0)
+        .unwrap()
+        .is_none());
 
     // The request is a 4-byte native-endian s32.
     let dir = std::env::temp_dir().join(format!("ehsd-rt-dma-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let f = dir.join("cpu_dma_latency");
     std::fs::write(&f, b"").unwrap();
-    let g = rt::CpuDmaLatency::request_at(&f, 0)
-        .unwrap()
-        .expect("regular file opens");
+    let g = rt::CpuDmaLatency::request_at(&f, 0).unwrap().expect("regular file opens");
     assert_eq!(g.target_us(), 0);
     assert_eq!(std::fs::read(&f).unwrap(), 0i32.to_ne_bytes());
     drop(g);
     std::fs::remove_dir_all(&dir).unwrap();
 
     if Path::new(rt::CPU_DMA_LATENCY_PATH).exists() && is_root() {
-        let g = rt::CpuDmaLatency::request(0)
-            .unwrap()
-            .expect("device exists");
-        assert_eq!(
-            rt::current_cpu_dma_latency_us().unwrap(),
-            0,
-            "QoS target not 0 while held"
-        );
+        let g = rt::CpuDmaLatency::request(0).unwrap().expect("device exists");
+        assert_eq!(rt::current_cpu_dma_latency_us().unwrap(), 0, "QoS target not 0 while held");
         drop(g);
     }
 }
@@ -264,33 +214,20 @@ fn setup_best_effort_and_require() {
     let root = is_root();
     // Best effort with an impossible CPU: runs, and says what is missing.
     let report = on_thread(|| {
-        let cfg = RtConfig {
-            cpus: vec![4000],
-            fifo_priority: Some(5),
-            ..RtConfig::default()
-        };
+        let cfg = RtConfig { cpus: vec![4000], fifo_priority: Some(5), ..RtConfig::default() };
         let s = rt::setup_current_thread(&cfg).expect("best effort never fails on settings");
         let r = s.report().clone();
         rt::set_normal().unwrap();
         r
     });
     eprintln!("best-effort report: {report:?}");
-    assert!(
-        report
-            .degraded
-            .iter()
-            .any(|d| d.starts_with("CPU affinity")),
-        "{report:?}"
-    );
+    assert!(report.degraded.iter().any(|d| d.starts_with("CPU affinity")), "{report:?}");
     if root {
         assert_eq!(report.policy, SchedPolicy::Fifo);
         assert_eq!(report.priority, 5);
         assert!(report.memory_locked);
         assert!(report.is_realtime());
-        assert_eq!(
-            report.cpu_dma_latency_held,
-            Path::new(rt::CPU_DMA_LATENCY_PATH).exists()
-        );
+        assert_eq!(report.cpu_dma_latency_held, Path::new(rt::CPU_DMA_LATENCY_PATH).exists());
     }
     rt::unlock_memory().unwrap();
 
@@ -317,11 +254,8 @@ fn setup_best_effort_and_require() {
     if root {
         let r = on_thread(|| {
             let cpu = *rt::current_affinity().unwrap().first().unwrap();
-            let cfg = RtConfig {
-                policy: RtPolicy::Require,
-                cpus: vec![cpu],
-                ..RtConfig::default()
-            };
+            let cfg =
+                RtConfig { policy: RtPolicy::Require, cpus: vec![cpu], ..RtConfig::default() };
             let s = rt::setup_current_thread(&cfg).unwrap();
             let r = s.report().clone();
             rt::set_normal().unwrap();
@@ -329,13 +263,7 @@ fn setup_best_effort_and_require() {
         });
         rt::unlock_memory().unwrap();
         assert_eq!(r.0.affinity, vec![r.1]);
-        assert!(
-            r.0.degraded
-                .iter()
-                .all(|d| d.starts_with("cpu_dma_latency")),
-            "{:?}",
-            r.0
-        );
+        assert!(r.0.degraded.iter().all(|d| d.starts_with("cpu_dma_latency")), "{:?}", r.0);
         assert_eq!(r.0.policy, SchedPolicy::Fifo);
     }
 }
@@ -348,20 +276,14 @@ fn rt_config_parses_from_toml() {
     assert_eq!(cfg.fifo_priority, Some(70));
     assert_eq!(cfg.cpus, vec![1]);
     assert!(cfg.lock_memory, "unspecified fields keep defaults");
-    assert!(
-        toml::from_str::<RtConfig>("polcy = \"require\"\n").is_err(),
-        "typos are rejected"
-    );
+    assert!(toml::from_str::<RtConfig>("polcy = \"require\"\n").is_err(), "typos are rejected");
 }
 
 #[test]
 fn sigterm_sets_the_shutdown_flag() {
     // The only test that raises a signal: a second SIGTERM would exit the test process.
     let flag = rt::install_shutdown_handler().unwrap();
-    assert!(
-        std::ptr::eq(flag, rt::install_shutdown_handler().unwrap()),
-        "idempotent, same flag"
-    );
+    assert!(std::ptr::eq(flag, rt::install_shutdown_handler().unwrap()), "idempotent, same flag");
     assert!(!flag.load(Ordering::SeqCst));
     signal_hook::low_level::raise(signal_hook::consts::SIGTERM).unwrap();
     assert!(flag.load(Ordering::SeqCst));
@@ -385,11 +307,7 @@ fn hot_path_calls_do_not_allocate() {
         assert!(matches!(r, Ok(false)));
         std::hint::black_box(rt::shutdown_requested());
     });
-    assert_eq!(
-        assert_no_alloc::violation_count(),
-        0,
-        "hot-path rt calls allocated"
-    );
+    assert_eq!(assert_no_alloc::violation_count(), 0, "hot-path rt calls allocated");
     // The checker itself works: an allocation inside is counted.
     assert_no_alloc::assert_no_alloc(|| std::hint::black_box(Vec::<u8>::with_capacity(16)));
     assert!(assert_no_alloc::violation_count() > 0);
@@ -423,27 +341,11 @@ fn vcan0_round_trip_when_present() {
     let ext = 0x18FF_0001 | CAN_EFF_FLAG;
     rx.set_filters(&[0x181, ext]).unwrap();
     assert!(rx.set_recv_buffer_bytes(64 * 1024).unwrap() > 0);
-    assert_eq!(
-        rx.recv_raw().unwrap(),
-        None,
-        "non-blocking read of an empty queue"
-    );
+    assert_eq!(rx.recv_raw().unwrap(), None, "non-blocking read of an empty queue");
 
-    let a = RawFrame {
-        id: 0x181,
-        len: 3,
-        data: [1, 2, 3, 0, 0, 0, 0, 0],
-    };
-    let filtered = RawFrame {
-        id: 0x182,
-        len: 1,
-        data: [9; 8],
-    };
-    let b = RawFrame {
-        id: ext,
-        len: 8,
-        data: [7; 8],
-    };
+    let a = RawFrame { id: 0x181, len: 3, data: [1, 2, 3, 0, 0, 0, 0, 0] };
+    let filtered = RawFrame { id: 0x182, len: 1, data: [9; 8] };
+    let b = RawFrame { id: ext, len: 8, data: [7; 8] };
     for f in [&a, &filtered, &b] {
         assert_eq!(tx.send_raw(f).unwrap(), SendOutcome::Sent);
     }
@@ -456,17 +358,10 @@ fn vcan0_round_trip_when_present() {
     }
     assert_eq!(got, vec![a, b]);
     assert!(
-        !rx.wait_readable_until(rt::monotonic_now() + 5 * MS)
-            .unwrap(),
+        !rx.wait_readable_until(rt::monotonic_now() + 5 * MS).unwrap(),
         "filtered frame leaked"
     );
     assert_eq!(tx.stats().tx_frames, 3);
     assert_eq!(rx.stats().rx_frames, 2);
-    assert!(tx
-        .send_raw(&RawFrame {
-            id: 0x1,
-            len: 9,
-            data: [0; 8]
-        })
-        .is_err());
+    assert!(tx.send_raw(&RawFrame { id: 0x1, len: 9, data: [0; 8] }).is_err());
 }

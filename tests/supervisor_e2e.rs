@@ -76,7 +76,11 @@ impl Axis {
 /// Telemetry in the test process.
 struct Watch {
     _node: iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
-    sub: iceoryx2::port::subscriber::Subscriber<iceoryx2::prelude::ipc::Service, TelemetrySample, ()>,
+    sub: iceoryx2::port::subscriber::Subscriber<
+        iceoryx2::prelude::ipc::Service,
+        TelemetrySample,
+        (),
+    >,
     /// Every sample received, in order.
     seen: Vec<TelemetrySample>,
 }
@@ -96,7 +100,12 @@ impl Watch {
     }
 
     /// Waits until a sample satisfies `f`; returns it.
-    fn until(&mut self, what: &str, timeout: Duration, f: impl Fn(&TelemetrySample) -> bool) -> TelemetrySample {
+    fn until(
+        &mut self,
+        what: &str,
+        timeout: Duration,
+        f: impl Fn(&TelemetrySample) -> bool,
+    ) -> TelemetrySample {
         let t0 = Instant::now();
         let mut from = self.seen.len();
         loop {
@@ -105,7 +114,11 @@ impl Watch {
                 return *s;
             }
             from = self.seen.len();
-            assert!(t0.elapsed() < timeout, "{what}: not within {timeout:?} (last: {:?})", self.seen.last());
+            assert!(
+                t0.elapsed() < timeout,
+                "{what}: not within {timeout:?} (last: {:?})",
+                self.seen.last()
+            );
             std::thread::sleep(Duration::from_millis(2));
         }
     }
@@ -137,14 +150,19 @@ fn a_supervisor_position_limit_interlocks_and_ehs_ctl_resets_it() {
     watch.until("enabled", Duration::from_secs(10), enabled);
     let t0 = Instant::now();
     let tripped = watch.until("interlock", Duration::from_secs(15), |s| {
-        s.state == STATE_FAULT && s.flags & FLAG_INTERLOCK != 0 && s.fault_bits & FAULT_INTERLOCK != 0
+        s.state == STATE_FAULT
+            && s.flags & FLAG_INTERLOCK != 0
+            && s.fault_bits & FAULT_INTERLOCK != 0
     });
     assert!(tripped.x1_meas_m > 0.034, "interlocked at {} m", tripped.x1_meas_m);
     eprintln!("interlocked {:?} after enable at x = {:.4} m", t0.elapsed(), tripped.x1_meas_m);
     // The valve is safe from then on.
     watch.for_(Duration::from_millis(200));
     let after: Vec<_> = watch.seen.iter().filter(|s| s.cycle > tripped.cycle).collect();
-    assert!(!after.is_empty() && after.iter().all(|s| s.flags & ehsd::telemetry::sample::FLAG_VALVE_ENABLE == 0));
+    assert!(
+        !after.is_empty()
+            && after.iter().all(|s| s.flags & ehsd::telemetry::sample::FLAG_VALVE_ENABLE == 0)
+    );
 
     let status = axis.ctl(&["status", "--json"]);
     assert_eq!(status.status.code(), Some(0), "{}", String::from_utf8_lossy(&status.stderr));
@@ -153,7 +171,13 @@ fn a_supervisor_position_limit_interlocks_and_ehs_ctl_resets_it() {
     assert!(v["faults"].as_array().unwrap().contains(&"interlock".into()), "{v}");
 
     let reset = axis.ctl(&["reset"]);
-    assert_eq!(reset.status.code(), Some(0), "reset: {}{}", String::from_utf8_lossy(&reset.stdout), String::from_utf8_lossy(&reset.stderr));
+    assert_eq!(
+        reset.status.code(),
+        Some(0),
+        "reset: {}{}",
+        String::from_utf8_lossy(&reset.stdout),
+        String::from_utf8_lossy(&reset.stderr)
+    );
     let back = watch.until("re-enabled after reset", Duration::from_secs(5), enabled);
     assert!(back.cycle > tripped.cycle);
 
@@ -189,7 +213,10 @@ fn kill_9_and_restart_of_the_supervisor_leaves_the_loop_undisturbed() {
     assert!(run.iter().all(|s| enabled(s) && s.fault_bits == 0), "the loop left the enabled state");
     let summary = json_lines(&sup2_out.stdout).pop().expect("summary of the restarted supervisor");
     assert!(summary["trips"].as_object().unwrap().values().all(|v| v == 0), "{summary}");
-    assert!(summary["telemetry"]["history_skipped"].as_u64().unwrap() > 0, "history replayed and skipped");
+    assert!(
+        summary["telemetry"]["history_skipped"].as_u64().unwrap() > 0,
+        "history replayed and skipped"
+    );
     assert!(summary["telemetry"]["samples"].as_u64().unwrap() > 500, "{summary}");
 }
 

@@ -15,7 +15,9 @@ use ehsd::telemetry::command::SOURCE_SUPERVISOR;
 use ehsd::telemetry::sample::FLAG_INTERLOCK;
 use ehsd::telemetry::services::{self, ServiceNames};
 use ehsd::telemetry::status::{ActionLevel, STATUS_INTERLOCK};
-use ehsd::telemetry::{CommandKind, CommandResponse, CommandResult, SupervisorHeartbeat, TelemetrySample};
+use ehsd::telemetry::{
+    CommandKind, CommandResponse, CommandResult, SupervisorHeartbeat, TelemetrySample,
+};
 
 struct Rig {
     dir: tempfile::TempDir,
@@ -35,7 +37,14 @@ impl Rig {
         let f = self.dir.path().join("sup.toml");
         std::fs::write(&f, config).unwrap();
         Command::new(env!("CARGO_BIN_EXE_ehs-supervisor"))
-            .args(["--config", f.to_str().unwrap(), "--instance", &self.inst, "--root", self.dir.path().to_str().unwrap()])
+            .args([
+                "--config",
+                f.to_str().unwrap(),
+                "--instance",
+                &self.inst,
+                "--root",
+                self.dir.path().to_str().unwrap(),
+            ])
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
@@ -90,7 +99,9 @@ fn a_position_limit_with_action_interlock_sends_interlock_once() {
     for k in 0..50 {
         publisher.send_copy(sample(k, 0.5, 0)).unwrap();
     }
-    let child = rig.spawn("[supervisor.position]\nmax_m = 0.05\naction = \"interlock\"\ndebounce_samples = 3\n");
+    let child = rig.spawn(
+        "[supervisor.position]\nmax_m = 0.05\naction = \"interlock\"\ndebounce_samples = 3\n",
+    );
     wait_for_heartbeat(rig.dir.path(), &rig.names());
     // A ramp through the limit at 1 kHz; from the interlock on, the daemon reports it.
     let mut interlock = 0;
@@ -119,7 +130,10 @@ fn a_position_limit_with_action_interlock_sends_interlock_once() {
     assert_eq!(summary["active_limits"], serde_json::json!(["position"]));
     let events = json_lines(&out.stderr);
     let trip = events.iter().find(|e| e["event"] == "trip").expect("trip event");
-    assert_eq!((trip["limit"].as_str(), trip["action"].as_str()), (Some("position"), Some("interlock")));
+    assert_eq!(
+        (trip["limit"].as_str(), trip["action"].as_str()),
+        (Some("position"), Some("interlock"))
+    );
     assert!(trip["value"].as_f64().unwrap() > 0.05);
     assert!(events.iter().any(|e| e["event"] == "interlock_confirmed"));
 }
@@ -142,8 +156,13 @@ fn stale_telemetry_trips_and_an_unanswered_interlock_is_reported() {
         std::thread::sleep(Duration::from_millis(1));
     }
     // The daemon hangs from here: no more telemetry, no answers.
-    assert!(daemon.next_request(Duration::from_millis(20)).is_none(), "nothing wrong while it flows");
-    let req = daemon.next_request(Duration::from_secs(2)).expect("no interlock after the telemetry stopped");
+    assert!(
+        daemon.next_request(Duration::from_millis(20)).is_none(),
+        "nothing wrong while it flows"
+    );
+    let req = daemon
+        .next_request(Duration::from_secs(2))
+        .expect("no interlock after the telemetry stopped");
     let detect = hung.elapsed();
     assert_eq!(req.command_kind(), Some(CommandKind::Interlock));
     assert!(detect >= Duration::from_millis(50), "before the timeout: {detect:?}");
@@ -191,7 +210,9 @@ fn heartbeat_runs_at_10_hz() {
     let span_s = (beats.last().unwrap().time_ns - beats[0].time_ns) as f64 * 1e-9;
     let rate = (beats.len() - 1) as f64 / span_s;
     assert!((9.0..=11.0).contains(&rate), "{rate} Hz");
-    assert!(beats.iter().all(|h| h.level == ActionLevel::Ok as u8 && h.active_limits == 0 && h.version == 1));
+    assert!(beats
+        .iter()
+        .all(|h| h.level == ActionLevel::Ok as u8 && h.active_limits == 0 && h.version == 1));
     eprintln!("heartbeat {rate:.2} Hz");
 }
 

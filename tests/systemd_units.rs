@@ -29,10 +29,8 @@ fn units_dir() -> PathBuf {
 }
 
 fn analyze() -> &'static str {
-    let ok = Command::new("systemd-analyze")
-        .arg("--version")
-        .output()
-        .is_ok_and(|o| o.status.success());
+    let ok =
+        Command::new("systemd-analyze").arg("--version").output().is_ok_and(|o| o.status.success());
     assert!(
         ok,
         "systemd-analyze not found: install the Debian package `systemd` \
@@ -62,11 +60,8 @@ fn staged() -> tempfile::TempDir {
 }
 
 fn run(dir: &Path, args: &[&str]) -> (bool, String) {
-    let o = Command::new(analyze())
-        .args(args)
-        .current_dir(dir)
-        .output()
-        .expect("run systemd-analyze");
+    let o =
+        Command::new(analyze()).args(args).current_dir(dir).output().expect("run systemd-analyze");
     let mut text = String::from_utf8_lossy(&o.stdout).into_owned();
     text.push_str(&String::from_utf8_lossy(&o.stderr));
     (o.status.success(), text)
@@ -86,10 +81,7 @@ fn units_verify_clean_as_templates_and_instances() {
     let (ok, out) = run(dir.path(), &a);
     assert!(ok, "systemd-analyze verify failed:\n{out}");
     // Warnings (unknown keys, bad values) do not change the exit status: demand silence.
-    assert!(
-        out.trim().is_empty(),
-        "systemd-analyze verify is not clean:\n{out}"
-    );
+    assert!(out.trim().is_empty(), "systemd-analyze verify is not clean:\n{out}");
 }
 
 #[test]
@@ -136,10 +128,7 @@ fn exposure_within_budget() {
     let dir = staged();
     let mut report = String::new();
     for (unit, budget) in BUDGETS {
-        let (ok, out) = run(
-            dir.path(),
-            &["security", "--offline=yes", &format!("./{unit}")],
-        );
+        let (ok, out) = run(dir.path(), &["security", "--offline=yes", &format!("./{unit}")]);
         assert!(ok, "systemd-analyze security {unit} failed:\n{out}");
         let e = exposure(&out);
         report.push_str(&format!("{unit}: {e} (budget {budget})\n"));
@@ -152,24 +141,16 @@ fn exposure_within_budget() {
 fn every_open_setting_has_a_reason_in_the_unit() {
     let dir = staged();
     for (unit, _) in BUDGETS {
-        let (_, out) = run(
-            dir.path(),
-            &["security", "--offline=yes", &format!("./{unit}")],
-        );
+        let (_, out) = run(dir.path(), &["security", "--offline=yes", &format!("./{unit}")]);
         let text = std::fs::read_to_string(units_dir().join(unit)).unwrap();
         let lines: Vec<&str> = text.lines().collect();
         let open = open_settings(&out);
-        assert!(
-            !open.is_empty(),
-            "{unit}: no open settings parsed from:\n{out}"
-        );
+        assert!(!open.is_empty(), "{unit}: no open settings parsed from:\n{out}");
         for key in open {
             let set_at = lines.iter().position(|l| l.starts_with(&format!("{key}=")));
             let reasoned = match set_at {
                 Some(i) => i > 0 && lines[i - 1].starts_with('#'),
-                None => lines
-                    .iter()
-                    .any(|l| l.starts_with("# Not set:") && l.contains(&key)),
+                None => lines.iter().any(|l| l.starts_with("# Not set:") && l.contains(&key)),
             };
             assert!(
                 reasoned,
@@ -196,12 +177,9 @@ fn restart_policy_as_documented() {
         assert!(has(&t, "RemoveIPC=no"), "{u}");
     }
     // Every service runs as the rig's user, never root.
-    for u in [
-        "ehsd@.service",
-        "ehs-logger@.service",
-        "ehs-supervisor@.service",
-        "ehs-plant@.service",
-    ] {
+    for u in
+        ["ehsd@.service", "ehs-logger@.service", "ehs-supervisor@.service", "ehs-plant@.service"]
+    {
         assert!(has(&read(u), "User=ehsd"), "{u}");
     }
 }

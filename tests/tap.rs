@@ -157,7 +157,11 @@ impl Tap {
 fn rows(lines: &[String]) -> Vec<Vec<f64>> {
     lines[1..]
         .iter()
-        .map(|l| l.split(',').map(|x| x.parse().unwrap_or_else(|_| panic!("bad number in {l:?}"))).collect())
+        .map(|l| {
+            l.split(',')
+                .map(|x| x.parse().unwrap_or_else(|_| panic!("bad number in {l:?}")))
+                .collect()
+        })
         .collect()
 }
 
@@ -172,7 +176,17 @@ fn csv_rows_carry_the_published_values_and_every_decimates() {
     let mut d = Daemon::new("csv");
     let fields = "cycle,yd_m,x1_m,e_m,u_v,state,rejects_bad_crc";
     let mut all = d.tap(&["--csv", "--fields", fields, "--count", "300", "--history", "0"]);
-    let mut tenth = d.tap(&["--csv", "--fields", "cycle,e_m", "--every", "10", "--count", "20", "--history", "0"]);
+    let mut tenth = d.tap(&[
+        "--csv",
+        "--fields",
+        "cycle,e_m",
+        "--every",
+        "10",
+        "--count",
+        "20",
+        "--history",
+        "0",
+    ]);
     d.wait_subscribers(2);
     let (code, err) = all.finish(|| d.send(|_, _| {}));
     assert_eq!(code, 0, "{err}");
@@ -199,7 +213,22 @@ fn csv_rows_carry_the_published_values_and_every_decimates() {
 fn capture(tag: &str, args: &[&str], yd: impl Fn(u64) -> f64) -> (Vec<String>, String) {
     let mut d = Daemon::new(tag);
     let out = d.dir.path().join(format!("{tag}.csv"));
-    let mut t = d.tap(&[&["--trigger", "yd_m", "--level", "0.5", "--history", "0", "--out", out.to_str().unwrap()], args].concat());
+    let mut t = d.tap(
+        &[
+            &[
+                "--trigger",
+                "yd_m",
+                "--level",
+                "0.5",
+                "--history",
+                "0",
+                "--out",
+                out.to_str().unwrap(),
+            ],
+            args,
+        ]
+        .concat(),
+    );
     d.wait_subscribers(1);
     let (code, err) = t.finish(|| d.send(|k, s| s.yd_m = yd(k)));
     assert_eq!(code, 0, "{err}");
@@ -210,10 +239,15 @@ fn capture(tag: &str, args: &[&str], yd: impl Fn(u64) -> f64) -> (Vec<String>, S
 #[test]
 fn a_trigger_saves_pre_and_post_samples_around_the_crossing() {
     // A ramp of 0.01 per cycle: 0.49 at cycle 49, 0.5 at cycle 50.
-    let (lines, err) = capture("rise", &["--edge", "rising", "--pre", "20", "--post", "30", "--fields", "cycle,yd_m"], |k| {
-        k as f64 * 0.01
-    });
-    assert!(err.contains("triggered at cycle 50 (yd_m = 0.5): saved 20 pre + 30 post samples"), "{err}");
+    let (lines, err) = capture(
+        "rise",
+        &["--edge", "rising", "--pre", "20", "--post", "30", "--fields", "cycle,yd_m"],
+        |k| k as f64 * 0.01,
+    );
+    assert!(
+        err.contains("triggered at cycle 50 (yd_m = 0.5): saved 20 pre + 30 post samples"),
+        "{err}"
+    );
     assert_eq!(lines[0], "rel,cycle,yd_m");
     let r = rows(&lines);
     assert_eq!(r.len(), 50);
@@ -226,9 +260,11 @@ fn a_trigger_saves_pre_and_post_samples_around_the_crossing() {
 
 #[test]
 fn a_trigger_with_fewer_samples_before_it_keeps_them_all() {
-    let (lines, _) = capture("fall", &["--edge", "falling", "--pre", "100", "--post", "5", "--fields", "cycle"], |k| {
-        1.0 - k as f64 * 0.01
-    });
+    let (lines, _) = capture(
+        "fall",
+        &["--edge", "falling", "--pre", "100", "--post", "5", "--fields", "cycle"],
+        |k| 1.0 - k as f64 * 0.01,
+    );
     let r = rows(&lines);
     assert_eq!(r.len(), 55, "50 samples preceded the crossing at cycle 50, then 5 post");
     assert_eq!((r[0][0], r[0][1], r[50][0], r[50][1]), (-50.0, 0.0, 0.0, 50.0));
@@ -243,16 +279,34 @@ fn a_bad_field_name_exits_2_and_lists_the_valid_names() {
     for f in FIELDS {
         assert!(err.contains(f.name), "{} not listed in: {err}", f.name);
     }
-    let out = Command::new(TAP).args(["--trigger", "pos", "--level", "1", "--out", "/tmp/x.csv"]).output().unwrap();
+    let out = Command::new(TAP)
+        .args(["--trigger", "pos", "--level", "1", "--out", "/tmp/x.csv"])
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown field \"pos\""));
     // A bad trigger setting, named, before any wait for a daemon.
     let out = Command::new(TAP)
-        .args(["--instance", "nobody", "--trigger", "yd_m", "--level", "1", "--hysteresis", "-0.1", "--out", "/tmp/x.csv"])
+        .args([
+            "--instance",
+            "nobody",
+            "--trigger",
+            "yd_m",
+            "--level",
+            "1",
+            "--hysteresis",
+            "-0.1",
+            "--out",
+            "/tmp/x.csv",
+        ])
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("--hysteresis -0.1: must be a finite number >= 0"), "{out:?}");
+    assert!(
+        String::from_utf8_lossy(&out.stderr)
+            .contains("--hysteresis -0.1: must be a finite number >= 0"),
+        "{out:?}"
+    );
     // The view on a pipe is refused at once (not after waiting for a daemon).
     let out = Command::new(TAP).args(["--instance", "nobody"]).output().unwrap();
     assert_eq!(out.status.code(), Some(2));
@@ -297,7 +351,11 @@ fn a_late_tap_gets_history_and_kill_9_never_disturbs_the_publisher() {
     assert!(cycles[0] >= first_new);
     assert_consecutive(&cycles, "re-attached tap");
     assert_eq!(d.send_errors, 0);
-    assert_eq!(d.subscribers(), 0, "the killed tap's port was cleaned up, the exited one's removed");
+    assert_eq!(
+        d.subscribers(),
+        0,
+        "the killed tap's port was cleaned up, the exited one's removed"
+    );
 }
 
 #[test]
@@ -325,7 +383,8 @@ fn the_tap_waits_for_the_daemon_and_ends_when_it_stops() {
 
 /// The last 3000 bytes of `s` (at a character boundary).
 fn tail(s: &str) -> &str {
-    let start = (s.len().saturating_sub(3000)..s.len()).find(|&i| s.is_char_boundary(i)).unwrap_or(0);
+    let start =
+        (s.len().saturating_sub(3000)..s.len()).find(|&i| s.is_char_boundary(i)).unwrap_or(0);
     &s[start..]
 }
 
@@ -393,7 +452,10 @@ fn the_terminal_view_draws_on_a_terminal_and_quits_on_q() {
     }
     let text = String::from_utf8_lossy(&screen);
     let end = tail(&text);
-    assert!(end.contains("ehs-tap: received") && end.contains("0 gaps (0 lost)"), "summary after quitting: …{end}");
+    assert!(
+        end.contains("ehs-tap: received") && end.contains("0 gaps (0 lost)"),
+        "summary after quitting: …{end}"
+    );
     assert_eq!(d.send_errors, 0);
 }
 

@@ -69,7 +69,9 @@ fn kill_9_and_restart_of_a_tap_leaves_the_daemon_undisturbed() {
         assert!(t0.elapsed() < Duration::from_secs(10), "first tap got {} lines", a_lines.len());
         match a_rx.recv_timeout(Duration::from_millis(100)) {
             Ok(l) => a_lines.push(l),
-            Err(_) => assert!(a.try_wait().unwrap().is_none(), "first tap exited: {}", stderr_of(&mut a)),
+            Err(_) => {
+                assert!(a.try_wait().unwrap().is_none(), "first tap exited: {}", stderr_of(&mut a))
+            }
         }
     }
     a.kill().unwrap(); // SIGKILL mid-run
@@ -99,7 +101,9 @@ fn kill_9_and_restart_of_a_tap_leaves_the_daemon_undisturbed() {
     assert!(d_status.success(), "{d_status:?}: {d_err}");
     let json = d_rx.iter().last().expect("status line");
     let v: Value = serde_json::from_str(&json).unwrap();
-    let n = |k: &str| v.pointer(k).and_then(Value::as_u64).unwrap_or_else(|| panic!("{k} missing in {json}"));
+    let n = |k: &str| {
+        v.pointer(k).and_then(Value::as_u64).unwrap_or_else(|| panic!("{k} missing in {json}"))
+    };
     // Every period of the 5 s ran; a host stall (platform notes) shows as missed periods
     // (no cycle, so no sample), never as a lost telemetry sample.
     let (cycles, missed) = (n("/cycles"), n("/missed_cycles"));

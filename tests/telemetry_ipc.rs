@@ -5,9 +5,11 @@
 use std::time::{Duration, Instant};
 
 use ehsd::telemetry::services::{self, IpcOptions, ServiceNames};
+use ehsd::telemetry::{
+    CommandKind, CommandRequest, CommandResponse, CommandResult, TelemetrySample,
+};
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::service::port_factory::PortFactory;
-use ehsd::telemetry::{CommandKind, CommandRequest, CommandResponse, CommandResult, TelemetrySample};
 
 fn opts(dir: &tempfile::TempDir) -> IpcOptions {
     IpcOptions { root_path: Some(dir.path().to_path_buf()) }
@@ -32,7 +34,8 @@ fn samples_arrive_intact_and_late_subscribers_get_history() {
     let publisher = svc.publisher_builder().create().unwrap();
     let early = svc.subscriber_builder().create().unwrap();
     for k in 0..10u64 {
-        let mut s = TelemetrySample { cycle: k, rho: 0.25 * k as f64, flags: 5, ..Default::default() };
+        let mut s =
+            TelemetrySample { cycle: k, rho: 0.25 * k as f64, flags: 5, ..Default::default() };
         s.rejects[2] = k as u32;
         publisher.send_copy(s).unwrap();
     }
@@ -43,7 +46,10 @@ fn samples_arrive_intact_and_late_subscribers_get_history() {
     }
     assert_eq!(seen.len(), 10);
     for (k, s) in seen.iter().enumerate() {
-        assert_eq!((s.cycle, s.rho, s.rejects[2], s.flags), (k as u64, 0.25 * k as f64, k as u32, 5));
+        assert_eq!(
+            (s.cycle, s.rho, s.rejects[2], s.flags),
+            (k as u64, 0.25 * k as f64, k as u32, 5)
+        );
     }
     // The late subscriber is served the history on its first receive.
     publisher.update_connections().unwrap();
@@ -70,7 +76,8 @@ fn a_command_gets_its_response() {
     let svc = services::command_service(&node, &names).unwrap();
     let server = svc.server_builder().create().unwrap();
     let client = svc.client_builder().create().unwrap();
-    let req = CommandRequest::new(CommandKind::LoadReference, 0).with_text("kind = \"sine\"").unwrap();
+    let req =
+        CommandRequest::new(CommandKind::LoadReference, 0).with_text("kind = \"sine\"").unwrap();
     let pending = client.send_copy(req).unwrap();
     let t0 = Instant::now();
     let active = loop {

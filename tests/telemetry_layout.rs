@@ -2,7 +2,9 @@
 //! languages can mirror them byte for byte.
 
 use core::mem::{align_of, size_of};
-use ehsd::telemetry::{status::HistStats, CommandRequest, CommandResponse, StatusSample, SupervisorHeartbeat};
+use ehsd::telemetry::{
+    status::HistStats, CommandRequest, CommandResponse, StatusSample, SupervisorHeartbeat,
+};
 
 #[test]
 fn fixed_sizes() {

@@ -150,7 +150,10 @@ impl RefArgs {
     fn text(&self) -> Result<String, String> {
         if let Some(f) = &self.file {
             let common = [self.offset_m, self.amplitude_scale, self.blend_s];
-            if common.iter().any(Option::is_some) || !self.set.is_empty() || self.flags().next().is_some() {
+            if common.iter().any(Option::is_some)
+                || !self.set.is_empty()
+                || self.flags().next().is_some()
+            {
                 return Err("--file takes the whole [reference] table from the file: no other reference flags".into());
             }
             return ctl::reference_from_file(f);
@@ -163,7 +166,11 @@ impl RefArgs {
         } else if self.flags().next().is_some() {
             return Err("waveform flags (--amplitude-m, ...) need --kind".into());
         }
-        for (k, v) in [("offset_m", self.offset_m), ("amplitude_scale", self.amplitude_scale), ("blend_s", self.blend_s)] {
+        for (k, v) in [
+            ("offset_m", self.offset_m),
+            ("amplitude_scale", self.amplitude_scale),
+            ("blend_s", self.blend_s),
+        ] {
             if let Some(v) = v {
                 lines.push(format!("{k} = {}", toml::Value::Float(v)));
             }
@@ -219,13 +226,19 @@ fn request(cmd: &Cmd) -> Result<(CommandKind, CommandRequest), String> {
         Cmd::Reference(r) => {
             let k = CommandKind::LoadReference;
             let text = r.text()?;
-            Ok((k, CommandRequest::new(k, SOURCE_OPERATOR).with_text(&text).map_err(|e| format!("reference: {e}"))?))
+            Ok((
+                k,
+                CommandRequest::new(k, SOURCE_OPERATOR)
+                    .with_text(&text)
+                    .map_err(|e| format!("reference: {e}"))?,
+            ))
         }
         Cmd::Gains { which, set } => {
             let k = CommandKind::SetGains;
             let lines = set.iter().map(|s| ctl::set_line(s)).collect::<Result<Vec<_>, _>>()?;
             let text = ctl::table_text(&lines)?;
-            let req = CommandRequest::new(k, SOURCE_OPERATOR).with_arg(which.code()).with_text(&text);
+            let req =
+                CommandRequest::new(k, SOURCE_OPERATOR).with_arg(which.code()).with_text(&text);
             Ok((k, req.map_err(|e| format!("gains: {e}"))?))
         }
     }
@@ -239,7 +252,9 @@ fn ipc(cli: &Cli) -> Result<(ServiceNames, IpcOptions), String> {
     let instance = cli.instance.clone().unwrap_or_else(|| cfg.telemetry.instance.clone());
     let names = ServiceNames::new(&instance).map_err(|e| format!("--instance: {e}"))?;
     let opts = match &cli.root {
-        Some(r) if !r.is_absolute() => return Err(format!("--root {}: must be absolute", r.display())),
+        Some(r) if !r.is_absolute() => {
+            return Err(format!("--root {}: must be absolute", r.display()))
+        }
         Some(r) => IpcOptions { root_path: Some(r.clone()) },
         None => cfg.telemetry.ipc_options(),
     };
@@ -247,7 +262,11 @@ fn ipc(cli: &Cli) -> Result<(ServiceNames, IpcOptions), String> {
 }
 
 /// The daemon's latest status sample, if one comes within `wait`.
-fn latest_status(node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>, names: &ServiceNames, wait: Duration) -> Option<StatusSample> {
+fn latest_status(
+    node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
+    names: &ServiceNames,
+    wait: Duration,
+) -> Option<StatusSample> {
     let svc = services::status_service(node, names).ok()?;
     let sub = svc.subscriber_builder().create().ok()?;
     let t0 = Instant::now();
@@ -297,7 +316,9 @@ fn main() -> ExitCode {
         // No service, no server, no answer in time, or an IPC failure: all "no daemon".
         Err(e) => return no_daemon(&e),
     };
-    let status = (kind == CommandKind::Status).then(|| latest_status(&node, &names, Duration::from_millis(300))).flatten();
+    let status = (kind == CommandKind::Status)
+        .then(|| latest_status(&node, &names, Duration::from_millis(300)))
+        .flatten();
     let out = if cli.json {
         ctl::response_json(kind, &resp, status.as_ref()).to_string()
     } else {

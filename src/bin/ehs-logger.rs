@@ -68,7 +68,8 @@ fn settings(cli: Cli) -> Result<RunSettings, String> {
         Some(p) => DaemonConfig::from_file(p).map_err(|e| e.to_string())?,
         None => DaemonConfig::default(),
     };
-    let shown = cli.config.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "defaults".into());
+    let shown =
+        cli.config.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "defaults".into());
     let mut lg = cfg.logger.clone();
     // A relative logger.dir is taken from the config file's folder (like the daemon's paths).
     if let Some(p) = &cli.config {

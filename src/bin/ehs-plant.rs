@@ -11,7 +11,9 @@ use std::process::ExitCode;
 
 use anyhow::{bail, Context};
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use ehsd::can::{CanProtocol, Codec, RawFrame, RxValidator, Decoded, FrameKind, Reject, ValveMode, ValveSetpoint};
+use ehsd::can::{
+    CanProtocol, Codec, Decoded, FrameKind, RawFrame, Reject, RxValidator, ValveMode, ValveSetpoint,
+};
 use ehsd::canbus::CanBus;
 use ehsd::load::{Load, LoadSpec};
 use ehsd::params::{PlantParams, Uncertainty};
@@ -119,7 +121,13 @@ struct RunArgs {
     #[arg(long, value_enum, default_value_t = LoadArg::None, conflicts_with = "scenario")]
     load: LoadArg,
     /// Initial position x1(0) in m (x2 = x3 = 0).
-    #[arg(long, value_name = "M", allow_negative_numbers = true, default_value_t = 0.02, conflicts_with = "scenario")]
+    #[arg(
+        long,
+        value_name = "M",
+        allow_negative_numbers = true,
+        default_value_t = 0.02,
+        conflicts_with = "scenario"
+    )]
     initial_position_m: f64,
     /// Scenario TOML (config/scenarios/*.toml): takes [plant], [uncertainty], [load], [initial], [can] and,
     /// unless the noise flags are given, [sensors] from it; the controller sections are ignored.
@@ -169,7 +177,9 @@ struct RunArgs {
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
+        )
         .init();
     let cli = Cli::parse();
     let result = match cli.command {
@@ -260,7 +270,13 @@ fn build(a: &RunArgs) -> anyhow::Result<(RigConfig, Plant)> {
             let load = Load::from_spec(&s.load).map_err(anyhow::Error::msg)?;
             let i = s.initial;
             let noise = s.sensors;
-            (s.plant.with_uncertainty(&s.uncertainty), load, State::new(i.x1_m, i.x2_mps, i.x3_pa), noise, s.can)
+            (
+                s.plant.with_uncertainty(&s.uncertainty),
+                load,
+                State::new(i.x1_m, i.x2_mps, i.x3_pa),
+                noise,
+                s.can,
+            )
         }
         None => {
             let u = if a.uncertain { Uncertainty::paper() } else { Uncertainty::none() };
@@ -270,7 +286,13 @@ fn build(a: &RunArgs) -> anyhow::Result<(RigConfig, Plant)> {
                 bail!("--initial-position-m must be finite");
             }
             let x0 = State::new(a.initial_position_m, 0.0, 0.0);
-            (PlantParams::nominal().with_uncertainty(&u), load, x0, SensorNoise::default(), CanProtocol::default())
+            (
+                PlantParams::nominal().with_uncertainty(&u),
+                load,
+                x0,
+                SensorNoise::default(),
+                CanProtocol::default(),
+            )
         }
     };
     if let Some(v) = a.noise_position_m {

@@ -13,7 +13,11 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 #[derive(Parser, Debug)]
-#[command(name = "ehs-sim", version, about = "Offline simulator of the ehsd cylinder controllers (PPC-DSC and PI)")]
+#[command(
+    name = "ehs-sim",
+    version,
+    about = "Offline simulator of the ehsd cylinder controllers (PPC-DSC and PI)"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -152,14 +156,25 @@ fn paper(a: PaperArgs) -> Result<(), Failure> {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
         warn_if_unlabelled();
     }
-    let threads = a.threads.map(usize::from).unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()));
+    let threads = a
+        .threads
+        .map(usize::from)
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()));
     let plot_case = |o: &CaseOutcome| -> Result<(), plot::PlotError> {
         let (Some(dir), Some(rows)) = (&a.plot_dir, &o.trace) else { return Ok(()) };
-        let path = dir.join(format!("fig{:02}-{}.png", o.case.paper_figure(), &o.case.name()["paper-".len()..]));
-        let info = PlotInfo { title: figure_title(&o.case, gains), envelope: o.case.controller == ehsd::control::ControllerKind::Ppc };
+        let path = dir.join(format!(
+            "fig{:02}-{}.png",
+            o.case.paper_figure(),
+            &o.case.name()["paper-".len()..]
+        ));
+        let info = PlotInfo {
+            title: figure_title(&o.case, gains),
+            envelope: o.case.controller == ehsd::control::ControllerKind::Ppc,
+        };
         plot::plot_trace(&path, rows, &info)
     };
-    let results = report::run_parallel(&cases, gains, a.duration, a.plot_dir.is_some(), threads, plot_case);
+    let results =
+        report::run_parallel(&cases, gains, a.duration, a.plot_dir.is_some(), threads, plot_case);
     let mut outcomes = Vec::with_capacity(results.len());
     for r in results {
         // The built-in cases always validate, so any error here is an output failure.
@@ -198,26 +213,38 @@ fn run(a: RunArgs) -> Result<(), Failure> {
     }
     // Errors found only when the run starts (an unreadable profile or load file) are input
     // errors too.
-    let (metrics, trace) =
-        report::run_scenario(&scenario, keep).map_err(|e| Failure { code: 2, error: anyhow::Error::from(e).context(a.scenario.display().to_string()) })?;
+    let (metrics, trace) = report::run_scenario(&scenario, keep).map_err(|e| Failure {
+        code: 2,
+        error: anyhow::Error::from(e).context(a.scenario.display().to_string()),
+    })?;
     let rows = trace.unwrap_or_default();
     let csv_to_stdout = a.csv.as_deref() == Some(Path::new("-"));
     if let Some(p) = &a.csv {
         if csv_to_stdout {
             report::write_csv(std::io::stdout().lock(), &rows).context("writing CSV to stdout")?;
         } else {
-            let f = std::fs::File::create(p).with_context(|| format!("cannot create {}", p.display()))?;
-            report::write_csv(std::io::BufWriter::new(f), &rows).with_context(|| format!("writing {}", p.display()))?;
+            let f = std::fs::File::create(p)
+                .with_context(|| format!("cannot create {}", p.display()))?;
+            report::write_csv(std::io::BufWriter::new(f), &rows)
+                .with_context(|| format!("writing {}", p.display()))?;
         }
     }
     if let Some(p) = &a.plot {
         let info = PlotInfo {
-            title: format!("{} ({})", scenario.name, scenario.controller.kind.as_str().to_uppercase()),
+            title: format!(
+                "{} ({})",
+                scenario.name,
+                scenario.controller.kind.as_str().to_uppercase()
+            ),
             envelope: scenario.controller.kind == ehsd::control::ControllerKind::Ppc,
         };
         plot::plot_trace(p, &rows, &info)?;
     }
-    let text = if a.json { Record::new(&scenario, &metrics).to_json() + "\n" } else { report::metrics_text(&scenario, &metrics) };
+    let text = if a.json {
+        Record::new(&scenario, &metrics).to_json() + "\n"
+    } else {
+        report::metrics_text(&scenario, &metrics)
+    };
     if csv_to_stdout {
         eprint!("{text}");
     } else {

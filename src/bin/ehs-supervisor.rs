@@ -59,9 +59,12 @@ fn options(cli: &Cli) -> Result<RunOptions, String> {
     if let Some(i) = &cli.instance {
         cfg.telemetry.instance = i.clone();
     }
-    let names = ServiceNames::new(&cfg.telemetry.instance).map_err(|e| format!("--instance: {e}"))?;
+    let names =
+        ServiceNames::new(&cfg.telemetry.instance).map_err(|e| format!("--instance: {e}"))?;
     let ipc = match &cli.root {
-        Some(r) if !r.is_absolute() => return Err(format!("--root {}: must be absolute", r.display())),
+        Some(r) if !r.is_absolute() => {
+            return Err(format!("--root {}: must be absolute", r.display()))
+        }
         Some(r) => IpcOptions { root_path: Some(r.clone()) },
         None => cfg.telemetry.ipc_options(),
     };
@@ -107,7 +110,8 @@ fn main() -> ExitCode {
     };
     match supervisor::run(&opts, shutdown, &mut log) {
         Ok(summary) => {
-            let line = serde_json::to_string(&summary).unwrap_or_else(|e| format!("{{\"error\":\"{e}\"}}"));
+            let line = serde_json::to_string(&summary)
+                .unwrap_or_else(|e| format!("{{\"error\":\"{e}\"}}"));
             let _ = writeln!(std::io::stdout(), "{line}");
             ExitCode::SUCCESS
         }

@@ -92,7 +92,13 @@ struct Cli {
     /// Noise reject, in the field's unit: after an edge the signal must leave the band
     /// level ± H (below it for the next rising edge, above it for the next falling one)
     /// before the next edge fires. 0: every crossing counts.
-    #[arg(long, value_name = "H", default_value_t = 0.0, allow_negative_numbers = true, requires = "trigger")]
+    #[arg(
+        long,
+        value_name = "H",
+        default_value_t = 0.0,
+        allow_negative_numbers = true,
+        requires = "trigger"
+    )]
     hysteresis: f64,
     /// Samples kept before the crossing.
     #[arg(long, value_name = "N", default_value_t = 500)]
@@ -221,7 +227,10 @@ fn main() -> ExitCode {
     let g = tap.gaps;
     if !cli.csv && cli.trigger.is_none() {
         // The view has cleared the screen; leave the counts behind.
-        note(&format!("received {} samples, {} gaps ({} lost), {} restarts", g.received, g.gaps, g.lost, g.restarts));
+        note(&format!(
+            "received {} samples, {} gaps ({} lost), {} restarts",
+            g.received, g.gaps, g.lost, g.restarts
+        ));
     }
     match result {
         Ok(code) => code,
@@ -233,7 +242,13 @@ fn main() -> ExitCode {
     }
 }
 
-fn run_csv(tap: &mut Tap, stop: &AtomicBool, deadline: Option<Instant>, fields: Vec<usize>, cli: &Cli) -> Result<ExitCode, TapError> {
+fn run_csv(
+    tap: &mut Tap,
+    stop: &AtomicBool,
+    deadline: Option<Instant>,
+    fields: Vec<usize>,
+    cli: &Cli,
+) -> Result<ExitCode, TapError> {
     let out = BufWriter::with_capacity(1 << 16, io::stdout().lock());
     let mut csv = CsvStream::new(out, fields, cli.every, cli.count);
     csv.write_header()?;
@@ -246,7 +261,13 @@ fn run_csv(tap: &mut Tap, stop: &AtomicBool, deadline: Option<Instant>, fields: 
         End::Deadline => "duration reached",
         End::DaemonGone => "the daemon stopped publishing",
     };
-    note(&format!("{} rows ({why}); {} gaps ({} samples lost), {} restarts", csv.written(), g.gaps, g.lost, g.restarts));
+    note(&format!(
+        "{} rows ({why}); {} gaps ({} samples lost), {} restarts",
+        csv.written(),
+        g.gaps,
+        g.lost,
+        g.restarts
+    ));
     Ok(ExitCode::SUCCESS)
 }
 
@@ -270,23 +291,23 @@ fn run_trigger(
     let mut trig = Trigger::new(spec);
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
     let mut sink = FnSink(|s: &ehsd::telemetry::TelemetrySample| {
-            let v = s.value(spec.field);
-            lo = lo.min(v);
-            hi = hi.max(v);
-            let Some(c) = trig.push(s) else { return Ok(ControlFlow::Continue(())) };
-            let path = if spec.rearm { numbered_path(out, trig.captures()) } else { out.to_path_buf() };
-            write_capture(&path, fields, &c)
-                .map_err(|e| io::Error::new(e.kind(), format!("--out {}: {e}", path.display())))?;
-            let t = c.trigger_sample();
-            note(&format!(
-                "triggered at cycle {} ({name} = {}): saved {} pre + {} post samples to {}",
-                t.cycle,
-                t.value(spec.field),
-                c.trigger_index,
-                c.samples.len() - c.trigger_index,
-                path.display()
-            ));
-            Ok(if trig.is_stopped() { ControlFlow::Break(()) } else { ControlFlow::Continue(()) })
+        let v = s.value(spec.field);
+        lo = lo.min(v);
+        hi = hi.max(v);
+        let Some(c) = trig.push(s) else { return Ok(ControlFlow::Continue(())) };
+        let path = if spec.rearm { numbered_path(out, trig.captures()) } else { out.to_path_buf() };
+        write_capture(&path, fields, &c)
+            .map_err(|e| io::Error::new(e.kind(), format!("--out {}: {e}", path.display())))?;
+        let t = c.trigger_sample();
+        note(&format!(
+            "triggered at cycle {} ({name} = {}): saved {} pre + {} post samples to {}",
+            t.cycle,
+            t.value(spec.field),
+            c.trigger_index,
+            c.samples.len() - c.trigger_index,
+            path.display()
+        ));
+        Ok(if trig.is_stopped() { ControlFlow::Break(()) } else { ControlFlow::Continue(()) })
     });
     let end = drive(tap, stop, deadline, &mut sink)?;
     if trig.captures() > 0 {
@@ -298,8 +319,13 @@ fn run_trigger(
         End::DaemonGone => "the daemon stopped publishing",
         End::Done => "done",
     };
-    let seen = if lo <= hi { format!("it ranged over [{lo}, {hi}]") } else { "no samples arrived".into() };
-    let state = if trig.is_capturing() { "; a capture was still collecting post samples" } else { "" };
-    eprintln!("error: no capture ({why}): {name} did not cross {} {edge}; {seen}{state}", spec.level);
+    let seen =
+        if lo <= hi { format!("it ranged over [{lo}, {hi}]") } else { "no samples arrived".into() };
+    let state =
+        if trig.is_capturing() { "; a capture was still collecting post samples" } else { "" };
+    eprintln!(
+        "error: no capture ({why}): {name} did not cross {} {edge}; {seen}{state}",
+        spec.level
+    );
     Ok(ExitCode::from(1))
 }

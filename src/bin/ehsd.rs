@@ -67,9 +67,7 @@ fn main() -> ExitCode {
             }
         };
     }
-    let path = cli
-        .config
-        .expect("clap requires --config or --check-config");
+    let path = cli.config.expect("clap requires --config or --check-config");
     let config_hash = std::fs::read(&path).map_or(0, |b| daemon::publish::config_hash(&b));
     let cfg = match DaemonConfig::from_file(&path) {
         Ok(c) => c,
@@ -80,15 +78,8 @@ fn main() -> ExitCode {
     };
     // ---- systemd: logging level from [log], notifier thread (daemon/notify.rs) ----
     daemon::logging::init(&cfg.log.level);
-    let opts = RunOptions {
-        duration_s: cli.duration,
-        config_hash,
-        ..RunOptions::default()
-    };
-    let notify_opts = NotifyOptions {
-        status_file: cli.status_file,
-        bus: BusInfo::of(&cfg),
-    };
+    let opts = RunOptions { duration_s: cli.duration, config_hash, ..RunOptions::default() };
+    let notify_opts = NotifyOptions { status_file: cli.status_file, bus: BusInfo::of(&cfg) };
     let notifier = match Notifier::spawn(opts.heartbeat.clone(), notify_opts) {
         Ok(n) => n,
         Err(e) => {

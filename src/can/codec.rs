@@ -64,7 +64,8 @@ pub enum ValveMode {
 }
 
 impl ValveMode {
-    pub const ALL: [ValveMode; 4] = [ValveMode::Off, ValveMode::ClosedLoop, ValveMode::Safe, ValveMode::Test];
+    pub const ALL: [ValveMode; 4] =
+        [ValveMode::Off, ValveMode::ClosedLoop, ValveMode::Safe, ValveMode::Test];
 
     /// Mode from the low 2 bits of `bits`.
     pub const fn from_bits(bits: u8) -> Self {
@@ -330,8 +331,16 @@ impl Codec {
         proto.validate()?;
         Ok(Self {
             proto,
-            position_raw_limit: raw_limit(proto.position_limit_m, proto.position_m_per_bit, i32::MAX as i64),
-            pressure_raw_limit: raw_limit(proto.pressure_limit_pa, proto.pressure_pa_per_bit, u16::MAX as i64),
+            position_raw_limit: raw_limit(
+                proto.position_limit_m,
+                proto.position_m_per_bit,
+                i32::MAX as i64,
+            ),
+            pressure_raw_limit: raw_limit(
+                proto.pressure_limit_pa,
+                proto.pressure_pa_per_bit,
+                u16::MAX as i64,
+            ),
             valve_v_per_bit: proto.valve_full_scale_v / VALVE_FULL_SCALE_RAW as f64,
         })
     }
@@ -389,7 +398,9 @@ impl Codec {
         let (lim, step) = (self.pressure_raw_limit, self.proto.pressure_pa_per_bit);
         let mut data = [0u8; 8];
         let mut clamped = false;
-        for (p, sig) in [(s.p_a_pa, &SIG_PRESSURE_A), (s.p_b_pa, &SIG_PRESSURE_B), (s.p_s_pa, &SIG_PRESSURE_S)] {
+        for (p, sig) in
+            [(s.p_a_pa, &SIG_PRESSURE_A), (s.p_b_pa, &SIG_PRESSURE_B), (s.p_s_pa, &SIG_PRESSURE_S)]
+        {
             let (raw, c) = quantise(p, step, 0, lim);
             clamped |= c;
             put(&mut data, sig, raw as u64);
@@ -461,14 +472,21 @@ impl Codec {
             FrameKind::Pressure => {
                 let step = self.proto.pressure_pa_per_bit;
                 let mut p = [0.0; 3];
-                for (out, sig) in p.iter_mut().zip([&SIG_PRESSURE_A, &SIG_PRESSURE_B, &SIG_PRESSURE_S]) {
+                for (out, sig) in
+                    p.iter_mut().zip([&SIG_PRESSURE_A, &SIG_PRESSURE_B, &SIG_PRESSURE_S])
+                {
                     let raw = get_u(d, sig) as i64;
                     if raw > self.pressure_raw_limit {
                         return Err(Reject::OutOfRange);
                     }
                     *out = raw as f64 * step;
                 }
-                Ok(Decoded::Pressure(PressureSample { p_a_pa: p[0], p_b_pa: p[1], p_s_pa: p[2], counter }))
+                Ok(Decoded::Pressure(PressureSample {
+                    p_a_pa: p[0],
+                    p_b_pa: p[1],
+                    p_s_pa: p[2],
+                    counter,
+                }))
             }
             FrameKind::Valve => {
                 let raw = get_i(d, &SIG_VALVE_COMMAND);
@@ -537,7 +555,13 @@ mod tests {
     #[test]
     fn known_position_frame_bytes() {
         let c = Codec::default();
-        let f = c.encode_position(&PositionSample { position_m: -0.1, sensor_fault: true, counter: 0x1A }).frame;
+        let f = c
+            .encode_position(&PositionSample {
+                position_m: -0.1,
+                sensor_fault: true,
+                counter: 0x1A,
+            })
+            .frame;
         // -1_000_000 = 0xFFF0BDC0 little-endian; fault bit; counter 0xA in byte 6.
         assert_eq!(f.id, 0x181);
         assert_eq!(f.len, 8);
@@ -549,7 +573,12 @@ mod tests {
     fn known_valve_frame_bytes() {
         let c = Codec::default();
         let fs = DEFAULT_VALVE_FULL_SCALE_V;
-        let e = c.encode_valve(&ValveSetpoint { command_v: 0.25 * fs, enable: true, mode: ValveMode::Safe, counter: 3 });
+        let e = c.encode_valve(&ValveSetpoint {
+            command_v: 0.25 * fs,
+            enable: true,
+            mode: ValveMode::Safe,
+            counter: 3,
+        });
         assert!(!e.clamped);
         // 250000 = 0x0003D090; enable bit 32, mode 2 in bits 33..34 -> byte 4 = 0b101.
         assert_eq!(&e.frame.data[..7], &[0x90, 0xD0, 0x03, 0x00, 0x05, 0, 3]);
@@ -561,22 +590,41 @@ mod tests {
         let fs = DEFAULT_VALVE_FULL_SCALE_V;
         let e = c.encode_valve(&ValveSetpoint { command_v: 1.2 * fs, ..Default::default() });
         assert!(e.clamped);
-        assert!((c.quantise_valve(&ValveSetpoint { command_v: 1.2 * fs, ..Default::default() }).command_v - fs).abs() < 1e-9);
+        assert!(
+            (c.quantise_valve(&ValveSetpoint { command_v: 1.2 * fs, ..Default::default() })
+                .command_v
+                - fs)
+                .abs()
+                < 1e-9
+        );
         let e = c.encode_position(&PositionSample { position_m: f64::NAN, ..Default::default() });
         assert!(e.clamped);
         assert_eq!(c.decode(&e.frame).unwrap(), Decoded::Position(PositionSample::default()));
-        let q = c.quantise_pressure(&PressureSample { p_a_pa: -5.0e5, p_b_pa: 1.0e9, p_s_pa: 21.0e6, counter: 0 });
+        let q = c.quantise_pressure(&PressureSample {
+            p_a_pa: -5.0e5,
+            p_b_pa: 1.0e9,
+            p_s_pa: 21.0e6,
+            counter: 0,
+        });
         assert_eq!((q.p_a_pa, q.p_b_pa, q.p_s_pa), (0.0, 40.0e6, 21.0e6));
-        assert!(c.encode_pressure(&PressureSample { p_a_pa: -5.0e5, ..Default::default() }).clamped);
+        assert!(
+            c.encode_pressure(&PressureSample { p_a_pa: -5.0e5, ..Default::default() }).clamped
+        );
     }
 
     #[test]
     fn exact_limits_are_in_range() {
         let c = Codec::default();
-        let q = c.quantise_position(&PositionSample { position_m: -0.2, ..Default::default() }).unwrap();
+        let q = c
+            .quantise_position(&PositionSample { position_m: -0.2, ..Default::default() })
+            .unwrap();
         assert!((q.position_m + 0.2).abs() < 1e-12);
-        assert!(!c.encode_position(&PositionSample { position_m: 0.2, ..Default::default() }).clamped);
-        assert!(!c.encode_pressure(&PressureSample { p_s_pa: 40.0e6, ..Default::default() }).clamped);
+        assert!(
+            !c.encode_position(&PositionSample { position_m: 0.2, ..Default::default() }).clamped
+        );
+        assert!(
+            !c.encode_pressure(&PressureSample { p_s_pa: 40.0e6, ..Default::default() }).clamped
+        );
     }
 
     #[test]

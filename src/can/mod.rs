@@ -14,8 +14,9 @@ pub mod rx;
 mod proptests;
 
 pub use codec::{
-    frame_crc, next_counter, Codec, ControllerStatus, Decoded, Encoded, PositionSample, PressureSample, RawFrame,
-    Reject, ValveMode, ValveSetpoint, CAN_EFF_FLAG, CAN_ERR_FLAG, CAN_RTR_FLAG,
+    frame_crc, next_counter, Codec, ControllerStatus, Decoded, Encoded, PositionSample,
+    PressureSample, RawFrame, Reject, ValveMode, ValveSetpoint, CAN_EFF_FLAG, CAN_ERR_FLAG,
+    CAN_RTR_FLAG,
 };
 pub use protocol::{CanProtocol, FrameKind, MessageSpec, ProtocolError, SignalSpec, MESSAGES};
 pub use rx::{CounterCheck, CounterTracker, RejectCounters, RxValidator};

@@ -14,11 +14,19 @@ fn any_frame() -> impl Strategy<Value = RawFrame> {
         (0.0f64..4e7, 0.0f64..4e7, 0.0f64..4e7, any::<u8>()).prop_map(move |(a, b, s, counter)| {
             c.encode_pressure(&PressureSample { p_a_pa: a, p_b_pa: b, p_s_pa: s, counter }).frame
         }),
-        (-10.0f64..10.0, any::<bool>(), 0u8..4, any::<u8>()).prop_map(move |(v, en, m, counter)| {
-            c.encode_valve(&ValveSetpoint { command_v: v, enable: en, mode: ValveMode::from_bits(m), counter }).frame
-        }),
-        (any::<u8>(), any::<u16>(), any::<u8>())
-            .prop_map(move |(state, faults, counter)| c.encode_status(&ControllerStatus { state, faults, counter })),
+        (-10.0f64..10.0, any::<bool>(), 0u8..4, any::<u8>()).prop_map(
+            move |(v, en, m, counter)| {
+                c.encode_valve(&ValveSetpoint {
+                    command_v: v,
+                    enable: en,
+                    mode: ValveMode::from_bits(m),
+                    counter,
+                })
+                .frame
+            }
+        ),
+        (any::<u8>(), any::<u16>(), any::<u8>()).prop_map(move |(state, faults, counter)| c
+            .encode_status(&ControllerStatus { state, faults, counter })),
     ]
 }
 
@@ -30,7 +38,13 @@ fn sealed(id: u32, mut data: [u8; 8]) -> RawFrame {
 
 /// Any f64 including NaN, infinities and huge values.
 fn wild_f64() -> impl Strategy<Value = f64> {
-    prop_oneof![any::<f64>(), -1e9f64..1e9, Just(f64::NAN), Just(f64::INFINITY), Just(f64::NEG_INFINITY)]
+    prop_oneof![
+        any::<f64>(),
+        -1e9f64..1e9,
+        Just(f64::NAN),
+        Just(f64::INFINITY),
+        Just(f64::NEG_INFINITY)
+    ]
 }
 
 proptest! {

@@ -98,7 +98,18 @@ const fn sig(
     max: f64,
     unit: &'static str,
 ) -> SignalSpec {
-    SignalSpec { name, start_bit, len, little_endian: true, signed, factor, offset: 0.0, min, max, unit }
+    SignalSpec {
+        name,
+        start_bit,
+        len,
+        little_endian: true,
+        signed,
+        factor,
+        offset: 0.0,
+        min,
+        max,
+        unit,
+    }
 }
 
 /// Bit of the 4-bit alive counter (low nibble of byte 6) in every frame with data.
@@ -123,15 +134,18 @@ pub const DEFAULT_STATUS_ID: u32 = 0x701;
 
 /// Position: i32, 0.1 µm/bit, ±0.2 m.
 pub const SIG_POSITION: SignalSpec = sig("Position", 0, 32, true, 1e-7, -0.2, 0.2, "m");
-pub const SIG_POSITION_SENSOR_FAULT: SignalSpec = sig("PositionSensorFault", 32, 1, false, 1.0, 0.0, 1.0, "");
-pub const SIG_POSITION_COUNTER: SignalSpec = sig("PositionCounter", COUNTER_START_BIT, COUNTER_LEN, false, 1.0, 0.0, 15.0, "");
+pub const SIG_POSITION_SENSOR_FAULT: SignalSpec =
+    sig("PositionSensorFault", 32, 1, false, 1.0, 0.0, 1.0, "");
+pub const SIG_POSITION_COUNTER: SignalSpec =
+    sig("PositionCounter", COUNTER_START_BIT, COUNTER_LEN, false, 1.0, 0.0, 15.0, "");
 pub const SIG_POSITION_CRC: SignalSpec = sig("PositionCrc", 56, 8, false, 1.0, 0.0, 255.0, "");
 
 /// Pressures: u16, 0.01 bar = 1 kPa per bit, 0..400 bar.
 pub const SIG_PRESSURE_A: SignalSpec = sig("PressureA", 0, 16, false, 1000.0, 0.0, 40.0e6, "Pa");
 pub const SIG_PRESSURE_B: SignalSpec = sig("PressureB", 16, 16, false, 1000.0, 0.0, 40.0e6, "Pa");
 pub const SIG_PRESSURE_S: SignalSpec = sig("PressureS", 32, 16, false, 1000.0, 0.0, 40.0e6, "Pa");
-pub const SIG_PRESSURE_COUNTER: SignalSpec = sig("PressureCounter", COUNTER_START_BIT, COUNTER_LEN, false, 1.0, 0.0, 15.0, "");
+pub const SIG_PRESSURE_COUNTER: SignalSpec =
+    sig("PressureCounter", COUNTER_START_BIT, COUNTER_LEN, false, 1.0, 0.0, 15.0, "");
 pub const SIG_PRESSURE_CRC: SignalSpec = sig("PressureCrc", 56, 8, false, 1.0, 0.0, 255.0, "");
 
 /// Valve command: i32, ±1 000 000 = ±100 % = ±x_vmax/K_sv by default.
@@ -147,18 +161,26 @@ pub const SIG_VALVE_COMMAND: SignalSpec = sig(
 );
 pub const SIG_VALVE_ENABLE: SignalSpec = sig("ValveEnable", 32, 1, false, 1.0, 0.0, 1.0, "");
 pub const SIG_VALVE_MODE: SignalSpec = sig("ValveMode", 33, 2, false, 1.0, 0.0, 3.0, "");
-pub const SIG_VALVE_COUNTER: SignalSpec = sig("ValveCounter", COUNTER_START_BIT, COUNTER_LEN, false, 1.0, 0.0, 15.0, "");
+pub const SIG_VALVE_COUNTER: SignalSpec =
+    sig("ValveCounter", COUNTER_START_BIT, COUNTER_LEN, false, 1.0, 0.0, 15.0, "");
 pub const SIG_VALVE_CRC: SignalSpec = sig("ValveCrc", 56, 8, false, 1.0, 0.0, 255.0, "");
 
 /// Controller status: state code, fault bits.
 pub const SIG_CTRL_STATE: SignalSpec = sig("CtrlState", 0, 8, false, 1.0, 0.0, 255.0, "");
 pub const SIG_CTRL_FAULTS: SignalSpec = sig("CtrlFaults", 8, 16, false, 1.0, 0.0, 65535.0, "");
-pub const SIG_CTRL_COUNTER: SignalSpec = sig("CtrlCounter", COUNTER_START_BIT, COUNTER_LEN, false, 1.0, 0.0, 15.0, "");
+pub const SIG_CTRL_COUNTER: SignalSpec =
+    sig("CtrlCounter", COUNTER_START_BIT, COUNTER_LEN, false, 1.0, 0.0, 15.0, "");
 pub const SIG_CTRL_CRC: SignalSpec = sig("CtrlCrc", 56, 8, false, 1.0, 0.0, 255.0, "");
 
 /// Every message of the protocol, indexed by `FrameKind as usize`.
 pub const MESSAGES: [MessageSpec; FrameKind::COUNT] = [
-    MessageSpec { kind: FrameKind::Sync, name: "Sync", default_id: DEFAULT_SYNC_ID, dlc: 0, signals: &[] },
+    MessageSpec {
+        kind: FrameKind::Sync,
+        name: "Sync",
+        default_id: DEFAULT_SYNC_ID,
+        dlc: 0,
+        signals: &[],
+    },
     MessageSpec {
         kind: FrameKind::Position,
         name: "SensorPosition",
@@ -171,14 +193,26 @@ pub const MESSAGES: [MessageSpec; FrameKind::COUNT] = [
         name: "SensorPressure",
         default_id: DEFAULT_PRESSURE_ID,
         dlc: 8,
-        signals: &[SIG_PRESSURE_A, SIG_PRESSURE_B, SIG_PRESSURE_S, SIG_PRESSURE_COUNTER, SIG_PRESSURE_CRC],
+        signals: &[
+            SIG_PRESSURE_A,
+            SIG_PRESSURE_B,
+            SIG_PRESSURE_S,
+            SIG_PRESSURE_COUNTER,
+            SIG_PRESSURE_CRC,
+        ],
     },
     MessageSpec {
         kind: FrameKind::Valve,
         name: "ValveSetpoint",
         default_id: DEFAULT_VALVE_ID,
         dlc: 8,
-        signals: &[SIG_VALVE_COMMAND, SIG_VALVE_ENABLE, SIG_VALVE_MODE, SIG_VALVE_COUNTER, SIG_VALVE_CRC],
+        signals: &[
+            SIG_VALVE_COMMAND,
+            SIG_VALVE_ENABLE,
+            SIG_VALVE_MODE,
+            SIG_VALVE_COUNTER,
+            SIG_VALVE_CRC,
+        ],
     },
     MessageSpec {
         kind: FrameKind::Status,
@@ -339,12 +373,16 @@ mod tests {
 
     #[test]
     fn toml_overrides_only_what_it_names() {
-        let p: CanProtocol = toml::from_str("position_id = 0x191\nvalve_full_scale_v = 24.0\n").unwrap();
+        let p: CanProtocol =
+            toml::from_str("position_id = 0x191\nvalve_full_scale_v = 24.0\n").unwrap();
         assert_eq!(p.position_id, 0x191);
         assert_eq!(p.valve_full_scale_v, 24.0);
         assert_eq!(p.pressure_id, DEFAULT_PRESSURE_ID);
         assert_eq!(p.position_m_per_bit, 1e-7);
-        assert!(toml::from_str::<CanProtocol>("positon_id = 1\n").is_err(), "typos must not pass silently");
+        assert!(
+            toml::from_str::<CanProtocol>("positon_id = 1\n").is_err(),
+            "typos must not pass silently"
+        );
     }
 
     #[test]
@@ -355,7 +393,10 @@ mod tests {
         let ext = CanProtocol { valve_id: 0x800, ..Default::default() };
         assert!(matches!(ext.validate(), Err(ProtocolError::IdOutOfRange { id: 0x800, .. })));
         let nan = CanProtocol { valve_full_scale_v: f64::NAN, ..Default::default() };
-        assert!(matches!(nan.validate(), Err(ProtocolError::BadScale { field: "valve_full_scale_v", .. })));
+        assert!(matches!(
+            nan.validate(),
+            Err(ProtocolError::BadScale { field: "valve_full_scale_v", .. })
+        ));
         let tiny = CanProtocol { position_limit_m: 1e-9, ..Default::default() };
         assert!(matches!(tiny.validate(), Err(ProtocolError::LimitBelowStep { .. })));
     }

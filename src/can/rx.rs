@@ -211,11 +211,31 @@ mod tests {
         assert_eq!(t.check(FrameKind::Position, 0), CounterCheck::InOrder, "wraps");
         assert_eq!(t.check(FrameKind::Position, 0), CounterCheck::Repeated);
         assert_eq!(t.check(FrameKind::Position, 3), CounterCheck::Skipped { lost: 2 });
-        assert_eq!(t.check(FrameKind::Position, 2), CounterCheck::Backward, "an older frame: replay");
-        assert_eq!(t.check(FrameKind::Position, 4), CounterCheck::InOrder, "the replay did not move the history");
-        assert_eq!(t.check(FrameKind::Position, 12), CounterCheck::Skipped { lost: 7 }, "8 ahead: 7 lost");
-        assert_eq!(t.check(FrameKind::Position, 5), CounterCheck::Backward, "9 ahead reads as 7 behind");
-        assert_eq!(t.check(FrameKind::Position, 6), CounterCheck::Skipped { lost: 0 }, "two in a row: resynchronised");
+        assert_eq!(
+            t.check(FrameKind::Position, 2),
+            CounterCheck::Backward,
+            "an older frame: replay"
+        );
+        assert_eq!(
+            t.check(FrameKind::Position, 4),
+            CounterCheck::InOrder,
+            "the replay did not move the history"
+        );
+        assert_eq!(
+            t.check(FrameKind::Position, 12),
+            CounterCheck::Skipped { lost: 7 },
+            "8 ahead: 7 lost"
+        );
+        assert_eq!(
+            t.check(FrameKind::Position, 5),
+            CounterCheck::Backward,
+            "9 ahead reads as 7 behind"
+        );
+        assert_eq!(
+            t.check(FrameKind::Position, 6),
+            CounterCheck::Skipped { lost: 0 },
+            "two in a row: resynchronised"
+        );
         assert_eq!(t.check(FrameKind::Position, 7), CounterCheck::InOrder);
         assert_eq!(t.check(FrameKind::Pressure, 2), CounterCheck::First, "kinds are separate");
         t.reset_kind(FrameKind::Position);
@@ -228,7 +248,8 @@ mod tests {
         let c = Codec::default();
         let mut v = RxValidator::new(c);
         let frame = |pos: f64, fault: bool, counter: u8| {
-            c.encode_position(&PositionSample { position_m: pos, sensor_fault: fault, counter }).frame
+            c.encode_position(&PositionSample { position_m: pos, sensor_fault: fault, counter })
+                .frame
         };
         assert!(v.accept(&frame(0.01, false, 5)).is_ok());
         assert_eq!(v.accept(&frame(0.01, false, 5)), Err(Reject::RepeatedCounter));

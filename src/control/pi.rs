@@ -71,7 +71,8 @@ impl Pi {
     /// switch-over from another controller).
     pub fn preset_output(&mut self, u_v: f64, err_m: f64) {
         if self.gains.ki_per_s2 > 0.0 {
-            self.integral_ms = (u_v / self.v_per_mps - self.gains.kp_per_s * err_m) / self.gains.ki_per_s2;
+            self.integral_ms =
+                (u_v / self.v_per_mps - self.gains.kp_per_s * err_m) / self.gains.ki_per_s2;
         }
     }
 }
@@ -79,7 +80,9 @@ impl Pi {
 impl Controller for Pi {
     fn step(&mut self, m: &Measurement, d: &Demand, dt_s: f64) -> Command {
         let err = d.yd_m - m.x1_m; // eq. (30) uses y_d − x1
-        let u_of = |integral: f64| (self.gains.kp_per_s * err + self.gains.ki_per_s2 * integral) * self.v_per_mps;
+        let u_of = |integral: f64| {
+            (self.gains.kp_per_s * err + self.gains.ki_per_s2 * integral) * self.v_per_mps
+        };
         let candidate = self.integral_ms + err * dt_s;
         let cmd = saturate(u_of(candidate), self.u_max_v);
         // Anti-windup by conditional integration: keep the new integral unless the output is

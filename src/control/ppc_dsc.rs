@@ -65,22 +65,40 @@ impl PpcGains {
     };
 
     pub fn validate(&self) -> Result<(), String> {
-        for (name, v) in [("k1", self.k1), ("k2", self.k2), ("k3", self.k3), ("tau1_s", self.tau1_s), ("tau2_s", self.tau2_s)] {
+        for (name, v) in [
+            ("k1", self.k1),
+            ("k2", self.k2),
+            ("k3", self.k3),
+            ("tau1_s", self.tau1_s),
+            ("tau2_s", self.tau2_s),
+        ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(format!("gains.{name} must be a positive finite number, got {v}"));
             }
         }
         if !(self.gamma.is_finite() && self.gamma >= 0.0) {
-            return Err(format!("gains.gamma must be a non-negative finite number, got {}", self.gamma));
+            return Err(format!(
+                "gains.gamma must be a non-negative finite number, got {}",
+                self.gamma
+            ));
         }
         if !(self.beta1_max_mps > 0.0) {
-            return Err(format!("gains.beta1_max_mps must be positive, got {}", self.beta1_max_mps));
+            return Err(format!(
+                "gains.beta1_max_mps must be positive, got {}",
+                self.beta1_max_mps
+            ));
         }
         if !(self.beta2_max_fraction > 0.0) {
-            return Err(format!("gains.beta2_max_fraction must be positive, got {}", self.beta2_max_fraction));
+            return Err(format!(
+                "gains.beta2_max_fraction must be positive, got {}",
+                self.beta2_max_fraction
+            ));
         }
         if !(0.0..=1.0).contains(&self.compensation) {
-            return Err(format!("gains.compensation must be within 0..1, got {}", self.compensation));
+            return Err(format!(
+                "gains.compensation must be within 0..1, got {}",
+                self.compensation
+            ));
         }
         self.rho.validate().map_err(|e| format!("gains.rho: {e}"))?;
         self.bounds.validate().map_err(|e| format!("gains.bounds: {e}"))
@@ -140,7 +158,8 @@ impl PpcDsc {
     fn g3(&self, x3_pa: f64, sign_u: f64) -> f64 {
         let p = &self.model;
         let drop = (p.supply_drop_pa() - sign_u * x3_pa).max(MIN_VALVE_DROP_PA);
-        4.0 * p.beta_e_pa * p.cd * p.w_m * p.ksv_mpv * drop.sqrt() / (p.vt_m3 * p.oil_density_kgpm3.sqrt())
+        4.0 * p.beta_e_pa * p.cd * p.w_m * p.ksv_mpv * drop.sqrt()
+            / (p.vt_m3 * p.oil_density_kgpm3.sqrt())
     }
 }
 
@@ -154,7 +173,8 @@ impl Controller for PpcDsc {
         let (z1, r) = (tr.z1, tr.r_per_m);
 
         // eq. (13), first stabilising function and its dynamic surface (12).
-        let beta1 = (d.yd_dot_mps + rho_dot / rho * e - g.k1 * z1 / r).clamp(-g.beta1_max_mps, g.beta1_max_mps);
+        let beta1 = (d.yd_dot_mps + rho_dot / rho * e - g.k1 * z1 / r)
+            .clamp(-g.beta1_max_mps, g.beta1_max_mps);
         let alpha1 = self.filter1.output(beta1);
         let s1 = alpha1 - beta1;
         let z2 = m.x2_mps - alpha1; // eq. (11)
@@ -162,7 +182,8 @@ impl Controller for PpcDsc {
         let g2 = self.g2();
         let delta2 = g.compensation * m.delta2_mps2;
         let p_max = g.beta2_max_fraction * self.model.supply_drop_pa();
-        let beta2 = (-(g.k2 * z2 + g.gamma * r * z1 + self.f2(m) + delta2 + s1 / g.tau1_s) / g2).clamp(-p_max, p_max);
+        let beta2 = (-(g.k2 * z2 + g.gamma * r * z1 + self.f2(m) + delta2 + s1 / g.tau1_s) / g2)
+            .clamp(-p_max, p_max);
         let alpha2 = self.filter2.output(beta2);
         let s2 = alpha2 - beta2;
         let z3 = m.x3_pa - alpha2; // eq. (11)

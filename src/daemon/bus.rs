@@ -47,10 +47,7 @@ impl CanBusAdapter {
         let p = codec.protocol();
         bus.set_filters(&[p.position_id, p.pressure_id])?;
         bus.enable_error_frames()?;
-        Ok(Self {
-            bus,
-            wait_errors: 0,
-        })
+        Ok(Self { bus, wait_errors: 0 })
     }
 
     pub fn stats(&self) -> CanStats {
@@ -105,12 +102,7 @@ pub struct ValveRecord {
 
 impl From<ValveSetpoint> for ValveRecord {
     fn from(s: ValveSetpoint) -> Self {
-        Self {
-            command_v: s.command_v,
-            enable: s.enable,
-            mode: s.mode.name(),
-            counter: s.counter,
-        }
+        Self { command_v: s.command_v, enable: s.enable, mode: s.mode.name(), counter: s.counter }
     }
 }
 
@@ -231,10 +223,7 @@ impl SimBus {
 
     /// Sensors sample every `period_s` of plant time (default 1 ms; set it to the loop period).
     pub fn with_sensor_period(mut self, period_s: f64) -> Self {
-        assert!(
-            period_s > 0.0 && period_s.is_finite(),
-            "sensor period must be positive"
-        );
+        assert!(period_s > 0.0 && period_s.is_finite(), "sensor period must be positive");
         self.sensor_period_s = period_s;
         self
     }
@@ -242,11 +231,7 @@ impl SimBus {
     /// Sensor pacing: the simulated sensors sample every `period_ns` of real time on their own
     /// clock (first sample one period after the first wait); `advance` is then not needed.
     pub fn self_clocked(mut self, period_ns: u64) -> Self {
-        self.self_clock = Some(SelfClock {
-            period_ns,
-            dt_s: period_ns as f64 * 1e-9,
-            next_ns: 0,
-        });
+        self.self_clock = Some(SelfClock { period_ns, dt_s: period_ns as f64 * 1e-9, next_ns: 0 });
         self
     }
 
@@ -344,11 +329,7 @@ impl Bus for SimBus {
                 self.follows =
                     s.enable && matches!(s.mode, ValveMode::ClosedLoop | ValveMode::Test);
                 self.prev_applied_v = self.applied_v;
-                self.applied_v = if self.follows {
-                    s.command_v
-                } else {
-                    self.safe_command_v
-                };
+                self.applied_v = if self.follows { s.command_v } else { self.safe_command_v };
             }
             Ok(Decoded::Sync) => {
                 self.rec.sync_frames += 1;
@@ -459,18 +440,9 @@ mod tests {
         b.advance(1e-3);
         let codec = Codec::default();
         let p = codec.decode(&b.recv().unwrap()).unwrap();
-        let Decoded::Position(p) = p else {
-            panic!("position first, got {p:?}")
-        };
-        assert!(
-            (p.position_m - 0.02).abs() < 1e-7,
-            "sampled before the step: {}",
-            p.position_m
-        );
-        assert!(matches!(
-            codec.decode(&b.recv().unwrap()),
-            Ok(Decoded::Pressure(_))
-        ));
+        let Decoded::Position(p) = p else { panic!("position first, got {p:?}") };
+        assert!((p.position_m - 0.02).abs() < 1e-7, "sampled before the step: {}", p.position_m);
+        assert!(matches!(codec.decode(&b.recv().unwrap()), Ok(Decoded::Pressure(_))));
         assert_eq!(b.recv(), None);
         assert!((b.plant().t_s - 1e-3).abs() < 1e-12);
     }
@@ -496,15 +468,7 @@ mod tests {
         let mut b = bus();
         let c = Codec::default();
         let send = |b: &mut SimBus, v: f64, enable: bool, mode: ValveMode, counter: u8| {
-            b.send(
-                &c.encode_valve(&ValveSetpoint {
-                    command_v: v,
-                    enable,
-                    mode,
-                    counter,
-                })
-                .frame,
-            );
+            b.send(&c.encode_valve(&ValveSetpoint { command_v: v, enable, mode, counter }).frame);
             b.applied_command_v()
         };
         assert_eq!(send(&mut b, 5.0, false, ValveMode::ClosedLoop, 0), 0.0);

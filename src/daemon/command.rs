@@ -136,9 +136,8 @@ impl Translator {
         &self,
         req: &CommandRequest,
     ) -> Result<(Option<LoopCommand>, Option<ControllerSpec>), String> {
-        let kind = req
-            .command_kind()
-            .ok_or_else(|| format!("unknown command kind {}", req.kind))?;
+        let kind =
+            req.command_kind().ok_or_else(|| format!("unknown command kind {}", req.kind))?;
         Ok(match kind {
             CommandKind::Status => (Some(LoopCommand::Status), None),
             CommandKind::Enable => (Some(LoopCommand::Enable), None),
@@ -222,15 +221,12 @@ fn controller_kind(arg: u32) -> Result<ControllerKind, String> {
 /// Parses `text` as TOML; accepts bare keys or the keys nested under `path`
 /// (`[reference]`, `[controller.ppc]`).
 fn table_of(text: &str, path: &[&str]) -> Result<toml::Table, String> {
-    let mut t: toml::Table = text.parse().map_err(|e: toml::de::Error| {
-        format!("not valid TOML: {}", e.message())
-    })?;
+    let mut t: toml::Table =
+        text.parse().map_err(|e: toml::de::Error| format!("not valid TOML: {}", e.message()))?;
     for key in path {
         match t.get(*key) {
             Some(toml::Value::Table(_)) if t.len() == 1 => {
-                let Some(toml::Value::Table(inner)) = t.remove(*key) else {
-                    unreachable!()
-                };
+                let Some(toml::Value::Table(inner)) = t.remove(*key) else { unreachable!() };
                 t = inner;
             }
             _ => break,
@@ -246,7 +242,8 @@ where
 {
     let mut merged = toml::Table::try_from(base).map_err(|e| format!("{section}: {e}"))?;
     merge(&mut merged, table);
-    T::deserialize(toml::Value::Table(merged)).map_err(|e| format!("{section}: {}", e.to_string().trim_end()))
+    T::deserialize(toml::Value::Table(merged))
+        .map_err(|e| format!("{section}: {}", e.to_string().trim_end()))
 }
 
 fn merge(into: &mut toml::Table, from: toml::Table) {
@@ -262,7 +259,12 @@ fn merge(into: &mut toml::Table, from: toml::Table) {
 
 /// The response for a request the loop did not answer (rejected here, or timed out): the
 /// state from the heartbeat, the controller from the server's view (it alone changes it).
-fn response(result: CommandResult, message: &str, hb: &Heartbeat, kind: ControllerKind) -> CommandResponse {
+fn response(
+    result: CommandResult,
+    message: &str,
+    hb: &Heartbeat,
+    kind: ControllerKind,
+) -> CommandResponse {
     let mut r = CommandResponse::new(result, message);
     let v = hb.view();
     r.cycle = v.cycles;
@@ -307,23 +309,45 @@ impl Server {
     pub fn handle(&mut self, req: &CommandRequest) -> CommandResponse {
         let (cmd, new_spec) = match self.translator.translate(req) {
             Ok(x) => x,
-            Err(msg) => return response(CommandResult::Rejected, &msg, &self.heartbeat, self.translator.spec.kind),
+            Err(msg) => {
+                return response(
+                    CommandResult::Rejected,
+                    &msg,
+                    &self.heartbeat,
+                    self.translator.spec.kind,
+                )
+            }
         };
         let Some(cmd) = cmd else {
             // Gains stored for the controller that is not running.
             if let Some(s) = new_spec {
                 self.translator.spec = s;
             }
-            return response(CommandResult::Ok, "gains stored; they act when that controller is selected", &self.heartbeat, self.translator.spec.kind);
+            return response(
+                CommandResult::Ok,
+                "gains stored; they act when that controller is selected",
+                &self.heartbeat,
+                self.translator.spec.kind,
+            );
         };
         if self.heartbeat.view().stopped {
-            return response(CommandResult::Timeout, "the loop has stopped", &self.heartbeat, self.translator.spec.kind);
+            return response(
+                CommandResult::Timeout,
+                "the loop has stopped",
+                &self.heartbeat,
+                self.translator.spec.kind,
+            );
         }
         self.seq += 1;
         let seq = self.seq;
         let deadline_ns = monotonic_now() + self.timeout.as_nanos() as u64;
         if self.chan.try_send(Envelope { seq, deadline_ns, cmd }).is_err() {
-            return response(CommandResult::Timeout, "the loop's command ring is full", &self.heartbeat, self.translator.spec.kind);
+            return response(
+                CommandResult::Timeout,
+                "the loop's command ring is full",
+                &self.heartbeat,
+                self.translator.spec.kind,
+            );
         }
         // Wait for this request's reply; a little past the deadline, so a command taken just
         // before it is still answered truthfully.
@@ -366,11 +390,7 @@ impl Server {
 }
 
 /// Runs the iceoryx2 command server until `stop` (or the loop stops). Own thread, own node.
-pub fn serve(
-    cfg: &DaemonConfig,
-    mut server: Server,
-    stop: &AtomicBool,
-) -> Result<(), IpcError> {
+pub fn serve(cfg: &DaemonConfig, mut server: Server, stop: &AtomicBool) -> Result<(), IpcError> {
     let t = &cfg.telemetry;
     let names = ServiceNames::new(&t.instance)?;
     let node = services::create_node(&format!("ehsd-{}-cmd", t.instance), &t.ipc_options())?;
@@ -384,8 +404,15 @@ pub fn serve(
                 let resp = server.handle(&active);
                 let kind = active.command_kind().map_or("unknown", CommandKind::name);
                 match resp.command_result() {
-                    Some(CommandResult::Ok) => tracing::info!(command = kind, source = active.source, "{}", resp.message()),
-                    _ => tracing::warn!(command = kind, source = active.source, "rejected: {}", resp.message()),
+                    Some(CommandResult::Ok) => {
+                        tracing::info!(command = kind, source = active.source, "{}", resp.message())
+                    }
+                    _ => tracing::warn!(
+                        command = kind,
+                        source = active.source,
+                        "rejected: {}",
+                        resp.message()
+                    ),
                 }
                 if let Err(e) = active.send_copy(resp) {
                     tracing::warn!(command = kind, "response not delivered: {e:?}");
@@ -431,7 +458,8 @@ mod tests {
     fn the_papers_gains_are_refused_as_unstable_at_1khz() {
         let t = translator();
         let p = PpcGains::PAPER;
-        let text = format!("k1 = {}\nk2 = {}\nk3 = {}\ngamma = 1.0\ncompensation = 0.0", p.k1, p.k2, p.k3);
+        let text =
+            format!("k1 = {}\nk2 = {}\nk3 = {}\ngamma = 1.0\ncompensation = 0.0", p.k1, p.k2, p.k3);
         let e = t.translate(&req(CommandKind::SetGains, 0, &text)).unwrap_err();
         assert!(e.contains("gain margin of 1.2"), "{e}");
         // The default gains, sent back unchanged, pass.
@@ -442,7 +470,11 @@ mod tests {
     fn nested_tables_and_references_parse_with_the_config_syntax() {
         let t = translator();
         let (cmd, _) = t
-            .translate(&req(CommandKind::LoadReference, 0, "[reference]\nkind = \"sine\"\namplitude_m = 0.01\nfrequency_hz = 0.5"))
+            .translate(&req(
+                CommandKind::LoadReference,
+                0,
+                "[reference]\nkind = \"sine\"\namplitude_m = 0.01\nfrequency_hz = 0.5",
+            ))
             .unwrap();
         assert!(matches!(cmd, Some(LoopCommand::Reference(_))));
         let e = t.translate(&req(CommandKind::LoadReference, 0, "kind = \"nope\"")).err().unwrap();

@@ -8,10 +8,10 @@ use serde::{Deserialize, Serialize};
 use crate::can::CanProtocol;
 use crate::estimator::EstimatorTuning;
 use crate::load::{Load, LoadSpec};
+use crate::logger::LoggerConfig;
 use crate::params::{PlantParams, Uncertainty};
 use crate::reference::{Reference, ReferenceSpec, Waveform};
 use crate::rt::RtConfig;
-use crate::logger::LoggerConfig;
 use crate::scenario::ControllerSpec;
 use crate::supervisor::SupervisorConfig;
 use crate::telemetry::TelemetryConfig;
@@ -38,10 +38,7 @@ pub struct BusConfig {
 
 impl Default for BusConfig {
     fn default() -> Self {
-        Self {
-            kind: BusKind::Sim,
-            interface: "vcan0".into(),
-        }
+        Self { kind: BusKind::Sim, interface: "vcan0".into() }
     }
 }
 
@@ -253,9 +250,7 @@ pub struct LogConfig {
 
 impl Default for LogConfig {
     fn default() -> Self {
-        Self {
-            level: "info".into(),
-        }
+        Self { level: "info".into() }
     }
 }
 
@@ -290,10 +285,7 @@ impl Default for DaemonConfig {
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     #[error("{path}: {source}")]
-    Read {
-        path: String,
-        source: std::io::Error,
-    },
+    Read { path: String, source: std::io::Error },
     #[error("{path}: {message}")]
     Invalid { path: String, message: String },
 }
@@ -310,10 +302,8 @@ impl DaemonConfig {
     /// Reads and validates a file; relative profile and load paths are taken from its folder.
     pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
         let shown = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            path: shown.clone(),
-            source,
-        })?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| ConfigError::Read { path: shown.clone(), source })?;
         let mut c: DaemonConfig = toml::from_str(&text).map_err(|e| ConfigError::Invalid {
             path: shown.clone(),
             message: e.to_string().trim_end().to_owned(),
@@ -325,10 +315,7 @@ impl DaemonConfig {
                 c.sim.load = LoadSpec::File { path: dir.join(p) };
             }
         }
-        c.validate().map_err(|message| ConfigError::Invalid {
-            path: shown,
-            message,
-        })?;
+        c.validate().map_err(|message| ConfigError::Invalid { path: shown, message })?;
         Ok(c)
     }
 
@@ -350,10 +337,7 @@ impl DaemonConfig {
         }
         let l = &self.loop_;
         if !(l.rate_hz.is_finite() && (1.0..=10_000.0).contains(&l.rate_hz)) {
-            return Err(format!(
-                "loop.rate_hz must be within 1..=10000 Hz, got {}",
-                l.rate_hz
-            ));
+            return Err(format!("loop.rate_hz must be within 1..=10000 Hz, got {}", l.rate_hz));
         }
         if l.pacing == Pacing::Sensor
             && !(l.sensor_timeout_ms.is_finite() && l.sensor_timeout_ms > 0.0)
@@ -363,14 +347,8 @@ impl DaemonConfig {
                 l.sensor_timeout_ms
             ));
         }
-        self.controller
-            .ppc
-            .validate()
-            .map_err(|e| format!("controller.ppc.{e}"))?;
-        self.controller
-            .pi
-            .validate()
-            .map_err(|e| format!("controller.{e}"))?;
+        self.controller.ppc.validate().map_err(|e| format!("controller.ppc.{e}"))?;
+        self.controller.pi.validate().map_err(|e| format!("controller.{e}"))?;
         self.model.validate().map_err(|e| format!("model.{e}"))?;
         if self.estimator.delay_samples > 1 {
             return Err(format!(
@@ -448,9 +426,7 @@ impl DaemonConfig {
 
     /// The command saturation in force, V.
     pub fn command_max_v(&self) -> f64 {
-        self.limits
-            .command_max_v
-            .unwrap_or_else(|| self.model.u_max_v())
+        self.limits.command_max_v.unwrap_or_else(|| self.model.u_max_v())
     }
 
     /// A few lines for `--check-config`.

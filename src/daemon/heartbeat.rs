@@ -112,10 +112,16 @@ mod tests {
         h.set_running();
         h.beat(5, DaemonState::WaitingForSensors, 0);
         let v = h.view();
-        assert_eq!((v.cycles, v.state(), v.was_enabled), (5, DaemonState::WaitingForSensors, false));
+        assert_eq!(
+            (v.cycles, v.state(), v.was_enabled),
+            (5, DaemonState::WaitingForSensors, false)
+        );
         h.beat(6, DaemonState::Enabled, 0);
         h.beat(7, DaemonState::Fault, FaultKind::StalePosition.bit());
         let v = h.view();
-        assert_eq!((v.cycles, v.state(), v.fault_bits, v.was_enabled), (7, DaemonState::Fault, 1, true));
+        assert_eq!(
+            (v.cycles, v.state(), v.fault_bits, v.was_enabled),
+            (7, DaemonState::Fault, 1, true)
+        );
     }
 }

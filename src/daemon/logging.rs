@@ -33,9 +33,7 @@ pub fn validate_level(level: &str) -> Result<(), String> {
             return Err(bad());
         }
     }
-    EnvFilter::try_new(level)
-        .map(|_| ())
-        .map_err(|e| format!("{level:?}: {e}"))
+    EnvFilter::try_new(level).map(|_| ()).map_err(|e| format!("{level:?}: {e}"))
 }
 
 /// Installs the global subscriber (once per process; later calls do nothing).

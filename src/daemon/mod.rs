@@ -32,8 +32,8 @@ use crate::canbus::SendOutcome;
 use crate::rt::{self, monotonic_now, Periodic, RtReport};
 
 use bus::{Bus, CanBusAdapter, SimBus};
-use config::{BusKind, DaemonConfig, OnFault, Pacing};
 use command::{LoopMailbox, MailboxCounts};
+use config::{BusKind, DaemonConfig, OnFault, Pacing};
 use cycle::{Cycle, CycleCounters, DaemonState, FaultKind};
 use publish::{PublishCounters, StatusStatics, TelemetryTx};
 use stats::{HistSummary, LogHistogram, TrackingSummary};
@@ -177,18 +177,15 @@ pub fn run(cfg: &DaemonConfig, opts: &RunOptions) -> Result<Status, RunError> {
     let server = cfg.telemetry.enabled.then(|| {
         let server = command::Server::new(cfg, chan, opts.heartbeat.clone());
         let c = cfg.clone();
-        std::thread::Builder::new()
-            .name("ehsd-cmd".into())
-            .spawn(move || {
-                helpers::pin_helper_thread(&c.rt, "ehsd-cmd");
-                if let Err(e) = command::serve(&c, server, stop) {
-                    tracing::error!("command server: {e}");
-                }
-            })
+        std::thread::Builder::new().name("ehsd-cmd".into()).spawn(move || {
+            helpers::pin_helper_thread(&c.rt, "ehsd-cmd");
+            if let Err(e) = command::serve(&c, server, stop) {
+                tracing::error!("command server: {e}");
+            }
+        })
     });
-    let server = server
-        .transpose()
-        .map_err(|e| RunError::Setup(format!("spawn command thread: {e}")))?;
+    let server =
+        server.transpose().map_err(|e| RunError::Setup(format!("spawn command thread: {e}")))?;
     let (telemetry, publisher) = match start_publisher(cfg) {
         Ok(x) => x,
         Err(e) => {
@@ -308,9 +305,7 @@ fn spawn_loop<B: Bus + Send + 'static>(
             r
         })
         .map_err(|e| RunError::Setup(format!("spawn loop thread: {e}")))?;
-    handle
-        .join()
-        .map_err(|_| RunError::Setup("loop thread panicked".into()))?
+    handle.join().map_err(|_| RunError::Setup("loop thread panicked".into()))?
 }
 
 /// Ends the cycle: sends its frames, counting outcomes.
@@ -372,7 +367,11 @@ fn run_loop<B: Bus>(
     let session = rt::setup_current_thread(&cfg.rt).map_err(|e| RunError::Rt(e.to_string()))?;
     let rt_report = session.report().clone();
     if let Some(p) = &mut ports {
-        p.set_statics(StatusStatics::new(opts.config_hash, cfg.bus.kind == BusKind::Can, &rt_report));
+        p.set_statics(StatusStatics::new(
+            opts.config_hash,
+            cfg.bus.kind == BusKind::Can,
+            &rt_report,
+        ));
     }
     for d in &rt_report.degraded {
         tracing::warn!("running degraded: {d}");
@@ -403,9 +402,7 @@ fn run_loop<B: Bus>(
     // ---- hot loop: no allocation, no locks, no logging below this line ----
     let reason = match cfg.loop_.pacing {
         Pacing::Timer => {
-            let n_cycles = opts
-                .duration_s
-                .map(|d| (d * cfg.loop_.rate_hz).round() as u64);
+            let n_cycles = opts.duration_s.map(|d| (d * cfg.loop_.rate_hz).round() as u64);
             let mut pacer = Periodic::new(period_ns);
             let mut last: Option<(u64, u64)> = None;
             loop {
@@ -437,7 +434,15 @@ fn run_loop<B: Bus>(
                 send_output(&mut bus, &out, &mut stats.tx);
                 stats.cycles += 1;
                 hb.beat(stats.cycles, out.state, cycle.fault_bits());
-                after_cycle(&mut ports, &mut mailbox, &mut cycle, &mut stats, tick.woke_ns, tick.latency_ns, last_work);
+                after_cycle(
+                    &mut ports,
+                    &mut mailbox,
+                    &mut cycle,
+                    &mut stats,
+                    tick.woke_ns,
+                    tick.latency_ns,
+                    last_work,
+                );
                 let work = monotonic_now().saturating_sub(tick.woke_ns);
                 last_work = work;
                 stats.work.record(work);
@@ -541,11 +546,7 @@ fn build_status<B: Bus>(
         rejects.insert(r.name().to_owned(), cycle.rejects().get(r).into());
     }
     let sp = cycle.last_setpoint();
-    let exit_code = if cycle.fault().is_some() {
-        EXIT_FAULT
-    } else {
-        0
-    };
+    let exit_code = if cycle.fault().is_some() { EXIT_FAULT } else { 0 };
     Status {
         exit_reason: reason,
         exit_code,
@@ -664,8 +665,13 @@ mod tests {
         let publisher = publish::Publisher::open(&cfg.telemetry).unwrap();
         let names = ServiceNames::new(&cfg.telemetry.instance).unwrap();
         let node = services::create_node("unit-sub", &cfg.telemetry.ipc_options()).unwrap();
-        let sub = services::telemetry_service(&node, &names).unwrap().subscriber_builder().create().unwrap();
-        let status_sub = services::status_service(&node, &names).unwrap().subscriber_builder().create().unwrap();
+        let sub = services::telemetry_service(&node, &names)
+            .unwrap()
+            .subscriber_builder()
+            .create()
+            .unwrap();
+        let status_sub =
+            services::status_service(&node, &names).unwrap().subscriber_builder().create().unwrap();
         let (mut chan, mut mb) = mailbox();
         let mut stats = LoopStats::new();
         let hold = Envelope { seq: 1, deadline_ns: u64::MAX, cmd: LoopCommand::Hold };
@@ -687,7 +693,8 @@ mod tests {
         // The Hold was applied in cycle 0 (before the valve enabled): take its reply.
         let reply = chan.try_recv().expect("the loop answered");
         assert!(reply.applied.as_ref().unwrap().ok);
-        chan.try_send(Envelope { seq: 2, deadline_ns: u64::MAX, cmd: LoopCommand::Release }).unwrap();
+        chan.try_send(Envelope { seq: 2, deadline_ns: u64::MAX, cmd: LoopCommand::Release })
+            .unwrap();
         let mut received = Vec::with_capacity(4000);
         assert_no_alloc::reset_violation_count();
         for chunk in 1..11 {

@@ -44,14 +44,8 @@ pub struct BusInfo {
 impl BusInfo {
     pub fn of(cfg: &DaemonConfig) -> Self {
         match cfg.bus.kind {
-            BusKind::Can => Self {
-                kind: "can",
-                interface: Some(cfg.bus.interface.clone()),
-            },
-            BusKind::Sim => Self {
-                kind: "sim",
-                interface: None,
-            },
+            BusKind::Can => Self { kind: "can", interface: Some(cfg.bus.interface.clone()) },
+            BusKind::Sim => Self { kind: "sim", interface: None },
         }
     }
 
@@ -70,11 +64,7 @@ pub fn rt_label(rt: &RtReport) -> String {
         SchedPolicy::RoundRobin => format!("SCHED_RR {}", rt.priority),
         p => format!("SCHED_{}", format!("{p:?}").to_uppercase()),
     };
-    let lock = if rt.memory_locked {
-        "mlockall"
-    } else {
-        "no mlockall"
-    };
+    let lock = if rt.memory_locked { "mlockall" } else { "no mlockall" };
     format!("{sched}, {lock}")
 }
 
@@ -88,11 +78,7 @@ pub fn status_text(
 ) -> String {
     let what = if v.stopped {
         match FaultKind::of_bits(v.fault_bits) {
-            Some(f) => format!(
-                "stopped after {} cycles, fault {} latched",
-                v.cycles,
-                f.name()
-            ),
+            Some(f) => format!("stopped after {} cycles, fault {} latched", v.cycles, f.name()),
             None => format!("stopped after {} cycles", v.cycles),
         }
     } else if !v.running {
@@ -106,11 +92,7 @@ pub fn status_text(
             }
             DaemonState::Enabled => format!("enabled, cycle {}, no fault", v.cycles),
             DaemonState::Fault => match FaultKind::of_bits(v.fault_bits) {
-                Some(f) => format!(
-                    "fault {} latched, valve safe, cycle {}",
-                    f.name(),
-                    v.cycles
-                ),
+                Some(f) => format!("fault {} latched, valve safe, cycle {}", f.name(), v.cycles),
                 None => format!("fault latched, valve safe, cycle {}", v.cycles),
             },
         }
@@ -352,31 +334,22 @@ impl Notifier {
     /// starts nothing and `finish` is a no-op.
     pub fn spawn(hb: Arc<Heartbeat>, opts: NotifyOptions) -> std::io::Result<Self> {
         let watchdog = sd_notify::watchdog_enabled();
-        let shared = Arc::new(Shared {
-            hb,
-            opts,
-            watchdog,
-            quit: AtomicBool::new(false),
-        });
+        let shared = Arc::new(Shared { hb, opts, watchdog, quit: AtomicBool::new(false) });
         let decider = Arc::new(std::sync::Mutex::new(Decider::new()));
         let active =
             std::env::var_os("NOTIFY_SOCKET").is_some() || shared.opts.status_file.is_some();
         let thread = if active {
             let (s, d) = (shared.clone(), decider.clone());
             let period = check_period(watchdog);
-            Some(
-                std::thread::Builder::new()
-                    .name("ehsd-notify".into())
-                    .spawn(move || {
-                        while !s.quit.load(Ordering::Acquire) {
-                            {
-                                let mut d = d.lock().unwrap_or_else(|e| e.into_inner());
-                                s.check(&mut d, None, None);
-                            }
-                            std::thread::park_timeout(period);
-                        }
-                    })?,
-            )
+            Some(std::thread::Builder::new().name("ehsd-notify".into()).spawn(move || {
+                while !s.quit.load(Ordering::Acquire) {
+                    {
+                        let mut d = d.lock().unwrap_or_else(|e| e.into_inner());
+                        s.check(&mut d, None, None);
+                    }
+                    std::thread::park_timeout(period);
+                }
+            })?)
         } else {
             None
         };
@@ -387,11 +360,7 @@ impl Notifier {
                 check_period(Some(w)).as_millis()
             );
         }
-        Ok(Self {
-            shared,
-            decider,
-            thread,
-        })
+        Ok(Self { shared, decider, thread })
     }
 
     /// After `daemon::run` returned: stops the thread, sends `STOPPING=1` and the exit status,
@@ -421,21 +390,11 @@ mod tests {
         was_enabled: bool,
         stopped: bool,
     ) -> HeartbeatView {
-        HeartbeatView {
-            cycles,
-            state: state as u8,
-            fault_bits,
-            running,
-            was_enabled,
-            stopped,
-        }
+        HeartbeatView { cycles, state: state as u8, fault_bits, running, was_enabled, stopped }
     }
 
     fn can() -> BusInfo {
-        BusInfo {
-            kind: "can",
-            interface: Some("vcan0".into()),
-        }
+        BusInfo { kind: "can", interface: Some("vcan0".into()) }
     }
 
     fn fifo() -> RtReport {
@@ -455,11 +414,7 @@ mod tests {
     #[test]
     fn nothing_but_status_before_the_loop_runs() {
         let mut d = Decider::new();
-        let m = d.step(
-            &view(0, DaemonState::Init, 0, false, false, false),
-            None,
-            &can(),
-        );
+        let m = d.step(&view(0, DaemonState::Init, 0, false, false, false), None, &can());
         assert!(!m.ready && !m.watchdog && !m.stopping);
         assert_eq!(m.status.as_deref(), Some("real-time set-up; can vcan0"));
     }
@@ -502,21 +457,10 @@ mod tests {
     #[test]
     fn ready_once_after_enable_and_never_again() {
         let mut d = Decider::new();
-        let m = d.step(
-            &view(10, DaemonState::Enabled, 0, true, true, false),
-            None,
-            &can(),
-        );
+        let m = d.step(&view(10, DaemonState::Enabled, 0, true, true, false), None, &can());
         assert!(m.ready && m.watchdog);
-        assert_eq!(
-            m.status.as_deref(),
-            Some("enabled, cycle 10, no fault; can vcan0")
-        );
-        let m = d.step(
-            &view(20, DaemonState::Enabled, 0, true, true, false),
-            None,
-            &can(),
-        );
+        assert_eq!(m.status.as_deref(), Some("enabled, cycle 10, no fault; can vcan0"));
+        let m = d.step(&view(20, DaemonState::Enabled, 0, true, true, false), None, &can());
         assert!(!m.ready && m.watchdog);
         assert!(d.ready_sent());
     }
@@ -524,17 +468,9 @@ mod tests {
     #[test]
     fn a_latched_fault_keeps_feeding_the_watchdog_and_says_which() {
         let mut d = Decider::new();
-        d.step(
-            &view(10, DaemonState::Enabled, 0, true, true, false),
-            None,
-            &can(),
-        );
+        d.step(&view(10, DaemonState::Enabled, 0, true, true, false), None, &can());
         let bits = FaultKind::StalePosition.bit();
-        let m = d.step(
-            &view(30, DaemonState::Fault, bits, true, true, false),
-            None,
-            &can(),
-        );
+        let m = d.step(&view(30, DaemonState::Fault, bits, true, true, false), None, &can());
         assert!(m.watchdog && !m.ready);
         assert_eq!(
             m.status.as_deref(),
@@ -547,11 +483,7 @@ mod tests {
         let mut d = Decider::new();
         let bits = FaultKind::PositionLimit.bit();
         for c in [5, 10, 15] {
-            let m = d.step(
-                &view(c, DaemonState::Fault, bits, true, false, false),
-                None,
-                &can(),
-            );
+            let m = d.step(&view(c, DaemonState::Fault, bits, true, false, false), None, &can());
             assert!(!m.ready && m.watchdog);
         }
         assert!(!d.ready_sent());
@@ -560,26 +492,11 @@ mod tests {
     #[test]
     fn stopping_once_when_the_loop_leaves_and_no_more_watchdog() {
         let mut d = Decider::new();
-        d.step(
-            &view(10, DaemonState::Enabled, 0, true, true, false),
-            None,
-            &can(),
-        );
-        let m = d.step(
-            &view(12, DaemonState::Enabled, 0, true, true, true),
-            None,
-            &can(),
-        );
+        d.step(&view(10, DaemonState::Enabled, 0, true, true, false), None, &can());
+        let m = d.step(&view(12, DaemonState::Enabled, 0, true, true, true), None, &can());
         assert!(m.stopping && !m.watchdog && !m.ready);
-        assert_eq!(
-            m.status.as_deref(),
-            Some("stopped after 12 cycles; can vcan0")
-        );
-        let m = d.step(
-            &view(12, DaemonState::Enabled, 0, true, true, true),
-            None,
-            &can(),
-        );
+        assert_eq!(m.status.as_deref(), Some("stopped after 12 cycles; can vcan0"));
+        let m = d.step(&view(12, DaemonState::Enabled, 0, true, true, true), None, &can());
         assert!(m.is_empty(), "{m:?}");
         let f = d.finish(None, None);
         assert!(!f.stopping, "STOPPING=1 was already sent");
@@ -620,18 +537,9 @@ mod tests {
 
     #[test]
     fn check_period_is_a_quarter_of_the_watchdog() {
-        assert_eq!(
-            check_period(Some(Duration::from_secs(2))),
-            Duration::from_millis(500)
-        );
-        assert_eq!(
-            check_period(Some(Duration::from_secs(20))),
-            Duration::from_secs(1)
-        );
-        assert_eq!(
-            check_period(Some(Duration::from_millis(20))),
-            Duration::from_millis(10)
-        );
+        assert_eq!(check_period(Some(Duration::from_secs(2))), Duration::from_millis(500));
+        assert_eq!(check_period(Some(Duration::from_secs(20))), Duration::from_secs(1));
+        assert_eq!(check_period(Some(Duration::from_millis(20))), Duration::from_millis(10));
         assert_eq!(check_period(None), Duration::from_secs(1));
     }
 }

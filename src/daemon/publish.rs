@@ -122,7 +122,11 @@ pub struct TelemetryRx {
 }
 
 /// The rings between loop and publisher (allocates; before the loop).
-pub fn channel(cfg: &TelemetryConfig, rate_hz: f64, statics: StatusStatics) -> (TelemetryTx, TelemetryRx) {
+pub fn channel(
+    cfg: &TelemetryConfig,
+    rate_hz: f64,
+    statics: StatusStatics,
+) -> (TelemetryTx, TelemetryRx) {
     let (stx, srx) = RingBuffer::new(SAMPLE_RING);
     let (qtx, qrx) = RingBuffer::new(STATUS_RING);
     let shared = Arc::new(Shared::default());
@@ -150,7 +154,14 @@ impl TelemetryTx {
     /// Queues the cycle's sample: one copy into the ring; dropped and counted if full.
     /// `executed` is the number of cycles run before this one (the sample's `cycle`).
     #[inline]
-    pub fn publish_cycle(&mut self, cycle: &Cycle, executed: u64, time_ns: u64, latency_ns: u64, work_ns: u64) {
+    pub fn publish_cycle(
+        &mut self,
+        cycle: &Cycle,
+        executed: u64,
+        time_ns: u64,
+        latency_ns: u64,
+        work_ns: u64,
+    ) {
         let mut v = TelemetrySample::default();
         cycle.fill_telemetry(&mut v);
         v.period = v.cycle;
@@ -166,7 +177,12 @@ impl TelemetryTx {
 
     /// Every `status_every` cycles: queue the status sample and check the supervisor.
     /// Returns the fault to latch if the supervisor's heartbeat is overdue.
-    pub(super) fn every_status(&mut self, cycle: &Cycle, stats: &LoopStats, now_ns: u64) -> Option<FaultKind> {
+    pub(super) fn every_status(
+        &mut self,
+        cycle: &Cycle,
+        stats: &LoopStats,
+        now_ns: u64,
+    ) -> Option<FaultKind> {
         let last = self.shared.last_heartbeat_ns.load(Ordering::Acquire);
         // No heartbeat yet: the clock runs from the loop start.
         let age = now_ns.saturating_sub(last.max(self.start_ns));
@@ -206,7 +222,13 @@ impl TelemetryTx {
         self.statics = statics;
     }
 
-    fn fill_status(&mut self, cycle: &Cycle, stats: &LoopStats, now_ns: u64, supervisor_alive: bool) {
+    fn fill_status(
+        &mut self,
+        cycle: &Cycle,
+        stats: &LoopStats,
+        now_ns: u64,
+        supervisor_alive: bool,
+    ) {
         let st = self.statics;
         let c = cycle.counters();
         let published = self.shared.published.load(Ordering::Relaxed);
@@ -266,7 +288,8 @@ fn fill_hist(out: &mut HistStats, h: &LogHistogram) {
 /// The iceoryx2 side: open the services of `cfg.instance`. Errors name the service.
 pub struct Publisher {
     _node: iceoryx2::node::Node<iceoryx2::service::ipc::Service>,
-    telemetry: iceoryx2::port::publisher::Publisher<iceoryx2::service::ipc::Service, TelemetrySample, ()>,
+    telemetry:
+        iceoryx2::port::publisher::Publisher<iceoryx2::service::ipc::Service, TelemetrySample, ()>,
     status: iceoryx2::port::publisher::Publisher<iceoryx2::service::ipc::Service, StatusSample, ()>,
     heartbeat: iceoryx2::port::subscriber::Subscriber<
         iceoryx2::service::ipc::Service,

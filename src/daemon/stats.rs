@@ -28,11 +28,7 @@ impl Default for LogHistogram {
 
 impl std::fmt::Debug for LogHistogram {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(
-            f,
-            "LogHistogram {{ count: {}, min: {}, max: {} }}",
-            self.count, self.min, self.max
-        )
+        write!(f, "LogHistogram {{ count: {}, min: {}, max: {} }}", self.count, self.min, self.max)
     }
 }
 
@@ -61,13 +57,7 @@ fn bucket_high(i: usize) -> u64 {
 
 impl LogHistogram {
     pub const fn new() -> Self {
-        Self {
-            counts: [0; BUCKETS],
-            count: 0,
-            sum: 0,
-            min: u64::MAX,
-            max: 0,
-        }
+        Self { counts: [0; BUCKETS], count: 0, sum: 0, min: u64::MAX, max: 0 }
     }
 
     #[inline]
@@ -221,16 +211,8 @@ impl TrackingStats {
             self.filled = (self.filled + 1).min(WINDOW_SLOTS);
         }
         // NaN propagates as the maximum: a NaN error must not look like a good one.
-        self.slots[self.head] = if a.is_nan() {
-            f64::NAN
-        } else {
-            self.slots[self.head].max(a)
-        };
-        self.max_abs_m = if a.is_nan() {
-            f64::NAN
-        } else {
-            self.max_abs_m.max(a)
-        };
+        self.slots[self.head] = if a.is_nan() { f64::NAN } else { self.slots[self.head].max(a) };
+        self.max_abs_m = if a.is_nan() { f64::NAN } else { self.max_abs_m.max(a) };
         self.in_head += 1;
         self.sum_sq += e_m * e_m;
         self.n += 1;
@@ -253,11 +235,7 @@ impl TrackingStats {
         TrackingSummary {
             samples: self.n,
             max_abs_m: self.max_abs_m,
-            rms_m: if self.n == 0 {
-                0.0
-            } else {
-                (self.sum_sq / self.n as f64).sqrt()
-            },
+            rms_m: if self.n == 0 { 0.0 } else { (self.sum_sq / self.n as f64).sqrt() },
             max_abs_last_1s_m: self.recent_max(WINDOW_SLOTS / 5),
             max_abs_last_5s_m: self.recent_max(WINDOW_SLOTS),
         }
@@ -291,11 +269,7 @@ mod tests {
             let b = bucket_of(v);
             assert!(b < BUCKETS);
             assert!(b >= last, "bucket order at {v}");
-            assert!(
-                bucket_high(b) >= v,
-                "v {v} above its bucket's high edge {}",
-                bucket_high(b)
-            );
+            assert!(bucket_high(b) >= v, "v {v} above its bucket's high edge {}", bucket_high(b));
             if b > 0 {
                 assert!(bucket_high(b - 1) < v, "v {v} also fits bucket {}", b - 1);
             }

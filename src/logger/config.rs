@@ -167,7 +167,8 @@ mod tests {
     #[test]
     fn toml_keys_and_columns() {
         let c: LoggerConfig =
-            toml::from_str("format = \"both\"\nrotate_mb = 0\ncsv_fields = [\"cycle\", \"e_m\"]").unwrap();
+            toml::from_str("format = \"both\"\nrotate_mb = 0\ncsv_fields = [\"cycle\", \"e_m\"]")
+                .unwrap();
         assert_eq!(c.format, Format::Both);
         assert_eq!(c.rotate_bytes(), None);
         assert_eq!(c.rotate_ns(), Some(3_600_000_000_000));

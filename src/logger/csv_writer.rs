@@ -42,7 +42,14 @@ impl CsvLog {
         events
             .write_record(["time_ns", "kind", "cycle", "after_cycle", "lost", "detail"])
             .map_err(|e| format!("{}: {e}", ep.display()))?;
-        Ok(Self { path: path.to_path_buf(), columns, out, events, row: String::with_capacity(1024), bytes: line.len() as u64 })
+        Ok(Self {
+            path: path.to_path_buf(),
+            columns,
+            out,
+            events,
+            row: String::with_capacity(1024),
+            bytes: line.len() as u64,
+        })
     }
 
     pub fn path(&self) -> &Path {
@@ -74,9 +81,19 @@ impl CsvLog {
 
     pub fn event(&mut self, e: &LoggerEvent) -> Result<(), String> {
         let opt = |v: Option<u64>| v.map(|c| c.to_string()).unwrap_or_default();
-        let kind = serde_json::to_value(e.kind).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default();
+        let kind = serde_json::to_value(e.kind)
+            .ok()
+            .and_then(|v| v.as_str().map(String::from))
+            .unwrap_or_default();
         self.events
-            .write_record([e.time_ns.to_string(), kind, opt(e.cycle), opt(e.after_cycle), e.lost.to_string(), e.detail.clone()])
+            .write_record([
+                e.time_ns.to_string(),
+                kind,
+                opt(e.cycle),
+                opt(e.after_cycle),
+                e.lost.to_string(),
+                e.detail.clone(),
+            ])
             .map_err(|err| format!("{}: {err}", events_path(&self.path).display()))
     }
 
@@ -88,7 +105,8 @@ impl CsvLog {
     /// Flushes and syncs both files.
     pub fn finish(mut self) -> Result<(), String> {
         self.flush()?;
-        let f = self.out.into_inner().map_err(|e| format!("{}: {}", self.path.display(), e.error()))?;
+        let f =
+            self.out.into_inner().map_err(|e| format!("{}: {}", self.path.display(), e.error()))?;
         f.sync_all().map_err(|e| format!("{}: {e}", self.path.display()))
     }
 }

@@ -72,7 +72,9 @@ impl GapDetector {
         let step = match self.last {
             None => Step::First { cycle },
             Some((last, _)) if cycle == last.wrapping_add(1) => Step::Next,
-            Some((last, _)) if cycle > last => Step::Gap { after: last, cycle, lost: cycle - last - 1 },
+            Some((last, _)) if cycle > last => {
+                Step::Gap { after: last, cycle, lost: cycle - last - 1 }
+            }
             Some((last, last_t)) if time_ns > last_t => Step::Restart { last, cycle, lost: cycle },
             Some(_) => Step::Stale,
         };

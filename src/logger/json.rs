@@ -137,7 +137,8 @@ pub fn decode_sample(data: &[u8]) -> Result<Decoded, String> {
                 v.parse().map_err(|_| format!("{name}: not a number: {v:?}"))?
             };
         } else {
-            let n: u64 = v.parse().map_err(|_| format!("{name}: not an unsigned integer: {v:?}"))?;
+            let n: u64 =
+                v.parse().map_err(|_| format!("{name}: not an unsigned integer: {v:?}"))?;
             values[i] = n as f64;
             match name {
                 "cycle" => cycle = Some(n),
@@ -163,13 +164,21 @@ mod tests {
 
     #[test]
     fn the_u64_fields_are_exactly_cycle_and_time_ns() {
-        let names: Vec<_> = FIELDS.iter().filter(|f| f.ty == FieldType::U64).map(|f| f.name).collect();
+        let names: Vec<_> =
+            FIELDS.iter().filter(|f| f.ty == FieldType::U64).map(|f| f.name).collect();
         assert_eq!(names, ["cycle", "period", "time_ns"], "exact_u64 must list every u64 field");
     }
 
     #[test]
     fn encoding_is_valid_json_that_matches_the_schema_keys() {
-        let mut s = TelemetrySample { cycle: 7, time_ns: u64::MAX - 1, rho: 1e-300, u_v: -0.0, flags: 9, ..Default::default() };
+        let mut s = TelemetrySample {
+            cycle: 7,
+            time_ns: u64::MAX - 1,
+            rho: 1e-300,
+            u_v: -0.0,
+            flags: 9,
+            ..Default::default()
+        };
         s.rejects[6] = u32::MAX;
         s.e_m = f64::NAN;
         let mut out = String::new();

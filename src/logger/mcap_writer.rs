@@ -74,11 +74,17 @@ pub struct McapLog {
 
 impl McapLog {
     /// Creates `path` (must not exist) with its schemas, channels and metadata.
-    pub fn create(path: &Path, instance: &str, compress: bool, clock: ClockInfo) -> Result<Self, String> {
+    pub fn create(
+        path: &Path,
+        instance: &str,
+        compress: bool,
+        clock: ClockInfo,
+    ) -> Result<Self, String> {
         let err = |e: &dyn std::fmt::Display| format!("{}: {e}", path.display());
         let file = File::create_new(path).map_err(|e| err(&e))?;
         let len = Arc::new(AtomicU64::new(0));
-        let sink = Counted { inner: BufWriter::with_capacity(1 << 20, file), pos: 0, len: len.clone() };
+        let sink =
+            Counted { inner: BufWriter::with_capacity(1 << 20, file), pos: 0, len: len.clone() };
         let opts = WriteOptions::new()
             .compression(compress.then_some(Compression::Zstd))
             // One thread: the host has two cores and the daemon's loop needs one.
@@ -95,15 +101,29 @@ impl McapLog {
         for (k, ((name, schema), topic)) in schemas.iter().zip(topics(instance)).enumerate() {
             let data = serde_json::to_vec(schema).expect("schema serialises");
             let sid = writer.add_schema(name, "jsonschema", &data).map_err(|e| err(&e))?;
-            channels[k] = writer.add_channel(sid, &topic, "json", &BTreeMap::new()).map_err(|e| err(&e))?;
+            channels[k] =
+                writer.add_channel(sid, &topic, "json", &BTreeMap::new()).map_err(|e| err(&e))?;
         }
         let meta = BTreeMap::from([
             ("instance".to_string(), instance.to_string()),
             ("log_time_clock".to_string(), "CLOCK_MONOTONIC".to_string()),
-            ("realtime_minus_monotonic_ns".to_string(), clock.realtime_minus_monotonic_ns.to_string()),
+            (
+                "realtime_minus_monotonic_ns".to_string(),
+                clock.realtime_minus_monotonic_ns.to_string(),
+            ),
         ]);
-        writer.write_metadata(&Metadata { name: "ehsd.clock".into(), metadata: meta }).map_err(|e| err(&e))?;
-        Ok(Self { path: path.to_path_buf(), writer, channels, seq: [0; 3], buf: String::with_capacity(2048), messages: 0, len })
+        writer
+            .write_metadata(&Metadata { name: "ehsd.clock".into(), metadata: meta })
+            .map_err(|e| err(&e))?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            writer,
+            channels,
+            seq: [0; 3],
+            buf: String::with_capacity(2048),
+            messages: 0,
+            len,
+        })
     }
 
     pub fn path(&self) -> &Path {
@@ -121,7 +141,12 @@ impl McapLog {
     }
 
     fn write(&mut self, k: usize, time_ns: u64, data: &[u8]) -> Result<(), String> {
-        let header = MessageHeader { channel_id: self.channels[k], sequence: self.seq[k], log_time: time_ns, publish_time: time_ns };
+        let header = MessageHeader {
+            channel_id: self.channels[k],
+            sequence: self.seq[k],
+            log_time: time_ns,
+            publish_time: time_ns,
+        };
         self.seq[k] = self.seq[k].wrapping_add(1);
         self.messages += 1;
         self.writer

@@ -61,14 +61,18 @@ pub struct Recorder {
 }
 
 fn realtime_minus_monotonic(now_mono_ns: u64) -> i128 {
-    let rt = SystemTime::now().duration_since(SystemTime::UNIX_EPOCH).map(|d| d.as_nanos() as i128).unwrap_or(0);
+    let rt = SystemTime::now()
+        .duration_since(SystemTime::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as i128)
+        .unwrap_or(0);
     rt - now_mono_ns as i128
 }
 
 impl Recorder {
     /// Creates the folder and the first file(s), and writes the start event.
     pub fn open(cfg: &LoggerConfig, instance: &str, now_ns: u64) -> Result<Self, String> {
-        std::fs::create_dir_all(&cfg.dir).map_err(|e| format!("logger.dir {}: {e}", cfg.dir.display()))?;
+        std::fs::create_dir_all(&cfg.dir)
+            .map_err(|e| format!("logger.dir {}: {e}", cfg.dir.display()))?;
         let mut r = Self {
             cfg: cfg.clone(),
             instance: instance.into(),
@@ -155,26 +159,39 @@ impl Recorder {
             return Ok(());
         }
         if self.stats.first_cycle.is_none() {
-            let from = if history { "from the service history (recorded before the logger connected)" } else { "live" };
+            let from = if history {
+                "from the service history (recorded before the logger connected)"
+            } else {
+                "live"
+            };
             let cont = match &self.resumed {
                 Some(m) => format!("; continues {} (last recorded cycle {})", m.file, m.cycle),
                 None => String::new(),
             };
             self.stats.first_cycle = Some(s.cycle);
-            self.event(LoggerEvent::new(EventKind::FirstSample, t, format!("first sample {from}{cont}")).cycle(s.cycle))?;
+            self.event(
+                LoggerEvent::new(EventKind::FirstSample, t, format!("first sample {from}{cont}"))
+                    .cycle(s.cycle),
+            )?;
         }
         match step {
             Step::Stale | Step::Next | Step::First { .. } => {}
             Step::Gap { after, cycle, lost } => {
                 let why = match &self.resumed {
-                    Some(m) if m.cycle == after && self.stats.samples == 0 => "no logger was recording",
+                    Some(m) if m.cycle == after && self.stats.samples == 0 => {
+                        "no logger was recording"
+                    }
                     _ => "samples lost, or periods the daemon missed: status missed_cycles",
                 };
                 self.event(
-                    LoggerEvent::new(EventKind::Gap, t, format!("cycles {} to {} missing ({why})", after + 1, cycle - 1))
-                        .cycle(cycle)
-                        .after(after)
-                        .lost(lost),
+                    LoggerEvent::new(
+                        EventKind::Gap,
+                        t,
+                        format!("cycles {} to {} missing ({why})", after + 1, cycle - 1),
+                    )
+                    .cycle(cycle)
+                    .after(after)
+                    .lost(lost),
                 )?;
             }
             Step::Restart { last, cycle, lost } => {
@@ -183,7 +200,12 @@ impl Recorder {
                 } else {
                     "daemon restarted".to_string()
                 };
-                self.event(LoggerEvent::new(EventKind::Restart, t, detail).cycle(cycle).after(last).lost(lost))?;
+                self.event(
+                    LoggerEvent::new(EventKind::Restart, t, detail)
+                        .cycle(cycle)
+                        .after(last)
+                        .lost(lost),
+                )?;
             }
         }
         self.stats.samples += 1;
@@ -265,7 +287,11 @@ impl Recorder {
             return Ok(());
         }
         let file = self.current.clone();
-        resume::write(&self.cfg.dir, &self.instance, &Mark { boot_id: boot_id.clone(), cycle, time_ns, file })?;
+        resume::write(
+            &self.cfg.dir,
+            &self.instance,
+            &Mark { boot_id: boot_id.clone(), cycle, time_ns, file },
+        )?;
         self.marked = Some(cycle);
         Ok(())
     }

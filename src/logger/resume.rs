@@ -32,7 +32,8 @@ impl Mark {
     /// (The sample has no run id: a daemon that restarted while no logger ran, and got further
     /// than the old run's last recorded cycle, reads as one gap.)
     pub fn same_run(&self, cycle: u64, time_ns: u64) -> bool {
-        (cycle > self.cycle && time_ns > self.time_ns) || (cycle <= self.cycle && time_ns <= self.time_ns)
+        (cycle > self.cycle && time_ns > self.time_ns)
+            || (cycle <= self.cycle && time_ns <= self.time_ns)
     }
 }
 
@@ -69,7 +70,12 @@ mod tests {
     use super::*;
 
     fn mark() -> Mark {
-        Mark { boot_id: boot_id().unwrap(), cycle: 1000, time_ns: 2_000_000_000, file: "a.mcap".into() }
+        Mark {
+            boot_id: boot_id().unwrap(),
+            cycle: 1000,
+            time_ns: 2_000_000_000,
+            file: "a.mcap".into(),
+        }
     }
 
     #[test]

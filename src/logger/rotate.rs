@@ -32,7 +32,13 @@ pub fn stem(instance: &str, t: SystemTime, seq: u32) -> String {
 }
 
 /// The first stem in `dir` from `seq` on whose files (`exts`) do not exist yet, and its seq.
-pub fn free_stem(dir: &Path, instance: &str, t: SystemTime, mut seq: u32, exts: &[&str]) -> (PathBuf, u32) {
+pub fn free_stem(
+    dir: &Path,
+    instance: &str,
+    t: SystemTime,
+    mut seq: u32,
+    exts: &[&str],
+) -> (PathBuf, u32) {
     loop {
         let base = dir.join(stem(instance, t, seq));
         if exts.iter().all(|e| !base.with_extension(e).exists()) {

@@ -93,7 +93,8 @@ pub fn run(settings: &RunSettings, stop: &AtomicBool) -> Result<RunSummary, Stri
         .buffer_size(TELEMETRY_BUFFER)
         .create()
         .map_err(|e| port_err(&names.telemetry, e).to_string())?;
-    let status_sub = sta.subscriber_builder().create().map_err(|e| port_err(&names.status, e).to_string())?;
+    let status_sub =
+        sta.subscriber_builder().create().map_err(|e| port_err(&names.status, e).to_string())?;
 
     let rec = Recorder::open(cfg, &settings.instance, connect_ns)?;
     let (tx, rx) = mpsc::sync_channel::<Msg>(cfg.queue_samples);
@@ -152,9 +153,7 @@ pub fn run(settings: &RunSettings, stop: &AtomicBool) -> Result<RunSummary, Stri
         let _ = node.wait(poll);
     }
     drop(tx);
-    let (rec, now) = writer
-        .join()
-        .map_err(|_| "writer thread panicked".to_string())??;
+    let (rec, now) = writer.join().map_err(|_| "writer thread panicked".to_string())??;
     if let Some(e) = receive_error {
         return Err(e);
     }

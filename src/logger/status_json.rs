@@ -19,13 +19,44 @@ fn hist(h: &HistStats) -> Value {
 /// `s` as a JSON object (nested: `latency`, `work`; arrays: `rejects`, `*.log2`).
 pub fn encode_status(s: &StatusSample) -> Value {
     let StatusSample {
-        cycle, time_ns, uptime_ns, config_hash, overruns, missed_cycles, long_cycles,
-        enabled_cycles, saturated_cycles, envelope_violations, held_sample_cycles,
-        sensor_timeouts, frames_accepted_position, frames_accepted_pressure, frames_lost,
-        rx_budget_exhausted, tx_sent, tx_dropped, tx_link_down, telemetry_published,
-        telemetry_failed, commands_applied, commands_rejected, fault_cycle, rejects, latency,
-        work, rt_priority, version, fault_bits, rt_fifo, rt_memory_locked, rt_dma_latency_held,
-        bus, state, controller, flags, _pad,
+        cycle,
+        time_ns,
+        uptime_ns,
+        config_hash,
+        overruns,
+        missed_cycles,
+        long_cycles,
+        enabled_cycles,
+        saturated_cycles,
+        envelope_violations,
+        held_sample_cycles,
+        sensor_timeouts,
+        frames_accepted_position,
+        frames_accepted_pressure,
+        frames_lost,
+        rx_budget_exhausted,
+        tx_sent,
+        tx_dropped,
+        tx_link_down,
+        telemetry_published,
+        telemetry_failed,
+        commands_applied,
+        commands_rejected,
+        fault_cycle,
+        rejects,
+        latency,
+        work,
+        rt_priority,
+        version,
+        fault_bits,
+        rt_fifo,
+        rt_memory_locked,
+        rt_dma_latency_held,
+        bus,
+        state,
+        controller,
+        flags,
+        _pad,
     } = s;
     json!({
         "cycle": cycle, "time_ns": time_ns, "uptime_ns": uptime_ns, "config_hash": config_hash,
@@ -50,11 +81,14 @@ pub fn encode_status(s: &StatusSample) -> Value {
 pub fn schema_of(v: &Value) -> Value {
     match v {
         Value::Object(m) => {
-            let props: Map<String, Value> = m.iter().map(|(k, v)| (k.clone(), schema_of(v))).collect();
+            let props: Map<String, Value> =
+                m.iter().map(|(k, v)| (k.clone(), schema_of(v))).collect();
             let required: Vec<&String> = m.keys().collect();
             json!({ "type": "object", "properties": props, "required": required })
         }
-        Value::Array(a) => json!({ "type": "array", "items": a.first().map(schema_of).unwrap_or(json!({})) }),
+        Value::Array(a) => {
+            json!({ "type": "array", "items": a.first().map(schema_of).unwrap_or(json!({})) })
+        }
         Value::Number(n) if n.is_f64() => json!({ "type": "number" }),
         Value::Number(_) => json!({ "type": "integer" }),
         Value::Bool(_) => json!({ "type": "boolean" }),
@@ -78,12 +112,21 @@ mod tests {
 
     #[test]
     fn status_values_and_schema_agree() {
-        let mut s = StatusSample { cycle: 12, overruns: 3, rt_priority: -1, flags: 8, ..Default::default() };
+        let mut s = StatusSample {
+            cycle: 12,
+            overruns: 3,
+            rt_priority: -1,
+            flags: 8,
+            ..Default::default()
+        };
         s.rejects[4] = 5;
         s.latency.log2[31] = 77;
         s.work.p99_ns = 42;
         let v = encode_status(&s);
-        assert_eq!((v["cycle"].as_u64(), v["overruns"].as_u64(), v["rt_priority"].as_i64()), (Some(12), Some(3), Some(-1)));
+        assert_eq!(
+            (v["cycle"].as_u64(), v["overruns"].as_u64(), v["rt_priority"].as_i64()),
+            (Some(12), Some(3), Some(-1))
+        );
         assert_eq!(v["rejects"][4], 5);
         assert_eq!(v["latency"]["log2"][31], 77);
         assert_eq!(v["work"]["p99_ns"], 42);

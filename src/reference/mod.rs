@@ -124,12 +124,7 @@ impl<'de> Deserialize<'de> for ReferenceSpec {
             };
             D::Error::custom(format!("{}{hint}", msg.trim_end()))
         })?;
-        Ok(ReferenceSpec {
-            waveform,
-            amplitude_scale,
-            offset_m,
-            blend_s,
-        })
+        Ok(ReferenceSpec { waveform, amplitude_scale, offset_m, blend_s })
     }
 }
 
@@ -170,10 +165,8 @@ impl Reference {
     /// so the demand never turns NaN; catching the sensor fault is the caller's job.
     pub fn start(&mut self, measured_position_m: f64, t0_s: f64) {
         self.t0_s = t0_s;
-        self.blend = (self.blend_s > 0.0 && measured_position_m.is_finite()).then_some(Blend {
-            from_m: measured_position_m,
-            duration_s: self.blend_s,
-        });
+        self.blend = (self.blend_s > 0.0 && measured_position_m.is_finite())
+            .then_some(Blend { from_m: measured_position_m, duration_s: self.blend_s });
     }
 
     /// Time set by the last `start` (0 before any), s.
@@ -185,10 +178,7 @@ impl Reference {
     pub fn sample(&self, t_s: f64) -> Demand {
         let tau = t_s - self.t0_s;
         if tau < 0.0 {
-            return Demand {
-                yd_m: self.at_tau(0.0).yd_m,
-                ..Demand::default()
-            };
+            return Demand { yd_m: self.at_tau(0.0).yd_m, ..Demand::default() };
         }
         self.at_tau(tau)
     }

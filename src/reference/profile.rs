@@ -24,10 +24,7 @@ struct Row {
 impl Profile {
     /// Read the CSV (header `t,position`; `#` starts a comment line; spaces trimmed).
     pub(crate) fn load(path: &Path, interp: Interpolation) -> Result<Self, ReferenceError> {
-        let read_err = |source| ReferenceError::ProfileRead {
-            path: path.to_path_buf(),
-            source,
-        };
+        let read_err = |source| ReferenceError::ProfileRead { path: path.to_path_buf(), source };
         let mut rdr = csv::ReaderBuilder::new()
             .trim(csv::Trim::All)
             .comment(Some(b'#'))
@@ -50,10 +47,7 @@ impl Profile {
         interp: Interpolation,
     ) -> Result<Self, ReferenceError> {
         if t.len() < 2 || t.len() != y.len() {
-            return Err(invalid(
-                "path",
-                format!("profile needs >= 2 rows, has {}", t.len()),
-            ));
+            return Err(invalid("path", format!("profile needs >= 2 rows, has {}", t.len())));
         }
         for i in 0..t.len() {
             finite(&format!("profile row {}: t", i + 1), t[i])?;
@@ -75,16 +69,10 @@ impl Profile {
     pub(crate) fn eval(&self, tau: f64) -> Demand {
         let n = self.t.len();
         if tau <= self.t[0] {
-            return Demand {
-                yd_m: self.y[0],
-                ..Demand::default()
-            };
+            return Demand { yd_m: self.y[0], ..Demand::default() };
         }
         if tau >= self.t[n - 1] {
-            return Demand {
-                yd_m: self.y[n - 1],
-                ..Demand::default()
-            };
+            return Demand { yd_m: self.y[n - 1], ..Demand::default() };
         }
         // Segment i with t[i] <= tau < t[i+1]; 0 <= i <= n-2 by the checks above.
         let i = self.t.partition_point(|&tk| tk <= tau) - 1;

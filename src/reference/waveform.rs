@@ -72,20 +72,10 @@ pub enum Waveform {
     },
     /// Linear chirp f0→f1 over `duration_s`: φ = 2π(f0·t + (f1−f0)·t²/(2T)). Past the end it
     /// keeps running at f1, phase-continuous (so position and velocity stay continuous).
-    SweepLinear {
-        amplitude_m: f64,
-        f0_hz: f64,
-        f1_hz: f64,
-        duration_s: f64,
-    },
+    SweepLinear { amplitude_m: f64, f0_hz: f64, f1_hz: f64, duration_s: f64 },
     /// Exponential chirp: f(t) = f0·(f1/f0)^(t/T), φ = 2π·f0·T/ln(f1/f0)·((f1/f0)^(t/T) − 1).
     /// Up or down sweeps; past the end it keeps running at f1, phase-continuous.
-    SweepLog {
-        amplitude_m: f64,
-        f0_hz: f64,
-        f1_hz: f64,
-        duration_s: f64,
-    },
+    SweepLog { amplitude_m: f64, f0_hz: f64, f1_hz: f64, duration_s: f64 },
     /// CSV file with header `t,position` (s, m), strictly increasing times. Loaded once by
     /// `Reference::new`. Holds the first value before the first time and the last after the end.
     Profile {
@@ -127,10 +117,7 @@ pub(crate) enum Shape {
 }
 
 pub(crate) fn invalid(field: impl Into<String>, reason: impl Into<String>) -> ReferenceError {
-    ReferenceError::Invalid {
-        field: field.into(),
-        reason: reason.into(),
-    }
+    ReferenceError::Invalid { field: field.into(), reason: reason.into() }
 }
 
 pub(crate) fn finite(field: &str, v: f64) -> Result<f64, ReferenceError> {
@@ -185,20 +172,12 @@ impl Waveform {
             Waveform::Constant { position_m } => {
                 Shape::Constant(finite("position_m", *position_m)?)
             }
-            Waveform::Step {
-                height_m,
-                at_s,
-                rise_s,
-            } => Shape::Step {
+            Waveform::Step { height_m, at_s, rise_s } => Shape::Step {
                 height: finite("height_m", *height_m)?,
                 at: finite("at_s", *at_s)?,
                 rise: non_negative("rise_s", *rise_s)?,
             },
-            Waveform::Ramp {
-                rate_mps,
-                start_s,
-                duration_s,
-            } => Shape::Ramp {
+            Waveform::Ramp { rate_mps, start_s, duration_s } => Shape::Ramp {
                 rate: finite("rate_mps", *rate_mps)?,
                 start: finite("start_s", *start_s)?,
                 duration: match duration_s {
@@ -206,32 +185,18 @@ impl Waveform {
                     None => f64::INFINITY,
                 },
             },
-            Waveform::Sine {
-                amplitude_m,
-                frequency_hz,
-                phase_rad,
-            } => Shape::Multisine(vec![(
+            Waveform::Sine { amplitude_m, frequency_hz, phase_rad } => Shape::Multisine(vec![(
                 finite("amplitude_m", *amplitude_m)?,
                 TAU * positive("frequency_hz", *frequency_hz)?,
                 finite("phase_rad", *phase_rad)?,
             )]),
-            Waveform::SweepLinear {
-                amplitude_m,
-                f0_hz,
-                f1_hz,
-                duration_s,
-            } => Shape::SweepLinear {
+            Waveform::SweepLinear { amplitude_m, f0_hz, f1_hz, duration_s } => Shape::SweepLinear {
                 amplitude: finite("amplitude_m", *amplitude_m)?,
                 f0: positive("f0_hz", *f0_hz)?,
                 f1: positive("f1_hz", *f1_hz)?,
                 duration: positive("duration_s", *duration_s)?,
             },
-            Waveform::SweepLog {
-                amplitude_m,
-                f0_hz,
-                f1_hz,
-                duration_s,
-            } => {
+            Waveform::SweepLog { amplitude_m, f0_hz, f1_hz, duration_s } => {
                 let f0 = positive("f0_hz", *f0_hz)?;
                 let f1 = positive("f1_hz", *f1_hz)?;
                 if f1 == f0 {
@@ -247,10 +212,9 @@ impl Waveform {
                     duration: positive("duration_s", *duration_s)?,
                 }
             }
-            Waveform::Profile {
-                path,
-                interpolation,
-            } => Shape::Profile(Profile::load(path, *interpolation)?),
+            Waveform::Profile { path, interpolation } => {
+                Shape::Profile(Profile::load(path, *interpolation)?)
+            }
         })
     }
 }
@@ -293,10 +257,7 @@ impl Shape {
                     yd_ddot_mps2: acc.yd_ddot_mps2 + d.yd_ddot_mps2,
                 }
             }),
-            Shape::Constant(p) => Demand {
-                yd_m: *p,
-                ..Demand::default()
-            },
+            Shape::Constant(p) => Demand { yd_m: *p, ..Demand::default() },
             Shape::Step { height, at, rise } => {
                 if *rise > 0.0 {
                     let (w, dw, ddw) = smoothstep5((tau - at) / rise);
@@ -307,59 +268,30 @@ impl Shape {
                     }
                 } else {
                     let y = if tau >= *at { *height } else { 0.0 };
-                    Demand {
-                        yd_m: y,
-                        ..Demand::default()
-                    }
+                    Demand { yd_m: y, ..Demand::default() }
                 }
             }
-            Shape::Ramp {
-                rate,
-                start,
-                duration,
-            } => {
+            Shape::Ramp { rate, start, duration } => {
                 let run = tau - start;
                 if run <= 0.0 {
                     Demand::default()
                 } else if run >= *duration {
-                    Demand {
-                        yd_m: rate * duration,
-                        ..Demand::default()
-                    }
+                    Demand { yd_m: rate * duration, ..Demand::default() }
                 } else {
-                    Demand {
-                        yd_m: rate * run,
-                        yd_dot_mps: *rate,
-                        yd_ddot_mps2: 0.0,
-                    }
+                    Demand { yd_m: rate * run, yd_dot_mps: *rate, yd_ddot_mps2: 0.0 }
                 }
             }
-            Shape::SweepLinear {
-                amplitude,
-                f0,
-                f1,
-                duration,
-            } => {
+            Shape::SweepLinear { amplitude, f0, f1, duration } => {
                 let k = (f1 - f0) / duration; // Hz/s
                 if tau <= *duration {
                     let phi = TAU * (f0 * tau + 0.5 * k * tau * tau);
                     sine_of_phase(*amplitude, phi, TAU * (f0 + k * tau), TAU * k)
                 } else {
                     let phi_end = TAU * (f0 * duration + 0.5 * k * duration * duration);
-                    sine_of_phase(
-                        *amplitude,
-                        phi_end + TAU * f1 * (tau - duration),
-                        TAU * f1,
-                        0.0,
-                    )
+                    sine_of_phase(*amplitude, phi_end + TAU * f1 * (tau - duration), TAU * f1, 0.0)
                 }
             }
-            Shape::SweepLog {
-                amplitude,
-                f0,
-                f1,
-                duration,
-            } => {
+            Shape::SweepLog { amplitude, f0, f1, duration } => {
                 let l = (f1 / f0).ln();
                 let scale = TAU * f0 * duration / l; // φ = scale·(e^(l·t/T) − 1)
                 if tau <= *duration {
@@ -368,12 +300,7 @@ impl Shape {
                     sine_of_phase(*amplitude, scale * (e - 1.0), dphi, dphi * l / duration)
                 } else {
                     let phi_end = scale * (f1 / f0 - 1.0);
-                    sine_of_phase(
-                        *amplitude,
-                        phi_end + TAU * f1 * (tau - duration),
-                        TAU * f1,
-                        0.0,
-                    )
+                    sine_of_phase(*amplitude, phi_end + TAU * f1 * (tau - duration), TAU * f1, 0.0)
                 }
             }
             Shape::Profile(p) => p.eval(tau),

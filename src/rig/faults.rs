@@ -23,10 +23,15 @@ pub struct FaultConfig {
 
 impl FaultConfig {
     pub fn validate(&self) -> Result<(), String> {
-        for (name, v) in [("drop_sensors_after_s", self.drop_sensors_after_s), ("freeze_after_s", self.freeze_after_s)] {
+        for (name, v) in [
+            ("drop_sensors_after_s", self.drop_sensors_after_s),
+            ("freeze_after_s", self.freeze_after_s),
+        ] {
             if let Some(v) = v {
                 if !(v.is_finite() && v >= 0.0) {
-                    return Err(format!("{name} must be a non-negative number of seconds, got {v}"));
+                    return Err(format!(
+                        "{name} must be a non-negative number of seconds, got {v}"
+                    ));
                 }
             }
         }

@@ -22,8 +22,8 @@ use std::collections::VecDeque;
 use serde::Serialize;
 
 use crate::can::{
-    next_counter, CanProtocol, Codec, Decoded, FrameKind, PositionSample, PressureSample, RawFrame, Reject,
-    RxValidator, ValveMode, ValveSetpoint,
+    next_counter, CanProtocol, Codec, Decoded, FrameKind, PositionSample, PressureSample, RawFrame,
+    Reject, RxValidator, ValveMode, ValveSetpoint,
 };
 use crate::estimator::SensorSample;
 use crate::plant::Plant;
@@ -344,7 +344,9 @@ impl Rig {
         match (sp.enable, sp.mode) {
             (false, _) | (true, ValveMode::Off) => (fs, CommandSource::Disabled),
             (true, ValveMode::Safe) => (fs, CommandSource::SafeMode),
-            (true, ValveMode::ClosedLoop | ValveMode::Test) => (sp.command_v, CommandSource::Setpoint),
+            (true, ValveMode::ClosedLoop | ValveMode::Test) => {
+                (sp.command_v, CommandSource::Setpoint)
+            }
         }
     }
 
@@ -366,7 +368,9 @@ impl Rig {
         if self.cfg.pacing == Pacing::Lockstep || now_ns <= self.t_ns {
             return;
         }
-        if let (Some(wd), Some(last), false) = (self.cfg.watchdog_ns, self.last_valid_ns, self.tripped) {
+        if let (Some(wd), Some(last), false) =
+            (self.cfg.watchdog_ns, self.last_valid_ns, self.tripped)
+        {
             let trip_at = last.saturating_add(wd);
             if now_ns > trip_at {
                 self.integrate_to(trip_at);
@@ -412,12 +416,21 @@ impl Rig {
             }
         };
         let pos = PositionSample { position_m: sample.position_m, sensor_fault: false, counter: 0 };
-        let pre = PressureSample { p_a_pa: sample.p_a_pa, p_b_pa: sample.p_b_pa, p_s_pa: p_s, counter: 0 };
+        let pre = PressureSample {
+            p_a_pa: sample.p_a_pa,
+            p_b_pa: sample.p_b_pa,
+            p_s_pa: p_s,
+            counter: 0,
+        };
         let release = now_ns.saturating_add(faults.delay_ns);
-        let f = self.sealed(FrameKind::Position, |c, k| c.encode_position(&PositionSample { counter: k, ..pos }).frame);
+        let f = self.sealed(FrameKind::Position, |c, k| {
+            c.encode_position(&PositionSample { counter: k, ..pos }).frame
+        });
         self.enqueue(release, f);
         self.n.position_sent += 1;
-        let f = self.sealed(FrameKind::Pressure, |c, k| c.encode_pressure(&PressureSample { counter: k, ..pre }).frame);
+        let f = self.sealed(FrameKind::Pressure, |c, k| {
+            c.encode_pressure(&PressureSample { counter: k, ..pre }).frame
+        });
         self.enqueue(release, f);
         self.n.pressure_sent += 1;
     }
@@ -514,8 +527,7 @@ pub fn encode_setpoint(protocol: &CanProtocol, sp: &ValveSetpoint) -> Result<Raw
     if e.clamped {
         return Err(format!(
             "command {} V is outside ±{} V (100 % valve)",
-            sp.command_v,
-            protocol.valve_full_scale_v
+            sp.command_v, protocol.valve_full_scale_v
         ));
     }
     Ok(e.frame)
@@ -523,7 +535,11 @@ pub fn encode_setpoint(protocol: &CanProtocol, sp: &ValveSetpoint) -> Result<Raw
 
 /// `ID#HEX` as `cansend` takes it and `candump -L` prints it (standard ids as 3 hex digits).
 pub fn cansend_text(f: &RawFrame) -> String {
-    let mut s = if f.id <= 0x7FF { format!("{:03X}#", f.id) } else { format!("{:08X}#", f.id & 0x1FFF_FFFF) };
+    let mut s = if f.id <= 0x7FF {
+        format!("{:03X}#", f.id)
+    } else {
+        format!("{:08X}#", f.id & 0x1FFF_FFFF)
+    };
     for b in f.payload() {
         s.push_str(&format!("{b:02X}"));
     }

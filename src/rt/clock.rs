@@ -31,11 +31,7 @@ pub fn monotonic_now() -> u64 {
 pub fn sleep_until(deadline_ns: u64) {
     let ts = ns_to_timespec(deadline_ns);
     loop {
-        match clock_nanosleep(
-            ClockId::CLOCK_MONOTONIC,
-            ClockNanosleepFlags::TIMER_ABSTIME,
-            &ts,
-        ) {
+        match clock_nanosleep(ClockId::CLOCK_MONOTONIC, ClockNanosleepFlags::TIMER_ABSTIME, &ts) {
             Ok(_) => return,
             Err(Errno::EINTR) => continue,
             // EINVAL/EFAULT cannot happen with a normalised timespec on the stack; should

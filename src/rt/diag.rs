@@ -25,11 +25,7 @@ pub enum RtError {
          limits.conf rtprio) or grant CAP_SYS_NICE",
         fmt_limit(*.rlimit_rtprio)
     )]
-    NoRtPermission {
-        requested: u8,
-        rlimit_rtprio: u64,
-        euid: u32,
-    },
+    NoRtPermission { requested: u8, rlimit_rtprio: u64, euid: u32 },
     /// The global RT budget is zero: no RT task may run.
     #[error(
         "SCHED_FIFO refused: /proc/sys/kernel/sched_rt_runtime_us is 0, the kernel allows no \
@@ -50,21 +46,13 @@ pub enum RtError {
          (systemd RestrictRealtime=yes, a container's default profile)",
         fmt_limit(*.rlimit_rtprio)
     )]
-    RtDeniedByPolicy {
-        euid: u32,
-        cap_sys_nice: bool,
-        rlimit_rtprio: u64,
-    },
+    RtDeniedByPolicy { euid: u32, cap_sys_nice: bool, rlimit_rtprio: u64 },
     /// The priority is outside the policy's range.
     #[error("SCHED_FIFO priority {requested} is outside {min}..={max}")]
     InvalidPriority { requested: u8, min: i32, max: i32 },
     /// The call succeeded but reading the policy back shows something else.
     #[error("asked for SCHED_FIFO priority {wanted}, the kernel reports {got:?} priority {got_priority}")]
-    NotApplied {
-        wanted: u8,
-        got: SchedPolicy,
-        got_priority: i32,
-    },
+    NotApplied { wanted: u8, got: SchedPolicy, got_priority: i32 },
     /// mlockall ENOMEM: the lock limit is smaller than the process.
     #[error(
         "mlockall failed (ENOMEM): RLIMIT_MEMLOCK is {} bytes (hard {}) and the process lacks \
@@ -79,11 +67,7 @@ pub enum RtError {
     MemlockDenied,
     /// sched_setaffinity refused the set (EINVAL: none of the CPUs is online or allowed).
     #[error("CPU affinity {cpus:?} refused ({}): this thread may use CPUs {allowed:?}", errno_name(*.errno))]
-    Affinity {
-        cpus: Vec<usize>,
-        errno: i32,
-        allowed: Vec<usize>,
-    },
+    Affinity { cpus: Vec<usize>, errno: i32, allowed: Vec<usize> },
     /// Any other OS failure.
     #[error("{op} failed: {}", errno_name(*.errno))]
     Os { op: &'static str, errno: i32 },
@@ -133,29 +117,18 @@ pub struct RtEnv {
 impl RtEnv {
     /// Reads the facts from this process and the kernel. Not for the hot loop (reads /proc).
     pub fn probe() -> Self {
-        let caps = std::fs::read_to_string("/proc/self/status")
-            .ok()
-            .and_then(|s| parse_cap_eff(&s));
+        let caps =
+            std::fs::read_to_string("/proc/self/status").ok().and_then(|s| parse_cap_eff(&s));
         let has = |bit: u32| caps.is_some_and(|c| c & (1u64 << bit) != 0);
-        let rl = |r| {
-            getrlimit(r)
-                .map(|(s, h)| (lim(s), lim(h)))
-                .unwrap_or((0, 0))
-        };
-        let cgroup_rt = std::fs::read_to_string("/proc/self/cgroup")
-            .ok()
-            .and_then(|s| {
-                cgroup_rt_files(&s, Path::new("/sys/fs/cgroup"))
-                    .into_iter()
-                    .find_map(|(cgroup, file)| {
-                        let runtime_us = read_i64(&file)?;
-                        Some(CgroupRt {
-                            cgroup,
-                            file,
-                            runtime_us,
-                        })
-                    })
-            });
+        let rl = |r| getrlimit(r).map(|(s, h)| (lim(s), lim(h))).unwrap_or((0, 0));
+        let cgroup_rt = std::fs::read_to_string("/proc/self/cgroup").ok().and_then(|s| {
+            cgroup_rt_files(&s, Path::new("/sys/fs/cgroup")).into_iter().find_map(
+                |(cgroup, file)| {
+                    let runtime_us = read_i64(&file)?;
+                    Some(CgroupRt { cgroup, file, runtime_us })
+                },
+            )
+        });
         Self {
             euid: nix::unistd::geteuid().as_raw(),
             cap_sys_nice: has(CAP_SYS_NICE),
@@ -254,30 +227,19 @@ pub fn diagnose_sched(errno: i32, requested: u8, env: &RtEnv) -> RtError {
                 }
             }
         }
-        libc::EINVAL => RtError::InvalidPriority {
-            requested,
-            min: 1,
-            max: 99,
-        },
-        e => RtError::Os {
-            op: "pthread_setschedparam(SCHED_FIFO)",
-            errno: e,
-        },
+        libc::EINVAL => RtError::InvalidPriority { requested, min: 1, max: 99 },
+        e => RtError::Os { op: "pthread_setschedparam(SCHED_FIFO)", errno: e },
     }
 }
 
 /// Explains a failed `mlockall(MCL_CURRENT | MCL_FUTURE)`.
 pub fn diagnose_mlock(errno: i32, env: &RtEnv) -> RtError {
     match errno {
-        libc::ENOMEM if !env.cap_ipc_lock => RtError::MemlockLimit {
-            soft: env.rlimit_memlock.0,
-            hard: env.rlimit_memlock.1,
-        },
+        libc::ENOMEM if !env.cap_ipc_lock => {
+            RtError::MemlockLimit { soft: env.rlimit_memlock.0, hard: env.rlimit_memlock.1 }
+        }
         libc::EPERM => RtError::MemlockDenied,
-        e => RtError::Os {
-            op: "mlockall",
-            errno: e,
-        },
+        e => RtError::Os { op: "mlockall", errno: e },
     }
 }
 
@@ -301,59 +263,27 @@ mod tests {
     #[test]
     fn eperm_unprivileged_low_rlimit_names_rlimit() {
         let e = diagnose_sched(libc::EPERM, 80, &user_env());
-        assert_eq!(
-            e,
-            RtError::NoRtPermission {
-                requested: 80,
-                rlimit_rtprio: 0,
-                euid: 1000
-            }
-        );
-        assert!(
-            e.to_string().contains("RLIMIT_RTPRIO soft limit is 0 < 80"),
-            "{e}"
-        );
+        assert_eq!(e, RtError::NoRtPermission { requested: 80, rlimit_rtprio: 0, euid: 1000 });
+        assert!(e.to_string().contains("RLIMIT_RTPRIO soft limit is 0 < 80"), "{e}");
     }
 
     #[test]
     fn eperm_with_enough_rlimit_is_policy() {
-        let env = RtEnv {
-            rlimit_rtprio: (99, 99),
-            ..user_env()
-        };
-        assert!(matches!(
-            diagnose_sched(libc::EPERM, 80, &env),
-            RtError::RtDeniedByPolicy { .. }
-        ));
+        let env = RtEnv { rlimit_rtprio: (99, 99), ..user_env() };
+        assert!(matches!(diagnose_sched(libc::EPERM, 80, &env), RtError::RtDeniedByPolicy { .. }));
         // Root with everything allowed: still EPERM means seccomp / RestrictRealtime.
-        let root = RtEnv {
-            euid: 0,
-            ..user_env()
-        };
+        let root = RtEnv { euid: 0, ..user_env() };
         let e = diagnose_sched(libc::EPERM, 80, &root);
         assert!(e.to_string().contains("RestrictRealtime"), "{e}");
     }
 
     #[test]
     fn eperm_zero_runtime_wins() {
-        let env = RtEnv {
-            euid: 0,
-            rt_runtime_us: Some(0),
-            ..user_env()
-        };
-        assert_eq!(
-            diagnose_sched(libc::EPERM, 80, &env),
-            RtError::RtRuntimeZero
-        );
+        let env = RtEnv { euid: 0, rt_runtime_us: Some(0), ..user_env() };
+        assert_eq!(diagnose_sched(libc::EPERM, 80, &env), RtError::RtRuntimeZero);
         // -1 (unthrottled) is not a cause.
-        let env = RtEnv {
-            rt_runtime_us: Some(-1),
-            ..user_env()
-        };
-        assert!(matches!(
-            diagnose_sched(libc::EPERM, 80, &env),
-            RtError::NoRtPermission { .. }
-        ));
+        let env = RtEnv { rt_runtime_us: Some(-1), ..user_env() };
+        assert!(matches!(diagnose_sched(libc::EPERM, 80, &env), RtError::NoRtPermission { .. }));
     }
 
     #[test]
@@ -363,61 +293,32 @@ mod tests {
             file: "/sys/fs/cgroup/cpu/docker/abc/cpu.rt_runtime_us".into(),
             runtime_us: 0,
         };
-        let env = RtEnv {
-            euid: 0,
-            cgroup_rt: Some(cg),
-            ..user_env()
-        };
+        let env = RtEnv { euid: 0, cgroup_rt: Some(cg), ..user_env() };
         let e = diagnose_sched(libc::EPERM, 80, &env);
         assert!(
             matches!(e, RtError::CgroupNoRtBudget { ref cgroup, .. } if cgroup == "/docker/abc")
         );
         assert!(e.to_string().contains("--cpu-rt-runtime"), "{e}");
         // A non-zero cgroup budget is not blamed.
-        let cg = CgroupRt {
-            runtime_us: 950_000,
-            ..env.cgroup_rt.clone().unwrap()
-        };
-        let env = RtEnv {
-            cgroup_rt: Some(cg),
-            ..env
-        };
-        assert!(matches!(
-            diagnose_sched(libc::EPERM, 80, &env),
-            RtError::RtDeniedByPolicy { .. }
-        ));
+        let cg = CgroupRt { runtime_us: 950_000, ..env.cgroup_rt.clone().unwrap() };
+        let env = RtEnv { cgroup_rt: Some(cg), ..env };
+        assert!(matches!(diagnose_sched(libc::EPERM, 80, &env), RtError::RtDeniedByPolicy { .. }));
     }
 
     #[test]
     fn einval_is_priority_range() {
         assert_eq!(
             diagnose_sched(libc::EINVAL, 0, &user_env()),
-            RtError::InvalidPriority {
-                requested: 0,
-                min: 1,
-                max: 99
-            }
+            RtError::InvalidPriority { requested: 0, min: 1, max: 99 }
         );
     }
 
     #[test]
     fn mlock_enomem_reports_limit() {
         let e = diagnose_mlock(libc::ENOMEM, &user_env());
-        assert_eq!(
-            e,
-            RtError::MemlockLimit {
-                soft: 8 << 20,
-                hard: 8 << 20
-            }
-        );
-        assert!(
-            e.to_string().contains("RLIMIT_MEMLOCK is 8388608 bytes"),
-            "{e}"
-        );
-        assert_eq!(
-            diagnose_mlock(libc::EPERM, &user_env()),
-            RtError::MemlockDenied
-        );
+        assert_eq!(e, RtError::MemlockLimit { soft: 8 << 20, hard: 8 << 20 });
+        assert!(e.to_string().contains("RLIMIT_MEMLOCK is 8388608 bytes"), "{e}");
+        assert_eq!(diagnose_mlock(libc::EPERM, &user_env()), RtError::MemlockDenied);
     }
 
     #[test]

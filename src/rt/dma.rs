@@ -33,10 +33,7 @@ impl CpuDmaLatency {
         };
         // The kernel takes a binary s32 (a hex string also works; binary is what cyclictest writes).
         file.write_all(&max_latency_us.to_ne_bytes())?;
-        Ok(Some(Self {
-            _file: file,
-            target_us: max_latency_us,
-        }))
+        Ok(Some(Self { _file: file, target_us: max_latency_us }))
     }
 
     /// The requested maximum latency (µs).

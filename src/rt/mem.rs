@@ -19,10 +19,7 @@ pub fn lock_memory() -> Result<(), RtError> {
 
 /// Undoes [`lock_memory`].
 pub fn unlock_memory() -> Result<(), RtError> {
-    munlockall().map_err(|e| RtError::Os {
-        op: "munlockall",
-        errno: e as i32,
-    })
+    munlockall().map_err(|e| RtError::Os { op: "munlockall", errno: e as i32 })
 }
 
 /// Locked memory of this process in KiB (`VmLck` in /proc/self/status), if readable.

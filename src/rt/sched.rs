@@ -49,19 +49,13 @@ pub struct SchedState {
 pub fn current_sched() -> Result<SchedState, RtError> {
     let (policy, params) = thread_schedule_policy_param(thread_native_id())
         .map_err(|e| tp_os("pthread_getschedparam", e))?;
-    Ok(SchedState {
-        policy: policy.into(),
-        priority: params.sched_priority,
-    })
+    Ok(SchedState { policy: policy.into(), priority: params.sched_priority })
 }
 
 fn tp_os(op: &'static str, e: TpError) -> RtError {
     match e {
         TpError::OS(errno) => RtError::Os { op, errno },
-        _ => RtError::Os {
-            op,
-            errno: libc::EINVAL,
-        },
+        _ => RtError::Os { op, errno: libc::EINVAL },
     }
 }
 
@@ -71,11 +65,7 @@ fn tp_os(op: &'static str, e: TpError) -> RtError {
 /// thread-priority's `set_current_thread_priority` keeps SCHED_OTHER. On failure the error
 /// says why (see [`diagnose_sched`]); on success the returned state is the kernel's.
 pub fn set_fifo(priority: u8) -> Result<SchedState, RtError> {
-    let invalid = RtError::InvalidPriority {
-        requested: priority,
-        min: 1,
-        max: 99,
-    };
+    let invalid = RtError::InvalidPriority { requested: priority, min: 1, max: 99 };
     if priority == 0 {
         return Err(invalid);
     }
@@ -120,23 +110,16 @@ pub fn set_normal() -> Result<SchedState, RtError> {
     let rc =
         unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_OTHER, &param) };
     if rc != 0 {
-        return Err(RtError::Os {
-            op: "pthread_setschedparam(SCHED_OTHER)",
-            errno: rc,
-        });
+        return Err(RtError::Os { op: "pthread_setschedparam(SCHED_OTHER)", errno: rc });
     }
     current_sched()
 }
 
 /// CPUs the calling thread may run on.
 pub fn current_affinity() -> Result<Vec<usize>, RtError> {
-    let set = sched_getaffinity(Pid::from_raw(0)).map_err(|e| RtError::Os {
-        op: "sched_getaffinity",
-        errno: e as i32,
-    })?;
-    Ok((0..CpuSet::count())
-        .filter(|&c| set.is_set(c).unwrap_or(false))
-        .collect())
+    let set = sched_getaffinity(Pid::from_raw(0))
+        .map_err(|e| RtError::Os { op: "sched_getaffinity", errno: e as i32 })?;
+    Ok((0..CpuSet::count()).filter(|&c| set.is_set(c).unwrap_or(false)).collect())
 }
 
 /// Pins the calling thread to `cpus` (sched_setaffinity on tid 0) and returns the set read back.

@@ -11,7 +11,9 @@ use super::rules::{Limit, Transition};
 use crate::telemetry::command::SOURCE_SUPERVISOR;
 use crate::telemetry::sample::{FLAG_HOLD, FLAG_INTERLOCK};
 use crate::telemetry::status::{STATUS_HOLD, STATUS_INTERLOCK};
-use crate::telemetry::{CommandKind, CommandRequest, CommandResponse, CommandResult, TelemetrySample};
+use crate::telemetry::{
+    CommandKind, CommandRequest, CommandResponse, CommandResult, TelemetrySample,
+};
 
 /// `DaemonState::Fault` code: the daemon sends the safe setpoint.
 const STATE_FAULT: u8 = 3;
@@ -29,14 +31,28 @@ pub trait CommandPort {
 /// What happened, for the log.
 #[derive(Debug, Clone, PartialEq)]
 pub enum ActionEvent {
-    Sent { kind: CommandKind, reason: &'static str },
-    Answered { kind: CommandKind, result: CommandResult, message: String },
+    Sent {
+        kind: CommandKind,
+        reason: &'static str,
+    },
+    Answered {
+        kind: CommandKind,
+        result: CommandResult,
+        message: String,
+    },
     /// No answer within `command_timeout_ms` (or the daemon's own `Timeout` answer).
-    TimedOut { kind: CommandKind },
-    SendFailed { kind: CommandKind, error: String },
+    TimedOut {
+        kind: CommandKind,
+    },
+    SendFailed {
+        kind: CommandKind,
+        error: String,
+    },
     /// The daemon reported the interlock (or its fault state) latched.
     InterlockConfirmed,
-    FallbackOn { reason: &'static str },
+    FallbackOn {
+        reason: &'static str,
+    },
     FallbackOff,
 }
 
@@ -196,7 +212,9 @@ impl Actions {
         }
         let safe = r.flags & STATUS_INTERLOCK != 0 || r.state == STATE_FAULT;
         match kind {
-            CommandKind::Interlock if result == CommandResult::Ok || safe => self.confirm_interlock(ev),
+            CommandKind::Interlock if result == CommandResult::Ok || safe => {
+                self.confirm_interlock(ev)
+            }
             // Rejected or not taken by the loop: the valve is not known to be safe.
             CommandKind::Interlock => self.unanswered(kind, ev),
             CommandKind::Hold if result == CommandResult::Ok || r.flags & STATUS_HOLD != 0 => {
@@ -218,7 +236,13 @@ impl Actions {
 
     /// Runs the ladder: collects the answer in flight or times it out, then sends what is
     /// still needed. `hold_limits_tripped`: a hold-level limit is still tripped.
-    pub fn tick(&mut self, now_ns: u64, hold_limits_tripped: bool, port: &mut dyn CommandPort, ev: &mut Vec<ActionEvent>) {
+    pub fn tick(
+        &mut self,
+        now_ns: u64,
+        hold_limits_tripped: bool,
+        port: &mut dyn CommandPort,
+        ev: &mut Vec<ActionEvent>,
+    ) {
         if let Some(p) = self.pending {
             if let Some(r) = port.poll() {
                 self.pending = None;
@@ -369,7 +393,10 @@ mod tests {
         // Telemetry without the interlock changes nothing; with it, the fallback ends.
         a.on_telemetry(&TelemetrySample { cycle: 5, ..Default::default() }, &mut ev);
         assert!(a.fallback_active());
-        a.on_telemetry(&TelemetrySample { cycle: 6, flags: FLAG_INTERLOCK, ..Default::default() }, &mut ev);
+        a.on_telemetry(
+            &TelemetrySample { cycle: 6, flags: FLAG_INTERLOCK, ..Default::default() },
+            &mut ev,
+        );
         assert!(!a.fallback_active() && !a.interlock_pending());
         assert_eq!(ev.last(), Some(&ActionEvent::FallbackOff));
     }
@@ -377,7 +404,10 @@ mod tests {
     #[test]
     fn a_rejected_interlock_is_not_safe_but_a_fault_state_is() {
         let mut a = Actions::new(100.0, None);
-        let mut d = FakeDaemon { answer: Some(CommandResponse::new(CommandResult::Rejected, "no")), ..Default::default() };
+        let mut d = FakeDaemon {
+            answer: Some(CommandResponse::new(CommandResult::Rejected, "no")),
+            ..Default::default()
+        };
         let mut ev = Vec::new();
         a.on_transition(&trip(Limit::Pressure, Action::Interlock));
         a.tick(0, false, &mut d, &mut ev);

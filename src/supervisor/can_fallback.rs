@@ -59,7 +59,12 @@ pub struct CanFallback {
 
 impl CanFallback {
     /// Opens `ifname`, receiving only the valve id (to follow its counter).
-    pub fn open(ifname: &str, proto: CanProtocol, safe_command_v: f64, rate_hz: f64) -> Result<Self, String> {
+    pub fn open(
+        ifname: &str,
+        proto: CanProtocol,
+        safe_command_v: f64,
+        rate_hz: f64,
+    ) -> Result<Self, String> {
         let codec = Codec::new(proto).map_err(|e| format!("can: {e}"))?;
         let bus = CanBus::open(ifname).map_err(|e: CanBusError| format!("can_fallback: {e}"))?;
         bus.set_filters(&[codec.id(FrameKind::Valve)]).map_err(|e| format!("can_fallback: {e}"))?;
@@ -135,7 +140,12 @@ mod tests {
             let mut follower = CounterFollower::default();
             let mut c = 0u8;
             for _ in 0..=stop_at {
-                let sp = ValveSetpoint { command_v: 0.3, enable: true, mode: ValveMode::ClosedLoop, counter: c };
+                let sp = ValveSetpoint {
+                    command_v: 0.3,
+                    enable: true,
+                    mode: ValveMode::ClosedLoop,
+                    counter: c,
+                };
                 assert!(plant.accept(&codec.encode_valve(&sp).frame).is_ok());
                 follower.observe(c);
                 c = next_counter(c);
@@ -161,7 +171,9 @@ mod tests {
         let mut plant = RxValidator::new(codec);
         let mut f = CounterFollower::default();
         for _ in 0..3 {
-            assert!(plant.accept(&codec.encode_valve(&safe_setpoint(0.1, f.take_next())).frame).is_ok());
+            assert!(plant
+                .accept(&codec.encode_valve(&safe_setpoint(0.1, f.take_next())).frame)
+                .is_ok());
         }
     }
 }

@@ -57,7 +57,13 @@ pub struct PositionLimit {
 impl Default for PositionLimit {
     /// Inside the daemon's own default `[limits]` of ±0.1 m, so the graded action comes first.
     fn default() -> Self {
-        Self { action: Action::Interlock, min_m: -0.095, max_m: 0.095, hysteresis_m: 0.002, debounce_samples: 3 }
+        Self {
+            action: Action::Interlock,
+            min_m: -0.095,
+            max_m: 0.095,
+            hysteresis_m: 0.002,
+            debounce_samples: 3,
+        }
     }
 }
 
@@ -74,7 +80,12 @@ pub struct PressureLimit {
 impl Default for PressureLimit {
     /// Below the daemon's default `limits.pressure_max_pa` of 15 MPa.
     fn default() -> Self {
-        Self { action: Action::Interlock, max_pa: 14.0e6, hysteresis_pa: 0.5e6, debounce_samples: 3 }
+        Self {
+            action: Action::Interlock,
+            max_pa: 14.0e6,
+            hysteresis_pa: 0.5e6,
+            debounce_samples: 3,
+        }
     }
 }
 
@@ -206,7 +217,10 @@ impl SupervisorConfig {
         positive("telemetry_timeout_ms", self.telemetry_timeout_ms)?;
         positive("command_timeout_ms", self.command_timeout_ms)?;
         if !(self.heartbeat_hz.is_finite() && (0.5..=1000.0).contains(&self.heartbeat_hz)) {
-            return Err(format!("supervisor.heartbeat_hz must be within 0.5..=1000, got {}", self.heartbeat_hz));
+            return Err(format!(
+                "supervisor.heartbeat_hz must be within 0.5..=1000, got {}",
+                self.heartbeat_hz
+            ));
         }
         if !matches!(self.stale_action, Action::Indicate | Action::Interlock) {
             return Err(format!(
@@ -235,7 +249,9 @@ impl SupervisorConfig {
         positive("pressure.max_pa", self.pressure.max_pa)?;
         non_negative("pressure.hysteresis_pa", self.pressure.hysteresis_pa)?;
         if self.pressure.hysteresis_pa >= self.pressure.max_pa {
-            return Err("supervisor.pressure.hysteresis_pa must be below supervisor.pressure.max_pa".into());
+            return Err(
+                "supervisor.pressure.hysteresis_pa must be below supervisor.pressure.max_pa".into(),
+            );
         }
         debounce("pressure", self.pressure.debounce_samples)?;
         let t = &self.tracking_error;
@@ -245,19 +261,30 @@ impl SupervisorConfig {
             return Err("supervisor.tracking_error.hysteresis_m must be below supervisor.tracking_error.max_m".into());
         }
         debounce("tracking_error", t.debounce_samples)?;
-        for (key, r) in [("envelope_rate", &self.envelope_rate), ("overrun_rate", &self.overrun_rate)] {
+        for (key, r) in
+            [("envelope_rate", &self.envelope_rate), ("overrun_rate", &self.overrun_rate)]
+        {
             non_negative(&format!("{key}.max_per_s"), r.max_per_s)?;
             if !(r.window_s.is_finite() && (0.1..=60.0).contains(&r.window_s)) {
-                return Err(format!("supervisor.{key}.window_s must be within 0.1..=60 s, got {}", r.window_s));
+                return Err(format!(
+                    "supervisor.{key}.window_s must be within 0.1..=60 s, got {}",
+                    r.window_s
+                ));
             }
             debounce(key, r.debounce_samples)?;
         }
         let f = &self.can_fallback;
         if !(f.rate_hz.is_finite() && (1.0..=1000.0).contains(&f.rate_hz)) {
-            return Err(format!("supervisor.can_fallback.rate_hz must be within 1..=1000 Hz, got {}", f.rate_hz));
+            return Err(format!(
+                "supervisor.can_fallback.rate_hz must be within 1..=1000 Hz, got {}",
+                f.rate_hz
+            ));
         }
         if f.interface.as_deref() == Some("") {
-            return Err("supervisor.can_fallback.interface must name a CAN interface (or be left out)".into());
+            return Err(
+                "supervisor.can_fallback.interface must name a CAN interface (or be left out)"
+                    .into(),
+            );
         }
         Ok(())
     }
@@ -317,6 +344,9 @@ mod tests {
         )
         .unwrap();
         assert_eq!(c.supervisor.telemetry_timeout_ms, 50.0);
-        assert_eq!((c.supervisor.position.max_m, c.supervisor.position.action), (0.03, Action::Hold));
+        assert_eq!(
+            (c.supervisor.position.max_m, c.supervisor.position.action),
+            (0.03, Action::Hold)
+        );
     }
 }

@@ -120,22 +120,34 @@ fn transition_json(t_s: f64, t: &Transition) -> serde_json::Value {
 
 fn action_json(t_s: f64, e: &ActionEvent) -> serde_json::Value {
     match e {
-        ActionEvent::Sent { kind, reason } => json!({"t_s": t_s, "event": "request", "command": kind.name(), "reason": reason}),
+        ActionEvent::Sent { kind, reason } => {
+            json!({"t_s": t_s, "event": "request", "command": kind.name(), "reason": reason})
+        }
         ActionEvent::Answered { kind, result, message } => json!({
             "t_s": t_s, "event": "response", "command": kind.name(),
             "result": format!("{result:?}").to_lowercase(), "message": message,
         }),
-        ActionEvent::TimedOut { kind } => json!({"t_s": t_s, "event": "timeout", "command": kind.name()}),
-        ActionEvent::SendFailed { kind, error } => json!({"t_s": t_s, "event": "send_failed", "command": kind.name(), "error": error}),
+        ActionEvent::TimedOut { kind } => {
+            json!({"t_s": t_s, "event": "timeout", "command": kind.name()})
+        }
+        ActionEvent::SendFailed { kind, error } => {
+            json!({"t_s": t_s, "event": "send_failed", "command": kind.name(), "error": error})
+        }
         ActionEvent::InterlockConfirmed => json!({"t_s": t_s, "event": "interlock_confirmed"}),
-        ActionEvent::FallbackOn { reason } => json!({"t_s": t_s, "event": "fallback_on", "reason": reason}),
+        ActionEvent::FallbackOn { reason } => {
+            json!({"t_s": t_s, "event": "fallback_on", "reason": reason})
+        }
         ActionEvent::FallbackOff => json!({"t_s": t_s, "event": "fallback_off"}),
     }
 }
 
 /// Runs the supervisor until `shutdown` is set (or `duration` passed). Event lines (JSON) go
 /// to `log`. `Err`: could not start (IPC or CAN).
-pub fn run(opts: &RunOptions, shutdown: &AtomicBool, log: &mut dyn FnMut(serde_json::Value)) -> Result<Summary, String> {
+pub fn run(
+    opts: &RunOptions,
+    shutdown: &AtomicBool,
+    log: &mut dyn FnMut(serde_json::Value),
+) -> Result<Summary, String> {
     let cfg = &opts.cfg;
     let names = &opts.names;
     let node = services::create_node("ehs-supervisor", &opts.ipc).map_err(|e| e.to_string())?;
@@ -143,12 +155,27 @@ pub fn run(opts: &RunOptions, shutdown: &AtomicBool, log: &mut dyn FnMut(serde_j
     let status = services::status_service(&node, names).map_err(|e| e.to_string())?;
     let heartbeat = services::heartbeat_service(&node, names).map_err(|e| e.to_string())?;
     let command = services::command_service(&node, names).map_err(|e| e.to_string())?;
-    let tel_sub = telemetry.subscriber_builder().create().map_err(|e| port_err(&names.telemetry, e).to_string())?;
-    let status_sub = status.subscriber_builder().create().map_err(|e| port_err(&names.status, e).to_string())?;
-    let hb_pub = heartbeat.publisher_builder().create().map_err(|e| port_err(&names.supervisor, e).to_string())?;
-    let mut port = IpcPort { client: CommandClient::new(&command, names).map_err(|e| e.to_string())?, pending: None };
+    let tel_sub = telemetry
+        .subscriber_builder()
+        .create()
+        .map_err(|e| port_err(&names.telemetry, e).to_string())?;
+    let status_sub =
+        status.subscriber_builder().create().map_err(|e| port_err(&names.status, e).to_string())?;
+    let hb_pub = heartbeat
+        .publisher_builder()
+        .create()
+        .map_err(|e| port_err(&names.supervisor, e).to_string())?;
+    let mut port = IpcPort {
+        client: CommandClient::new(&command, names).map_err(|e| e.to_string())?,
+        pending: None,
+    };
     let mut can = match &opts.fallback {
-        Some(t) => Some(CanFallback::open(&t.interface, t.protocol, t.safe_command_v, cfg.can_fallback.rate_hz)?),
+        Some(t) => Some(CanFallback::open(
+            &t.interface,
+            t.protocol,
+            t.safe_command_v,
+            cfg.can_fallback.rate_hz,
+        )?),
         None => None,
     };
 
@@ -176,14 +203,18 @@ pub fn run(opts: &RunOptions, shutdown: &AtomicBool, log: &mut dyn FnMut(serde_j
                     if rules.on_sample(now, &s, &mut transitions) {
                         if !seen_first {
                             seen_first = true;
-                            log(json!({"t_s": t_s(now), "event": "telemetry", "first_cycle": s.cycle}));
+                            log(
+                                json!({"t_s": t_s(now), "event": "telemetry", "first_cycle": s.cycle}),
+                            );
                         }
                         actions.on_telemetry(&s, &mut events);
                     }
                 }
                 Ok(None) => break,
                 Err(e) => {
-                    log(json!({"t_s": t_s(now), "event": "receive_error", "service": names.telemetry, "error": format!("{e:?}")}));
+                    log(
+                        json!({"t_s": t_s(now), "event": "receive_error", "service": names.telemetry, "error": format!("{e:?}")}),
+                    );
                     break;
                 }
             }
@@ -251,7 +282,11 @@ pub fn run(opts: &RunOptions, shutdown: &AtomicBool, log: &mut dyn FnMut(serde_j
         fallback: can.as_ref().map(|c| c.counts()).unwrap_or_default(),
         telemetry: rules.counts(),
         heartbeats: seq,
-        active_limits: Limit::ALL.iter().filter(|l| rules.is_tripped(**l)).map(|l| l.name()).collect(),
+        active_limits: Limit::ALL
+            .iter()
+            .filter(|l| rules.is_tripped(**l))
+            .map(|l| l.name())
+            .collect(),
         level: level_name(rules.level()),
     };
     Ok(summary)

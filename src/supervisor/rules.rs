@@ -37,8 +37,14 @@ pub enum Limit {
 
 impl Limit {
     pub const COUNT: usize = 6;
-    pub const ALL: [Limit; Self::COUNT] =
-        [Self::Position, Self::Pressure, Self::TrackingError, Self::EnvelopeRate, Self::OverrunRate, Self::Stale];
+    pub const ALL: [Limit; Self::COUNT] = [
+        Self::Position,
+        Self::Pressure,
+        Self::TrackingError,
+        Self::EnvelopeRate,
+        Self::OverrunRate,
+        Self::Stale,
+    ];
 
     pub const fn bit(self) -> u32 {
         1 << self as u8
@@ -82,7 +88,12 @@ pub struct Detector {
 
 impl Detector {
     pub const fn new(debounce: u32) -> Self {
-        Self { debounce: if debounce == 0 { 1 } else { debounce }, over: 0, under: 0, tripped: false }
+        Self {
+            debounce: if debounce == 0 { 1 } else { debounce },
+            over: 0,
+            under: 0,
+            tripped: false,
+        }
     }
 
     pub const fn is_tripped(&self) -> bool {
@@ -259,7 +270,15 @@ impl Rules {
         self.last_fresh_ns
     }
 
-    fn step(&mut self, l: Limit, beyond: bool, inside: bool, value: f64, threshold: f64, out: &mut Vec<Transition>) {
+    fn step(
+        &mut self,
+        l: Limit,
+        beyond: bool,
+        inside: bool,
+        value: f64,
+        threshold: f64,
+        out: &mut Vec<Transition>,
+    ) {
         let action = self.action(l);
         if action == Action::Off {
             return;
@@ -269,7 +288,14 @@ impl Rules {
         }
     }
 
-    fn record(&mut self, limit: Limit, tripped: bool, value: f64, threshold: f64, out: &mut Vec<Transition>) {
+    fn record(
+        &mut self,
+        limit: Limit,
+        tripped: bool,
+        value: f64,
+        threshold: f64,
+        out: &mut Vec<Transition>,
+    ) {
         if tripped {
             self.trips[limit as usize] += 1;
         }
@@ -277,7 +303,12 @@ impl Rules {
     }
 
     /// One telemetry sample received at `now_ns`. Returns whether it was a new cycle (fresh).
-    pub fn on_sample(&mut self, now_ns: u64, s: &TelemetrySample, out: &mut Vec<Transition>) -> bool {
+    pub fn on_sample(
+        &mut self,
+        now_ns: u64,
+        s: &TelemetrySample,
+        out: &mut Vec<Transition>,
+    ) -> bool {
         if s.time_ns < self.start_ns {
             self.counts.history_skipped += 1;
             return false;
@@ -310,12 +341,26 @@ impl Rules {
             let q = self.cfg.pressure;
             let pmax = s.p_a_pa.max(s.p_b_pa);
             let pmax = if s.p_a_pa.is_nan() || s.p_b_pa.is_nan() { f64::NAN } else { pmax };
-            self.step(Limit::Pressure, above(pmax, q.max_pa), pmax <= q.max_pa - q.hysteresis_pa, pmax, q.max_pa, out);
+            self.step(
+                Limit::Pressure,
+                above(pmax, q.max_pa),
+                pmax <= q.max_pa - q.hysteresis_pa,
+                pmax,
+                q.max_pa,
+                out,
+            );
         }
         if s.state == STATE_ENABLED {
             let t = self.cfg.tracking_error;
             let e = s.e_m.abs();
-            self.step(Limit::TrackingError, above(e, t.max_m), e <= t.max_m - t.hysteresis_m, e, t.max_m, out);
+            self.step(
+                Limit::TrackingError,
+                above(e, t.max_m),
+                e <= t.max_m - t.hysteresis_m,
+                e,
+                t.max_m,
+                out,
+            );
         }
         true
     }
@@ -393,7 +438,10 @@ mod tests {
         let mut r = Rules::new(&cfg(), T0);
         let out = run_positions(&mut r, &[0.05, 0.096, 0.097, 0.098, 0.099]);
         assert_eq!(out.len(), 1);
-        assert_eq!((out[0].limit, out[0].tripped, out[0].value, out[0].threshold), (Limit::Position, true, 0.098, 0.095));
+        assert_eq!(
+            (out[0].limit, out[0].tripped, out[0].value, out[0].threshold),
+            (Limit::Position, true, 0.098, 0.095)
+        );
         assert_eq!(r.level(), ActionLevel::Interlock);
         assert_eq!(r.active_bits(), Limit::Position.bit());
         // Back inside the limit but within the hysteresis band: still tripped.
@@ -490,7 +538,10 @@ mod tests {
             s.e_m = -0.02;
             r.on_sample(T0, &s, &mut out);
         }
-        assert_eq!((out[0].limit, out[0].action, out[0].value), (Limit::TrackingError, Action::Hold, 0.02));
+        assert_eq!(
+            (out[0].limit, out[0].action, out[0].value),
+            (Limit::TrackingError, Action::Hold, 0.02)
+        );
         assert_eq!(r.level(), ActionLevel::Hold);
         assert!(r.any_tripped_with(Action::Hold));
     }
@@ -517,7 +568,10 @@ mod tests {
         r.on_tick(T0 + 101 * MS, &mut out);
         r.on_tick(T0 + 200 * MS, &mut out);
         assert_eq!(out.len(), 1, "one trip per stale period: {out:?}");
-        assert_eq!((out[0].limit, out[0].tripped, out[0].action), (Limit::Stale, true, Action::Interlock));
+        assert_eq!(
+            (out[0].limit, out[0].tripped, out[0].action),
+            (Limit::Stale, true, Action::Interlock)
+        );
         assert!(out[0].value > 100.0);
         assert_eq!(r.level(), ActionLevel::Interlock);
         r.on_sample(T0 + 300 * MS, &sample(0, 0.0), &mut out);
@@ -529,7 +583,12 @@ mod tests {
     }
 
     fn status(t_s: f64, envelope: u64, overruns: u64) -> StatusSample {
-        StatusSample { time_ns: T0 + (t_s * 1e9) as u64, envelope_violations: envelope, overruns, ..Default::default() }
+        StatusSample {
+            time_ns: T0 + (t_s * 1e9) as u64,
+            envelope_violations: envelope,
+            overruns,
+            ..Default::default()
+        }
     }
 
     #[test]

@@ -76,7 +76,11 @@ impl<W: Write> Sink for CsvStream<W> {
 }
 
 /// One row of `fields` of `s`, with a newline.
-pub fn write_row<W: Write + ?Sized>(out: &mut W, fields: &[usize], s: &TelemetrySample) -> io::Result<()> {
+pub fn write_row<W: Write + ?Sized>(
+    out: &mut W,
+    fields: &[usize],
+    s: &TelemetrySample,
+) -> io::Result<()> {
     for (k, &i) in fields.iter().enumerate() {
         if k > 0 {
             out.write_all(b",")?;
@@ -97,13 +101,20 @@ mod tests {
     use crate::tap::select::parse_fields;
 
     fn sample(k: u64) -> TelemetrySample {
-        TelemetrySample { cycle: k, yd_m: k as f64 * 1e-3, e_m: -(k as f64) * 0.1e-6, state: 2, ..Default::default() }
+        TelemetrySample {
+            cycle: k,
+            yd_m: k as f64 * 1e-3,
+            e_m: -(k as f64) * 0.1e-6,
+            state: 2,
+            ..Default::default()
+        }
     }
 
     #[test]
     fn header_and_rows_round_trip_the_values() {
         let mut out = Vec::new();
-        let mut s = CsvStream::new(&mut out, parse_fields("cycle,yd_m,e_m,state").unwrap(), 1, None);
+        let mut s =
+            CsvStream::new(&mut out, parse_fields("cycle,yd_m,e_m,state").unwrap(), 1, None);
         s.write_header().unwrap();
         for k in 0..3 {
             assert_eq!(s.push(&sample(k)).unwrap(), Flow::More);

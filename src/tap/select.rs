@@ -34,13 +34,7 @@ pub fn parse_fields(spec: &str) -> Result<Vec<usize>, SelectError> {
         return Ok((0..FIELDS.len()).collect());
     }
     spec.split(',')
-        .map(|n| {
-            if n.trim().is_empty() {
-                Err(SelectError::Empty(spec.into()))
-            } else {
-                field(n)
-            }
-        })
+        .map(|n| if n.trim().is_empty() { Err(SelectError::Empty(spec.into())) } else { field(n) })
         .collect()
 }
 

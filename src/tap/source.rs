@@ -13,7 +13,9 @@ use std::time::{Duration, Instant};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
-use crate::telemetry::services::{self, port_err, IpcError, IpcOptions, ServiceNames, StatusService, TelemetryService};
+use crate::telemetry::services::{
+    self, port_err, IpcError, IpcOptions, ServiceNames, StatusService, TelemetryService,
+};
 use crate::telemetry::{StatusSample, TelemetrySample};
 
 use super::gaps::GapCounter;
@@ -37,7 +39,9 @@ pub enum TapError {
 /// terminal restored) instead of dying mid-write.
 pub fn stop_flag() -> io::Result<Arc<AtomicBool>> {
     let flag = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM, signal_hook::consts::SIGHUP] {
+    for sig in
+        [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM, signal_hook::consts::SIGHUP]
+    {
         signal_hook::flag::register(sig, Arc::clone(&flag))?;
     }
     Ok(flag)
@@ -58,9 +62,14 @@ pub struct Tap {
 
 /// Whether the service `name` exists under the node's root.
 fn exists(node: &Node<ipc::Service>, name: &str) -> Result<bool, IpcError> {
-    let sn = ServiceName::new(name).map_err(|e| IpcError::Service { service: name.into(), reason: format!("{e:?}") })?;
-    <ipc::Service as iceoryx2::service::Service>::does_exist(&sn, node.config(), MessagingPattern::PublishSubscribe)
-        .map_err(|e| IpcError::Service { service: name.into(), reason: format!("{e:?}") })
+    let sn = ServiceName::new(name)
+        .map_err(|e| IpcError::Service { service: name.into(), reason: format!("{e:?}") })?;
+    <ipc::Service as iceoryx2::service::Service>::does_exist(
+        &sn,
+        node.config(),
+        MessagingPattern::PublishSubscribe,
+    )
+    .map_err(|e| IpcError::Service { service: name.into(), reason: format!("{e:?}") })
 }
 
 impl Tap {
@@ -113,13 +122,16 @@ impl Tap {
 
     /// Subscribes to the status service once it exists (tried at most once a second).
     fn attach_status(&mut self) -> Result<(), IpcError> {
-        if self.status.is_some() || self.last_status_try.is_some_and(|t| t.elapsed() < Duration::from_secs(1)) {
+        if self.status.is_some()
+            || self.last_status_try.is_some_and(|t| t.elapsed() < Duration::from_secs(1))
+        {
             return Ok(());
         }
         self.last_status_try = Some(Instant::now());
         if exists(&self.node, &self.names.status)? {
             let svc = services::status_service(&self.node, &self.names)?;
-            let sub = svc.subscriber_builder().create().map_err(|e| port_err(&self.names.status, e))?;
+            let sub =
+                svc.subscriber_builder().create().map_err(|e| port_err(&self.names.status, e))?;
             self.status = Some((svc, sub));
         }
         Ok(())
@@ -202,7 +214,12 @@ impl<F: FnMut(&TelemetrySample) -> io::Result<ControlFlow<()>>> Sink for FnSink<
 }
 
 /// Receives into `sink` until it breaks, `stop` is set, `deadline` passes or the daemon goes.
-pub fn drive(tap: &mut Tap, stop: &AtomicBool, deadline: Option<Instant>, sink: &mut dyn Sink) -> Result<End, TapError> {
+pub fn drive(
+    tap: &mut Tap,
+    stop: &AtomicBool,
+    deadline: Option<Instant>,
+    sink: &mut dyn Sink,
+) -> Result<End, TapError> {
     let mut last_check = Instant::now();
     loop {
         while let Some(s) = tap.receive()? {
@@ -231,9 +248,6 @@ pub fn drive(tap: &mut Tap, stop: &AtomicBool, deadline: Option<Instant>, sink: 
 impl Tap {
     /// True if nothing is left to receive.
     fn drained(&self) -> Result<bool, IpcError> {
-        self.telemetry
-            .has_samples()
-            .map(|has| !has)
-            .map_err(|e| port_err(&self.names.telemetry, e))
+        self.telemetry.has_samples().map(|has| !has).map_err(|e| port_err(&self.names.telemetry, e))
     }
 }

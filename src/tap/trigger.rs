@@ -244,7 +244,15 @@ mod tests {
     }
 
     fn spec(edge: Edge, pre: usize, post: usize, rearm: bool) -> TriggerSpec {
-        TriggerSpec { field: field_index("yd_m").unwrap(), level: 0.5, edge, hysteresis: 0.0, pre, post, rearm }
+        TriggerSpec {
+            field: field_index("yd_m").unwrap(),
+            level: 0.5,
+            edge,
+            hysteresis: 0.0,
+            pre,
+            post,
+            rearm,
+        }
     }
 
     /// Feeds `values` (cycle = index) and returns the captures.
@@ -282,7 +290,8 @@ mod tests {
 
     #[test]
     fn single_shot_stops_and_rearm_captures_every_crossing() {
-        let square: Vec<f64> = (0..100).map(|k| if (k / 10) % 2 == 1 { 1.0 } else { 0.0 }).collect();
+        let square: Vec<f64> =
+            (0..100).map(|k| if (k / 10) % 2 == 1 { 1.0 } else { 0.0 }).collect();
         let one = run(spec(Edge::Rising, 4, 3, false), &square);
         assert_eq!(one.len(), 1);
         assert_eq!(one[0].trigger_sample().cycle, 10);
@@ -308,7 +317,11 @@ mod tests {
             sp.hysteresis = h;
             run(sp, &v).iter().map(|c| c.trigger_sample().cycle).collect::<Vec<_>>()
         };
-        assert_eq!(fires(0.0, Edge::Rising).len(), 22, "without hysteresis every noisy crossing fires");
+        assert_eq!(
+            fires(0.0, Edge::Rising).len(),
+            22,
+            "without hysteresis every noisy crossing fires"
+        );
         assert_eq!(fires(0.1, Edge::Rising), [5, 49], "the step, and the step after the real fall");
         assert_eq!(fires(0.1, Edge::Falling), [47], "only the real fall");
         assert_eq!(fires(0.1, Edge::Either), [5, 47, 49]);
@@ -332,7 +345,10 @@ mod tests {
         let c = run(spec(Edge::Rising, 2, 2, false), &ramp).remove(0);
         let mut out = Vec::new();
         write_capture_to(&mut out, &[0, field_index("yd_m").unwrap()], &c).unwrap();
-        assert_eq!(String::from_utf8(out).unwrap(), "rel,cycle,yd_m\n-2,3,0.30000000000000004\n-1,4,0.4\n0,5,0.5\n1,6,0.6000000000000001\n");
+        assert_eq!(
+            String::from_utf8(out).unwrap(),
+            "rel,cycle,yd_m\n-2,3,0.30000000000000004\n-1,4,0.4\n0,5,0.5\n1,6,0.6000000000000001\n"
+        );
         assert_eq!(numbered_path(Path::new("/d/cap.csv"), 3), Path::new("/d/cap-0003.csv"));
         assert_eq!(numbered_path(Path::new("cap"), 12), Path::new("cap-0012"));
     }

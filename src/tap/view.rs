@@ -18,7 +18,8 @@ use ratatui::Frame;
 
 use crate::daemon::cycle::{DaemonState, FaultKind};
 use crate::telemetry::sample::{
-    FLAG_ENVELOPE_VIOLATION, FLAG_HELD_SAMPLE, FLAG_HOLD, FLAG_INTERLOCK, FLAG_SATURATED, FLAG_VALVE_ENABLE, REJECT_KINDS,
+    FLAG_ENVELOPE_VIOLATION, FLAG_HELD_SAMPLE, FLAG_HOLD, FLAG_INTERLOCK, FLAG_SATURATED,
+    FLAG_VALVE_ENABLE, REJECT_KINDS,
 };
 use crate::telemetry::{StatusSample, TelemetrySample, FIELDS};
 
@@ -50,7 +51,11 @@ pub fn flag_names(flags: u8) -> String {
         (FLAG_INTERLOCK, "interlock"),
     ];
     let v: Vec<&str> = words.iter().filter(|(b, _)| flags & b != 0).map(|(_, n)| *n).collect();
-    if v.is_empty() { "-".into() } else { v.join(" ") }
+    if v.is_empty() {
+        "-".into()
+    } else {
+        v.join(" ")
+    }
 }
 
 fn state_name(code: u8) -> &'static str {
@@ -121,9 +126,13 @@ impl ViewState {
     pub fn key(&mut self, k: KeyEvent) -> Action {
         match k.code {
             KeyCode::Char('q') | KeyCode::Esc => return Action::Quit,
-            KeyCode::Char('c') if k.modifiers.contains(KeyModifiers::CONTROL) => return Action::Quit,
+            KeyCode::Char('c') if k.modifiers.contains(KeyModifiers::CONTROL) => {
+                return Action::Quit
+            }
             KeyCode::Char('p') | KeyCode::Char(' ') => self.paused = !self.paused,
-            KeyCode::Char('+') | KeyCode::Char('=') => self.window = (self.window + 1).min(WINDOWS_S.len() - 1),
+            KeyCode::Char('+') | KeyCode::Char('=') => {
+                self.window = (self.window + 1).min(WINDOWS_S.len() - 1)
+            }
             KeyCode::Char('-') => self.window = self.window.saturating_sub(1),
             _ => {}
         }
@@ -157,7 +166,11 @@ fn rel_time_s(s: &TelemetrySample, newest: &TelemetrySample) -> f64 {
 }
 
 /// At most `max` points of `(t, f(s))`: every k-th sample, and always the newest.
-fn series(win: &[(f64, &TelemetrySample)], max: usize, f: impl Fn(&TelemetrySample) -> f64) -> Vec<(f64, f64)> {
+fn series(
+    win: &[(f64, &TelemetrySample)],
+    max: usize,
+    f: impl Fn(&TelemetrySample) -> f64,
+) -> Vec<(f64, f64)> {
     let stride = win.len().div_ceil(max.max(1)).max(1);
     let mut v: Vec<(f64, f64)> = win.iter().step_by(stride).map(|(t, s)| (*t, f(s))).collect();
     if let Some((t, s)) = win.last() {
@@ -180,7 +193,13 @@ fn y_bounds(sets: &[&[(f64, f64)]]) -> [f64; 2] {
     if !lo.is_finite() {
         return [-1.0, 1.0];
     }
-    let pad = if hi > lo { 0.05 * (hi - lo) } else if lo != 0.0 { 0.01 * lo.abs() } else { 1.0 };
+    let pad = if hi > lo {
+        0.05 * (hi - lo)
+    } else if lo != 0.0 {
+        0.01 * lo.abs()
+    } else {
+        1.0
+    };
     [lo - pad, hi + pad]
 }
 
@@ -208,12 +227,18 @@ fn rejects_text(s: &TelemetrySample) -> String {
     let parts: Vec<String> = (0..REJECT_KINDS)
         .filter(|&k| s.rejects[k] != 0)
         .map(|k| {
-            let name = FIELDS.iter().find(|f| f.offset == core::mem::offset_of!(TelemetrySample, rejects) + 4 * k);
+            let name = FIELDS
+                .iter()
+                .find(|f| f.offset == core::mem::offset_of!(TelemetrySample, rejects) + 4 * k);
             let name = name.map_or("?", |f| f.name.trim_start_matches("rejects_"));
             format!("{name} {}", s.rejects[k])
         })
         .collect();
-    if parts.is_empty() { "0".into() } else { parts.join(", ") }
+    if parts.is_empty() {
+        "0".into()
+    } else {
+        parts.join(", ")
+    }
 }
 
 fn label(t: &str) -> Span<'_> {
@@ -235,7 +260,8 @@ fn values_lines(st: &ViewState) -> Vec<Line<'static>> {
         _ => Style::default().fg(Color::Yellow),
     };
     let faults = fault_names(s.fault_bits);
-    let fault_style = if s.fault_bits != 0 { Style::default().fg(Color::Red) } else { Style::default() };
+    let fault_style =
+        if s.fault_bits != 0 { Style::default().fg(Color::Red) } else { Style::default() };
     lines.push(Line::from(vec![
         label("state "),
         Span::styled(state_name(s.state).to_string(), state_style),
@@ -338,17 +364,16 @@ fn chart<'a>(title: String, unit: &str, window_s: f64, sets: &'a [Series<'a>]) -
         .block(Block::bordered().title(title))
         .legend_position(Some(LegendPosition::TopLeft))
         .hidden_legend_constraints((Constraint::Ratio(1, 2), Constraint::Ratio(1, 2)))
-        .x_axis(
-            Axis::default()
-                .bounds([-window_s, 0.0])
-                .labels([fmt_axis(-window_s), fmt_axis(-window_s / 2.0), "0 s".to_string()]),
-        )
-        .y_axis(
-            Axis::default()
-                .title(unit.to_string())
-                .bounds([lo, hi])
-                .labels([fmt_axis(lo), fmt_axis(0.5 * (lo + hi)), fmt_axis(hi)]),
-        )
+        .x_axis(Axis::default().bounds([-window_s, 0.0]).labels([
+            fmt_axis(-window_s),
+            fmt_axis(-window_s / 2.0),
+            "0 s".to_string(),
+        ]))
+        .y_axis(Axis::default().title(unit.to_string()).bounds([lo, hi]).labels([
+            fmt_axis(lo),
+            fmt_axis(0.5 * (lo + hi)),
+            fmt_axis(hi),
+        ]))
 }
 
 /// Draws the whole view into `f`.
@@ -444,7 +469,11 @@ mod tests {
         history(&mut st);
         st.status = Some(StatusSample {
             overruns: 7,
-            latency: crate::telemetry::status::HistStats { p99_ns: 35_000, max_ns: 2_100_000, ..Default::default() },
+            latency: crate::telemetry::status::HistStats {
+                p99_ns: 35_000,
+                max_ns: 2_100_000,
+                ..Default::default()
+            },
             ..Default::default()
         });
         let text = screen(&st, 200, 40);
@@ -479,7 +508,10 @@ mod tests {
         // The error axis is in µm and spans the envelope (±20 µm padded by 5 %: ±22 µm).
         assert!(text.contains("22.00 │µm") && text.contains("-22.00│"), "{text}");
         // The line is drawn: Braille dots in the chart areas.
-        assert!(text.chars().filter(|c| ('\u{2801}'..='\u{28ff}').contains(c)).count() > 100, "{text}");
+        assert!(
+            text.chars().filter(|c| ('\u{2801}'..='\u{28ff}').contains(c)).count() > 100,
+            "{text}"
+        );
     }
 
     #[test]
@@ -496,7 +528,9 @@ mod tests {
         st.push(TelemetrySample { cycle: 1, ..s });
         assert_eq!(st.latest().unwrap().cycle, s.cycle, "paused: no new samples shown");
         let text = screen(&st, 200, 40);
-        for want in ["state FAULT", "faults position_limit,non_finite,bit12", "gaps 1 (lost 10)", "PAUSED"] {
+        for want in
+            ["state FAULT", "faults position_limit,non_finite,bit12", "gaps 1 (lost 10)", "PAUSED"]
+        {
             assert!(text.contains(want), "{want:?} not on screen:\n{text}");
         }
     }

@@ -31,7 +31,10 @@ pub enum CallError {
 
 /// Opens the command service only if it exists (the daemon or a supervisor created it), so a
 /// mistyped instance is an error, not a new empty service.
-pub fn open_command_service(node: &Node<ipc::Service>, names: &ServiceNames) -> Result<CommandService, CallError> {
+pub fn open_command_service(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+) -> Result<CommandService, CallError> {
     let name = ServiceName::new(&names.command).map_err(|e| IpcError::Service {
         service: names.command.clone(),
         reason: format!("{e:?}"),
@@ -40,8 +43,13 @@ pub fn open_command_service(node: &Node<ipc::Service>, names: &ServiceNames) -> 
         .request_response::<CommandRequest, CommandResponse>()
         .open()
         .map_err(|e| match e {
-            RequestResponseOpenError::DoesNotExist => CallError::NoService { service: names.command.clone() },
-            e => CallError::Ipc(IpcError::Service { service: names.command.clone(), reason: format!("{e:?}") }),
+            RequestResponseOpenError::DoesNotExist => {
+                CallError::NoService { service: names.command.clone() }
+            }
+            e => CallError::Ipc(IpcError::Service {
+                service: names.command.clone(),
+                reason: format!("{e:?}"),
+            }),
         })
 }
 
@@ -80,10 +88,10 @@ impl CommandClient {
 
     /// Sends `req`; `NoServer` if no daemon serves the service.
     pub fn send(&self, req: &CommandRequest) -> Result<PendingCommand, CallError> {
-        let pending = self
-            .client
-            .send_copy(*req)
-            .map_err(|e| IpcError::Port { service: self.service.clone(), reason: format!("send: {e:?}") })?;
+        let pending = self.client.send_copy(*req).map_err(|e| IpcError::Port {
+            service: self.service.clone(),
+            reason: format!("send: {e:?}"),
+        })?;
         if pending.number_of_server_connections() == 0 {
             return Err(CallError::NoServer { service: self.service.clone() });
         }
@@ -91,7 +99,11 @@ impl CommandClient {
     }
 
     /// Sends `req` and waits up to `timeout` for its response (polling every 0.5 ms).
-    pub fn call(&self, req: &CommandRequest, timeout: Duration) -> Result<CommandResponse, CallError> {
+    pub fn call(
+        &self,
+        req: &CommandRequest,
+        timeout: Duration,
+    ) -> Result<CommandResponse, CallError> {
         let t0 = Instant::now();
         let pending = self.send(req)?;
         loop {
@@ -102,7 +114,10 @@ impl CommandClient {
                 return Ok(r);
             }
             if t0.elapsed() >= timeout {
-                return Err(CallError::Timeout { service: self.service.clone(), timeout_ms: timeout.as_millis() as u64 });
+                return Err(CallError::Timeout {
+                    service: self.service.clone(),
+                    timeout_ms: timeout.as_millis() as u64,
+                });
             }
             std::thread::sleep(Duration::from_micros(500));
         }

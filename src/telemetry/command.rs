@@ -149,9 +149,7 @@ pub enum CommandResult {
 
 impl CommandResult {
     pub fn from_u32(v: u32) -> Option<Self> {
-        [Self::Ok, Self::Rejected, Self::Timeout]
-            .into_iter()
-            .find(|k| *k as u32 == v)
+        [Self::Ok, Self::Rejected, Self::Timeout].into_iter().find(|k| *k as u32 == v)
     }
 }
 

@@ -72,9 +72,7 @@ impl TelemetryConfig {
     /// iceoryx2 options: `root_path`, unless `EHSD_IPC_ROOT` is set.
     pub fn ipc_options(&self) -> IpcOptions {
         let env = std::env::var_os(ROOT_ENV).filter(|v| !v.is_empty());
-        IpcOptions {
-            root_path: env.map(PathBuf::from).or_else(|| self.root_path.clone()),
-        }
+        IpcOptions { root_path: env.map(PathBuf::from).or_else(|| self.root_path.clone()) }
     }
 
     /// Cycles between status samples at `rate_hz`.

@@ -13,8 +13,8 @@ pub mod sample;
 pub mod services;
 pub mod status;
 
-pub use config::TelemetryConfig;
 pub use command::{CommandKind, CommandRequest, CommandResponse, CommandResult};
+pub use config::TelemetryConfig;
 pub use sample::{TelemetrySample, FIELDS};
 pub use services::{IpcError, IpcOptions, ServiceNames};
 pub use status::{StatusSample, SupervisorHeartbeat};

@@ -204,7 +204,8 @@ pub fn field_index(name: &str) -> Option<usize> {
 
 /// The field table of docs/telemetry.md (a test keeps the two identical).
 pub fn markdown_table() -> String {
-    let mut s = String::from("| Offset | Field | Type | Unit | Meaning |\n|---:|---|---|---|---|\n");
+    let mut s =
+        String::from("| Offset | Field | Type | Unit | Meaning |\n|---:|---|---|---|---|\n");
     for f in FIELDS {
         s.push_str(&format!(
             "| {} | `{}` | {} | {} | {} |\n",
@@ -233,14 +234,19 @@ mod tests {
             assert_eq!(f.offset, end, "field {} leaves a hole or overlaps", f.name);
             end = f.offset + f.ty.size();
         }
-        assert_eq!(end + 11, core::mem::size_of::<TelemetrySample>(), "only _pad after the last field");
+        assert_eq!(
+            end + 11,
+            core::mem::size_of::<TelemetrySample>(),
+            "only _pad after the last field"
+        );
         assert_eq!(core::mem::size_of::<TelemetrySample>(), 240);
         assert_eq!(REJECT_KINDS, 7, "the rejects_* names above list 7 kinds");
     }
 
     #[test]
     fn value_reads_each_field() {
-        let mut s = TelemetrySample { cycle: 42, rho: 0.5, fault_bits: 9, flags: 3, ..Default::default() };
+        let mut s =
+            TelemetrySample { cycle: 42, rho: 0.5, fault_bits: 9, flags: 3, ..Default::default() };
         s.rejects[2] = 17;
         assert_eq!(s.value(field_index("cycle").unwrap()), 42.0);
         assert_eq!(s.value(field_index("rho").unwrap()), 0.5);

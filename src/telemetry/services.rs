@@ -10,7 +10,7 @@ use iceoryx2::prelude::*;
 
 use super::command::{CommandRequest, CommandResponse};
 use super::sample::TelemetrySample;
-use super::status::{SupervisorHeartbeat, StatusSample};
+use super::status::{StatusSample, SupervisorHeartbeat};
 
 /// Telemetry subscriber buffer: 2 s at 1 kHz, so a logger that stalls for a disk flush
 /// loses nothing (safe overflow drops the oldest, which the cycle counter reveals as a gap).
@@ -54,9 +54,8 @@ pub fn validate_instance(instance: &str) -> Result<(), String> {
     if instance.is_empty() || instance.len() > 32 {
         return Err("must be 1 to 32 characters".into());
     }
-    if let Some(c) = instance
-        .chars()
-        .find(|c| !(c.is_ascii_alphanumeric() || *c == '_' || *c == '-'))
+    if let Some(c) =
+        instance.chars().find(|c| !(c.is_ascii_alphanumeric() || *c == '_' || *c == '-'))
     {
         return Err(format!("character {c:?} not allowed (use A-Z a-z 0-9 _ -)"));
     }
@@ -108,7 +107,8 @@ pub fn ipc_config(opts: &IpcOptions) -> Result<Config, IpcError> {
 pub fn create_node(name: &str, opts: &IpcOptions) -> Result<Node<ipc::Service>, IpcError> {
     quiet_iceoryx2_logs();
     let cfg = ipc_config(opts)?;
-    let node_name = NodeName::new(name).map_err(|e| IpcError::Node(format!("name {name:?}: {e:?}")))?;
+    let node_name =
+        NodeName::new(name).map_err(|e| IpcError::Node(format!("name {name:?}: {e:?}")))?;
     let node = NodeBuilder::new()
         .name(&node_name)
         .config(&cfg)
@@ -126,30 +126,25 @@ fn quiet_iceoryx2_logs() {
 }
 
 fn service_name(s: &str) -> Result<ServiceName, IpcError> {
-    ServiceName::new(s).map_err(|e| IpcError::Service {
-        service: s.into(),
-        reason: format!("{e:?}"),
-    })
+    ServiceName::new(s)
+        .map_err(|e| IpcError::Service { service: s.into(), reason: format!("{e:?}") })
 }
 
 fn service_err(service: &str, e: impl std::fmt::Debug) -> IpcError {
-    IpcError::Service {
-        service: service.into(),
-        reason: format!("{e:?}"),
-    }
+    IpcError::Service { service: service.into(), reason: format!("{e:?}") }
 }
 
 /// Port-creation error with its service.
 pub fn port_err(service: &str, e: impl std::fmt::Debug) -> IpcError {
-    IpcError::Port {
-        service: service.into(),
-        reason: format!("{e:?}"),
-    }
+    IpcError::Port { service: service.into(), reason: format!("{e:?}") }
 }
 
 /// Telemetry pub-sub service type.
-pub type TelemetryService =
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, TelemetrySample, ()>;
+pub type TelemetryService = iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+    ipc::Service,
+    TelemetrySample,
+    (),
+>;
 /// Status pub-sub service type.
 pub type StatusService =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, StatusSample, ()>;

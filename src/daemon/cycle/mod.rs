@@ -139,7 +139,11 @@ impl FaultKind {
     pub fn names_of_bits(bits: u16) -> Vec<String> {
         (0..16u8)
             .filter(|b| bits & (1 << b) != 0)
-            .map(|b| Self::ALL.get(usize::from(b)).map_or_else(|| format!("bit{b}"), |k| k.name().to_owned()))
+            .map(|b| {
+                Self::ALL
+                    .get(usize::from(b))
+                    .map_or_else(|| format!("bit{b}"), |k| k.name().to_owned())
+            })
             .collect()
     }
 }
@@ -312,17 +316,9 @@ impl Cycle {
                     self.pos_sample_idx = Some(t + u64::from(step));
                 }
                 self.last_pos_counter = Some(p.counter);
-                self.pos = Some(Held {
-                    sample: p,
-                    cycle: self.cycle,
-                });
+                self.pos = Some(Held { sample: p, cycle: self.cycle });
             }
-            Ok(Decoded::Pressure(p)) => {
-                self.pres = Some(Held {
-                    sample: p,
-                    cycle: self.cycle,
-                })
-            }
+            Ok(Decoded::Pressure(p)) => self.pres = Some(Held { sample: p, cycle: self.cycle }),
             Ok(_) => self.counters.other_frames += 1,
             Err(_) => {}
         }
@@ -436,9 +432,7 @@ impl Cycle {
             self.latch(FaultKind::StalePosition);
             return self.safe_setpoint();
         };
-        let periods = self
-            .prev_cycle
-            .map_or(1, |p| self.cycle.saturating_sub(p).max(1));
+        let periods = self.prev_cycle.map_or(1, |p| self.cycle.saturating_sub(p).max(1));
         self.prev_cycle = Some(self.cycle);
         let max_missed = u64::from(self.cfg.max_missed_periods);
         if max_missed > 0 && periods - 1 > max_missed {
@@ -461,9 +455,7 @@ impl Cycle {
         let mut m = self.last_estimate.unwrap_or_default();
         if fresh.0 || self.last_estimate.is_none() {
             let sample_idx = self.pos_sample_idx.unwrap_or(now.saturating_sub(1));
-            let before = sample_idx
-                .saturating_sub(self.est_idx)
-                .min(MAX_PROPAGATED_PERIODS);
+            let before = sample_idx.saturating_sub(self.est_idx).min(MAX_PROPAGATED_PERIODS);
             for _ in 0..before {
                 self.propagate();
             }
@@ -515,10 +507,16 @@ impl Cycle {
             counter: 0,
         };
         // The estimator is told the command the valve will really get (after quantisation).
-        self.estimator
-            .applied(self.codec.quantise_valve(&sp).command_v);
+        self.estimator.applied(self.codec.quantise_valve(&sp).command_v);
         let sig = *self.controller.signals();
-        self.trace.record_control(&d, &m, &sig, cmd.u_raw_v, sat.u_v, cmd.saturated || sat.saturated);
+        self.trace.record_control(
+            &d,
+            &m,
+            &sig,
+            cmd.u_raw_v,
+            sat.u_v,
+            cmd.saturated || sat.saturated,
+        );
         self.counters.enabled_cycles += 1;
         self.counters.saturated_cycles += u64::from(cmd.saturated || sat.saturated);
         self.tracking.record(sig.e_m);
@@ -538,11 +536,7 @@ impl Cycle {
         let Some(prev) = self.last_estimate else {
             return Measurement::default();
         };
-        let predicted = SensorSample {
-            position_m: prev.x1_m,
-            p_a_pa: prev.x3_pa,
-            p_b_pa: 0.0,
-        };
+        let predicted = SensorSample { position_m: prev.x1_m, p_a_pa: prev.x3_pa, p_b_pa: 0.0 };
         let m = self.estimator.estimate(&predicted);
         self.last_estimate = Some(m);
         self.est_idx += 1;
@@ -565,8 +559,11 @@ impl Cycle {
         let enc = self.codec.encode_valve(&sp);
         self.counters.valve_encode_clamped += u64::from(enc.clamped);
         self.last_setpoint = sp;
-        self.trace
-            .record_output(&sp, self.hold.is_some(), self.fault == Some(FaultKind::Interlock));
+        self.trace.record_output(
+            &sp,
+            self.hold.is_some(),
+            self.fault == Some(FaultKind::Interlock),
+        );
         let every = u64::from(self.cfg.status_every_cycles);
         let status = (every > 0 && self.counters.cycles % every == 1 % every).then(|| {
             let s = ControllerStatus {
@@ -577,12 +574,7 @@ impl Cycle {
             self.status_counter = next_counter(self.status_counter);
             self.codec.encode_status(&s)
         });
-        CycleOutput {
-            valve: enc.frame,
-            setpoint: sp,
-            status,
-            state: self.state,
-        }
+        CycleOutput { valve: enc.frame, setpoint: sp, status, state: self.state }
     }
 
     /// The frames to send when stopping (SIGTERM, end of `--duration`): the safe setpoint.
@@ -659,11 +651,7 @@ mod tests {
 
     impl Sensors {
         fn new() -> Self {
-            Self {
-                codec: Codec::default(),
-                pc: 0,
-                qc: 0,
-            }
+            Self { codec: Codec::default(), pc: 0, qc: 0 }
         }
         fn position(&mut self, x: f64) -> RawFrame {
             let f = self
@@ -737,10 +725,7 @@ mod tests {
         let mut s = Sensors::new();
         run(&mut c, 0, &[s.position(0.03), s.pressure(5e6, 5e6)]);
         let e = c.tracking().summary().max_abs_m;
-        assert!(
-            e < 1e-4,
-            "first tracking error {e} m (30 mm without the blend)"
-        );
+        assert!(e < 1e-4, "first tracking error {e} m (30 mm without the blend)");
         // Without the blend the same start is 30 mm off.
         let mut c = cycle("[reference]\nkind = \"paper_low\"\nblend_s = 0.0\n");
         let mut s = Sensors::new();
@@ -776,22 +761,14 @@ mod tests {
         // Last fresh position in cycle 9; pressure keeps coming.
         for k in 10..=12 {
             let out = run(&mut c, k, &[s.pressure(5e6, 5e6)]);
-            assert_eq!(
-                out.state,
-                DaemonState::Enabled,
-                "age {} <= 3 is tolerated",
-                k - 9
-            );
+            assert_eq!(out.state, DaemonState::Enabled, "age {} <= 3 is tolerated", k - 9);
         }
         let out = run(&mut c, 13, &[s.pressure(5e6, 5e6)]);
         assert_eq!(out.state, DaemonState::Fault);
         assert_eq!(c.fault(), Some(FaultKind::StalePosition));
         assert_eq!(c.fault_cycle(), Some(13));
         let v = decode_valve(&c, &out.valve);
-        assert_eq!(
-            (v.enable, v.mode, v.command_v),
-            (false, ValveMode::Safe, 0.0)
-        );
+        assert_eq!((v.enable, v.mode, v.command_v), (false, ValveMode::Safe, 0.0));
         // Fresh sensors again do not clear the latch.
         let out = run(&mut c, 14, &[s.position(0.02), s.pressure(5e6, 5e6)]);
         assert_eq!(out.state, DaemonState::Fault);
@@ -846,11 +823,7 @@ mod tests {
         let mut c = cycle("[limits]\npressure_max_pa = 8e6\n");
         let mut s = Sensors::new();
         let out = run(&mut c, 0, &[s.position(0.02), s.pressure(9e6, 1e6)]);
-        assert_eq!(
-            out.state,
-            DaemonState::Fault,
-            "never enabled beyond a limit"
-        );
+        assert_eq!(out.state, DaemonState::Fault, "never enabled beyond a limit");
         assert_eq!(c.fault(), Some(FaultKind::PressureLimit));
         assert_eq!(c.fault_bits(), FaultKind::PressureLimit.bit());
     }
@@ -864,20 +837,12 @@ mod tests {
             if k % 3 == 2 {
                 p.data[1] ^= 0x40;
             }
-            let out = run(
-                &mut c,
-                k,
-                &[p, s.pressure(5e6, 5e6), RawFrame::new(0x123, 2, [0; 8])],
-            );
+            let out = run(&mut c, k, &[p, s.pressure(5e6, 5e6), RawFrame::new(0x123, 2, [0; 8])]);
             assert_eq!(out.state, DaemonState::Enabled, "cycle {k}");
         }
         assert_eq!(c.rejects().get(Reject::BadCrc), 10);
         assert_eq!(c.rejects().get(Reject::UnknownId), 30);
-        assert_eq!(
-            c.rejects().get(Reject::SkippedCounter),
-            9,
-            "each corrupted frame leaves a gap"
-        );
+        assert_eq!(c.rejects().get(Reject::SkippedCounter), 9, "each corrupted frame leaves a gap");
         assert_eq!(c.counters().held_sample_cycles, 10);
     }
 
@@ -923,9 +888,7 @@ mod tests {
             Ok(Decoded::Status(st)) => assert_eq!(st.state, DaemonState::Enabled as u8),
             other => panic!("{other:?}"),
         }
-        assert!(run(&mut c, 1, &[s.position(0.02), s.pressure(5e6, 5e6)])
-            .status
-            .is_none());
+        assert!(run(&mut c, 1, &[s.position(0.02), s.pressure(5e6, 5e6)]).status.is_none());
         let out = c.shutdown_output();
         let v = decode_valve(&c, &out.valve);
         assert_eq!((v.enable, v.mode), (false, ValveMode::Safe));

@@ -119,7 +119,6 @@ impl Cycle {
         s.controller = controller_code(self.controller.kind());
         s.flags = t.flags;
     }
-
 }
 
 /// Telemetry code of a controller kind (0 PPC, 1 PI).
