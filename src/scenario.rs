@@ -2,7 +2,7 @@
 //! as read from a TOML file under `config/scenarios/`, and the paper's Section 4 cases.
 
 use crate::can::{CanProtocol, Codec};
-use crate::control::{AnyController, ControllerKind, Pi, PiGains, PpcDsc, PpcGains};
+use crate::control::{AnyController, ControllerKind, ControllerSpec};
 use crate::estimator::{Estimator, EstimatorTuning};
 use crate::load::{Load, LoadSpec};
 use crate::params::{PlantParams, Uncertainty};
@@ -11,21 +11,6 @@ use crate::reference::{Reference, ReferenceSpec, Waveform};
 use crate::sim::{self, Bus, Metrics, SensorNoise, Timing, TraceRow};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
-
-/// The controller section: which one runs, and the gains of both.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct ControllerSpec {
-    pub kind: ControllerKind,
-    pub ppc: PpcGains,
-    pub pi: PiGains,
-}
-
-impl Default for ControllerSpec {
-    fn default() -> Self {
-        Self { kind: ControllerKind::Ppc, ppc: PpcGains::default(), pi: PiGains::default() }
-    }
-}
 
 /// Sample period and measurement delay.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -219,10 +204,7 @@ impl Scenario {
 
     /// Build the controller this scenario asks for.
     pub fn build_controller(&self) -> AnyController {
-        match self.controller.kind {
-            ControllerKind::Ppc => AnyController::Ppc(PpcDsc::new(self.controller.ppc, self.model)),
-            ControllerKind::Pi => AnyController::Pi(Pi::new(self.controller.pi, &self.model)),
-        }
+        self.controller.build(&self.model)
     }
 
     /// Run it; `on_row` sees every sample.

@@ -8,9 +8,11 @@
 pub mod dsc;
 pub mod pi;
 pub mod ppc_dsc;
+pub mod spec;
 
 pub use pi::{Pi, PiGains};
 pub use ppc_dsc::{PpcDsc, PpcGains};
+pub use spec::ControllerSpec;
 
 use serde::{Deserialize, Serialize};
 

@@ -18,10 +18,9 @@ use super::config::DaemonConfig;
 use super::cycle::{Applied, Cycle, LoopCommand};
 use super::heartbeat::Heartbeat;
 use crate::analysis::gain_margin;
-use crate::control::{AnyController, ControllerKind, Pi, PpcDsc, PpcGains};
+use crate::control::{ControllerKind, ControllerSpec, PpcGains};
 use crate::reference::{Reference, ReferenceSpec};
 use crate::rt::monotonic_now;
-use crate::scenario::ControllerSpec;
 use crate::telemetry::command::{CommandKind, CommandRequest, CommandResponse, CommandResult};
 use crate::telemetry::services::{self, port_err, IpcError, ServiceNames};
 
@@ -184,10 +183,7 @@ impl Translator {
     }
 
     fn controller(&self, spec: &ControllerSpec) -> LoopCommand {
-        let c = match spec.kind {
-            ControllerKind::Ppc => AnyController::Ppc(PpcDsc::new(spec.ppc, self.cfg.model)),
-            ControllerKind::Pi => AnyController::Pi(Pi::new(spec.pi, &self.cfg.model)),
-        };
+        let c = spec.build(&self.cfg.model);
         LoopCommand::Controller(Box::new(c))
     }
 

@@ -6,13 +6,13 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::can::CanProtocol;
+use crate::control::ControllerSpec;
 use crate::estimator::EstimatorTuning;
 use crate::load::{Load, LoadSpec};
 use crate::logger::LoggerConfig;
 use crate::params::{PlantParams, Uncertainty};
 use crate::reference::{Reference, ReferenceSpec, Waveform};
 use crate::rt::RtConfig;
-use crate::scenario::ControllerSpec;
 use crate::supervisor::SupervisorConfig;
 use crate::telemetry::TelemetryConfig;
 

@@ -33,9 +33,7 @@ use crate::can::{
     next_counter, Codec, ControllerStatus, Decoded, FrameKind, PositionSample, PressureSample,
     RawFrame, RejectCounters, RxValidator, ValveMode, ValveSetpoint,
 };
-use crate::control::{
-    saturate, AnyController, Controller, ControllerKind, Measurement, Pi, PpcDsc,
-};
+use crate::control::{saturate, AnyController, Controller, Measurement};
 use crate::estimator::{Estimator, SensorSample};
 use crate::reference::{Demand, Reference};
 
@@ -250,14 +248,6 @@ pub struct Cycle {
     trace: Trace,
 }
 
-/// Builds the controller a `[controller]` section asks for, on the nominal `model`.
-pub fn build_controller(c: &DaemonConfig) -> AnyController {
-    match c.controller.kind {
-        ControllerKind::Ppc => AnyController::Ppc(PpcDsc::new(c.controller.ppc, c.model)),
-        ControllerKind::Pi => AnyController::Pi(Pi::new(c.controller.pi, &c.model)),
-    }
-}
-
 impl Cycle {
     /// Builds codec, validator, estimator, controller and reference from a validated config
     /// (allocates: do it before the loop).
@@ -270,7 +260,7 @@ impl Cycle {
             codec,
             rx: RxValidator::new(codec),
             estimator: Estimator::new(c.model, c.estimator, cfg.dt_s),
-            controller: build_controller(c),
+            controller: c.controller.build(&c.model),
             reference,
             state: DaemonState::Init,
             fault: None,
