@@ -9,7 +9,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Barrier};
 use std::time::{Duration, Instant};
 
-use ehsd::daemon::stats::LogHistogram;
+use ehsd::histogram::LogHistogram;
 use ehsd::rt::{monotonic_now, sleep_until};
 use ehsd::telemetry::services::{self, IpcOptions, ServiceNames, TELEMETRY_BUFFER};
 use ehsd::telemetry::TelemetrySample;

@@ -18,9 +18,9 @@
 //! own bookkeeping). Timestamps are CLOCK_MONOTONIC (vDSO); `clock` is the cost of one read.
 use std::hint::black_box;
 
+use ehsd::config::AxisConfig;
 use ehsd::daemon::bus::{Bus, SimBus};
 use ehsd::daemon::command::{mailbox, MailboxCounts};
-use ehsd::daemon::config::DaemonConfig;
 use ehsd::daemon::cycle::Cycle;
 use ehsd::daemon::publish::{self, StatusStatics};
 use ehsd::rt::{self, monotonic_now, sleep_until, RtConfig, RtPolicy};
@@ -60,7 +60,7 @@ fn main() {
         std::process::id(),
         dir.path().display()
     );
-    let cfg = DaemonConfig::from_toml(&toml).expect("config");
+    let cfg = AxisConfig::from_toml(&toml).expect("config");
     let period_ns = cfg.loop_.period_ns();
     let dt_s = cfg.loop_.dt_s();
     let mut cycle = Cycle::new(&cfg).expect("cycle");

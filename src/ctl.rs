@@ -6,33 +6,22 @@ use std::path::Path;
 
 use serde_json::json;
 
+use crate::telemetry::codes::{DaemonState, FaultKind};
 use crate::telemetry::status::{
     STATUS_HOLD, STATUS_INTERLOCK, STATUS_OPERATOR_DISABLED, STATUS_SUPERVISOR_ALIVE,
 };
 use crate::telemetry::{CommandKind, CommandResponse, CommandResult, StatusSample};
 
-/// `DaemonState` code → name.
+/// `DaemonState` code → name (`unknown` for a code no daemon sends).
 pub fn state_name(code: u8) -> &'static str {
-    match code {
-        0 => "init",
-        1 => "waiting_for_sensors",
-        2 => "enabled",
-        3 => "fault",
-        _ => "unknown",
-    }
+    DaemonState::name_of_code(code)
 }
 
-pub fn controller_name(code: u8) -> &'static str {
-    match code {
-        0 => "ppc",
-        1 => "pi",
-        _ => "unknown",
-    }
-}
+pub use crate::telemetry::codes::controller_name;
 
 /// Names of the set fault bits; bits without a name read `bitN`.
 pub fn fault_names(bits: u16) -> Vec<String> {
-    crate::daemon::cycle::FaultKind::names_of_bits(bits)
+    FaultKind::names_of_bits(bits)
 }
 
 /// Names of the set `STATUS_*` flags.

@@ -7,12 +7,15 @@
 pub mod analysis;
 pub mod can;
 pub mod canbus;
+pub mod config;
 pub mod control;
 pub mod ctl;
 pub mod daemon;
 pub mod estimator;
+pub mod histogram;
 pub mod load;
 pub mod logger;
+pub mod logging;
 pub mod params;
 pub mod plant;
 pub mod plot;

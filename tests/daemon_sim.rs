@@ -9,8 +9,8 @@ use std::process::{Command, Output, Stdio};
 use std::time::Duration;
 
 use ehsd::can::{Codec, FrameKind};
+use ehsd::config::AxisConfig;
 use ehsd::daemon::bus::{Bus, SimBus};
-use ehsd::daemon::config::DaemonConfig;
 use ehsd::daemon::cycle::{Cycle, DaemonState};
 use serde_json::Value;
 
@@ -337,7 +337,7 @@ fn one_cycle(cycle: &mut Cycle, bus: &mut SimBus, k: u64) -> DaemonState {
 
 #[test]
 fn lockstep_cycles_over_the_sim_bus_track_and_do_not_allocate() {
-    let cfg = DaemonConfig::from_toml("").unwrap();
+    let cfg = AxisConfig::from_toml("").unwrap();
     let mut cycle = Cycle::new(&cfg).unwrap();
     let mut bus = SimBus::new(&cfg.sim, Codec::default(), 0.0).unwrap();
     for k in 0..100 {
@@ -377,7 +377,7 @@ fn missing_can_interface_fails_start_up_with_exit_1() {
 fn lockstep_with_skipped_periods_keeps_tracking() {
     // A stall every 500 cycles skips 3 periods: the sim plant runs them under the held command
     // with its sensors free-running, and the cycle index jumps, as in the real loop.
-    let cfg = DaemonConfig::from_toml("").unwrap();
+    let cfg = AxisConfig::from_toml("").unwrap();
     let mut cycle = Cycle::new(&cfg).unwrap();
     let mut bus = SimBus::new(&cfg.sim, Codec::default(), 0.0).unwrap();
     let mut k = 0u64;
@@ -407,7 +407,7 @@ fn lockstep_on_the_uncertain_plant_matches_the_offline_simulator() {
     // (max |e| over the last 5 s of 10 s) of 0.124 mm for PPC on the low demand.
     let toml = "[sim.uncertainty]\ncd = 0.1\nbeta_e = 0.5\nk = 0.5\nb = 0.5\noil_density = -0.1\nctl = 0.2\n\
                 [sim.load]\nkind = \"sine\"\namplitude_n = 500.0\nfrequency_hz = 1.0\n";
-    let cfg = DaemonConfig::from_toml(toml).unwrap();
+    let cfg = AxisConfig::from_toml(toml).unwrap();
     let mut cycle = Cycle::new(&cfg).unwrap();
     let mut bus = SimBus::new(&cfg.sim, Codec::default(), 0.0).unwrap();
     for k in 0..10_000 {
@@ -421,8 +421,8 @@ fn lockstep_on_the_uncertain_plant_matches_the_offline_simulator() {
 fn lockstep_with_skipped_periods_and_sync_driven_sensors_keeps_tracking() {
     // Sensors answer SYNC only (like ehs-plant --sync): after a stall the newest sample is as
     // old as the stall, and the estimator must be propagated after the correction instead.
-    let cfg = DaemonConfig::from_toml("[loop]\nsend_sync = true\n[sim]\nsensors = \"on_sync\"\n")
-        .unwrap();
+    let cfg =
+        AxisConfig::from_toml("[loop]\nsend_sync = true\n[sim]\nsensors = \"on_sync\"\n").unwrap();
     let mut cycle = Cycle::new(&cfg).unwrap();
     let mut bus = SimBus::new(&cfg.sim, Codec::default(), 0.0).unwrap();
     let sync = cycle.sync_frame();
@@ -455,7 +455,7 @@ fn lockstep_with_skipped_periods_and_sync_driven_sensors_keeps_tracking() {
 fn lockstep_tolerates_a_third_of_a_period_of_valve_latency() {
     // Bus and amplifier latency: each new command acts 0.3 ms into its period. Measured:
     // 5 µm over the last second, as without latency; 0.5 ms gives about 40 µm.
-    let cfg = DaemonConfig::from_toml("[sim]\nvalve_latency_s = 0.3e-3\n").unwrap();
+    let cfg = AxisConfig::from_toml("[sim]\nvalve_latency_s = 0.3e-3\n").unwrap();
     let mut cycle = Cycle::new(&cfg).unwrap();
     let mut bus = SimBus::new(&cfg.sim, Codec::default(), 0.0).unwrap();
     for k in 0..4000 {

@@ -88,8 +88,8 @@ fn install_twice_then_uninstall() {
     assert!(passwd.lines().any(|l| l.starts_with("ehsd:")), "{passwd}");
     // The axis config is a valid ehsd config on SocketCAN.
     let cfg = tmp.path().join("etc/ehsd/axis1.toml");
-    let c = ehsd::daemon::config::DaemonConfig::from_file(&cfg).unwrap();
-    assert_eq!(c.bus.kind, ehsd::daemon::config::BusKind::Can);
+    let c = ehsd::config::AxisConfig::from_file(&cfg).unwrap();
+    assert_eq!(c.bus.kind, ehsd::config::BusKind::Can);
     assert_eq!(c.bus.interface, "vcan0");
     // The enable link points at the template, as systemctl enable would make it.
     let link = std::fs::read_link(

@@ -8,8 +8,8 @@ use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
+use ehsd::config::AxisConfig;
 use ehsd::ctl;
-use ehsd::daemon::config::DaemonConfig;
 use ehsd::telemetry::client::{open_command_service, CommandClient};
 use ehsd::telemetry::command::SOURCE_OPERATOR;
 use ehsd::telemetry::services::{self, IpcOptions, ServiceNames};
@@ -246,8 +246,8 @@ fn request(cmd: &Cmd) -> Result<(CommandKind, CommandRequest), String> {
 
 fn ipc(cli: &Cli) -> Result<(ServiceNames, IpcOptions), String> {
     let cfg = match &cli.config {
-        Some(p) => DaemonConfig::from_file(p).map_err(|e| e.to_string())?,
-        None => DaemonConfig::default(),
+        Some(p) => AxisConfig::from_file(p).map_err(|e| e.to_string())?,
+        None => AxisConfig::default(),
     };
     let instance = cli.instance.clone().unwrap_or_else(|| cfg.telemetry.instance.clone());
     let names = ServiceNames::new(&instance).map_err(|e| format!("--instance: {e}"))?;

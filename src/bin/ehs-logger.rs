@@ -10,7 +10,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use clap::Parser;
-use ehsd::daemon::config::DaemonConfig;
+use ehsd::config::AxisConfig;
 use ehsd::logger::{self, Format, RunSettings};
 use ehsd::telemetry::services::validate_instance;
 
@@ -65,8 +65,8 @@ fn positive_seconds(s: &str) -> Result<f64, String> {
 
 fn settings(cli: Cli) -> Result<RunSettings, String> {
     let cfg = match &cli.config {
-        Some(p) => DaemonConfig::from_file(p).map_err(|e| e.to_string())?,
-        None => DaemonConfig::default(),
+        Some(p) => AxisConfig::from_file(p).map_err(|e| e.to_string())?,
+        None => AxisConfig::default(),
     };
     let shown =
         cli.config.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "defaults".into());

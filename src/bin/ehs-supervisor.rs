@@ -9,7 +9,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use clap::Parser;
-use ehsd::daemon::config::{BusKind, DaemonConfig};
+use ehsd::config::{AxisConfig, BusKind};
 use ehsd::supervisor::{self, FallbackTarget, RunOptions};
 use ehsd::telemetry::services::{IpcOptions, ServiceNames};
 
@@ -51,8 +51,8 @@ fn positive_seconds(s: &str) -> Result<f64, String> {
 
 fn options(cli: &Cli) -> Result<RunOptions, String> {
     let mut cfg = match &cli.config {
-        Some(p) => DaemonConfig::from_file(p).map_err(|e| e.to_string())?,
-        None => DaemonConfig::default(),
+        Some(p) => AxisConfig::from_file(p).map_err(|e| e.to_string())?,
+        None => AxisConfig::default(),
     };
     let shown = cli.config.as_ref().map_or("defaults".into(), |p| p.display().to_string());
     cfg.supervisor.validate().map_err(|e| format!("{shown}: {e}"))?;

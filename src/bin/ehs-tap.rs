@@ -12,7 +12,7 @@ use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
 use clap::Parser;
-use ehsd::daemon::config::DaemonConfig;
+use ehsd::config::AxisConfig;
 use ehsd::tap::csv_stream::{is_broken_pipe, CsvStream};
 use ehsd::tap::select;
 use ehsd::tap::source::{drive, stop_flag, End, FnSink, Tap, TapError};
@@ -145,7 +145,7 @@ fn note(msg: &str) {
 fn target(cli: &Cli) -> Result<(ServiceNames, IpcOptions), String> {
     let (instance, opts) = match &cli.config {
         Some(path) => {
-            let cfg = DaemonConfig::from_file(path).map_err(|e| e.to_string())?;
+            let cfg = AxisConfig::from_file(path).map_err(|e| e.to_string())?;
             if !cfg.telemetry.enabled {
                 note(&format!(
                     "{}: [telemetry] enabled = false, so that daemon publishes nothing; waiting anyway",

@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
-use ehsd::daemon::config::DaemonConfig;
+use ehsd::config::AxisConfig;
 use ehsd::daemon::notify::{BusInfo, Notifier, NotifyOptions};
 use ehsd::daemon::{self, RunOptions};
 
@@ -55,7 +55,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
 
     if let Some(path) = cli.check_config {
-        return match DaemonConfig::from_file(&path) {
+        return match AxisConfig::from_file(&path) {
             Ok(c) => {
                 // A closed stdout (e.g. `| head -1`) is not an error of the config.
                 let _ = writeln!(std::io::stdout(), "{}: ok\n{}", path.display(), c.summary());
@@ -69,7 +69,7 @@ fn main() -> ExitCode {
     }
     let path = cli.config.expect("clap requires --config or --check-config");
     let config_hash = std::fs::read(&path).map_or(0, |b| daemon::publish::config_hash(&b));
-    let cfg = match DaemonConfig::from_file(&path) {
+    let cfg = match AxisConfig::from_file(&path) {
         Ok(c) => c,
         Err(e) => {
             eprintln!("error: {e}");
@@ -77,7 +77,7 @@ fn main() -> ExitCode {
         }
     };
     // ---- systemd: logging level from [log], notifier thread (daemon/notify.rs) ----
-    daemon::logging::init(&cfg.log.level);
+    ehsd::logging::init(&cfg.log.level);
     let opts = RunOptions { duration_s: cli.duration, config_hash, ..RunOptions::default() };
     let notify_opts = NotifyOptions { status_file: cli.status_file, bus: BusInfo::of(&cfg) };
     let notifier = match Notifier::spawn(opts.heartbeat.clone(), notify_opts) {

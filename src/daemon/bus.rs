@@ -14,7 +14,7 @@ use crate::load::Load;
 use crate::plant::{Plant, State};
 use crate::rt::{monotonic_now, sleep_until};
 
-use super::config::{SimConfig, SimSensors};
+use crate::config::{SimConfig, SimSensors};
 
 /// A non-blocking frame bus. Every method is hot-path safe: no allocation, no locks, no logs.
 pub trait Bus {

@@ -14,10 +14,10 @@ use std::time::Duration;
 use rtrb::{Consumer, Producer, RingBuffer};
 use serde::Deserialize;
 
-use super::config::DaemonConfig;
 use super::cycle::{Applied, Cycle, LoopCommand};
 use super::heartbeat::Heartbeat;
 use crate::analysis::gain_margin;
+use crate::config::AxisConfig;
 use crate::control::{ControllerKind, ControllerSpec, PpcGains};
 use crate::reference::{Reference, ReferenceSpec};
 use crate::rt::monotonic_now;
@@ -115,12 +115,12 @@ impl LoopMailbox {
 /// Turns requests into loop commands; keeps the server's view of the controller settings
 /// (only the server changes them, so the view is exact).
 pub struct Translator {
-    cfg: DaemonConfig,
+    cfg: AxisConfig,
     spec: ControllerSpec,
 }
 
 impl Translator {
-    pub fn new(cfg: &DaemonConfig) -> Self {
+    pub fn new(cfg: &AxisConfig) -> Self {
         Self { cfg: cfg.clone(), spec: cfg.controller.clone() }
     }
 
@@ -291,7 +291,7 @@ pub struct Server {
 }
 
 impl Server {
-    pub fn new(cfg: &DaemonConfig, chan: ServerChannel, heartbeat: Arc<Heartbeat>) -> Self {
+    pub fn new(cfg: &AxisConfig, chan: ServerChannel, heartbeat: Arc<Heartbeat>) -> Self {
         Self {
             chan,
             translator: Translator::new(cfg),
@@ -386,7 +386,7 @@ impl Server {
 }
 
 /// Runs the iceoryx2 command server until `stop` (or the loop stops). Own thread, own node.
-pub fn serve(cfg: &DaemonConfig, mut server: Server, stop: &AtomicBool) -> Result<(), IpcError> {
+pub fn serve(cfg: &AxisConfig, mut server: Server, stop: &AtomicBool) -> Result<(), IpcError> {
     let t = &cfg.telemetry;
     let names = ServiceNames::new(&t.instance)?;
     let node = services::create_node(&format!("ehsd-{}-cmd", t.instance), &t.ipc_options())?;
@@ -430,7 +430,7 @@ mod tests {
     use crate::telemetry::command::SOURCE_OPERATOR;
 
     fn translator() -> Translator {
-        Translator::new(&DaemonConfig::default())
+        Translator::new(&AxisConfig::default())
     }
 
     fn req(kind: CommandKind, arg: u32, text: &str) -> CommandRequest {

@@ -2,7 +2,8 @@
 //! the estimator and controller, and writes the valve setpoint, over SocketCAN or the built-in
 //! simulation bus. See docs/daemon.md.
 //!
-//! - [`config`]: the TOML file.
+//! The per-axis TOML file every process reads is [`crate::config`].
+//!
 //! - [`bus`]: the [`bus::Bus`] trait, the SocketCAN adapter and the simulation bus.
 //! - [`cycle`]: one cycle and the safety state machine, pure (tested without time).
 //! - [`stats`]: allocation-free histograms and tracking-error windows.
@@ -13,11 +14,9 @@
 
 pub mod bus;
 pub mod command;
-pub mod config;
 pub mod cycle;
 pub mod heartbeat;
 pub mod helpers;
-pub mod logging;
 pub mod notify;
 pub mod publish;
 pub mod stats;
@@ -31,12 +30,13 @@ use crate::can::{Codec, FrameKind, Reject};
 use crate::canbus::SendOutcome;
 use crate::rt::{self, monotonic_now, Periodic, RtReport};
 
+use crate::config::{AxisConfig, BusKind, OnFault, Pacing};
+use crate::histogram::{HistSummary, LogHistogram};
 use bus::{Bus, CanBusAdapter, SimBus};
 use command::{LoopMailbox, MailboxCounts};
-use config::{BusKind, DaemonConfig, OnFault, Pacing};
 use cycle::{Cycle, CycleCounters, DaemonState, FaultKind};
 use publish::{PublishCounters, StatusStatics, TelemetryTx};
-use stats::{HistSummary, LogHistogram, TrackingSummary};
+use stats::TrackingSummary;
 
 /// Most frames drained in one cycle; a flood beyond it waits for the next cycle (counted).
 pub const MAX_FRAMES_PER_CYCLE: usize = 64;
@@ -168,7 +168,7 @@ pub enum RunError {
 
 /// Runs the daemon until the duration ends, SIGTERM/SIGINT, or (with `on_fault = "exit"`) a
 /// fault. Installs the signal handlers; blocks the calling thread.
-pub fn run(cfg: &DaemonConfig, opts: &RunOptions) -> Result<Status, RunError> {
+pub fn run(cfg: &AxisConfig, opts: &RunOptions) -> Result<Status, RunError> {
     let stop = rt::install_shutdown_handler()
         .map_err(|e| RunError::Setup(format!("signal handlers: {e}")))?;
     let cycle = Cycle::new(cfg).map_err(RunError::Setup)?;
@@ -213,7 +213,7 @@ type PublisherHandle = (std::thread::JoinHandle<()>, Box<dyn FnOnce() + Send>);
 /// Opens the iceoryx2 services on a publisher thread of its own (SCHED_OTHER: spawned from
 /// here, not from the RT thread) and returns the loop's end of the rings.
 fn start_publisher(
-    cfg: &DaemonConfig,
+    cfg: &AxisConfig,
 ) -> Result<(Option<TelemetryTx>, Option<PublisherHandle>), RunError> {
     if !cfg.telemetry.enabled {
         return Ok((None, None));
@@ -254,7 +254,7 @@ fn start_publisher(
 }
 
 fn run_bus(
-    cfg: &DaemonConfig,
+    cfg: &AxisConfig,
     opts: &RunOptions,
     cycle: Cycle,
     codec: Codec,
@@ -286,7 +286,7 @@ fn open_can(ifname: &str, codec: &Codec) -> Result<CanBusAdapter, RunError> {
 
 /// Runs the loop on its own thread (RT set-up applies to that thread) and waits for it.
 fn spawn_loop<B: Bus + Send + 'static>(
-    cfg: &DaemonConfig,
+    cfg: &AxisConfig,
     opts: &RunOptions,
     cycle: Cycle,
     bus: B,
@@ -356,7 +356,7 @@ fn after_cycle(
 }
 
 fn run_loop<B: Bus>(
-    cfg: &DaemonConfig,
+    cfg: &AxisConfig,
     opts: &RunOptions,
     mut cycle: Cycle,
     mut bus: B,
@@ -642,7 +642,8 @@ mod tests {
     use super::command::{mailbox, Envelope};
     use super::cycle::{Cycle, DaemonState, LoopCommand};
     use super::publish::{self, StatusStatics};
-    use super::{after_cycle, config::DaemonConfig, LoopStats};
+    use super::{after_cycle, LoopStats};
+    use crate::config::AxisConfig;
     use crate::rt::monotonic_now;
     use crate::telemetry::services::{self, ServiceNames};
 
@@ -656,7 +657,7 @@ mod tests {
             std::process::id(),
             dir.path().display()
         );
-        let cfg = DaemonConfig::from_toml(&toml).unwrap();
+        let cfg = AxisConfig::from_toml(&toml).unwrap();
         let mut cycle = Cycle::new(&cfg).unwrap();
         let mut bus = SimBus::new(&cfg.sim, *cycle.codec(), 0.0).unwrap();
         let statics = StatusStatics { config_hash: 7, ..StatusStatics::UNKNOWN };
@@ -764,7 +765,7 @@ mod tests {
     /// the timer threads of its CPU in the VM), and the loop still tracks, one period per set.
     #[test]
     fn sensor_pacing_with_sync_never_runs_faster_than_the_rate() {
-        let mut cfg = DaemonConfig::from_toml(
+        let mut cfg = AxisConfig::from_toml(
             "[loop]\npacing = \"sensor\"\nsend_sync = true\n[telemetry]\nenabled = false\n",
         )
         .unwrap();

@@ -26,10 +26,10 @@ use std::time::Duration;
 use sd_notify::NotifyState;
 use serde::Serialize;
 
-use super::config::{BusKind, DaemonConfig};
 use super::cycle::{DaemonState, FaultKind};
 use super::heartbeat::{Heartbeat, HeartbeatView};
 use super::Status;
+use crate::config::{AxisConfig, BusKind};
 use crate::rt::{RtReport, SchedPolicy};
 
 /// What the bus side of the daemon is, for the status text and file.
@@ -42,7 +42,7 @@ pub struct BusInfo {
 }
 
 impl BusInfo {
-    pub fn of(cfg: &DaemonConfig) -> Self {
+    pub fn of(cfg: &AxisConfig) -> Self {
         match cfg.bus.kind {
             BusKind::Can => Self { kind: "can", interface: Some(cfg.bus.interface.clone()) },
             BusKind::Sim => Self { kind: "sim", interface: None },

@@ -13,7 +13,7 @@ use serde::Serialize;
 
 use super::config::LoggerConfig;
 use super::recorder::{Recorder, RecorderStats};
-use crate::daemon::stats::{HistSummary, LogHistogram};
+use crate::histogram::{HistSummary, LogHistogram};
 use crate::rt::monotonic_now;
 use crate::telemetry::services::{self, port_err, IpcOptions, ServiceNames, TELEMETRY_BUFFER};
 use crate::telemetry::{StatusSample, TelemetrySample};

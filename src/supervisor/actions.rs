@@ -8,6 +8,7 @@
 
 use super::config::Action;
 use super::rules::{Limit, Transition};
+use crate::telemetry::codes::DaemonState;
 use crate::telemetry::command::SOURCE_SUPERVISOR;
 use crate::telemetry::sample::{FLAG_HOLD, FLAG_INTERLOCK};
 use crate::telemetry::status::{STATUS_HOLD, STATUS_INTERLOCK};
@@ -15,8 +16,7 @@ use crate::telemetry::{
     CommandKind, CommandRequest, CommandResponse, CommandResult, TelemetrySample,
 };
 
-/// `DaemonState::Fault` code: the daemon sends the safe setpoint.
-const STATE_FAULT: u8 = 3;
+const STATE_FAULT: u8 = DaemonState::Fault as u8;
 
 /// One request at a time to the daemon.
 pub trait CommandPort {

@@ -307,8 +307,8 @@ mod tests {
         assert_eq!(c.position.action, Action::Interlock);
         assert_eq!(c.tracking_error.action, Action::Hold);
         assert_eq!(c.envelope_rate.action, Action::Indicate);
-        assert!(c.position.max_m < crate::daemon::config::LimitsConfig::default().position_max_m);
-        assert!(c.pressure.max_pa < crate::daemon::config::LimitsConfig::default().pressure_max_pa);
+        assert!(c.position.max_m < crate::config::LimitsConfig::default().position_max_m);
+        assert!(c.pressure.max_pa < crate::config::LimitsConfig::default().pressure_max_pa);
     }
 
     #[test]
@@ -339,7 +339,7 @@ mod tests {
 
     #[test]
     fn the_shared_file_carries_the_section() {
-        let c = crate::daemon::config::DaemonConfig::from_toml(
+        let c = crate::config::AxisConfig::from_toml(
             "[supervisor]\ntelemetry_timeout_ms = 50\n[supervisor.position]\nmax_m = 0.03\naction = \"hold\"\n",
         )
         .unwrap();

@@ -7,6 +7,7 @@
 //! happens in between. Stale telemetry is its own limit, tripped by [`Rules::on_tick`] when no
 //! new cycle arrived for `telemetry_timeout_ms`, cleared by the next new cycle.
 
+use crate::telemetry::codes::DaemonState;
 use std::collections::VecDeque;
 
 use super::config::{Action, RateLimit, SupervisorConfig};
@@ -14,8 +15,7 @@ use crate::telemetry::sample::FLAG_HELD_SAMPLE;
 use crate::telemetry::status::ActionLevel;
 use crate::telemetry::{StatusSample, TelemetrySample};
 
-/// `DaemonState::Enabled` code in telemetry.
-const STATE_ENABLED: u8 = 2;
+const STATE_ENABLED: u8 = DaemonState::Enabled as u8;
 
 /// `v` beyond `max`, NaN included (the safe side).
 fn above(v: f64, max: f64) -> bool {

@@ -16,7 +16,8 @@ use ratatui::text::{Line, Span};
 use ratatui::widgets::{Axis, Block, Chart, Dataset, GraphType, LegendPosition, Paragraph};
 use ratatui::Frame;
 
-use crate::daemon::cycle::{DaemonState, FaultKind};
+use crate::control::ControllerKind;
+use crate::telemetry::codes::{controller_of_code, DaemonState, FaultKind};
 use crate::telemetry::sample::{
     FLAG_ENVELOPE_VIOLATION, FLAG_HELD_SAMPLE, FLAG_HOLD, FLAG_INTERLOCK, FLAG_SATURATED,
     FLAG_VALVE_ENABLE, REJECT_KINDS,
@@ -59,12 +60,12 @@ pub fn flag_names(flags: u8) -> String {
 }
 
 fn state_name(code: u8) -> &'static str {
-    match (code, DaemonState::from_code(code)) {
-        (0..=3, DaemonState::Init) => "init",
-        (0..=3, DaemonState::WaitingForSensors) => "waiting for sensors",
-        (0..=3, DaemonState::Enabled) => "enabled",
-        (0..=3, DaemonState::Fault) => "FAULT",
-        _ => "unknown",
+    match DaemonState::from_known_code(code) {
+        Some(DaemonState::Init) => "init",
+        Some(DaemonState::WaitingForSensors) => "waiting for sensors",
+        Some(DaemonState::Enabled) => "enabled",
+        Some(DaemonState::Fault) => "FAULT",
+        None => "unknown",
     }
 }
 
@@ -254,9 +255,9 @@ fn values_lines(st: &ViewState) -> Vec<Line<'static>> {
         }
         return lines;
     };
-    let state_style = match s.state {
-        2 => Style::default().fg(Color::Green),
-        3 => Style::default().fg(Color::Red).add_modifier(Modifier::BOLD),
+    let state_style = match DaemonState::from_known_code(s.state) {
+        Some(DaemonState::Enabled) => Style::default().fg(Color::Green),
+        Some(DaemonState::Fault) => Style::default().fg(Color::Red).add_modifier(Modifier::BOLD),
         _ => Style::default().fg(Color::Yellow),
     };
     let faults = fault_names(s.fault_bits);
@@ -268,7 +269,11 @@ fn values_lines(st: &ViewState) -> Vec<Line<'static>> {
         label("  faults "),
         Span::styled(faults, fault_style),
         label("  controller "),
-        Span::raw(if s.controller == 0 { "PPC" } else { "PI" }),
+        Span::raw(match controller_of_code(s.controller) {
+            Some(ControllerKind::Ppc) => "PPC",
+            Some(ControllerKind::Pi) => "PI",
+            None => "unknown",
+        }),
         label("  cycle "),
         Span::raw(s.cycle.to_string()),
         label("  flags "),

@@ -2,17 +2,20 @@
 //!
 //! - [`sample`]: the per-cycle [`TelemetrySample`] and its field table.
 //! - [`status`]: the 10 Hz [`StatusSample`] and the supervisor's heartbeat.
+//! - [`codes`]: the daemon's state, fault and controller codes, decoded by every process.
 //! - [`command`]: operator/supervisor requests and responses.
 //! - [`config`]: `[telemetry]` of the shared config file.
 //! - [`services`]: service names per instance, node creation, QoS; shared by every process.
 
 pub mod client;
+pub mod codes;
 pub mod command;
 pub mod config;
 pub mod sample;
 pub mod services;
 pub mod status;
 
+pub use codes::{DaemonState, FaultKind};
 pub use command::{CommandKind, CommandRequest, CommandResponse, CommandResult};
 pub use config::TelemetryConfig;
 pub use sample::{TelemetrySample, FIELDS};

@@ -24,8 +24,9 @@
 mod operator;
 mod trace;
 
+pub use crate::telemetry::codes::{controller_code, DaemonState, FaultKind};
 pub use operator::{Applied, Garbage, LoopCommand};
-pub use trace::{controller_code, Trace};
+pub use trace::Trace;
 
 use serde::Serialize;
 
@@ -37,114 +38,11 @@ use crate::control::{saturate, AnyController, Controller, Measurement};
 use crate::estimator::{Estimator, SensorSample};
 use crate::reference::{Demand, Reference};
 
-use super::config::{DaemonConfig, EnvelopeAction, LimitsConfig};
 use super::stats::TrackingStats;
+use crate::config::{AxisConfig, EnvelopeAction, LimitsConfig};
 
 /// Most missed periods the estimator is propagated through after a stall.
 pub const MAX_PROPAGATED_PERIODS: u64 = 50;
-
-/// Daemon state; the discriminant is the `CtrlState` code of the ControllerStatus frame.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-#[repr(u8)]
-pub enum DaemonState {
-    Init = 0,
-    WaitingForSensors = 1,
-    Enabled = 2,
-    Fault = 3,
-}
-
-impl DaemonState {
-    /// The state of a `CtrlState` code (unknown codes read as `Fault`, the safe side).
-    pub const fn from_code(c: u8) -> Self {
-        match c {
-            0 => Self::Init,
-            1 => Self::WaitingForSensors,
-            2 => Self::Enabled,
-            _ => Self::Fault,
-        }
-    }
-}
-
-/// Why the daemon latched its fault; bit `1 << kind` in the status frame's `CtrlFaults`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-#[repr(u8)]
-pub enum FaultKind {
-    /// No valid position frame for more than `stale_cycles` cycles while enabled.
-    StalePosition = 0,
-    /// No valid pressure frame for more than `stale_cycles` cycles while enabled.
-    StalePressure = 1,
-    /// Measured position outside `limits.position_min_m..=position_max_m`.
-    PositionLimit = 2,
-    /// Measured p_A or p_B above `limits.pressure_max_pa`.
-    PressureLimit = 3,
-    /// PPC e/rho left its bounds (only with `safety.envelope_violation = "fault"`).
-    Envelope = 4,
-    /// Sensor pacing: no complete sensor set within `loop.sensor_timeout_ms` while enabled.
-    SensorTimeout = 5,
-    /// The state estimate or the demand became NaN/infinite.
-    NonFinite = 6,
-    /// A supervisor (or operator) interlock: safe setpoint until `reset-fault`.
-    Interlock = 7,
-    /// `telemetry.supervisor_timeout_ms` passed without a supervisor heartbeat.
-    SupervisorLost = 8,
-    /// The loop missed more than `safety.max_missed_periods` periods in a row while enabled.
-    Stall = 9,
-}
-
-impl FaultKind {
-    /// Every fault, in bit order.
-    pub const ALL: [FaultKind; 10] = [
-        Self::StalePosition,
-        Self::StalePressure,
-        Self::PositionLimit,
-        Self::PressureLimit,
-        Self::Envelope,
-        Self::SensorTimeout,
-        Self::NonFinite,
-        Self::Interlock,
-        Self::SupervisorLost,
-        Self::Stall,
-    ];
-
-    pub const fn bit(self) -> u16 {
-        1 << self as u8
-    }
-
-    /// The snake_case name, as in the status JSON, the telemetry docs and every tool.
-    pub const fn name(self) -> &'static str {
-        match self {
-            Self::StalePosition => "stale_position",
-            Self::StalePressure => "stale_pressure",
-            Self::PositionLimit => "position_limit",
-            Self::PressureLimit => "pressure_limit",
-            Self::Envelope => "envelope",
-            Self::SensorTimeout => "sensor_timeout",
-            Self::NonFinite => "non_finite",
-            Self::Interlock => "interlock",
-            Self::SupervisorLost => "supervisor_lost",
-            Self::Stall => "stall",
-        }
-    }
-
-    /// The latched fault of a `CtrlFaults` / `fault_bits` set (the lowest; only one latches).
-    pub fn of_bits(bits: u16) -> Option<Self> {
-        Self::ALL.into_iter().find(|k| bits & k.bit() != 0)
-    }
-
-    /// Names of the set bits in bit order; bits without a fault read `bitN`.
-    pub fn names_of_bits(bits: u16) -> Vec<String> {
-        (0..16u8)
-            .filter(|b| bits & (1 << b) != 0)
-            .map(|b| {
-                Self::ALL
-                    .get(usize::from(b))
-                    .map_or_else(|| format!("bit{b}"), |k| k.name().to_owned())
-            })
-            .collect()
-    }
-}
 
 /// Everything the cycle needs from the config (copied; no allocation per cycle).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -162,7 +60,7 @@ pub struct CycleConfig {
 }
 
 impl CycleConfig {
-    pub fn from_config(c: &DaemonConfig) -> Self {
+    pub fn from_config(c: &AxisConfig) -> Self {
         Self {
             dt_s: c.loop_.dt_s(),
             stale_cycles: c.safety.stale_cycles,
@@ -251,7 +149,7 @@ pub struct Cycle {
 impl Cycle {
     /// Builds codec, validator, estimator, controller and reference from a validated config
     /// (allocates: do it before the loop).
-    pub fn new(c: &DaemonConfig) -> Result<Self, String> {
+    pub fn new(c: &AxisConfig) -> Result<Self, String> {
         let codec = Codec::new(c.can).map_err(|e| format!("can: {e}"))?;
         let reference = Reference::new(&c.reference).map_err(|e| e.to_string())?;
         let cfg = CycleConfig::from_config(c);
@@ -671,7 +569,7 @@ mod tests {
     }
 
     fn cycle(toml: &str) -> Cycle {
-        Cycle::new(&DaemonConfig::from_toml(toml).unwrap()).unwrap()
+        Cycle::new(&AxisConfig::from_toml(toml).unwrap()).unwrap()
     }
 
     /// Runs cycle `k` with the given frames.

@@ -151,7 +151,7 @@ impl Cycle {
             cycle: self.cycle,
             state: self.state,
             fault_bits: self.fault_bits(),
-            controller: super::trace::controller_code(self.controller.kind()),
+            controller: crate::telemetry::codes::controller_code(self.controller.kind()),
             flags: self.status_flags(),
             garbage,
         }

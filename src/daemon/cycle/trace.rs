@@ -5,6 +5,7 @@ use super::Cycle;
 use crate::can::{Reject, ValveSetpoint};
 use crate::control::{ControllerKind, Measurement, Signals};
 use crate::reference::Demand;
+use crate::telemetry::codes::controller_code;
 use crate::telemetry::sample::{
     TelemetrySample, FLAG_ENVELOPE_VIOLATION, FLAG_HELD_SAMPLE, FLAG_HOLD, FLAG_INTERLOCK,
     FLAG_SATURATED, FLAG_VALVE_ENABLE, SAMPLE_VERSION,
@@ -118,13 +119,5 @@ impl Cycle {
         s.state = self.state as u8;
         s.controller = controller_code(self.controller.kind());
         s.flags = t.flags;
-    }
-}
-
-/// Telemetry code of a controller kind (0 PPC, 1 PI).
-pub const fn controller_code(k: ControllerKind) -> u8 {
-    match k {
-        ControllerKind::Ppc => 0,
-        ControllerKind::Pi => 1,
     }
 }

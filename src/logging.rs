@@ -1,7 +1,7 @@
 //! Logging of the daemon processes: `tracing` to stderr, which journald picks up under systemd.
 //!
 //! The level comes from `[log] level` in the config file (default `info`); `RUST_LOG`, when set,
-//! overrides it (same syntax: `warn`, `info,ehsd::daemon=debug`). No ANSI colours unless stderr is
+//! overrides it (same syntax: `warn`, `info,ehsd::telemetry=debug`). No ANSI colours unless stderr is
 //! a terminal, and no timestamps when stderr is the journal (`JOURNAL_STREAM` set: journald
 //! stamps every line itself).
 
@@ -18,11 +18,11 @@ pub fn filter(level: &str) -> EnvFilter {
 const LEVELS: [&str; 6] = ["off", "error", "warn", "info", "debug", "trace"];
 
 /// `Ok` if `level` is a level or comma-separated `target=level` directives (`info`,
-/// `warn,ehsd::daemon=debug`). Stricter than `EnvFilter`, which reads a bare word such as a
+/// `warn,ehsd::telemetry=debug`). Stricter than `EnvFilter`, which reads a bare word such as a
 /// misspelt level as a target name and enables everything for it.
 pub fn validate_level(level: &str) -> Result<(), String> {
     let bad = || {
-        format!("{level:?}: expected one of off, error, warn, info, debug, trace, or directives like \"info,ehsd::daemon=debug\"")
+        format!("{level:?}: expected one of off, error, warn, info, debug, trace, or directives like \"info,ehsd::telemetry=debug\"")
     };
     if level.trim().is_empty() {
         return Err(bad());
@@ -58,7 +58,7 @@ mod tests {
     #[test]
     fn levels_and_directives_validate_typos_do_not() {
         assert!(validate_level("info").is_ok());
-        assert!(validate_level("warn,ehsd::daemon=debug").is_ok());
+        assert!(validate_level("warn,ehsd::telemetry=debug").is_ok());
         assert!(validate_level("").is_err());
         assert!(validate_level("ehsd=loud").is_err());
         assert!(

@@ -1,5 +1,6 @@
-//! The daemon's TOML configuration: every section optional, unknown keys rejected, defaults
-//! that run the whole loop on the built-in simulation bus (see `config/ehsd.toml`).
+//! The per-axis TOML configuration (`/etc/ehsd/AXIS.toml`), read by every process of one axis
+//! (ehsd, ehs-logger, ehs-supervisor, ehs-tap, ehs-ctl): every section optional, unknown keys
+//! rejected, defaults that run the whole loop on the built-in simulation bus (`config/ehsd.toml`).
 
 use std::path::Path;
 
@@ -217,7 +218,7 @@ impl Default for SimConfig {
 /// The whole file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-pub struct DaemonConfig {
+pub struct AxisConfig {
     pub bus: BusConfig,
     pub can: CanProtocol,
     pub rt: RtConfig,
@@ -259,7 +260,7 @@ pub fn default_reference() -> ReferenceSpec {
     ReferenceSpec::new(Waveform::PaperLow {})
 }
 
-impl Default for DaemonConfig {
+impl Default for AxisConfig {
     fn default() -> Self {
         Self {
             bus: BusConfig::default(),
@@ -290,10 +291,10 @@ pub enum ConfigError {
     Invalid { path: String, message: String },
 }
 
-impl DaemonConfig {
+impl AxisConfig {
     /// Parses TOML text and validates it; `Err` is a message naming the field.
     pub fn from_toml(text: &str) -> Result<Self, String> {
-        let c: DaemonConfig =
+        let c: AxisConfig =
             toml::from_str(text).map_err(|e| e.to_string().trim_end().to_owned())?;
         c.validate()?;
         Ok(c)
@@ -304,7 +305,7 @@ impl DaemonConfig {
         let shown = path.display().to_string();
         let text = std::fs::read_to_string(path)
             .map_err(|source| ConfigError::Read { path: shown.clone(), source })?;
-        let mut c: DaemonConfig = toml::from_str(&text).map_err(|e| ConfigError::Invalid {
+        let mut c: AxisConfig = toml::from_str(&text).map_err(|e| ConfigError::Invalid {
             path: shown.clone(),
             message: e.to_string().trim_end().to_owned(),
         })?;
@@ -329,7 +330,7 @@ impl DaemonConfig {
             return Err("bus.interface must name a CAN interface (e.g. \"vcan0\")".into());
         }
         self.can.validate().map_err(|e| format!("can: {e}"))?;
-        super::logging::validate_level(&self.log.level).map_err(|e| format!("log.level {e}"))?;
+        crate::logging::validate_level(&self.log.level).map_err(|e| format!("log.level {e}"))?;
         if let Some(p) = self.rt.fifo_priority {
             if !(1..=99).contains(&p) {
                 return Err(format!("rt.fifo_priority must be within 1..=99, got {p}"));
@@ -463,7 +464,7 @@ mod tests {
 
     #[test]
     fn empty_file_is_the_sim_default() {
-        let c = DaemonConfig::from_toml("").unwrap();
+        let c = AxisConfig::from_toml("").unwrap();
         assert_eq!(c.bus.kind, BusKind::Sim);
         assert_eq!(c.loop_.rate_hz, 1000.0);
         assert_eq!(c.reference.waveform, Waveform::PaperLow {});
@@ -473,20 +474,20 @@ mod tests {
 
     #[test]
     fn errors_name_the_field() {
-        let e = DaemonConfig::from_toml("[loop]\nrate_hz = 0\n").unwrap_err();
+        let e = AxisConfig::from_toml("[loop]\nrate_hz = 0\n").unwrap_err();
         assert!(e.contains("loop.rate_hz"), "{e}");
-        let e = DaemonConfig::from_toml("[loop]\nratehz = 1000\n").unwrap_err();
+        let e = AxisConfig::from_toml("[loop]\nratehz = 1000\n").unwrap_err();
         assert!(e.contains("ratehz"), "{e}");
-        let e = DaemonConfig::from_toml("[bus]\nkind = \"usb\"\n").unwrap_err();
+        let e = AxisConfig::from_toml("[bus]\nkind = \"usb\"\n").unwrap_err();
         assert!(e.contains("usb"), "{e}");
-        let e = DaemonConfig::from_toml("[limits]\nposition_min_m = 0.2\nposition_max_m = 0.1\n")
+        let e = AxisConfig::from_toml("[limits]\nposition_min_m = 0.2\nposition_max_m = 0.1\n")
             .unwrap_err();
         assert!(e.contains("limits.position_min_m"), "{e}");
-        let e = DaemonConfig::from_toml("[safety]\nstale_cycles = 0\n").unwrap_err();
+        let e = AxisConfig::from_toml("[safety]\nstale_cycles = 0\n").unwrap_err();
         assert!(e.contains("safety.stale_cycles"), "{e}");
-        let e = DaemonConfig::from_toml("[controller.ppc]\nk2 = -1\n").unwrap_err();
+        let e = AxisConfig::from_toml("[controller.ppc]\nk2 = -1\n").unwrap_err();
         assert!(e.contains("controller.ppc.gains.k2"), "{e}");
-        let e = DaemonConfig::from_toml("[sim]\ncorrupt_every = 0\n").unwrap_err();
+        let e = AxisConfig::from_toml("[sim]\ncorrupt_every = 0\n").unwrap_err();
         assert!(e.contains("sim.corrupt_every"), "{e}");
     }
 }
