@@ -134,13 +134,7 @@ impl Estimator {
             self.prior = posterior; // propagated in `applied`
             posterior
         };
-        Measurement {
-            x1_m: out[0],
-            x2_mps: out[1],
-            x3_pa: out[2],
-            delta2_mps2: out[3],
-            delta3_paps: out[4],
-        }
+        Self::measurement(&out)
     }
 
     /// Tell the estimator which command was really applied this sample (after saturation).
@@ -149,6 +143,17 @@ impl Estimator {
         if self.delay_samples == 0 && self.initialised {
             self.prior = self.predict(&self.prior, u_v);
         }
+    }
+
+    /// One period of prediction without a measurement (a missed period: the valve held its
+    /// command): the prior advances with the applied command; the new estimate for its time.
+    pub fn propagate(&mut self) -> Measurement {
+        self.prior = self.predict(&self.prior, self.u_applied_v);
+        Self::measurement(&self.prior)
+    }
+
+    fn measurement(x: &Vector5) -> Measurement {
+        Measurement { x1_m: x[0], x2_mps: x[1], x3_pa: x[2], delta2_mps2: x[3], delta3_paps: x[4] }
     }
 
     fn predict(&self, x: &Vector5, u_v: f64) -> Vector5 {

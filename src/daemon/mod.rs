@@ -355,12 +355,50 @@ fn after_cycle(
     mailbox.serve(cycle, woke_ns, &mut stats.commands);
 }
 
+/// The end of every cycle, the same whatever paced it.
+struct CycleEnd<'a> {
+    ports: Option<TelemetryTx>,
+    mailbox: LoopMailbox,
+    hb: &'a heartbeat::Heartbeat,
+    period_ns: u64,
+    exit_on_fault: bool,
+    /// The previous cycle's work time, published with this cycle's sample.
+    last_work_ns: u64,
+}
+
+impl CycleEnd<'_> {
+    /// Computes the cycle's output and sends it, counts the cycle, beats the heartbeat,
+    /// publishes and serves at most one command ([`after_cycle`]), and times the work since
+    /// `woke_ns`. `true`: the loop must stop on its fault (`safety.on_fault = "exit"`).
+    #[inline]
+    fn finish<B: Bus>(
+        &mut self,
+        bus: &mut B,
+        cycle: &mut Cycle,
+        stats: &mut LoopStats,
+        woke_ns: u64,
+        latency_ns: u64,
+    ) -> bool {
+        let out = cycle.finish();
+        send_output(bus, &out, &mut stats.tx);
+        stats.cycles += 1;
+        self.hb.beat(stats.cycles, out.state, cycle.fault_bits());
+        let (ports, mailbox) = (&mut self.ports, &mut self.mailbox);
+        after_cycle(ports, mailbox, cycle, stats, woke_ns, latency_ns, self.last_work_ns);
+        let work = monotonic_now().saturating_sub(woke_ns);
+        self.last_work_ns = work;
+        stats.work.record(work);
+        stats.long_cycles += u64::from(work > self.period_ns);
+        self.exit_on_fault && out.state == DaemonState::Fault
+    }
+}
+
 fn run_loop<B: Bus>(
     cfg: &AxisConfig,
     opts: &RunOptions,
     mut cycle: Cycle,
     mut bus: B,
-    mut mailbox: LoopMailbox,
+    mailbox: LoopMailbox,
     mut ports: Option<TelemetryTx>,
     stop: &'static AtomicBool,
 ) -> Result<Status, RunError> {
@@ -396,7 +434,7 @@ fn run_loop<B: Bus>(
     if let Some(p) = &mut ports {
         p.start(monotonic_now());
     }
-    let mut last_work = 0u64;
+    let mut end = CycleEnd { ports, mailbox, hb, period_ns, exit_on_fault, last_work_ns: 0 };
     hb.set_rt_report(rt_report.clone()); // for the systemd notifier's status (daemon/notify.rs)
     hb.set_running();
     // ---- hot loop: no allocation, no locks, no logging below this line ----
@@ -430,24 +468,7 @@ fn run_loop<B: Bus>(
                 }
                 cycle.begin(tick.cycle);
                 drain(&mut bus, &mut cycle, &mut stats);
-                let out = cycle.finish();
-                send_output(&mut bus, &out, &mut stats.tx);
-                stats.cycles += 1;
-                hb.beat(stats.cycles, out.state, cycle.fault_bits());
-                after_cycle(
-                    &mut ports,
-                    &mut mailbox,
-                    &mut cycle,
-                    &mut stats,
-                    tick.woke_ns,
-                    tick.latency_ns,
-                    last_work,
-                );
-                let work = monotonic_now().saturating_sub(tick.woke_ns);
-                last_work = work;
-                stats.work.record(work);
-                stats.long_cycles += u64::from(work > period_ns);
-                if exit_on_fault && out.state == DaemonState::Fault {
+                if end.finish(&mut bus, &mut cycle, &mut stats, tick.woke_ns, tick.latency_ns) {
                     break ExitReason::Fault;
                 }
             }
@@ -455,7 +476,7 @@ fn run_loop<B: Bus>(
         Pacing::Sensor => {
             let timeout_ns = (cfg.loop_.sensor_timeout_ms * 1e6).round() as u64;
             let start = monotonic_now();
-            let end = opts.duration_s.map(|d| start + (d * 1e9).round() as u64);
+            let end_ns = opts.duration_s.map(|d| start + (d * 1e9).round() as u64);
             // A SYNC producer is periodic (CANopen's communication cycle): with `send_sync`
             // each cycle starts on the rate_hz grid (skip, keep phase), then waits for the
             // sensors. Otherwise a plant that answers at once (ehs-plant --lockstep, a sensor
@@ -477,7 +498,7 @@ fn run_loop<B: Bus>(
                     stats.overruns += u64::from(tick.missed > 0);
                 }
                 let t0 = monotonic_now();
-                if end.is_some_and(|e| t0 >= e) {
+                if end_ns.is_some_and(|e| t0 >= e) {
                     break ExitReason::Duration;
                 }
                 if send_sync {
@@ -504,17 +525,9 @@ fn run_loop<B: Bus>(
                     stats.interval.record(woke.saturating_sub(p));
                 }
                 last_start = Some(woke);
-                let out = cycle.finish();
-                send_output(&mut bus, &out, &mut stats.tx);
-                stats.cycles += 1;
-                hb.beat(stats.cycles, out.state, cycle.fault_bits());
-                after_cycle(&mut ports, &mut mailbox, &mut cycle, &mut stats, woke, 0, last_work);
-                let work = monotonic_now().saturating_sub(woke);
-                last_work = work;
-                stats.work.record(work);
-                stats.long_cycles += u64::from(work > period_ns);
+                let exit = end.finish(&mut bus, &mut cycle, &mut stats, woke, 0);
                 k += 1;
-                if exit_on_fault && out.state == DaemonState::Fault {
+                if exit {
                     break ExitReason::Fault;
                 }
             }
@@ -528,7 +541,7 @@ fn run_loop<B: Bus>(
 
     drop(session);
     // `run` tells the publisher thread to drain and stop once this thread has returned.
-    let telemetry = ports.as_ref().map(TelemetryTx::counters);
+    let telemetry = end.ports.as_ref().map(TelemetryTx::counters);
     let mut status = build_status(reason, &cycle, &stats, &bus, rt_report);
     status.telemetry = telemetry;
     Ok(status)

@@ -22,10 +22,12 @@
 //! controller, gains and reference.
 
 mod operator;
+mod timing;
 mod trace;
 
 pub use crate::telemetry::codes::{controller_code, DaemonState, FaultKind};
 pub use operator::{Applied, Garbage, LoopCommand};
+use timing::EstimateTiming;
 pub use trace::Trace;
 
 use serde::Serialize;
@@ -34,15 +36,12 @@ use crate::can::{
     next_counter, Codec, ControllerStatus, Decoded, FrameKind, PositionSample, PressureSample,
     RawFrame, RejectCounters, RxValidator, ValveMode, ValveSetpoint,
 };
-use crate::control::{saturate, AnyController, Controller, Measurement};
+use crate::control::{saturate, AnyController, Controller};
 use crate::estimator::{Estimator, SensorSample};
 use crate::reference::{Demand, Reference};
 
 use super::stats::TrackingStats;
 use crate::config::{AxisConfig, EnvelopeAction, LimitsConfig};
-
-/// Most missed periods the estimator is propagated through after a stall.
-pub const MAX_PROPAGATED_PERIODS: u64 = 50;
 
 /// Everything the cycle needs from the config (copied; no allocation per cycle).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -128,14 +127,8 @@ pub struct Cycle {
     counters: CycleCounters,
     tracking: TrackingStats,
     last_setpoint: ValveSetpoint,
-    /// The estimator's last output: its prediction for the sample the next frame will carry.
-    last_estimate: Option<Measurement>,
-    /// Grid period at which `last_estimate` is the state.
-    est_idx: u64,
-    /// Grid period the newest position sample was taken at (while enabled), counted from the
-    /// alive counters of every accepted position frame.
-    pos_sample_idx: Option<u64>,
-    last_pos_counter: Option<u8>,
+    /// Where the estimate and the newest position sample stand on the pacer's grid.
+    timing: EstimateTiming,
     /// `ehs-ctl disable`: stay in WaitingForSensors (valve off) until `enable`.
     operator_disabled: bool,
     /// Frozen demand (supervisor "hold"); the reference is restarted on release.
@@ -173,10 +166,7 @@ impl Cycle {
             counters: CycleCounters::default(),
             tracking: TrackingStats::new(c.loop_.rate_hz),
             last_setpoint: ValveSetpoint::fail_safe(0),
-            last_estimate: None,
-            est_idx: 0,
-            pos_sample_idx: None,
-            last_pos_counter: None,
+            timing: EstimateTiming::default(),
             operator_disabled: !c.safety.start_enabled,
             hold: None,
             transfer: None,
@@ -197,13 +187,7 @@ impl Cycle {
     pub fn on_frame(&mut self, f: &RawFrame) {
         match self.rx.accept(f) {
             Ok(Decoded::Position(p)) => {
-                // Each sample is one sensor period after the previous accepted one, plus the
-                // ones its counter says were lost.
-                if let (Some(t), Some(c)) = (self.pos_sample_idx, self.last_pos_counter) {
-                    let step = (p.counter.wrapping_sub(c) & 0x0F).max(1);
-                    self.pos_sample_idx = Some(t + u64::from(step));
-                }
-                self.last_pos_counter = Some(p.counter);
+                self.timing.on_position(p.counter);
                 self.pos = Some(Held { sample: p, cycle: self.cycle });
             }
             Ok(Decoded::Pressure(p)) => self.pres = Some(Held { sample: p, cycle: self.cycle }),
@@ -282,10 +266,7 @@ impl Cycle {
             let x = self.pos.map_or(0.0, |h| h.sample.position_m);
             self.estimator.reset();
             self.controller.reset();
-            self.last_estimate = None;
-            // The first sample is one period old; the estimator starts there.
-            self.pos_sample_idx = Some(self.cycle.saturating_sub(1));
-            self.est_idx = self.cycle.saturating_sub(1);
+            self.timing.restart(self.cycle);
             self.reference.start(x, t_s);
             self.hold = None;
             self.transfer = None;
@@ -330,47 +311,17 @@ impl Cycle {
             self.latch(FaultKind::Stall);
             return self.safe_setpoint();
         }
-        // Sample timing, in periods on the pacer's grid (docs/daemon.md, "Missed periods"):
-        // the newest position sample was taken at `sample_idx` (counted from its alive counter),
-        // the estimator's last output is the state at `est_idx`. Propagate without correction
-        // up to the sample's time, correct with it (the estimator then predicts one period), and
-        // propagate on to now. Normally both loops run zero times; after a host stall the
-        // first covers free-running sensors (a sample per period was queued), the second a
-        // SYNC-driven plant (no samples while no SYNC went out). The valve held its command
-        // meanwhile, which is what the estimator assumes. Bounded work per loop.
         let now = self.cycle;
         let fresh = (pos.cycle == now, pres.cycle == now);
-        let mut m = self.last_estimate.unwrap_or_default();
-        if fresh.0 || self.last_estimate.is_none() {
-            let sample_idx = self.pos_sample_idx.unwrap_or(now.saturating_sub(1));
-            let before = sample_idx.saturating_sub(self.est_idx).min(MAX_PROPAGATED_PERIODS);
-            for _ in 0..before {
-                self.propagate();
-            }
-            let mut sample = SensorSample {
-                position_m: pos.sample.position_m,
-                p_a_pa: pres.sample.p_a_pa,
-                p_b_pa: pres.sample.p_b_pa,
-            };
-            if let Some(prev) = self.last_estimate.filter(|_| !fresh.1) {
-                // Pressure frame missing: its channel gets the prediction (zero innovation).
-                sample.p_a_pa = prev.x3_pa;
-                sample.p_b_pa = 0.0;
-            }
-            m = self.estimator.estimate(&sample);
-            self.last_estimate = Some(m);
-            self.est_idx = sample_idx.max(self.est_idx) + 1;
-        }
+        let sample = SensorSample {
+            position_m: pos.sample.position_m,
+            p_a_pa: pres.sample.p_a_pa,
+            p_b_pa: pres.sample.p_b_pa,
+        };
+        let m = self.timing.estimate(&mut self.estimator, now, sample, fresh);
         if !(fresh.0 && fresh.1) {
             self.counters.held_sample_cycles += 1;
         }
-        // No position frame this cycle (age 1..=N), or a SYNC-paced sample older than one
-        // period: predict only. Feeding a held sample again would pull the estimate back.
-        let after = now.saturating_sub(self.est_idx).min(MAX_PROPAGATED_PERIODS);
-        for _ in 0..after {
-            m = self.propagate();
-        }
-        self.est_idx = self.est_idx.max(now);
         let d = self.hold.unwrap_or_else(|| self.reference.sample(t_s));
         if !(m.x1_m.is_finite()
             && m.x2_mps.is_finite()
@@ -416,19 +367,6 @@ impl Cycle {
             }
         }
         sp
-    }
-
-    /// One period of estimator prediction without correction (zero innovation: the
-    /// measurement fed is the estimator's own prediction). Returns the new estimate.
-    fn propagate(&mut self) -> Measurement {
-        let Some(prev) = self.last_estimate else {
-            return Measurement::default();
-        };
-        let predicted = SensorSample { position_m: prev.x1_m, p_a_pa: prev.x3_pa, p_b_pa: 0.0 };
-        let m = self.estimator.estimate(&predicted);
-        self.last_estimate = Some(m);
-        self.est_idx += 1;
-        m
     }
 
     fn safe_setpoint(&self) -> ValveSetpoint {
