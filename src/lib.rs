@@ -7,6 +7,7 @@
 pub mod analysis;
 pub mod can;
 pub mod canbus;
+pub mod cli;
 pub mod config;
 pub mod control;
 pub mod ctl;
@@ -23,6 +24,8 @@ pub mod ppc;
 pub mod reference;
 pub mod report;
 pub mod rig;
+// The only module with `unsafe` (each block with a `SAFETY:` comment): the OS calls.
+#[allow(unsafe_code)]
 pub mod rt;
 pub mod scenario;
 pub mod sim;

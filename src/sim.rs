@@ -139,6 +139,9 @@ pub const STEADY_WINDOW_S: f64 = 5.0;
 
 /// Run controller + plant for `duration_s`. `demand(t)` gives the reference; `on_row` sees
 /// every sample (for CSV/plots); pass `|_| {}` when not needed.
+// The loop's parts, each owned by its caller (scenario, tests, benches); a bundle would only
+// move the same eight names into a struct literal.
+#[allow(clippy::too_many_arguments)]
 pub fn run<C: Controller>(
     plant: &mut Plant,
     controller: &mut C,

@@ -8,7 +8,7 @@ use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use ehsd::config::AxisConfig;
+use ehsd::cli::{self, Failure, EXIT_FAILURE, EXIT_USAGE};
 use ehsd::ctl;
 use ehsd::telemetry::client::{open_command_service, CommandClient};
 use ehsd::telemetry::command::SOURCE_OPERATOR;
@@ -245,10 +245,8 @@ fn request(cmd: &Cmd) -> Result<(CommandKind, CommandRequest), String> {
 }
 
 fn ipc(cli: &Cli) -> Result<(ServiceNames, IpcOptions), String> {
-    let cfg = match &cli.config {
-        Some(p) => AxisConfig::from_file(p).map_err(|e| e.to_string())?,
-        None => AxisConfig::default(),
-    };
+    let (cfg, _) =
+        cli::axis_config(cli.config.as_deref()).map_err(|f| f.message.unwrap_or_default())?;
     let instance = cli.instance.clone().unwrap_or_else(|| cfg.telemetry.instance.clone());
     let names = ServiceNames::new(&instance).map_err(|e| format!("--instance: {e}"))?;
     let opts = match &cli.root {
@@ -283,39 +281,34 @@ fn latest_status(
     last
 }
 
+/// Exit code: no daemon answered (no service, no server, no answer in time).
+const EXIT_NO_DAEMON: u8 = 3;
+
+/// ehs-ctl's own messages read `ehs-ctl: ...` (an operator's scripts match on them).
+fn fail(code: u8, message: impl std::fmt::Display) -> Failure {
+    eprintln!("ehs-ctl: {message}");
+    Failure::reported(code)
+}
+
 fn main() -> ExitCode {
-    let cli = Cli::parse();
-    let (kind, req) = match request(&cli.cmd) {
-        Ok(r) => r,
-        Err(e) => {
-            eprintln!("ehs-ctl: {e}");
-            return ExitCode::from(2);
-        }
-    };
-    let (names, opts) = match ipc(&cli) {
-        Ok(x) => x,
-        Err(e) => {
-            eprintln!("ehs-ctl: {e}");
-            return ExitCode::from(2);
-        }
-    };
+    cli::exit(run(Cli::parse()))
+}
+
+fn run(cli: Cli) -> Result<ExitCode, Failure> {
+    let (kind, req) = request(&cli.cmd).map_err(|e| fail(EXIT_USAGE, e))?;
+    let (names, opts) = ipc(&cli).map_err(|e| fail(EXIT_USAGE, e))?;
     let root = opts.root_path.clone().unwrap_or_else(|| services::default_root().to_path_buf());
     let no_daemon = |e: &dyn std::fmt::Display| {
-        eprintln!("ehs-ctl: {e} (instance {:?}, root {})", names.instance, root.display());
-        ExitCode::from(3)
+        let m = format!("{e} (instance {:?}, root {})", names.instance, root.display());
+        fail(EXIT_NO_DAEMON, m)
     };
-    let node = match services::create_node(&format!("ehs-ctl-{}", std::process::id()), &opts) {
-        Ok(n) => n,
-        Err(e) => return no_daemon(&e),
-    };
+    let node = services::create_node(&format!("ehs-ctl-{}", std::process::id()), &opts)
+        .map_err(|e| no_daemon(&e))?;
     let resp = open_command_service(&node, &names)
         .and_then(|svc| Ok(CommandClient::new(&svc, &names)?))
         .and_then(|client| client.call(&req, Duration::from_millis(cli.timeout_ms)));
-    let resp = match resp {
-        Ok(r) => r,
-        // No service, no server, no answer in time, or an IPC failure: all "no daemon".
-        Err(e) => return no_daemon(&e),
-    };
+    // No service, no server, no answer in time, or an IPC failure: all "no daemon".
+    let resp = resp.map_err(|e| no_daemon(&e))?;
     let status = (kind == CommandKind::Status)
         .then(|| latest_status(&node, &names, Duration::from_millis(300)))
         .flatten();
@@ -325,9 +318,9 @@ fn main() -> ExitCode {
         ctl::response_text(kind, &resp, status.as_ref())
     };
     let _ = writeln!(std::io::stdout(), "{out}");
-    match resp.command_result() {
+    Ok(match resp.command_result() {
         Some(CommandResult::Ok) => ExitCode::SUCCESS,
-        Some(CommandResult::Timeout) => ExitCode::from(3),
-        _ => ExitCode::from(1),
-    }
+        Some(CommandResult::Timeout) => ExitCode::from(EXIT_NO_DAEMON),
+        _ => ExitCode::from(EXIT_FAILURE),
+    })
 }

@@ -10,7 +10,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use clap::Parser;
-use ehsd::config::AxisConfig;
+use ehsd::cli::{self, Failure};
 use ehsd::logger::{self, Format, RunSettings};
 use ehsd::telemetry::services::validate_instance;
 
@@ -48,7 +48,7 @@ struct Cli {
     #[arg(long, value_name = "NAME")]
     instance: Option<String>,
     /// Stop after S seconds (default: until SIGTERM/SIGINT).
-    #[arg(long, value_name = "S", value_parser = positive_seconds)]
+    #[arg(long, value_name = "S", value_parser = cli::positive_seconds)]
     duration: Option<f64>,
     /// Do not record: read these MCAP logs back and print one JSON line per file (samples,
     /// first/last cycle, gaps and lost samples in its cycle sequence, whether it is indexed).
@@ -56,20 +56,8 @@ struct Cli {
     check: Vec<PathBuf>,
 }
 
-fn positive_seconds(s: &str) -> Result<f64, String> {
-    match s.parse::<f64>() {
-        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
-        _ => Err(format!("expected a positive number of seconds, got {s:?}")),
-    }
-}
-
-fn settings(cli: Cli) -> Result<RunSettings, String> {
-    let cfg = match &cli.config {
-        Some(p) => AxisConfig::from_file(p).map_err(|e| e.to_string())?,
-        None => AxisConfig::default(),
-    };
-    let shown =
-        cli.config.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "defaults".into());
+fn settings(cli: Cli) -> Result<RunSettings, Failure> {
+    let (cfg, shown) = cli::axis_config(cli.config.as_deref())?;
     let mut lg = cfg.logger.clone();
     // A relative logger.dir is taken from the config file's folder (like the daemon's paths).
     if let Some(p) = &cli.config {
@@ -83,9 +71,10 @@ fn settings(cli: Cli) -> Result<RunSettings, String> {
     if let Some(f) = cli.format {
         lg.format = f;
     }
-    lg.validate().map_err(|e| format!("{shown}: {e}"))?;
+    lg.validate().map_err(|e| Failure::usage(format!("{shown}: {e}")))?;
     let instance = cli.instance.unwrap_or(cfg.telemetry.instance.clone());
-    validate_instance(&instance).map_err(|e| format!("--instance {instance:?}: {e}"))?;
+    validate_instance(&instance)
+        .map_err(|e| Failure::usage(format!("--instance {instance:?}: {e}")))?;
     Ok(RunSettings {
         instance,
         ipc: cfg.telemetry.ipc_options(),
@@ -109,24 +98,16 @@ fn check(files: &[PathBuf]) -> ExitCode {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    cli::exit(run(Cli::parse()))
+}
+
+fn run(cli: Cli) -> Result<ExitCode, Failure> {
     if !cli.check.is_empty() {
-        return check(&cli.check);
+        return Ok(check(&cli.check));
     }
-    let s = match settings(cli) {
-        Ok(s) => s,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(2);
-        }
-    };
-    let stop = match ehsd::rt::install_shutdown_handler() {
-        Ok(f) => f,
-        Err(e) => {
-            eprintln!("error: signal handlers: {e}");
-            return ExitCode::from(1);
-        }
-    };
+    let s = settings(cli)?;
+    let stop = ehsd::rt::install_shutdown_handler()
+        .map_err(|e| Failure::runtime(format!("signal handlers: {e}")))?;
     match logger::run(&s, stop) {
         Ok(sum) => {
             let r = &sum.recorder;
@@ -143,11 +124,8 @@ fn main() -> ExitCode {
             );
             let line = serde_json::to_string(&sum).expect("summary serialises");
             let _ = writeln!(std::io::stdout(), "{line}");
-            ExitCode::SUCCESS
+            Ok(ExitCode::SUCCESS)
         }
-        Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::from(1)
-        }
+        Err(e) => Err(Failure::runtime(e)),
     }
 }

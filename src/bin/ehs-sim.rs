@@ -36,7 +36,7 @@ enum Command {
 struct PaperArgs {
     /// Simulated time of each case, in seconds. The steady error is the max |e| over the
     /// last 5 s (or the whole run if shorter).
-    #[arg(long, value_name = "S", default_value_t = 20.0, value_parser = positive_seconds)]
+    #[arg(long, value_name = "S", default_value_t = 20.0, value_parser = simulated_seconds)]
     duration: f64,
     /// PPC gain set: "sampled" = this project's 1 kHz redesign (PpcGains::SAMPLED_1KHZ),
     /// "paper" = the paper's continuous-time gains (k1=100, k2=1200, k3=6000), which are not
@@ -64,7 +64,7 @@ struct RunArgs {
     #[arg(long, value_name = "FILE")]
     scenario: PathBuf,
     /// Override the file's duration_s, in seconds.
-    #[arg(long, value_name = "S", value_parser = positive_seconds)]
+    #[arg(long, value_name = "S", value_parser = simulated_seconds)]
     duration: Option<f64>,
     /// Write the trace as CSV, one row per sample, columns t,yd,x1,x2,x3,u,e,rho in SI units
     /// (s, m, m, m/s, Pa, V, m, -). "-" writes to stdout (then the metrics go to stderr).
@@ -94,7 +94,8 @@ impl From<Gains> for GainSet {
     }
 }
 
-fn positive_seconds(s: &str) -> Result<f64, String> {
+/// A simulated duration: positive and at most 1e5 s (a day of 1 kHz samples is already 86 M rows).
+fn simulated_seconds(s: &str) -> Result<f64, String> {
     match s.parse::<f64>() {
         Ok(v) if v.is_finite() && v > 0.0 && v <= 1.0e5 => Ok(v),
         Ok(v) => Err(format!("must be a positive number of seconds up to 1e5, got {v}")),

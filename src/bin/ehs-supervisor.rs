@@ -9,7 +9,8 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use clap::Parser;
-use ehsd::config::{AxisConfig, BusKind};
+use ehsd::cli::{self, Failure};
+use ehsd::config::BusKind;
 use ehsd::supervisor::{self, FallbackTarget, RunOptions};
 use ehsd::telemetry::services::{IpcOptions, ServiceNames};
 
@@ -38,32 +39,21 @@ struct Cli {
     #[arg(long, value_name = "DIR")]
     root: Option<PathBuf>,
     /// Stop after S seconds (default: until SIGTERM/SIGINT).
-    #[arg(long, value_name = "S", value_parser = positive_seconds)]
+    #[arg(long, value_name = "S", value_parser = cli::positive_seconds)]
     duration: Option<f64>,
 }
 
-fn positive_seconds(s: &str) -> Result<f64, String> {
-    match s.parse::<f64>() {
-        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
-        _ => Err(format!("expected a positive number of seconds, got {s:?}")),
-    }
-}
-
-fn options(cli: &Cli) -> Result<RunOptions, String> {
-    let mut cfg = match &cli.config {
-        Some(p) => AxisConfig::from_file(p).map_err(|e| e.to_string())?,
-        None => AxisConfig::default(),
-    };
-    let shown = cli.config.as_ref().map_or("defaults".into(), |p| p.display().to_string());
-    cfg.supervisor.validate().map_err(|e| format!("{shown}: {e}"))?;
+fn options(cli: &Cli) -> Result<RunOptions, Failure> {
+    let (mut cfg, shown) = cli::axis_config(cli.config.as_deref())?;
+    cfg.supervisor.validate().map_err(|e| Failure::usage(format!("{shown}: {e}")))?;
     if let Some(i) = &cli.instance {
         cfg.telemetry.instance = i.clone();
     }
-    let names =
-        ServiceNames::new(&cfg.telemetry.instance).map_err(|e| format!("--instance: {e}"))?;
+    let names = ServiceNames::new(&cfg.telemetry.instance)
+        .map_err(|e| Failure::usage(format!("--instance: {e}")))?;
     let ipc = match &cli.root {
         Some(r) if !r.is_absolute() => {
-            return Err(format!("--root {}: must be absolute", r.display()))
+            return Err(Failure::usage(format!("--root {}: must be absolute", r.display())))
         }
         Some(r) => IpcOptions { root_path: Some(r.clone()) },
         None => cfg.telemetry.ipc_options(),
@@ -84,21 +74,13 @@ fn options(cli: &Cli) -> Result<RunOptions, String> {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
-    let opts = match options(&cli) {
-        Ok(o) => o,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(2);
-        }
-    };
-    let shutdown = match ehsd::rt::install_shutdown_handler() {
-        Ok(f) => f,
-        Err(e) => {
-            eprintln!("error: signal handlers: {e}");
-            return ExitCode::from(1);
-        }
-    };
+    cli::exit(run(Cli::parse()))
+}
+
+fn run(cli: Cli) -> Result<ExitCode, Failure> {
+    let opts = options(&cli)?;
+    let shutdown = ehsd::rt::install_shutdown_handler()
+        .map_err(|e| Failure::runtime(format!("signal handlers: {e}")))?;
     if opts.fallback.is_none() {
         eprintln!(
             "ehs-supervisor: no CAN fallback ({}): an unanswered interlock is reported, not enforced",
@@ -113,11 +95,8 @@ fn main() -> ExitCode {
             let line = serde_json::to_string(&summary)
                 .unwrap_or_else(|e| format!("{{\"error\":\"{e}\"}}"));
             let _ = writeln!(std::io::stdout(), "{line}");
-            ExitCode::SUCCESS
+            Ok(ExitCode::SUCCESS)
         }
-        Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::from(1)
-        }
+        Err(e) => Err(Failure::runtime(e)),
     }
 }

@@ -12,7 +12,7 @@ use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
 use clap::Parser;
-use ehsd::config::AxisConfig;
+use ehsd::cli::{self, Failure};
 use ehsd::tap::csv_stream::{is_broken_pipe, CsvStream};
 use ehsd::tap::select;
 use ehsd::tap::source::{drive, stop_flag, End, FnSink, Tap, TapError};
@@ -77,7 +77,7 @@ struct Cli {
     #[arg(long, value_name = "N", requires = "csv")]
     count: Option<u64>,
     /// --csv or --trigger: stop after S seconds.
-    #[arg(long, value_name = "S", value_parser = positive_seconds)]
+    #[arg(long, value_name = "S", value_parser = cli::positive_seconds)]
     duration: Option<f64>,
 
     /// Trigger a capture on this field (see --fields for names).
@@ -130,22 +130,15 @@ fn parse_edge(s: &str) -> Result<Edge, String> {
     s.parse()
 }
 
-fn positive_seconds(s: &str) -> Result<f64, String> {
-    match s.parse::<f64>() {
-        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
-        _ => Err(format!("expected a positive number of seconds, got {s:?}")),
-    }
-}
-
 fn note(msg: &str) {
     eprintln!("ehs-tap: {msg}");
 }
 
 /// Instance and iceoryx2 options from --config or --instance/--root.
-fn target(cli: &Cli) -> Result<(ServiceNames, IpcOptions), String> {
+fn target(cli: &Cli) -> Result<(ServiceNames, IpcOptions), Failure> {
     let (instance, opts) = match &cli.config {
         Some(path) => {
-            let cfg = AxisConfig::from_file(path).map_err(|e| e.to_string())?;
+            let (cfg, _) = cli::axis_config(Some(path))?;
             if !cfg.telemetry.enabled {
                 note(&format!(
                     "{}: [telemetry] enabled = false, so that daemon publishes nothing; waiting anyway",
@@ -159,30 +152,25 @@ fn target(cli: &Cli) -> Result<(ServiceNames, IpcOptions), String> {
             let root = cli.root.clone().or(env);
             if let Some(r) = &root {
                 if !r.is_absolute() {
-                    return Err(format!("--root {}: must be an absolute path", r.display()));
+                    let m = format!("--root {}: must be an absolute path", r.display());
+                    return Err(Failure::usage(m));
                 }
             }
             (cli.instance.clone().unwrap_or_else(|| "axis1".into()), IpcOptions { root_path: root })
         }
     };
-    let names = ServiceNames::new(&instance).map_err(|e| e.to_string())?;
+    let names = ServiceNames::new(&instance).map_err(Failure::usage)?;
     Ok((names, opts))
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
-    let (names, opts) = match target(&cli) {
-        Ok(t) => t,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(2);
-        }
-    };
+    cli::exit(run(Cli::parse()))
+}
+
+fn run(cli: Cli) -> Result<ExitCode, Failure> {
+    let (names, opts) = target(&cli)?;
     if !cli.csv && cli.trigger.is_none() {
-        if let Err(e) = ehsd::tap::tui::check_terminal() {
-            eprintln!("error: {e}");
-            return ExitCode::from(2);
-        }
+        ehsd::tap::tui::check_terminal().map_err(Failure::usage)?;
     }
     // A bad trigger is refused at once, not after waiting for a daemon.
     let trigger = cli.trigger.map(|field| TriggerSpec {
@@ -194,24 +182,14 @@ fn main() -> ExitCode {
         post: cli.post as usize,
         rearm: cli.rearm,
     });
-    if let Some(Err(e)) = trigger.as_ref().map(TriggerSpec::validate) {
-        eprintln!("error: {e}");
-        return ExitCode::from(2);
+    if let Some(spec) = &trigger {
+        spec.validate().map_err(Failure::usage)?;
     }
-    let stop = match stop_flag() {
-        Ok(s) => s,
-        Err(e) => {
-            eprintln!("error: signal handlers: {e}");
-            return ExitCode::from(1);
-        }
-    };
-    let mut tap = match Tap::attach(&names, &opts, cli.history as usize, &stop, note) {
-        Ok(Some(t)) => t,
-        Ok(None) => return ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(1);
-        }
+    let stop = stop_flag().map_err(|e| Failure::runtime(format!("signal handlers: {e}")))?;
+    let Some(mut tap) =
+        Tap::attach(&names, &opts, cli.history as usize, &stop, note).map_err(Failure::runtime)?
+    else {
+        return Ok(ExitCode::SUCCESS);
     };
     let deadline = cli.duration.map(|s| Instant::now() + Duration::from_secs_f64(s));
     let fields = cli.fields.clone().map_or_else(|| (0..FIELDS.len()).collect(), |f| f.0);
@@ -233,12 +211,9 @@ fn main() -> ExitCode {
         ));
     }
     match result {
-        Ok(code) => code,
-        Err(TapError::Io(e)) if is_broken_pipe(&e) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::from(1)
-        }
+        Ok(code) => Ok(code),
+        Err(TapError::Io(e)) if is_broken_pipe(&e) => Ok(ExitCode::SUCCESS),
+        Err(e) => Err(Failure::runtime(e)),
     }
 }
 

@@ -8,6 +8,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
+use ehsd::cli::{self, Failure, EXIT_FAILURE};
 use ehsd::config::AxisConfig;
 use ehsd::daemon::notify::{BusInfo, Notifier, NotifyOptions};
 use ehsd::daemon::{self, RunOptions};
@@ -33,7 +34,7 @@ struct Cli {
     #[arg(long, value_name = "FILE", conflicts_with_all = ["duration", "status_json"])]
     check_config: Option<PathBuf>,
     /// Stop after S seconds (default: run until SIGTERM/SIGINT).
-    #[arg(long, value_name = "S", value_parser = positive_seconds)]
+    #[arg(long, value_name = "S", value_parser = cli::positive_seconds)]
     duration: Option<f64>,
     /// Also write the final JSON status to FILE.
     #[arg(long, value_name = "FILE")]
@@ -44,55 +45,34 @@ struct Cli {
     status_file: Option<PathBuf>,
 }
 
-fn positive_seconds(s: &str) -> Result<f64, String> {
-    match s.parse::<f64>() {
-        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
-        _ => Err(format!("expected a positive number of seconds, got {s:?}")),
-    }
+fn main() -> ExitCode {
+    cli::exit(run(Cli::parse()))
 }
 
-fn main() -> ExitCode {
-    let cli = Cli::parse();
-
+fn run(cli: Cli) -> Result<ExitCode, Failure> {
     if let Some(path) = cli.check_config {
-        return match AxisConfig::from_file(&path) {
-            Ok(c) => {
-                // A closed stdout (e.g. `| head -1`) is not an error of the config.
-                let _ = writeln!(std::io::stdout(), "{}: ok\n{}", path.display(), c.summary());
-                ExitCode::SUCCESS
-            }
-            Err(e) => {
-                eprintln!("error: {e}");
-                ExitCode::from(2)
-            }
-        };
+        let c = AxisConfig::from_file(&path).map_err(Failure::usage)?;
+        // A closed stdout (e.g. `| head -1`) is not an error of the config.
+        let _ = writeln!(std::io::stdout(), "{}: ok\n{}", path.display(), c.summary());
+        return Ok(ExitCode::SUCCESS);
     }
     let path = cli.config.expect("clap requires --config or --check-config");
     let config_hash = std::fs::read(&path).map_or(0, |b| daemon::publish::config_hash(&b));
-    let cfg = match AxisConfig::from_file(&path) {
-        Ok(c) => c,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(2);
-        }
-    };
+    let cfg = AxisConfig::from_file(&path).map_err(Failure::usage)?;
     // ---- systemd: logging level from [log], notifier thread (daemon/notify.rs) ----
     ehsd::logging::init(&cfg.log.level);
     let opts = RunOptions { duration_s: cli.duration, config_hash, ..RunOptions::default() };
     let notify_opts = NotifyOptions { status_file: cli.status_file, bus: BusInfo::of(&cfg) };
-    let notifier = match Notifier::spawn(opts.heartbeat.clone(), notify_opts) {
-        Ok(n) => n,
-        Err(e) => {
-            tracing::error!("notifier thread: {e}");
-            return ExitCode::from(1);
-        }
-    };
+    let notifier = Notifier::spawn(opts.heartbeat.clone(), notify_opts).map_err(|e| {
+        tracing::error!("notifier thread: {e}");
+        Failure::reported(EXIT_FAILURE)
+    })?;
     let status = match daemon::run(&cfg, &opts) {
         Ok(s) => s,
         Err(e) => {
             tracing::error!("{e}");
             notifier.finish(None, Some(&e.to_string()));
-            return ExitCode::from(1);
+            return Err(Failure::reported(EXIT_FAILURE));
         }
     };
     notifier.finish(Some(&status), None);
@@ -100,13 +80,13 @@ fn main() -> ExitCode {
     daemon::log_summary(&status);
     let json = serde_json::to_string(&status).expect("status serialises");
     if let Some(p) = cli.status_json {
-        if let Err(e) = std::fs::write(&p, format!("{json}\n")) {
+        std::fs::write(&p, format!("{json}\n")).map_err(|e| {
             tracing::error!("--status-json {}: {e}", p.display());
-            return ExitCode::from(1);
-        }
+            Failure::reported(EXIT_FAILURE)
+        })?;
     }
     if writeln!(std::io::stdout(), "{json}").is_err() {
         tracing::warn!("stdout closed: status line not printed");
     }
-    ExitCode::from(status.exit_code)
+    Ok(ExitCode::from(status.exit_code))
 }

@@ -112,6 +112,8 @@ pub fn saturate(u_raw_v: f64, u_max_v: f64) -> Command {
 }
 
 /// Either controller, without dynamic dispatch (the loop holds one of these).
+// By value on purpose: the loop holds exactly one, and a Box would be a heap object per switch.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug)]
 pub enum AnyController {
     Ppc(PpcDsc),

@@ -82,13 +82,13 @@ impl PpcGains {
                 self.gamma
             ));
         }
-        if !(self.beta1_max_mps > 0.0) {
+        if self.beta1_max_mps.is_nan() || self.beta1_max_mps <= 0.0 {
             return Err(format!(
                 "gains.beta1_max_mps must be positive, got {}",
                 self.beta1_max_mps
             ));
         }
-        if !(self.beta2_max_fraction > 0.0) {
+        if self.beta2_max_fraction.is_nan() || self.beta2_max_fraction <= 0.0 {
             return Err(format!(
                 "gains.beta2_max_fraction must be positive, got {}",
                 self.beta2_max_fraction
