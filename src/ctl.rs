@@ -6,9 +6,7 @@ use std::path::Path;
 
 use serde_json::json;
 
-use crate::telemetry::status::{
-    STATUS_HOLD, STATUS_INTERLOCK, STATUS_OPERATOR_DISABLED, STATUS_SUPERVISOR_ALIVE,
-};
+use crate::telemetry::status::STATUS_FLAGS;
 use crate::telemetry::{CommandKind, CommandResponse, CommandResult, StatusSample};
 
 /// `DaemonState` code → name.
@@ -37,16 +35,7 @@ pub fn fault_names(bits: u16) -> Vec<String> {
 
 /// Names of the set `STATUS_*` flags.
 pub fn flag_names(flags: u8) -> Vec<&'static str> {
-    [
-        (STATUS_HOLD, "hold"),
-        (STATUS_INTERLOCK, "interlock"),
-        (STATUS_OPERATOR_DISABLED, "operator_disabled"),
-        (STATUS_SUPERVISOR_ALIVE, "supervisor_alive"),
-    ]
-    .into_iter()
-    .filter(|(b, _)| flags & b != 0)
-    .map(|(_, n)| n)
-    .collect()
+    STATUS_FLAGS.into_iter().filter(|(b, _)| flags & b != 0).map(|(_, n)| n).collect()
 }
 
 /// The result's name as printed.
@@ -203,6 +192,7 @@ pub fn reference_from_csv(csv: &Path, extra: &[String]) -> Result<String, String
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::telemetry::status::{STATUS_INTERLOCK, STATUS_SUPERVISOR_ALIVE};
 
     #[test]
     fn set_lines_are_toml_or_refused_with_the_argument_named() {

@@ -4,11 +4,13 @@
 //! - [`status`]: the 10 Hz [`StatusSample`] and the supervisor's heartbeat.
 //! - [`command`]: operator/supervisor requests and responses.
 //! - [`config`]: `[telemetry]` of the shared config file.
+//! - [`layout`]: every payload's byte layout and codes, for docs and other languages.
 //! - [`services`]: service names per instance, node creation, QoS; shared by every process.
 
 pub mod client;
 pub mod command;
 pub mod config;
+pub mod layout;
 pub mod sample;
 pub mod services;
 pub mod status;

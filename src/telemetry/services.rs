@@ -21,6 +21,77 @@ pub const TELEMETRY_HISTORY: usize = 1000;
 pub const MAX_SUBSCRIBERS: usize = 16;
 /// Status and heartbeat buffers (10 Hz services).
 pub const STATUS_BUFFER: usize = 64;
+/// Nodes per service: the subscribers and a few more (daemon, supervisor, ehs-ctl).
+pub const MAX_NODES: usize = MAX_SUBSCRIBERS + 4;
+
+/// Settings of a publish-subscribe service, all set explicitly so that they do not depend on
+/// iceoryx2's own config file (docs/telemetry.md, "Services", lists them).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PubSubQos {
+    /// A full subscriber buffer drops its oldest sample; the publisher never waits.
+    pub safe_overflow: bool,
+    pub subscriber_max_buffer_size: usize,
+    /// Samples a late subscriber receives at connect.
+    pub history_size: usize,
+    /// Samples one subscriber may hold at a time.
+    pub subscriber_max_borrowed_samples: usize,
+    pub max_subscribers: usize,
+    pub max_publishers: usize,
+    pub max_nodes: usize,
+}
+
+/// Per-cycle telemetry: 2 s of buffer, 1 s of history, one publisher (the daemon).
+pub const TELEMETRY_QOS: PubSubQos = PubSubQos {
+    safe_overflow: true,
+    subscriber_max_buffer_size: TELEMETRY_BUFFER,
+    history_size: TELEMETRY_HISTORY,
+    subscriber_max_borrowed_samples: 4,
+    max_subscribers: MAX_SUBSCRIBERS,
+    max_publishers: 1,
+    max_nodes: MAX_NODES,
+};
+
+/// The daemon's 10 Hz status: a late subscriber gets the latest sample at once.
+pub const STATUS_QOS: PubSubQos = PubSubQos {
+    safe_overflow: true,
+    subscriber_max_buffer_size: STATUS_BUFFER,
+    history_size: 1,
+    subscriber_max_borrowed_samples: 2,
+    max_subscribers: MAX_SUBSCRIBERS,
+    max_publishers: 1,
+    max_nodes: MAX_NODES,
+};
+
+/// The supervisor's heartbeat: two publishers, so a restarted supervisor can come up while
+/// its predecessor's port is still being cleaned up.
+pub const HEARTBEAT_QOS: PubSubQos = PubSubQos { max_publishers: 2, ..STATUS_QOS };
+
+/// Settings of the command service (request-response), all set explicitly.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CommandQos {
+    pub max_servers: usize,
+    pub max_clients: usize,
+    pub max_active_requests_per_client: usize,
+    pub max_loaned_requests: usize,
+    pub max_response_buffer_size: usize,
+    pub max_borrowed_responses_per_pending_response: usize,
+    pub safe_overflow_for_requests: bool,
+    pub safe_overflow_for_responses: bool,
+    pub max_nodes: usize,
+}
+
+/// One server (the daemon), a client per tool; a command is answered before the next is sent.
+pub const COMMAND_QOS: CommandQos = CommandQos {
+    max_servers: 1,
+    max_clients: MAX_SUBSCRIBERS,
+    max_active_requests_per_client: 2,
+    max_loaned_requests: 2,
+    max_response_buffer_size: 2,
+    max_borrowed_responses_per_pending_response: 2,
+    safe_overflow_for_requests: true,
+    safe_overflow_for_responses: true,
+    max_nodes: MAX_NODES,
+};
 
 /// Errors of the iceoryx2 layer, with the service it concerns.
 #[derive(Debug, thiserror::Error)]
@@ -163,21 +234,31 @@ pub type CommandService = iceoryx2::service::port_factory::request_response::Por
     (),
 >;
 
+/// A publish-subscribe builder with every setting of `qos`.
+fn pub_sub<T: std::fmt::Debug + ZeroCopySend>(
+    node: &Node<ipc::Service>,
+    name: &str,
+    qos: &PubSubQos,
+) -> Result<iceoryx2::service::builder::publish_subscribe::Builder<T, (), ipc::Service>, IpcError> {
+    Ok(node
+        .service_builder(&service_name(name)?)
+        .publish_subscribe::<T>()
+        .enable_safe_overflow(qos.safe_overflow)
+        .history_size(qos.history_size)
+        .subscriber_max_buffer_size(qos.subscriber_max_buffer_size)
+        .subscriber_max_borrowed_samples(qos.subscriber_max_borrowed_samples)
+        .max_subscribers(qos.max_subscribers)
+        .max_publishers(qos.max_publishers)
+        .max_nodes(qos.max_nodes))
+}
+
 /// Opens (or creates) the per-cycle telemetry service. Safe overflow: a slow subscriber
 /// loses its oldest samples; the publisher never waits.
 pub fn telemetry_service(
     node: &Node<ipc::Service>,
     names: &ServiceNames,
 ) -> Result<TelemetryService, IpcError> {
-    node.service_builder(&service_name(&names.telemetry)?)
-        .publish_subscribe::<TelemetrySample>()
-        .enable_safe_overflow(true)
-        .history_size(TELEMETRY_HISTORY)
-        .subscriber_max_buffer_size(TELEMETRY_BUFFER)
-        .subscriber_max_borrowed_samples(4)
-        .max_subscribers(MAX_SUBSCRIBERS)
-        .max_publishers(1)
-        .max_nodes(MAX_SUBSCRIBERS + 4)
+    pub_sub::<TelemetrySample>(node, &names.telemetry, &TELEMETRY_QOS)?
         .open_or_create()
         .map_err(|e| service_err(&names.telemetry, e))
 }
@@ -187,14 +268,7 @@ pub fn status_service(
     node: &Node<ipc::Service>,
     names: &ServiceNames,
 ) -> Result<StatusService, IpcError> {
-    node.service_builder(&service_name(&names.status)?)
-        .publish_subscribe::<StatusSample>()
-        .enable_safe_overflow(true)
-        .history_size(1)
-        .subscriber_max_buffer_size(STATUS_BUFFER)
-        .max_subscribers(MAX_SUBSCRIBERS)
-        .max_publishers(1)
-        .max_nodes(MAX_SUBSCRIBERS + 4)
+    pub_sub::<StatusSample>(node, &names.status, &STATUS_QOS)?
         .open_or_create()
         .map_err(|e| service_err(&names.status, e))
 }
@@ -204,14 +278,7 @@ pub fn heartbeat_service(
     node: &Node<ipc::Service>,
     names: &ServiceNames,
 ) -> Result<HeartbeatService, IpcError> {
-    node.service_builder(&service_name(&names.supervisor)?)
-        .publish_subscribe::<SupervisorHeartbeat>()
-        .enable_safe_overflow(true)
-        .history_size(1)
-        .subscriber_max_buffer_size(STATUS_BUFFER)
-        .max_subscribers(MAX_SUBSCRIBERS)
-        .max_publishers(2)
-        .max_nodes(MAX_SUBSCRIBERS + 4)
+    pub_sub::<SupervisorHeartbeat>(node, &names.supervisor, &HEARTBEAT_QOS)?
         .open_or_create()
         .map_err(|e| service_err(&names.supervisor, e))
 }
@@ -221,13 +288,18 @@ pub fn command_service(
     node: &Node<ipc::Service>,
     names: &ServiceNames,
 ) -> Result<CommandService, IpcError> {
+    let q = &COMMAND_QOS;
     node.service_builder(&service_name(&names.command)?)
         .request_response::<CommandRequest, CommandResponse>()
-        .max_servers(1)
-        .max_clients(MAX_SUBSCRIBERS)
-        .max_active_requests_per_client(2)
-        .max_response_buffer_size(2)
-        .max_nodes(MAX_SUBSCRIBERS + 4)
+        .max_servers(q.max_servers)
+        .max_clients(q.max_clients)
+        .max_active_requests_per_client(q.max_active_requests_per_client)
+        .max_loaned_requests(q.max_loaned_requests)
+        .max_response_buffer_size(q.max_response_buffer_size)
+        .max_borrowed_responses_per_pending_response(q.max_borrowed_responses_per_pending_response)
+        .enable_safe_overflow_for_requests(q.safe_overflow_for_requests)
+        .enable_safe_overflow_for_responses(q.safe_overflow_for_responses)
+        .max_nodes(q.max_nodes)
         .open_or_create()
         .map_err(|e| service_err(&names.command, e))
 }

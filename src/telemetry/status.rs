@@ -23,6 +23,13 @@ pub const STATUS_INTERLOCK: u8 = 1 << 1;
 pub const STATUS_OPERATOR_DISABLED: u8 = 1 << 2;
 /// `StatusSample::flags` bit: a supervisor heartbeat is being received.
 pub const STATUS_SUPERVISOR_ALIVE: u8 = 1 << 3;
+/// Every `StatusSample::flags` bit with the name tools print for it.
+pub const STATUS_FLAGS: [(u8, &str); 4] = [
+    (STATUS_HOLD, "hold"),
+    (STATUS_INTERLOCK, "interlock"),
+    (STATUS_OPERATOR_DISABLED, "operator_disabled"),
+    (STATUS_SUPERVISOR_ALIVE, "supervisor_alive"),
+];
 
 /// Percentiles of one loop histogram (ns).
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
