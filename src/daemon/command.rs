@@ -22,7 +22,9 @@ use crate::control::{AnyController, ControllerKind, Pi, PpcDsc, PpcGains};
 use crate::reference::{Reference, ReferenceSpec};
 use crate::rt::monotonic_now;
 use crate::scenario::ControllerSpec;
-use crate::telemetry::command::{CommandKind, CommandRequest, CommandResponse, CommandResult};
+use crate::telemetry::command::{
+    CommandKind, CommandRequest, CommandResponse, CommandResult, COMMAND_VERSION,
+};
 use crate::telemetry::services::{self, port_err, IpcError, ServiceNames};
 
 /// Least gain margin of the sampled loop that new PPC gains must keep.
@@ -136,6 +138,13 @@ impl Translator {
         &self,
         req: &CommandRequest,
     ) -> Result<(Option<LoopCommand>, Option<ControllerSpec>), String> {
+        if req.version != COMMAND_VERSION {
+            return Err(format!(
+                "request version {} refused: this ehsd reads ehsd.CommandRequest.v{COMMAND_VERSION} \
+                 requests with version = {COMMAND_VERSION} (docs/telemetry.md, \"Commands\")",
+                req.version
+            ));
+        }
         let kind =
             req.command_kind().ok_or_else(|| format!("unknown command kind {}", req.kind))?;
         Ok(match kind {
@@ -492,6 +501,19 @@ mod tests {
         assert!(cmd.is_none());
         assert_eq!(spec.unwrap().pi.kp_per_s, 5.0);
         assert!(t.translate(&req(CommandKind::SelectController, 7, "")).is_err());
+    }
+
+    #[test]
+    fn a_request_of_another_version_is_refused_with_its_version_named() {
+        let t = translator();
+        for v in [0, 2, u32::MAX] {
+            let mut r = req(CommandKind::Status, 0, "");
+            r.version = v;
+            let e = t.translate(&r).err().unwrap();
+            assert!(e.starts_with(&format!("request version {v} refused")), "{e}");
+            assert!(e.contains("ehsd.CommandRequest.v1"), "{e}");
+        }
+        assert!(t.translate(&req(CommandKind::Status, 0, "")).is_ok());
     }
 
     #[test]
