@@ -1,20 +1,104 @@
-//! The status and command types have no implicit holes (explicit padding only), so other
-//! languages can mirror them byte for byte.
+//! The layouts that docs/telemetry.md and the Python client are generated from
+//! (`ehsd::telemetry::layout`) are the ones iceoryx2 records for the services: type name, size
+//! and alignment of every payload, and the QoS of each service as documented.
 
-use core::mem::{align_of, size_of};
-use ehsd::telemetry::{
-    status::HistStats, CommandRequest, CommandResponse, StatusSample, SupervisorHeartbeat,
+use ehsd::telemetry::layout::{layouts, Layout};
+use ehsd::telemetry::services::{
+    self, IpcOptions, PubSubQos, ServiceNames, COMMAND_QOS, HEARTBEAT_QOS, STATUS_QOS,
+    TELEMETRY_QOS,
 };
+use iceoryx2::prelude::PortFactory;
+use iceoryx2::service::static_config::message_type_details::{MessageTypeDetails, TypeDetail};
+
+fn layout(rust: &str) -> Layout {
+    layouts().into_iter().find(|l| l.rust == rust).unwrap()
+}
+
+fn same(what: &str, d: &TypeDetail, l: &Layout) {
+    assert_eq!(
+        (d.type_name().to_string(), d.size(), d.alignment()),
+        (l.type_name.to_owned(), l.size, l.align),
+        "{what}"
+    );
+}
+
+/// No user header: iceoryx2's `()`, which other languages must declare the same way.
+fn no_user_header(what: &str, m: &MessageTypeDetails) {
+    let h = &m.user_header;
+    assert_eq!((h.type_name().to_string(), h.size(), h.alignment()), ("()".into(), 0, 1), "{what}");
+}
+
+fn pub_sub_qos(
+    what: &str,
+    c: &iceoryx2::service::static_config::publish_subscribe::StaticConfig,
+    q: &PubSubQos,
+) {
+    let got = PubSubQos {
+        safe_overflow: c.has_safe_overflow(),
+        subscriber_max_buffer_size: c.subscriber_max_buffer_size(),
+        history_size: c.history_size(),
+        subscriber_max_borrowed_samples: c.subscriber_max_borrowed_samples(),
+        max_subscribers: c.max_subscribers(),
+        max_publishers: c.max_publishers(),
+        max_nodes: c.max_nodes(),
+    };
+    assert_eq!(&got, q, "{what}");
+}
 
 #[test]
-fn fixed_sizes() {
-    assert_eq!(size_of::<HistStats>(), 5 * 8 + 32 * 8);
-    assert_eq!(size_of::<StatusSample>(), 24 * 8 + 7 * 8 + 2 * size_of::<HistStats>() + 24);
-    assert_eq!(size_of::<SupervisorHeartbeat>(), 3 * 8 + 3 * 4 + 4);
-    assert_eq!(size_of::<CommandRequest>(), 24 + 2048);
-    assert_eq!(size_of::<CommandResponse>(), 8 + 4 * 3 + 2 + 3 + 7 + 256);
-    for a in [align_of::<StatusSample>(), align_of::<CommandResponse>()] {
-        assert_eq!(a, 8);
-    }
-    assert_eq!(align_of::<CommandRequest>(), 4);
+fn iceoryx2_records_the_documented_types_and_qos() {
+    let dir = tempfile::tempdir().unwrap();
+    let opts = IpcOptions { root_path: Some(dir.path().to_path_buf()) };
+    let names = ServiceNames::new(&format!("layout{}", std::process::id())).unwrap();
+    let node = services::create_node("layout-test", &opts).unwrap();
+
+    let t = services::telemetry_service(&node, &names).unwrap();
+    let m = t.static_config().message_type_details();
+    same("telemetry", &m.payload, &layout("TelemetrySample"));
+    no_user_header("telemetry", m);
+    pub_sub_qos("telemetry", t.static_config(), &TELEMETRY_QOS);
+
+    let s = services::status_service(&node, &names).unwrap();
+    let m = s.static_config().message_type_details();
+    same("status", &m.payload, &layout("StatusSample"));
+    no_user_header("status", m);
+    pub_sub_qos("status", s.static_config(), &STATUS_QOS);
+
+    let h = services::heartbeat_service(&node, &names).unwrap();
+    let m = h.static_config().message_type_details();
+    same("heartbeat", &m.payload, &layout("SupervisorHeartbeat"));
+    no_user_header("heartbeat", m);
+    pub_sub_qos("heartbeat", h.static_config(), &HEARTBEAT_QOS);
+
+    let c = services::command_service(&node, &names).unwrap();
+    let sc = c.static_config();
+    same("request", &sc.request_message_type_details().payload, &layout("CommandRequest"));
+    same("response", &sc.response_message_type_details().payload, &layout("CommandResponse"));
+    no_user_header("request", sc.request_message_type_details());
+    no_user_header("response", sc.response_message_type_details());
+    let q = &COMMAND_QOS;
+    assert_eq!(
+        (
+            sc.max_servers(),
+            sc.max_clients(),
+            sc.max_active_requests_per_client(),
+            sc.max_loaned_requests(),
+            sc.max_response_buffer_size(),
+            sc.max_borrowed_responses_per_pending_response(),
+            sc.has_safe_overflow_for_requests(),
+            sc.has_safe_overflow_for_responses(),
+            sc.max_nodes(),
+        ),
+        (
+            q.max_servers,
+            q.max_clients,
+            q.max_active_requests_per_client,
+            q.max_loaned_requests,
+            q.max_response_buffer_size,
+            q.max_borrowed_responses_per_pending_response,
+            q.safe_overflow_for_requests,
+            q.safe_overflow_for_responses,
+            q.max_nodes,
+        )
+    );
 }

@@ -523,6 +523,11 @@ fn run_loop<B: Bus>(
     // On the way out, whatever the reason: the valve disabled at the safe command.
     let out = cycle.shutdown_output();
     send_output(&mut bus, &out, &mut stats.tx);
+    // One last status sample with the final counts, the ones of the JSON summary, so that a
+    // subscriber (logger, script) ends with them. Its supervisor verdict no longer matters.
+    if let Some(p) = &mut ports {
+        let _ = p.every_status(&cycle, &stats, monotonic_now());
+    }
     hb.set_stopped();
     // ---- end of hot loop ----
 

@@ -1,6 +1,6 @@
 //! The per-cycle telemetry sample: one fixed `#[repr(C)]` layout, shared by every process
-//! (and language) that subscribes. `docs/telemetry.md` lists every field, unit and offset; a
-//! test keeps that table, [`FIELDS`] and the struct in step.
+//! (and language) that subscribes. `docs/telemetry.md` lists every field, unit and offset
+//! (generated from [`FIELDS`] through `super::layout`; a test keeps them in step).
 //!
 //! Layout rules: 8-byte fields first, then 4-, 2- and 1-byte ones, explicit padding, no
 //! implicit holes; the size is a multiple of 8. A change of layout bumps [`SAMPLE_VERSION`]
@@ -170,7 +170,7 @@ fields! {
     "p_a_pa" => p_a_pa: F64, "Pa", "measured chamber A pressure";
     "p_b_pa" => p_b_pa: F64, "Pa", "measured chamber B pressure";
     "p_l_pa" => p_l_pa: F64, "Pa", "measured load pressure pA - pB";
-    "e_m" => e_m: F64, "m", "tracking error e = x1 - yd, eq. (4)";
+    "e_m" => e_m: F64, "m", "tracking error e = x1_m - yd (estimated x1, not x1_meas_m), eq. (4)";
     "rho" => rho: F64, "-", "performance function rho(t)";
     "e_lo_m" => e_lo_m: F64, "m", "lower envelope rho*e_min";
     "e_hi_m" => e_hi_m: F64, "m", "upper envelope rho*e_max";
@@ -200,27 +200,6 @@ fields! {
 /// Index of the field called `name` in [`FIELDS`].
 pub fn field_index(name: &str) -> Option<usize> {
     FIELDS.iter().position(|f| f.name == name)
-}
-
-/// The field table of docs/telemetry.md (a test keeps the two identical).
-pub fn markdown_table() -> String {
-    let mut s =
-        String::from("| Offset | Field | Type | Unit | Meaning |\n|---:|---|---|---|---|\n");
-    for f in FIELDS {
-        s.push_str(&format!(
-            "| {} | `{}` | {} | {} | {} |\n",
-            f.offset,
-            f.name,
-            f.ty.name(),
-            f.unit,
-            f.doc
-        ));
-    }
-    s.push_str(&format!(
-        "| {} | `_pad` | u8[11] | - | zero |\n",
-        core::mem::offset_of!(TelemetrySample, _pad)
-    ));
-    s
 }
 
 #[cfg(test)]

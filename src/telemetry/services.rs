@@ -62,8 +62,8 @@ pub const STATUS_QOS: PubSubQos = PubSubQos {
     max_nodes: MAX_NODES,
 };
 
-/// The supervisor's heartbeat: two publishers, so a restarted supervisor can come up while
-/// its predecessor's port is still being cleaned up.
+/// The supervisor's heartbeat, as the status but with room for two publishers (ehs-supervisor
+/// is the only one among the ehsd tools).
 pub const HEARTBEAT_QOS: PubSubQos = PubSubQos { max_publishers: 2, ..STATUS_QOS };
 
 /// Settings of the command service (request-response), all set explicitly.
