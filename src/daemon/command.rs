@@ -89,8 +89,16 @@ pub struct MailboxCounts {
 
 impl LoopMailbox {
     /// Loop thread, once per cycle: applies at most one waiting command. Wait-free.
+    /// `executed`: cycles run so far, the telemetry `cycle` of the first sample that runs with
+    /// the command (what the response reports, not the pacer's period index).
     #[inline]
-    pub fn serve(&mut self, cycle: &mut Cycle, now_ns: u64, counts: &mut MailboxCounts) {
+    pub fn serve(
+        &mut self,
+        cycle: &mut Cycle,
+        now_ns: u64,
+        executed: u64,
+        counts: &mut MailboxCounts,
+    ) {
         let Ok(env) = self.rx.pop() else {
             return;
         };
@@ -100,7 +108,8 @@ impl LoopMailbox {
             counts.rejected += 1;
             Reply { seq: env.seq, applied: None }
         } else {
-            let a = cycle.apply(env.cmd);
+            let mut a = cycle.apply(env.cmd);
+            a.cycle = executed;
             if a.ok {
                 counts.applied += 1;
             } else {

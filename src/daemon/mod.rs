@@ -352,7 +352,7 @@ fn after_cycle(
             }
         }
     }
-    mailbox.serve(cycle, woke_ns, &mut stats.commands);
+    mailbox.serve(cycle, woke_ns, stats.cycles, &mut stats.commands);
 }
 
 fn run_loop<B: Bus>(

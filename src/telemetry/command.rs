@@ -158,7 +158,8 @@ impl CommandResult {
 #[repr(C)]
 #[type_name("ehsd.CommandResponse.v1")]
 pub struct CommandResponse {
-    /// Cycle the command was applied in (or the latest cycle, if rejected).
+    /// Telemetry `cycle` of the first sample that ran with the command (if not applied: of
+    /// the next sample).
     pub cycle: u64,
     pub version: u32,
     /// [`CommandResult`] code.

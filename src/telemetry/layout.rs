@@ -384,7 +384,7 @@ fn command_response() -> Layout {
         size: size_of::<CommandResponse>(),
         align: align_of::<CommandResponse>(),
         members: vec![
-            f!(cycle, U64, "cycle the command was applied in (the latest cycle if not applied)"),
+            f!(cycle, U64, "telemetry `cycle` of the first sample that ran with the command (not applied: of the next one)"),
             f!(version, U32, "layout version (1)"),
             f!(result, U32, "0 ok, 1 rejected, 2 timeout"),
             f!(message_len, U32, "valid bytes of `message`"),

@@ -172,7 +172,7 @@ class CommandResponse(ctypes.Structure):
     """CommandResponse: 288 bytes, alignment 8; iceoryx2 type name "ehsd.CommandResponse.v1"."""
 
     _fields_ = [
-        ("cycle", ctypes.c_uint64),  # 0: cycle the command was applied in (the latest cycle if not applied)
+        ("cycle", ctypes.c_uint64),  # 0: telemetry `cycle` of the first sample that ran with the command (not applied: of the next one)
         ("version", ctypes.c_uint32),  # 8: layout version (1)
         ("result", ctypes.c_uint32),  # 12: 0 ok, 1 rejected, 2 timeout
         ("message_len", ctypes.c_uint32),  # 16: valid bytes of `message`

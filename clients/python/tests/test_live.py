@@ -226,3 +226,13 @@ def test_no_daemon_is_named(tmp_path):
     with pytest.raises(DaemonNotRunning) as e:
         Axis("nobody", root=tmp_path / "iox2", wait_s=0.2).open()
     assert "ehsd/nobody/telemetry does not exist" in str(e.value) and "waited 0.2 s" in str(e.value)
+
+
+def test_a_commands_cycle_is_the_first_telemetry_sample_that_ran_with_it(ax):
+    r = ax.command("hold", check=True)
+    try:
+        around = list(ax.telemetry(count=3, from_cycle=r.cycle - 1))
+    finally:
+        ax.command("release", check=True)
+    assert [s.cycle for s in around] == [r.cycle - 1, r.cycle, r.cycle + 1]
+    assert ["hold" in s.flag_names for s in around] == [False, True, True]

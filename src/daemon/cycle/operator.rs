@@ -44,6 +44,7 @@ pub struct Garbage {
 pub struct Applied {
     pub ok: bool,
     pub message: &'static str,
+    /// The pacer's period index; `LoopMailbox::serve` answers with the telemetry cycle.
     pub cycle: u64,
     pub state: DaemonState,
     pub fault_bits: u16,
