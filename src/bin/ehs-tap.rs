@@ -24,7 +24,10 @@ use ehsd::telemetry::{IpcOptions, ServiceNames, FIELDS};
 const EXAMPLES: &str = "\
 Modes:
   (default)   Terminal view: current values, loop statistics, and scrolling plots of position vs
-              demand, error inside its envelope, and command. Keys: q quit, p pause, +/- window.
+              demand, error inside its envelope, and command. Keys: q quit, p pause, +/- window,
+              e error view: zoomed onto the error alone, the envelope and the share of it the
+              error uses (e/(rho*e_max), e/(rho*e_min) below 0) in the chart's title; e again:
+              back to the error inside its envelope.
                 ehs-tap --config /etc/ehsd/ehsd.toml
   --csv       Stream the --fields of every --every-th sample to stdout (header first).
                 ehs-tap --instance axis1 --csv --fields cycle,yd_m,x1_m,e_m | head -20

@@ -3,8 +3,10 @@
 //! into a `TestBackend` buffer. [`super::tui`] owns the real terminal.
 //!
 //! Layout: a pane of current values and loop statistics, then three scrolling charts over
-//! the last `window` seconds: position and demand (mm), the error inside its envelope
-//! e_lo..e_hi (µm, or mm when larger), and the valve command u (V).
+//! the last `window` seconds: position and demand (mm), the error (µm, or mm when larger) and
+//! the valve command u (V). The error chart shows e inside its envelope e_lo..e_hi, or (key
+//! `e`) zoomed onto e alone with the envelope as a marker in its title: with rho large the
+//! envelope spans millimetres and the µm error is a flat line under it.
 
 use std::collections::VecDeque;
 
@@ -68,6 +70,25 @@ fn state_name(code: u8) -> &'static str {
     }
 }
 
+/// How the error chart is scaled (key `e` switches).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ErrorView {
+    /// e between e_lo and e_hi, the axis spanning the envelope.
+    Envelope,
+    /// e alone, the axis spanning e; the envelope and the share of it e uses in the title.
+    Zoom,
+}
+
+/// The share of its envelope the error uses, on the side it is on: e/(rho·e_max) for e ≥ 0
+/// (e_hi = rho·e_max), e/(rho·e_min) below (e_lo = rho·e_min < 0); 1 is the envelope. `None`
+/// without an envelope (valve not enabled: the controller fields are 0).
+pub fn envelope_use(e_m: f64, e_lo_m: f64, e_hi_m: f64) -> Option<f64> {
+    let bound = if e_m >= 0.0 { e_hi_m } else { e_lo_m };
+    let u = e_m / bound;
+    (bound != 0.0 && bound.signum() == if e_m >= 0.0 { 1.0 } else { -1.0 } && u.is_finite())
+        .then_some(u)
+}
+
 /// What a key asks for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Action {
@@ -85,6 +106,7 @@ pub struct ViewState {
     pub gaps: GapCounter,
     pub paused: bool,
     window: usize,
+    pub error_view: ErrorView,
     /// A line about the connection (e.g. the daemon stopped), shown in the top pane.
     pub note: Option<String>,
 }
@@ -98,6 +120,7 @@ impl ViewState {
             gaps: GapCounter::default(),
             paused: false,
             window: DEFAULT_WINDOW,
+            error_view: ErrorView::Envelope,
             note: None,
         }
     }
@@ -122,7 +145,7 @@ impl ViewState {
         WINDOWS_S[self.window]
     }
 
-    /// `q`/Esc/Ctrl-C quit, `p` pause, `+` longer window, `-` shorter.
+    /// `q`/Esc/Ctrl-C quit, `p` pause, `+` longer window, `-` shorter, `e` error view.
     pub fn key(&mut self, k: KeyEvent) -> Action {
         match k.code {
             KeyCode::Char('q') | KeyCode::Esc => return Action::Quit,
@@ -134,6 +157,12 @@ impl ViewState {
                 self.window = (self.window + 1).min(WINDOWS_S.len() - 1)
             }
             KeyCode::Char('-') => self.window = self.window.saturating_sub(1),
+            KeyCode::Char('e') => {
+                self.error_view = match self.error_view {
+                    ErrorView::Envelope => ErrorView::Zoom,
+                    ErrorView::Zoom => ErrorView::Envelope,
+                }
+            }
             _ => {}
         }
         Action::None
@@ -334,7 +363,7 @@ fn values_lines(st: &ViewState) -> Vec<Line<'static>> {
     if st.paused {
         l4.push(Span::styled("  PAUSED", Style::default().fg(Color::Black).bg(Color::Yellow)));
     }
-    l4.push(label("   q quit · p pause · +/- window"));
+    l4.push(label("   q quit · p pause · +/- window · e error zoom"));
     lines.push(Line::from(l4));
     if let Some(n) = &st.note {
         lines.push(Line::from(Span::styled(n.clone(), Style::default().fg(Color::Yellow))));
@@ -376,6 +405,48 @@ fn chart<'a>(title: String, unit: &str, window_s: f64, sets: &'a [Series<'a>]) -
         ]))
 }
 
+/// The error chart's title, unit and lines in `view`.
+fn error_chart(
+    win: &[(f64, &TelemetrySample)],
+    view: ErrorView,
+    max: usize,
+) -> (String, &'static str, Vec<Series<'static>>) {
+    let envelope = view == ErrorView::Envelope;
+    let big = win.iter().any(|(_, s)| {
+        let env = if envelope { s.e_lo_m.abs().max(s.e_hi_m.abs()) } else { 0.0 };
+        env.max(s.e_m.abs()) >= 1e-3
+    });
+    let (scale, unit) = if big { (1e3, "mm") } else { (1e6, "µm") };
+    let e = ("e", Color::Green, series(win, max, |s| s.e_m * scale));
+    if envelope {
+        let lines = vec![
+            ("e_hi", Color::Red, series(win, max, |s| s.e_hi_m * scale)),
+            ("e_lo", Color::Red, series(win, max, |s| s.e_lo_m * scale)),
+            e,
+        ];
+        return ("error e inside its envelope (e: zoom)".into(), unit, lines);
+    }
+    let peak = win
+        .iter()
+        .filter_map(|(_, s)| envelope_use(s.e_m, s.e_lo_m, s.e_hi_m))
+        .fold(None, |m: Option<f64>, u| Some(m.map_or(u, |m| m.max(u))));
+    let title = match (win.last(), peak) {
+        (Some((_, s)), Some(p)) => {
+            let env_unit =
+                if s.e_lo_m.abs().max(s.e_hi_m) >= 1e-3 { (1e3, "mm") } else { (1e6, "µm") };
+            format!(
+                "error e, zoomed (e: envelope) — envelope {:.3}..{:.3} {}, e uses up to {:.1} % of it",
+                s.e_lo_m * env_unit.0,
+                s.e_hi_m * env_unit.0,
+                env_unit.1,
+                100.0 * p
+            )
+        }
+        _ => "error e, zoomed (e: envelope) — no envelope (valve not enabled)".into(),
+    };
+    (title, unit, vec![e])
+}
+
 /// Draws the whole view into `f`.
 pub fn render(f: &mut Frame, st: &ViewState) {
     let area = f.area();
@@ -399,14 +470,8 @@ pub fn render(f: &mut Frame, st: &ViewState) {
     ];
     f.render_widget(chart("position x1 vs demand yd".into(), "mm", w, &pos), c1);
 
-    let big = win.iter().any(|(_, s)| s.e_lo_m.abs().max(s.e_hi_m.abs()).max(s.e_m.abs()) >= 1e-3);
-    let (scale, unit) = if big { (1e3, "mm") } else { (1e6, "µm") };
-    let err = [
-        ("e_hi", Color::Red, series(&win, max_pts(c2), |s| s.e_hi_m * scale)),
-        ("e_lo", Color::Red, series(&win, max_pts(c2), |s| s.e_lo_m * scale)),
-        ("e", Color::Green, series(&win, max_pts(c2), |s| s.e_m * scale)),
-    ];
-    f.render_widget(chart("error e inside its envelope".into(), unit, w, &err), c2);
+    let (title, unit, err) = error_chart(&win, st.error_view, max_pts(c2));
+    f.render_widget(chart(title, unit, w, &err), c2);
 
     let cmd = [("u", Color::Magenta, series(&win, max_pts(c3), |s| s.u_v))];
     f.render_widget(chart("valve command u".into(), "V", w, &cmd), c3);
@@ -568,6 +633,60 @@ mod tests {
         let s = series(&win, 300, |s| s.u_v);
         assert!(s.len() <= 301, "{}", s.len());
         assert_eq!(s.last().unwrap().0, 0.0, "the newest point is always drawn");
+    }
+
+    #[test]
+    fn envelope_use_is_e_over_rho_e_max_or_rho_e_min_on_its_side() {
+        // rho = 0.02, e_max = 1 mm, e_min = -0.5 mm: e_hi = 20 µm, e_lo = -10 µm.
+        let (lo, hi) = (-10e-6, 20e-6);
+        assert_eq!(envelope_use(5e-6, lo, hi), Some(0.25));
+        assert_eq!(envelope_use(20e-6, lo, hi), Some(1.0));
+        assert_eq!(envelope_use(-5e-6, lo, hi), Some(0.5));
+        assert_eq!(envelope_use(-15e-6, lo, hi), Some(1.5), "outside: more than 1");
+        assert_eq!(envelope_use(0.0, lo, hi), Some(0.0));
+        assert_eq!(envelope_use(0.0, 0.0, 0.0), None, "no envelope while not enabled");
+        assert_eq!(
+            envelope_use(-1e-6, 1e-6, 2e-6),
+            None,
+            "a lower bound above zero is no envelope"
+        );
+        assert_eq!(envelope_use(f64::NAN, lo, hi), None);
+    }
+
+    /// rho large: a ±2 mm envelope around a 3 µm error.
+    fn wide_envelope(st: &mut ViewState) {
+        for k in 0..2000u64 {
+            let t = k as f64 * 1e-3;
+            let s = TelemetrySample {
+                cycle: k,
+                time_ns: k * 1_000_000,
+                e_m: 3e-6 * (2.0 * std::f64::consts::PI * t).sin(),
+                e_lo_m: -2e-3,
+                e_hi_m: 2e-3,
+                rho: 2.0,
+                state: 2,
+                ..Default::default()
+            };
+            st.push(s);
+        }
+    }
+
+    #[test]
+    fn the_e_key_zooms_the_error_onto_itself_with_the_envelope_as_a_marker() {
+        let mut st = ViewState::new("ehsd/z");
+        wide_envelope(&mut st);
+        let text = screen(&st, 200, 40);
+        assert!(text.contains("error e inside its envelope (e: zoom)"), "{text}");
+        // The axis spans the envelope: ±2 mm padded by 5 % of the range; e is a flat line.
+        assert!(text.contains("2.20 │mm") && text.contains("-2.20│"), "{text}");
+        assert_eq!(st.key(key('e')), Action::None);
+        assert_eq!(st.error_view, ErrorView::Zoom);
+        let text = screen(&st, 200, 40);
+        assert!(text.contains("envelope -2.000..2.000 mm, e uses up to 0.1 % of it"), "{text}");
+        // The axis spans the error alone: ±3 µm padded by 5 % of the range, in µm.
+        assert!(text.contains("3.30 │µm") && text.contains("-3.30│"), "{text}");
+        st.key(key('e'));
+        assert_eq!(st.error_view, ErrorView::Envelope);
     }
 
     #[test]
