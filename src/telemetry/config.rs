@@ -15,8 +15,9 @@ pub struct TelemetryConfig {
     pub enabled: bool,
     /// Prefix of every service name, `ehsd/<instance>/...`: one per axis.
     pub instance: String,
-    /// iceoryx2's root directory; default `/tmp/iceoryx2/`. The env var `EHSD_IPC_ROOT`
-    /// overrides it (systemd units set it to a directory all units share).
+    /// iceoryx2's root directory, replacing the `[global] root-path` of iceoryx2's own config
+    /// (default `/tmp/iceoryx2/`). The env var `EHSD_IPC_ROOT` overrides it. The installed
+    /// units set neither: they share the root of `/etc/iceoryx2/iceoryx2.toml`.
     pub root_path: Option<PathBuf>,
     /// Rate of the status service (Hz); the loop publishes it every `rate_hz/status_hz` cycles.
     pub status_hz: f64,
