@@ -132,7 +132,7 @@ fn main() {
                 t[5] = monotonic_now();
                 tx.publish_cycle(&cycle, k, t[0], 0, 0);
                 t[6] = monotonic_now();
-                mb.serve(&mut cycle, t[0], &mut counts);
+                mb.serve(&mut cycle, t[0], k + 1, &mut counts);
                 t[7] = monotonic_now();
                 t[8] = t[7];
                 let mut r = [0u32; PHASES.len()];
