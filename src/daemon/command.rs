@@ -14,14 +14,13 @@ use std::time::Duration;
 use rtrb::{Consumer, Producer, RingBuffer};
 use serde::Deserialize;
 
-use super::config::DaemonConfig;
 use super::cycle::{Applied, Cycle, LoopCommand};
 use super::heartbeat::Heartbeat;
 use crate::analysis::gain_margin;
-use crate::control::{AnyController, ControllerKind, Pi, PpcDsc, PpcGains};
+use crate::config::AxisConfig;
+use crate::control::{ControllerKind, ControllerSpec, PpcGains};
 use crate::reference::{Reference, ReferenceSpec};
 use crate::rt::monotonic_now;
-use crate::scenario::ControllerSpec;
 use crate::telemetry::command::{
     CommandKind, CommandRequest, CommandResponse, CommandResult, COMMAND_VERSION,
 };
@@ -127,12 +126,12 @@ impl LoopMailbox {
 /// Turns requests into loop commands; keeps the server's view of the controller settings
 /// (only the server changes them, so the view is exact).
 pub struct Translator {
-    cfg: DaemonConfig,
+    cfg: AxisConfig,
     spec: ControllerSpec,
 }
 
 impl Translator {
-    pub fn new(cfg: &DaemonConfig) -> Self {
+    pub fn new(cfg: &AxisConfig) -> Self {
         Self { cfg: cfg.clone(), spec: cfg.controller.clone() }
     }
 
@@ -202,10 +201,7 @@ impl Translator {
     }
 
     fn controller(&self, spec: &ControllerSpec) -> LoopCommand {
-        let c = match spec.kind {
-            ControllerKind::Ppc => AnyController::Ppc(PpcDsc::new(spec.ppc, self.cfg.model)),
-            ControllerKind::Pi => AnyController::Pi(Pi::new(spec.pi, &self.cfg.model)),
-        };
+        let c = spec.build(&self.cfg.model);
         LoopCommand::Controller(Box::new(c))
     }
 
@@ -313,7 +309,7 @@ pub struct Server {
 }
 
 impl Server {
-    pub fn new(cfg: &DaemonConfig, chan: ServerChannel, heartbeat: Arc<Heartbeat>) -> Self {
+    pub fn new(cfg: &AxisConfig, chan: ServerChannel, heartbeat: Arc<Heartbeat>) -> Self {
         Self {
             chan,
             translator: Translator::new(cfg),
@@ -408,7 +404,7 @@ impl Server {
 }
 
 /// Runs the iceoryx2 command server until `stop` (or the loop stops). Own thread, own node.
-pub fn serve(cfg: &DaemonConfig, mut server: Server, stop: &AtomicBool) -> Result<(), IpcError> {
+pub fn serve(cfg: &AxisConfig, mut server: Server, stop: &AtomicBool) -> Result<(), IpcError> {
     let t = &cfg.telemetry;
     let names = ServiceNames::new(&t.instance)?;
     let node = services::create_node(&format!("ehsd-{}-cmd", t.instance), &t.ipc_options())?;
@@ -452,7 +448,7 @@ mod tests {
     use crate::telemetry::command::SOURCE_OPERATOR;
 
     fn translator() -> Translator {
-        Translator::new(&DaemonConfig::default())
+        Translator::new(&AxisConfig::default())
     }
 
     fn req(kind: CommandKind, arg: u32, text: &str) -> CommandRequest {

@@ -6,6 +6,7 @@
 
 use core::mem::{align_of, offset_of, size_of};
 
+use super::codes::{controller_name, DaemonState, FaultKind};
 use super::command::{
     CommandKind, CommandRequest, CommandResponse, CommandResult, MESSAGE_LEN, SOURCE_OPERATOR,
     SOURCE_SUPERVISOR, TEXT_LEN,
@@ -18,7 +19,6 @@ use super::status::{
     ActionLevel, HistStats, StatusSample, SupervisorHeartbeat, LOG2_BUCKETS, STATUS_FLAGS,
 };
 use crate::can::Reject;
-use crate::daemon::cycle::FaultKind;
 
 /// A scalar of a payload.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -434,9 +434,8 @@ fn bit_of(mask: u32) -> u32 {
 
 /// The codes of every field that carries one, named as every ehsd tool names them.
 pub fn codes() -> Vec<Codes> {
-    let states = (0..4u8).map(|c| (u32::from(c), crate::ctl::state_name(c).to_owned())).collect();
-    let controllers =
-        (0..2u8).map(|c| (u32::from(c), crate::ctl::controller_name(c).to_owned())).collect();
+    let states = DaemonState::ALL.iter().map(|s| (*s as u32, s.name().to_owned())).collect();
+    let controllers = (0..2u8).map(|c| (u32::from(c), controller_name(c).to_owned())).collect();
     let flags = [
         (FLAG_HELD_SAMPLE, "held_sample"),
         (FLAG_SATURATED, "saturated"),
