@@ -9,8 +9,8 @@ use std::path::Path;
 
 use ehsd::telemetry::command::{COMMAND_VERSION, MESSAGE_LEN, TEXT_LEN};
 use ehsd::telemetry::config::ROOT_ENV;
-use ehsd::telemetry::layout::{codes, layouts, Layout, Scalar, Ty};
-use ehsd::telemetry::sample::SAMPLE_VERSION;
+use ehsd::telemetry::layout::{codes, layouts, Layout, Ty};
+use ehsd::telemetry::sample::{FieldType, SAMPLE_VERSION};
 use ehsd::telemetry::services::{
     default_root, PubSubQos, ServiceNames, COMMAND_QOS, HEARTBEAT_QOS, STATUS_QOS, TELEMETRY_QOS,
 };
@@ -40,16 +40,32 @@ fn splice(doc: &mut String, name: &str, content: &str) -> bool {
     false
 }
 
+fn yes_no(b: bool) -> &'static str {
+    if b {
+        "yes"
+    } else {
+        "no"
+    }
+}
+
+/// The numeric QoS of a publish-subscribe service, named, in the docs table's column order.
+fn qos_numbers(q: &PubSubQos) -> [(&'static str, usize); 6] {
+    [
+        ("subscriber_max_buffer_size", q.subscriber_max_buffer_size),
+        ("history_size", q.history_size),
+        ("subscriber_max_borrowed_samples", q.subscriber_max_borrowed_samples),
+        ("max_subscribers", q.max_subscribers),
+        ("max_publishers", q.max_publishers),
+        ("max_nodes", q.max_nodes),
+    ]
+}
+
 fn qos_row(service: &str, payload: &str, q: &PubSubQos) -> String {
+    let numbers: Vec<String> = qos_numbers(q).iter().map(|(_, v)| v.to_string()).collect();
     format!(
-        "| `ehsd/<i>/{service}` | `{payload}` | {} | {} | {} | {} | {} | {} | {} |\n",
-        if q.safe_overflow { "yes" } else { "no" },
-        q.subscriber_max_buffer_size,
-        q.history_size,
-        q.subscriber_max_borrowed_samples,
-        q.max_subscribers,
-        q.max_publishers,
-        q.max_nodes
+        "| `ehsd/<i>/{service}` | `{payload}` | {} | {} |\n",
+        yes_no(q.safe_overflow),
+        numbers.join(" | ")
     )
 }
 
@@ -70,21 +86,21 @@ fn qos_markdown() -> String {
         c.max_loaned_requests,
         c.max_response_buffer_size,
         c.max_borrowed_responses_per_pending_response,
-        if c.safe_overflow_for_requests { "yes" } else { "no" },
-        if c.safe_overflow_for_responses { "yes" } else { "no" },
+        yes_no(c.safe_overflow_for_requests),
+        yes_no(c.safe_overflow_for_responses),
         c.max_nodes
     );
     s
 }
 
-fn ctype(s: Scalar) -> &'static str {
+fn ctype(s: FieldType) -> &'static str {
     match s {
-        Scalar::U8 => "ctypes.c_uint8",
-        Scalar::U16 => "ctypes.c_uint16",
-        Scalar::U32 => "ctypes.c_uint32",
-        Scalar::U64 => "ctypes.c_uint64",
-        Scalar::I32 => "ctypes.c_int32",
-        Scalar::F64 => "ctypes.c_double",
+        FieldType::U8 => "ctypes.c_uint8",
+        FieldType::U16 => "ctypes.c_uint16",
+        FieldType::U32 => "ctypes.c_uint32",
+        FieldType::U64 => "ctypes.c_uint64",
+        FieldType::I32 => "ctypes.c_int32",
+        FieldType::F64 => "ctypes.c_double",
     }
 }
 
@@ -199,16 +215,13 @@ fn python_module() -> String {
     for (k, q) in
         [("telemetry", TELEMETRY_QOS), ("status", STATUS_QOS), ("supervisor", HEARTBEAT_QOS)]
     {
+        let numbers: Vec<String> =
+            qos_numbers(&q).iter().map(|(n, v)| format!("\"{n}\": {v}")).collect();
         let _ = writeln!(
             s,
-            "    {k:?}: {{\"safe_overflow\": {}, \"subscriber_max_buffer_size\": {}, \"history_size\": {}, \"subscriber_max_borrowed_samples\": {}, \"max_subscribers\": {}, \"max_publishers\": {}, \"max_nodes\": {}}},",
+            "    {k:?}: {{\"safe_overflow\": {}, {}}},",
             py_bool(q.safe_overflow),
-            q.subscriber_max_buffer_size,
-            q.history_size,
-            q.subscriber_max_borrowed_samples,
-            q.max_subscribers,
-            q.max_publishers,
-            q.max_nodes
+            numbers.join(", ")
         );
     }
     s += "}\n";

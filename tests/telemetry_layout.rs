@@ -9,6 +9,7 @@ use ehsd::telemetry::services::{
 };
 use iceoryx2::prelude::PortFactory;
 use iceoryx2::service::static_config::message_type_details::{MessageTypeDetails, TypeDetail};
+use iceoryx2::service::static_config::publish_subscribe::StaticConfig as PubSubConfig;
 
 fn layout(rust: &str) -> Layout {
     layouts().into_iter().find(|l| l.rust == rust).unwrap()
@@ -28,11 +29,10 @@ fn no_user_header(what: &str, m: &MessageTypeDetails) {
     assert_eq!((h.type_name().to_string(), h.size(), h.alignment()), ("()".into(), 0, 1), "{what}");
 }
 
-fn pub_sub_qos(
-    what: &str,
-    c: &iceoryx2::service::static_config::publish_subscribe::StaticConfig,
-    q: &PubSubQos,
-) {
+/// Payload type, user header and QoS of a publish-subscribe service.
+fn pub_sub(what: &str, c: &PubSubConfig, l: &Layout, q: &PubSubQos) {
+    same(what, &c.message_type_details().payload, l);
+    no_user_header(what, c.message_type_details());
     let got = PubSubQos {
         safe_overflow: c.has_safe_overflow(),
         subscriber_max_buffer_size: c.subscriber_max_buffer_size(),
@@ -53,22 +53,11 @@ fn iceoryx2_records_the_documented_types_and_qos() {
     let node = services::create_node("layout-test", &opts).unwrap();
 
     let t = services::telemetry_service(&node, &names).unwrap();
-    let m = t.static_config().message_type_details();
-    same("telemetry", &m.payload, &layout("TelemetrySample"));
-    no_user_header("telemetry", m);
-    pub_sub_qos("telemetry", t.static_config(), &TELEMETRY_QOS);
-
+    pub_sub("telemetry", t.static_config(), &layout("TelemetrySample"), &TELEMETRY_QOS);
     let s = services::status_service(&node, &names).unwrap();
-    let m = s.static_config().message_type_details();
-    same("status", &m.payload, &layout("StatusSample"));
-    no_user_header("status", m);
-    pub_sub_qos("status", s.static_config(), &STATUS_QOS);
-
+    pub_sub("status", s.static_config(), &layout("StatusSample"), &STATUS_QOS);
     let h = services::heartbeat_service(&node, &names).unwrap();
-    let m = h.static_config().message_type_details();
-    same("heartbeat", &m.payload, &layout("SupervisorHeartbeat"));
-    no_user_header("heartbeat", m);
-    pub_sub_qos("heartbeat", h.static_config(), &HEARTBEAT_QOS);
+    pub_sub("heartbeat", h.static_config(), &layout("SupervisorHeartbeat"), &HEARTBEAT_QOS);
 
     let c = services::command_service(&node, &names).unwrap();
     let sc = c.static_config();

@@ -47,6 +47,9 @@ pub fn push_field(out: &mut String, s: &TelemetrySample, i: usize) {
         FieldType::U8 | FieldType::U16 | FieldType::U32 => {
             let _ = write!(out, "{}", s.value(i) as u64);
         }
+        FieldType::I32 => {
+            let _ = write!(out, "{}", s.value(i) as i64);
+        }
     }
 }
 

@@ -12,62 +12,18 @@ use super::command::{
     SOURCE_SUPERVISOR, TEXT_LEN,
 };
 use super::sample::{
-    TelemetrySample, FIELDS, FLAG_ENVELOPE_VIOLATION, FLAG_HELD_SAMPLE, FLAG_HOLD, FLAG_INTERLOCK,
-    FLAG_SATURATED, FLAG_VALVE_ENABLE,
+    FieldType, TelemetrySample, FIELDS, FLAG_ENVELOPE_VIOLATION, FLAG_HELD_SAMPLE, FLAG_HOLD,
+    FLAG_INTERLOCK, FLAG_SATURATED, FLAG_VALVE_ENABLE,
 };
 use super::status::{
     ActionLevel, HistStats, StatusSample, SupervisorHeartbeat, LOG2_BUCKETS, STATUS_FLAGS,
 };
 use crate::can::Reject;
 
-/// A scalar of a payload.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Scalar {
-    U8,
-    U16,
-    U32,
-    U64,
-    I32,
-    F64,
-}
-
-impl Scalar {
-    pub const fn size(self) -> usize {
-        match self {
-            Self::U8 => 1,
-            Self::U16 => 2,
-            Self::U32 | Self::I32 => 4,
-            Self::U64 | Self::F64 => 8,
-        }
-    }
-
-    pub const fn name(self) -> &'static str {
-        match self {
-            Self::U8 => "u8",
-            Self::U16 => "u16",
-            Self::U32 => "u32",
-            Self::U64 => "u64",
-            Self::I32 => "i32",
-            Self::F64 => "f64",
-        }
-    }
-
-    fn of(t: super::sample::FieldType) -> Self {
-        use super::sample::FieldType as F;
-        match t {
-            F::U8 => Self::U8,
-            F::U16 => Self::U16,
-            F::U32 => Self::U32,
-            F::U64 => Self::U64,
-            F::F64 => Self::F64,
-        }
-    }
-}
-
 /// What a member holds: a scalar or an embedded struct (by its [`Layout::rust`] name).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Ty {
-    Scalar(Scalar),
+    Scalar(FieldType),
     Struct(&'static str),
 }
 
@@ -162,14 +118,21 @@ impl Layout {
     }
 }
 
-fn scalar(name: &str, offset: usize, s: Scalar, unit: &'static str, doc: &str) -> Member {
+/// A scalar member `$field` of `$t`, at its offset in the Rust struct.
+macro_rules! field {
+    ($t:ty, $field:ident, $ty:expr, $unit:literal, $doc:literal) => {
+        scalar(stringify!($field), offset_of!($t, $field), $ty, $unit, $doc)
+    };
+}
+
+fn scalar(name: &str, offset: usize, s: FieldType, unit: &'static str, doc: &str) -> Member {
     array(name, offset, s, 1, unit, doc)
 }
 
 fn array(
     name: &str,
     offset: usize,
-    s: Scalar,
+    s: FieldType,
     len: usize,
     unit: &'static str,
     doc: &str,
@@ -186,7 +149,7 @@ fn array(
 }
 
 /// `rejects[i]` expanded into one member per `Reject` kind, `rejects_<kind>`.
-fn rejects(offset: usize, s: Scalar, unit: &'static str) -> impl Iterator<Item = Member> {
+fn rejects(offset: usize, s: FieldType, unit: &'static str) -> impl Iterator<Item = Member> {
     Reject::ALL.into_iter().enumerate().map(move |(i, r)| {
         scalar(
             &format!("rejects_{}", r.name()),
@@ -199,18 +162,18 @@ fn rejects(offset: usize, s: Scalar, unit: &'static str) -> impl Iterator<Item =
 }
 
 fn hist_stats() -> Layout {
-    use Scalar::U64;
+    use FieldType::U64;
     Layout {
         rust: "HistStats",
         type_name: "",
         size: size_of::<HistStats>(),
         align: align_of::<HistStats>(),
         members: vec![
-            scalar("count", offset_of!(HistStats, count), U64, "-", "values recorded"),
-            scalar("p50_ns", offset_of!(HistStats, p50_ns), U64, "ns", "median"),
-            scalar("p99_ns", offset_of!(HistStats, p99_ns), U64, "ns", "99th percentile"),
-            scalar("p999_ns", offset_of!(HistStats, p999_ns), U64, "ns", "99.9th percentile"),
-            scalar("max_ns", offset_of!(HistStats, max_ns), U64, "ns", "largest value"),
+            field!(HistStats, count, U64, "-", "values recorded"),
+            field!(HistStats, p50_ns, U64, "ns", "median"),
+            field!(HistStats, p99_ns, U64, "ns", "99th percentile"),
+            field!(HistStats, p999_ns, U64, "ns", "99.9th percentile"),
+            field!(HistStats, max_ns, U64, "ns", "largest value"),
             array(
                 "log2",
                 offset_of!(HistStats, log2),
@@ -225,9 +188,16 @@ fn hist_stats() -> Layout {
 
 fn telemetry_sample() -> Layout {
     let mut members: Vec<Member> =
-        FIELDS.iter().map(|f| scalar(f.name, f.offset, Scalar::of(f.ty), f.unit, f.doc)).collect();
+        FIELDS.iter().map(|f| scalar(f.name, f.offset, f.ty, f.unit, f.doc)).collect();
     let pad = offset_of!(TelemetrySample, _pad);
-    members.push(array("_pad", pad, Scalar::U8, size_of::<TelemetrySample>() - pad, "-", "zero"));
+    members.push(array(
+        "_pad",
+        pad,
+        FieldType::U8,
+        size_of::<TelemetrySample>() - pad,
+        "-",
+        "zero",
+    ));
     Layout {
         rust: "TelemetrySample",
         type_name: "ehsd.TelemetrySample.v2",
@@ -238,37 +208,32 @@ fn telemetry_sample() -> Layout {
 }
 
 fn status_sample() -> Layout {
-    use Scalar::{I32, U16, U32, U64, U8};
-    macro_rules! f {
-        ($field:ident, $ty:expr, $unit:literal, $doc:literal) => {
-            scalar(stringify!($field), offset_of!(StatusSample, $field), $ty, $unit, $doc)
-        };
-    }
+    use FieldType::{I32, U16, U32, U64, U8};
     let mut m = vec![
-        f!(cycle, U64, "-", "cycles executed when published"),
-        f!(time_ns, U64, "ns", "CLOCK_MONOTONIC when published"),
-        f!(uptime_ns, U64, "ns", "since the loop started"),
-        f!(config_hash, U64, "-", "FNV-1a hash of the config file's bytes (which config runs)"),
-        f!(overruns, U64, "-", "wake-ups that missed one or more periods"),
-        f!(missed_cycles, U64, "periods", "periods missed in all"),
-        f!(long_cycles, U64, "cycles", "cycles whose work took longer than the period"),
-        f!(enabled_cycles, U64, "cycles", "cycles with the valve enabled"),
-        f!(saturated_cycles, U64, "cycles", "cycles with a saturated command"),
-        f!(envelope_violations, U64, "cycles", "cycles with e/rho outside its bounds"),
-        f!(held_sample_cycles, U64, "cycles", "cycles that used a held (not fresh) sensor sample"),
-        f!(sensor_timeouts, U64, "cycles", "sensor pacing: cycles without a complete sensor set in time"),
-        f!(frames_accepted_position, U64, "frames", "position frames accepted"),
-        f!(frames_accepted_pressure, U64, "frames", "pressure frames accepted"),
-        f!(frames_lost, U64, "frames", "frames inferred lost from alive-counter gaps"),
-        f!(rx_budget_exhausted, U64, "cycles", "cycles that left frames for the next one (64 per cycle)"),
-        f!(tx_sent, U64, "frames", "frames sent"),
-        f!(tx_dropped, U64, "frames", "frames the bus did not take (full queue)"),
-        f!(tx_link_down, U64, "frames", "frames not sent: link down"),
-        f!(telemetry_published, U64, "samples", "telemetry samples published"),
-        f!(telemetry_failed, U64, "samples", "telemetry samples lost: ring full, loan or send failed"),
-        f!(commands_applied, U64, "-", "commands the loop applied"),
-        f!(commands_rejected, U64, "-", "commands the loop refused or took too late (the server's own refusals are not counted)"),
-        f!(fault_cycle, U64, "-", "cycle the fault latched in; 2^64-1 if none"),
+        field!(StatusSample, cycle, U64, "-", "cycles executed when published"),
+        field!(StatusSample, time_ns, U64, "ns", "CLOCK_MONOTONIC when published"),
+        field!(StatusSample, uptime_ns, U64, "ns", "since the loop started"),
+        field!(StatusSample, config_hash, U64, "-", "FNV-1a hash of the config file's bytes (which config runs)"),
+        field!(StatusSample, overruns, U64, "-", "wake-ups that missed one or more periods"),
+        field!(StatusSample, missed_cycles, U64, "periods", "periods missed in all"),
+        field!(StatusSample, long_cycles, U64, "cycles", "cycles whose work took longer than the period"),
+        field!(StatusSample, enabled_cycles, U64, "cycles", "cycles with the valve enabled"),
+        field!(StatusSample, saturated_cycles, U64, "cycles", "cycles with a saturated command"),
+        field!(StatusSample, envelope_violations, U64, "cycles", "cycles with e/rho outside its bounds"),
+        field!(StatusSample, held_sample_cycles, U64, "cycles", "cycles that used a held (not fresh) sensor sample"),
+        field!(StatusSample, sensor_timeouts, U64, "cycles", "sensor pacing: cycles without a complete sensor set in time"),
+        field!(StatusSample, frames_accepted_position, U64, "frames", "position frames accepted"),
+        field!(StatusSample, frames_accepted_pressure, U64, "frames", "pressure frames accepted"),
+        field!(StatusSample, frames_lost, U64, "frames", "frames inferred lost from alive-counter gaps"),
+        field!(StatusSample, rx_budget_exhausted, U64, "cycles", "cycles that left frames for the next one (64 per cycle)"),
+        field!(StatusSample, tx_sent, U64, "frames", "frames sent"),
+        field!(StatusSample, tx_dropped, U64, "frames", "frames the bus did not take (full queue)"),
+        field!(StatusSample, tx_link_down, U64, "frames", "frames not sent: link down"),
+        field!(StatusSample, telemetry_published, U64, "samples", "telemetry samples published"),
+        field!(StatusSample, telemetry_failed, U64, "samples", "telemetry samples lost: ring full, loan or send failed"),
+        field!(StatusSample, commands_applied, U64, "-", "commands the loop applied"),
+        field!(StatusSample, commands_rejected, U64, "-", "commands the loop refused or took too late (the server's own refusals are not counted)"),
+        field!(StatusSample, fault_cycle, U64, "-", "cycle the fault latched in; 2^64-1 if none"),
     ];
     m.extend(rejects(offset_of!(StatusSample, rejects), U64, "frames"));
     let hist = size_of::<HistStats>();
@@ -291,16 +256,28 @@ fn status_sample() -> Layout {
         });
     }
     m.extend([
-        f!(rt_priority, I32, "-", "SCHED_FIFO priority of the loop thread (0: SCHED_OTHER)"),
-        f!(version, U32, "-", "layout version (1)"),
-        f!(fault_bits, U16, "-", "latched fault bits (1 << fault code)"),
-        f!(rt_fifo, U8, "-", "1 if the loop runs SCHED_FIFO"),
-        f!(rt_memory_locked, U8, "-", "1 if all memory is locked (mlockall)"),
-        f!(rt_dma_latency_held, U8, "-", "1 if /dev/cpu_dma_latency is held at 0"),
-        f!(bus, U8, "-", "0 simulation bus, 1 SocketCAN"),
-        f!(state, U8, "-", "daemon state code"),
-        f!(controller, U8, "-", "0 PPC, 1 PI"),
-        f!(flags, U8, "-", "status flag bits"),
+        field!(
+            StatusSample,
+            rt_priority,
+            I32,
+            "-",
+            "SCHED_FIFO priority of the loop thread (0: SCHED_OTHER)"
+        ),
+        field!(StatusSample, version, U32, "-", "layout version (1)"),
+        field!(StatusSample, fault_bits, U16, "-", "latched fault bits (1 << fault code)"),
+        field!(StatusSample, rt_fifo, U8, "-", "1 if the loop runs SCHED_FIFO"),
+        field!(StatusSample, rt_memory_locked, U8, "-", "1 if all memory is locked (mlockall)"),
+        field!(
+            StatusSample,
+            rt_dma_latency_held,
+            U8,
+            "-",
+            "1 if /dev/cpu_dma_latency is held at 0"
+        ),
+        field!(StatusSample, bus, U8, "-", "0 simulation bus, 1 SocketCAN"),
+        field!(StatusSample, state, U8, "-", "daemon state code"),
+        field!(StatusSample, controller, U8, "-", "0 PPC, 1 PI"),
+        field!(StatusSample, flags, U8, "-", "status flag bits"),
     ]);
     let pad = offset_of!(StatusSample, _pad);
     m.push(array("_pad", pad, U8, size_of::<StatusSample>() - pad, "-", "zero"));
@@ -314,12 +291,7 @@ fn status_sample() -> Layout {
 }
 
 fn supervisor_heartbeat() -> Layout {
-    use Scalar::{U32, U64, U8};
-    macro_rules! f {
-        ($field:ident, $ty:expr, $unit:literal, $doc:literal) => {
-            scalar(stringify!($field), offset_of!(SupervisorHeartbeat, $field), $ty, $unit, $doc)
-        };
-    }
+    use FieldType::{U32, U64, U8};
     let pad = offset_of!(SupervisorHeartbeat, _pad);
     Layout {
         rust: "SupervisorHeartbeat",
@@ -327,37 +299,56 @@ fn supervisor_heartbeat() -> Layout {
         size: size_of::<SupervisorHeartbeat>(),
         align: align_of::<SupervisorHeartbeat>(),
         members: vec![
-            f!(seq, U64, "-", "increments every beat"),
-            f!(time_ns, U64, "ns", "CLOCK_MONOTONIC when sent"),
-            f!(last_cycle, U64, "-", "last telemetry cycle the supervisor saw"),
-            f!(version, U32, "-", "layout version (1)"),
-            f!(pid, U32, "-", "process id of the supervisor"),
-            f!(active_limits, U32, "-", "bit per supervisor limit now exceeded"),
-            f!(level, U8, "-", "highest action level in force"),
+            field!(SupervisorHeartbeat, seq, U64, "-", "increments every beat"),
+            field!(SupervisorHeartbeat, time_ns, U64, "ns", "CLOCK_MONOTONIC when sent"),
+            field!(
+                SupervisorHeartbeat,
+                last_cycle,
+                U64,
+                "-",
+                "last telemetry cycle the supervisor saw"
+            ),
+            field!(SupervisorHeartbeat, version, U32, "-", "layout version (1)"),
+            field!(SupervisorHeartbeat, pid, U32, "-", "process id of the supervisor"),
+            field!(
+                SupervisorHeartbeat,
+                active_limits,
+                U32,
+                "-",
+                "bit per supervisor limit now exceeded"
+            ),
+            field!(SupervisorHeartbeat, level, U8, "-", "highest action level in force"),
             array("_pad", pad, U8, size_of::<SupervisorHeartbeat>() - pad, "-", "zero"),
         ],
     }
 }
 
 fn command_request() -> Layout {
-    use Scalar::{U32, U8};
-    macro_rules! f {
-        ($field:ident, $doc:literal) => {
-            scalar(stringify!($field), offset_of!(CommandRequest, $field), U32, "-", $doc)
-        };
-    }
+    use FieldType::{U32, U8};
     Layout {
         rust: "CommandRequest",
         type_name: "ehsd.CommandRequest.v1",
         size: size_of::<CommandRequest>(),
         align: align_of::<CommandRequest>(),
         members: vec![
-            f!(version, "layout version: must be 1, any other value is refused"),
-            f!(kind, "command kind code"),
-            f!(source, "0 operator, 1 supervisor"),
-            f!(arg_u32, "argument: controller 0 PPC / 1 PI for select-controller and set-gains"),
-            f!(text_len, "valid bytes of `text`"),
-            f!(_pad, "zero"),
+            field!(
+                CommandRequest,
+                version,
+                U32,
+                "-",
+                "layout version: must be 1, any other value is refused"
+            ),
+            field!(CommandRequest, kind, U32, "-", "command kind code"),
+            field!(CommandRequest, source, U32, "-", "0 operator, 1 supervisor"),
+            field!(
+                CommandRequest,
+                arg_u32,
+                U32,
+                "-",
+                "argument: controller 0 PPC / 1 PI for select-controller and set-gains"
+            ),
+            field!(CommandRequest, text_len, U32, "-", "valid bytes of `text`"),
+            field!(CommandRequest, _pad, U32, "-", "zero"),
             array(
                 "text",
                 offset_of!(CommandRequest, text),
@@ -371,12 +362,7 @@ fn command_request() -> Layout {
 }
 
 fn command_response() -> Layout {
-    use Scalar::{U16, U32, U64, U8};
-    macro_rules! f {
-        ($field:ident, $ty:expr, $doc:literal) => {
-            scalar(stringify!($field), offset_of!(CommandResponse, $field), $ty, "-", $doc)
-        };
-    }
+    use FieldType::{U16, U32, U64, U8};
     let pad = offset_of!(CommandResponse, _pad);
     Layout {
         rust: "CommandResponse",
@@ -384,14 +370,14 @@ fn command_response() -> Layout {
         size: size_of::<CommandResponse>(),
         align: align_of::<CommandResponse>(),
         members: vec![
-            f!(cycle, U64, "telemetry `cycle` of the first sample that ran with the command (not applied: of the next one)"),
-            f!(version, U32, "layout version (1)"),
-            f!(result, U32, "0 ok, 1 rejected, 2 timeout"),
-            f!(message_len, U32, "valid bytes of `message`"),
-            f!(fault_bits, U16, "latched fault bits after the command"),
-            f!(state, U8, "daemon state code after the command"),
-            f!(controller, U8, "0 PPC, 1 PI"),
-            f!(flags, U8, "status flag bits after the command"),
+            field!(CommandResponse, cycle, U64, "-", "telemetry `cycle` of the first sample that ran with the command (not applied: of the next one)"),
+            field!(CommandResponse, version, U32, "-", "layout version (1)"),
+            field!(CommandResponse, result, U32, "-", "0 ok, 1 rejected, 2 timeout"),
+            field!(CommandResponse, message_len, U32, "-", "valid bytes of `message`"),
+            field!(CommandResponse, fault_bits, U16, "-", "latched fault bits after the command"),
+            field!(CommandResponse, state, U8, "-", "daemon state code after the command"),
+            field!(CommandResponse, controller, U8, "-", "0 PPC, 1 PI"),
+            field!(CommandResponse, flags, U8, "-", "status flag bits after the command"),
             array("_pad", pad, U8, offset_of!(CommandResponse, message) - pad, "-", "zero"),
             array(
                 "message",

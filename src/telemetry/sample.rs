@@ -90,13 +90,15 @@ pub struct TelemetrySample {
     pub _pad: [u8; 11],
 }
 
-/// Scalar type of a field, as docs and readers (CSV, MCAP JSON) need it.
+/// Scalar type of a payload field, as docs and readers (CSV, MCAP JSON, other languages) need
+/// it. The telemetry sample has no `I32`; the status sample has one.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum FieldType {
     U8,
     U16,
     U32,
     U64,
+    I32,
     F64,
 }
 
@@ -105,7 +107,7 @@ impl FieldType {
         match self {
             Self::U8 => 1,
             Self::U16 => 2,
-            Self::U32 => 4,
+            Self::U32 | Self::I32 => 4,
             Self::U64 | Self::F64 => 8,
         }
     }
@@ -115,6 +117,7 @@ impl FieldType {
             Self::U16 => "u16",
             Self::U32 => "u32",
             Self::U64 => "u64",
+            Self::I32 => "i32",
             Self::F64 => "f64",
         }
     }

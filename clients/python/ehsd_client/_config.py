@@ -16,6 +16,17 @@ from . import _layout as L
 _INSTANCE = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
 
 
+def load_toml(path: Path, what: str, error=ValueError) -> dict:
+    """A TOML file as a dict; `error` names `what` and the file."""
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except OSError as e:
+        raise error(f"{what} {path}: {e.strerror}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise error(f"{what} {path}: not valid TOML: {e}") from None
+
+
 def check_instance(instance: str) -> str:
     if not isinstance(instance, str) or not _INSTANCE.match(instance):
         raise ValueError(
@@ -36,13 +47,7 @@ def resolve(
     telemetry = {}
     if config is not None:
         path = Path(config)
-        try:
-            with open(path, "rb") as f:
-                doc = tomllib.load(f)
-        except OSError as e:
-            raise ValueError(f"config {path}: {e.strerror}") from None
-        except tomllib.TOMLDecodeError as e:
-            raise ValueError(f"config {path}: not valid TOML: {e}") from None
+        doc = load_toml(path, "config")
         telemetry = doc.get("telemetry", {})
         if not isinstance(telemetry, dict):
             raise ValueError(f"config {path}: telemetry must be a table ([telemetry])")

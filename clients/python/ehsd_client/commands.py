@@ -14,6 +14,7 @@ except ModuleNotFoundError:  # Python < 3.11
 import tomli_w
 
 from . import _layout as L
+from ._config import load_toml
 from .errors import CommandError
 
 KIND = {name: code for code, name in L.COMMAND_KINDS.items()}
@@ -58,14 +59,7 @@ def _nested(table: Mapping[str, Any], what: str) -> dict:
 def _reference_file(path: Path) -> dict:
     """The ``[reference]`` table of a TOML file; a relative profile ``path`` is made absolute
     against the file's folder (the daemon runs elsewhere), as ``ehs-ctl reference --file``."""
-    try:
-        with open(path, "rb") as f:
-            doc = tomllib.load(f)
-    except OSError as e:
-        raise CommandError(f"reference {path}: {e.strerror}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise CommandError(f"reference {path}: not valid TOML: {e}") from None
-    table = doc.get("reference")
+    table = load_toml(path, "reference", CommandError).get("reference")
     if not isinstance(table, dict):
         raise CommandError(f"reference {path}: no [reference] table")
     p = table.get("path")
