@@ -21,7 +21,9 @@ use crate::config::AxisConfig;
 use crate::control::{ControllerKind, ControllerSpec, PpcGains};
 use crate::reference::{Reference, ReferenceSpec};
 use crate::rt::monotonic_now;
-use crate::telemetry::command::{CommandKind, CommandRequest, CommandResponse, CommandResult};
+use crate::telemetry::command::{
+    CommandKind, CommandRequest, CommandResponse, CommandResult, COMMAND_VERSION,
+};
 use crate::telemetry::services::{self, port_err, IpcError, ServiceNames};
 
 /// Least gain margin of the sampled loop that new PPC gains must keep.
@@ -86,8 +88,16 @@ pub struct MailboxCounts {
 
 impl LoopMailbox {
     /// Loop thread, once per cycle: applies at most one waiting command. Wait-free.
+    /// `executed`: cycles run so far, the telemetry `cycle` of the first sample that runs with
+    /// the command (what the response reports, not the pacer's period index).
     #[inline]
-    pub fn serve(&mut self, cycle: &mut Cycle, now_ns: u64, counts: &mut MailboxCounts) {
+    pub fn serve(
+        &mut self,
+        cycle: &mut Cycle,
+        now_ns: u64,
+        executed: u64,
+        counts: &mut MailboxCounts,
+    ) {
         let Ok(env) = self.rx.pop() else {
             return;
         };
@@ -97,7 +107,8 @@ impl LoopMailbox {
             counts.rejected += 1;
             Reply { seq: env.seq, applied: None }
         } else {
-            let a = cycle.apply(env.cmd);
+            let mut a = cycle.apply(env.cmd);
+            a.cycle = executed;
             if a.ok {
                 counts.applied += 1;
             } else {
@@ -135,6 +146,13 @@ impl Translator {
         &self,
         req: &CommandRequest,
     ) -> Result<(Option<LoopCommand>, Option<ControllerSpec>), String> {
+        if req.version != COMMAND_VERSION {
+            return Err(format!(
+                "request version {} refused: this ehsd reads ehsd.CommandRequest.v{COMMAND_VERSION} \
+                 requests with version = {COMMAND_VERSION} (docs/telemetry.md, \"Commands\")",
+                req.version
+            ));
+        }
         let kind =
             req.command_kind().ok_or_else(|| format!("unknown command kind {}", req.kind))?;
         Ok(match kind {
@@ -488,6 +506,19 @@ mod tests {
         assert!(cmd.is_none());
         assert_eq!(spec.unwrap().pi.kp_per_s, 5.0);
         assert!(t.translate(&req(CommandKind::SelectController, 7, "")).is_err());
+    }
+
+    #[test]
+    fn a_request_of_another_version_is_refused_with_its_version_named() {
+        let t = translator();
+        for v in [0, 2, u32::MAX] {
+            let mut r = req(CommandKind::Status, 0, "");
+            r.version = v;
+            let e = t.translate(&r).err().unwrap();
+            assert!(e.starts_with(&format!("request version {v} refused")), "{e}");
+            assert!(e.contains("ehsd.CommandRequest.v1"), "{e}");
+        }
+        assert!(t.translate(&req(CommandKind::Status, 0, "")).is_ok());
     }
 
     #[test]
