@@ -160,6 +160,28 @@ fn a_jump_in_the_cycle_counter_is_one_gap_event_with_the_lost_count() {
     let o = Command::new(LOGGER).args(["--check", "/nonexistent.mcap"]).output().unwrap();
     assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stderr).contains("/nonexistent.mcap"));
+
+    // Anything that is not a whole, undamaged log fails with the file and the reason.
+    let good = std::fs::read(&setup.files("mcap")[0]).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let mut flipped = good.clone();
+    flipped[good.len() / 2] ^= 0x10;
+    let noise: Vec<u8> =
+        (0..5000u32).map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8).collect();
+    for (name, bytes, why) in [
+        ("empty.mcap", &[][..], "empty file"),
+        ("noise.mcap", &noise[..], "not an MCAP file"),
+        ("flipped.mcap", &flipped[..], "damaged"),
+        ("cut.mcap", &good[..good.len() - 100], "truncated"),
+    ] {
+        let f = dir.path().join(name);
+        std::fs::write(&f, bytes).unwrap();
+        let o = Command::new(LOGGER).arg("--check").arg(&f).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{name}: {err}");
+        assert!(err.contains(name) && err.contains(why), "{name}: {err}");
+        assert!(o.stdout.is_empty(), "{name}: no JSON line for an invalid file");
+    }
 }
 
 #[test]
@@ -206,6 +228,17 @@ fn kill_9_and_restart_of_the_logger_never_disturbs_the_publisher() {
     let ca = cycles(&la);
     assert!(ca.len() >= 1000, "a killed logger keeps what it flushed: {} samples", ca.len());
     assert_eq!(ca, (0..ca.len() as u64).collect::<Vec<_>>());
+    // --check refuses it (not closed); --partial takes it, as not complete.
+    let o = Command::new(LOGGER).arg("--check").arg(&files[0]).output().unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--partial"));
+    let o = Command::new(LOGGER).args(["--partial", "--check"]).arg(&files[0]).output().unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    let c: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(
+        (c["complete"].as_bool(), c["samples"].as_u64()),
+        (Some(false), Some(ca.len() as u64))
+    );
     // The new one starts with the oldest sample of the history (3500 - 1000) and has every
     // cycle from there on.
     let lb = read(&files[1]);

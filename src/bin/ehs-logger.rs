@@ -2,7 +2,8 @@
 //! (docs/telemetry.md, "ehs-logger").
 //!
 //! Exit codes: 0 stopped cleanly (SIGTERM/SIGINT or --duration), 1 failed while running
-//! (iceoryx2, disk) or a `--check` file unreadable, 2 bad command line or config file.
+//! (iceoryx2, disk) or a `--check` file that is not a valid log, 2 bad command line or config
+//! file.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -30,8 +31,13 @@ poll_ms, queue_samples, flush_ms, compress, record_history). Without --config th
 SIGTERM/SIGINT (or the end of --duration): drain what is buffered, write the stop event, finish \
 every file (MCAP summary and index), print one JSON summary line on stdout (samples, gaps, lost \
 samples, files, receipt latency) and exit 0.\n\n\
---check FILE... reads logs back instead (one JSON line per file).\n\n\
-Exit codes: 0 clean stop, 1 failure while running (iceoryx2, disk), 2 bad arguments or config."
+--check FILE... reads logs back instead (one JSON line per valid file) and exits 1 if any \
+file is not a whole, undamaged log (the reason on stderr): both magics, header, data section \
+and summary CRCs, chunk CRCs and index, statistics, the three channels and their schemas, \
+every message decoded. --partial also accepts a file a killed logger left (no summary; it \
+ends inside its last record) if what it holds is undamaged.\n\n\
+Exit codes: 0 clean stop (or every --check file valid), 1 failure while running (iceoryx2, \
+disk) or a --check file not valid, 2 bad arguments or config."
 )]
 struct Cli {
     /// The shared ehsd config file (TOML; [telemetry] and [logger] are used).
@@ -50,10 +56,15 @@ struct Cli {
     /// Stop after S seconds (default: until SIGTERM/SIGINT).
     #[arg(long, value_name = "S", value_parser = positive_seconds)]
     duration: Option<f64>,
-    /// Do not record: read these MCAP logs back and print one JSON line per file (samples,
-    /// first/last cycle, gaps and lost samples in its cycle sequence, whether it is indexed).
+    /// Do not record: check these MCAP logs and print one JSON line per valid file (samples,
+    /// first/last cycle, gaps and lost samples in its cycle sequence, whether it is complete);
+    /// exit 1 if one is not a valid log.
     #[arg(long, value_name = "FILE", num_args = 1.., conflicts_with_all = ["config", "dir", "format", "instance", "duration"])]
     check: Vec<PathBuf>,
+    /// With --check: also accept a file without summary that a killed logger left, read up
+    /// to its last complete record (reported as "complete": false).
+    #[arg(long, requires = "check")]
+    partial: bool,
 }
 
 fn positive_seconds(s: &str) -> Result<f64, String> {
@@ -94,10 +105,10 @@ fn settings(cli: Cli) -> Result<RunSettings, String> {
     })
 }
 
-fn check(files: &[PathBuf]) -> ExitCode {
+fn check(files: &[PathBuf], partial: bool) -> ExitCode {
     let mut code = ExitCode::SUCCESS;
     for f in files {
-        match logger::read::check(f) {
+        match logger::read::check(f, partial) {
             Ok(c) => println!("{}", serde_json::to_string(&c).expect("check serialises")),
             Err(e) => {
                 eprintln!("error: {e}");
@@ -111,7 +122,7 @@ fn check(files: &[PathBuf]) -> ExitCode {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     if !cli.check.is_empty() {
-        return check(&cli.check);
+        return check(&cli.check, cli.partial);
     }
     let s = match settings(cli) {
         Ok(s) => s,

@@ -1,12 +1,15 @@
-//! Reading a log back (tests, tools): every message of an MCAP file, decoded, also from a
-//! file a killed logger left without its summary (up to its last flushed chunk).
+//! Reading a log back (tests, tools, `ehs-logger --check`): every message of an MCAP file,
+//! decoded, also from a file a killed logger left without its summary (up to its last
+//! flushed chunk); and the check that a file is a whole, undamaged ehs-logger log.
 
 use std::path::Path;
 
 use mcap::read::Options;
 use serde_json::Value;
 
-use super::json::{decode_sample, Decoded};
+use super::events::EVENT_SCHEMA_NAME;
+use super::json::{decode_sample, Decoded, TELEMETRY_SCHEMA_NAME};
+use super::status_json::STATUS_SCHEMA_NAME;
 
 /// The contents of one MCAP log.
 #[derive(Debug, Default)]
@@ -33,23 +36,35 @@ impl LogContents {
 /// Reads `path`; errors name the file and the message that failed to decode.
 pub fn read_mcap(path: &Path) -> Result<LogContents, String> {
     let buf = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    read_bytes(&buf).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+/// [`read_mcap`] of a file's bytes: lenient, reads up to the first damaged record.
+pub fn read_bytes(buf: &[u8]) -> Result<LogContents, String> {
+    read_inner(buf).map(|(l, _)| l)
+}
+
+/// Also returns the error reading stopped at, if any.
+fn read_inner(buf: &[u8]) -> Result<(LogContents, Option<mcap::McapError>), String> {
     let mut out = LogContents::default();
-    if let Ok(Some(s)) = mcap::Summary::read(&buf) {
+    let mut stopped = None;
+    if let Ok(Some(s)) = mcap::Summary::read(buf) {
         out.indexed = s.stats.is_some() && !s.chunk_indexes.is_empty();
         out.summary_messages = s.stats.map(|st| st.message_count);
     }
-    let stream = mcap::MessageStream::new_with_options(&buf, Options::IgnoreEndMagic.into())
-        .map_err(|e| format!("{}: {e}", path.display()))?;
+    let opts = Options::IgnoreEndMagic | Options::ValidateChunkCrcs;
+    let stream = mcap::MessageStream::new_with_options(buf, opts).map_err(|e| e.to_string())?;
     for m in stream {
         let m = match m {
             Ok(m) => m,
             Err(e) => {
                 out.truncated = Some(e.to_string());
+                stopped = Some(e);
                 break;
             }
         };
         let topic = m.channel.topic.as_str();
-        let bad = |e: String| format!("{}: {topic} message {}: {e}", path.display(), m.sequence);
+        let bad = |e: String| format!("{topic} message {}: {e}", m.sequence);
         if topic.ends_with("/telemetry") {
             out.telemetry.push((m.log_time, decode_sample(&m.data).map_err(bad)?));
         } else {
@@ -61,13 +76,195 @@ pub fn read_mcap(path: &Path) -> Result<LogContents, String> {
             }
         }
     }
-    Ok(out)
+    Ok((out, stopped))
+}
+
+/// Record opcodes of the MCAP container (spec, "Records").
+mod op {
+    pub const HEADER: u8 = 0x01;
+    pub const FOOTER: u8 = 0x02;
+    pub const CHUNK: u8 = 0x06;
+    pub const DATA_END: u8 = 0x0F;
+}
+
+/// The standard CRC-32 (ISO-HDLC, as zlib), which MCAP uses for every CRC.
+const CRC32: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
+
+fn le_u64(b: &[u8], at: usize) -> Option<u64> {
+    Some(u64::from_le_bytes(b.get(at..at.checked_add(8)?)?.try_into().ok()?))
+}
+
+fn le_u32(b: &[u8], at: usize) -> Option<u32> {
+    Some(u32::from_le_bytes(b.get(at..at.checked_add(4)?)?.try_into().ok()?))
+}
+
+/// What is wrong with a file's container.
+enum Container {
+    /// It ends where a killed logger's file ends: after or inside its last record, before
+    /// any data end record (and without the end magic).
+    Unclosed(String),
+    /// Anything else.
+    Damaged(String),
+}
+
+/// The container of a closed log, checked byte for byte: both magics, a header first, the
+/// records end to end, the data section CRC (every byte before the data end record), a
+/// summary and its CRC (every byte from the summary to the footer's CRC field), chunk
+/// indexes that point at chunks. With both CRCs, one flipped bit anywhere is found.
+fn check_container(buf: &[u8]) -> Result<(), Container> {
+    use Container::{Damaged, Unclosed};
+    let magic = mcap::MAGIC;
+    let (mut pos, mut data_end, mut footer) = (magic.len(), None, None);
+    while footer.is_none() {
+        let cut = |what: String| {
+            let why =
+                format!("{what}: truncated, or never closed (a killed logger's file: --partial)");
+            if data_end.is_some() || buf.ends_with(magic) {
+                Damaged(why)
+            } else {
+                Unclosed(why)
+            }
+        };
+        if pos == buf.len() {
+            return Err(cut(format!("ends after the record before byte {pos}, without a summary")));
+        }
+        let (Some(&opcode), Some(len)) = (buf.get(pos), le_u64(buf, pos + 1)) else {
+            return Err(cut(format!("ends inside the record header at byte {pos}")));
+        };
+        let Some(next) = usize::try_from(len)
+            .ok()
+            .and_then(|l| (pos + 9).checked_add(l))
+            .filter(|&n| n <= buf.len())
+        else {
+            return Err(cut(format!(
+                "ends inside the record at byte {pos} (opcode {opcode:#04x})"
+            )));
+        };
+        if pos == magic.len() && opcode != op::HEADER {
+            return Err(Damaged(format!("the first record is opcode {opcode:#04x}, not a header")));
+        }
+        match opcode {
+            op::DATA_END if data_end.is_none() => data_end = Some(pos),
+            op::FOOTER => footer = Some(pos),
+            _ => {}
+        }
+        pos = next;
+    }
+    if &buf[pos..] != magic {
+        return Err(Damaged(format!(
+            "the footer is not followed by the end magic at byte {pos}: truncated or damaged"
+        )));
+    }
+    let footer = footer.unwrap_or_default();
+    let data_end = data_end.ok_or(Damaged("no data end record".into()))?;
+    let damaged = |what: &str| Damaged(format!("{what}: the file is damaged"));
+    let saved = le_u32(buf, data_end + 9).ok_or_else(|| damaged("data end record too short"))?;
+    let calculated = CRC32.checksum(&buf[..data_end]);
+    if saved != calculated || saved == 0 {
+        return Err(damaged(&format!(
+            "data section CRC mismatch (saved {saved:08x}, computed {calculated:08x})"
+        )));
+    }
+    let summary_start = le_u64(buf, footer + 9).ok_or_else(|| damaged("footer too short"))?;
+    let crc_at = footer + 9 + 16;
+    let summary_start = usize::try_from(summary_start)
+        .ok()
+        .filter(|&s| s > data_end && s < footer)
+        .ok_or_else(|| damaged("no summary section where the footer points"))?;
+    let saved = le_u32(buf, crc_at).ok_or_else(|| damaged("footer too short"))?;
+    let calculated = CRC32.checksum(&buf[summary_start..crc_at]);
+    if saved != calculated || saved == 0 {
+        return Err(damaged(&format!(
+            "summary CRC mismatch (saved {saved:08x}, computed {calculated:08x})"
+        )));
+    }
+    Ok(())
+}
+
+/// The summary's promises (statistics, channels and their schemas, chunk indexes) checked
+/// against what the file holds.
+fn check_summary(buf: &[u8], l: &LogContents) -> Result<(), String> {
+    let s = mcap::Summary::read(buf)
+        .map_err(|e| format!("summary: {e}"))?
+        .ok_or("no summary section (the file was not closed cleanly)")?;
+    let stats = s.stats.as_ref().ok_or("the summary has no statistics")?;
+    if s.chunk_indexes.is_empty() {
+        return Err("the summary has no chunk index".into());
+    }
+    for ix in &s.chunk_indexes {
+        let at = usize::try_from(ix.chunk_start_offset).unwrap_or(usize::MAX);
+        let len = le_u64(buf, at.saturating_add(1));
+        if buf.get(at) != Some(&op::CHUNK)
+            || len.map(|n| n.saturating_add(9)) != Some(ix.chunk_length)
+        {
+            return Err(format!("chunk index entry for byte {at} does not point at a chunk"));
+        }
+    }
+    let read = (l.telemetry.len() + l.status.len() + l.events.len()) as u64;
+    if stats.message_count != read {
+        return Err(format!(
+            "the statistics count {} messages, the file holds {read}",
+            stats.message_count
+        ));
+    }
+    for (suffix, schema) in [
+        ("/telemetry", TELEMETRY_SCHEMA_NAME),
+        ("/status", STATUS_SCHEMA_NAME),
+        ("/logger_events", EVENT_SCHEMA_NAME),
+    ] {
+        let found = s.channels.values().find(|c| c.topic.ends_with(suffix));
+        let ok = found.is_some_and(|c| {
+            c.message_encoding == "json"
+                && c.schema
+                    .as_ref()
+                    .is_some_and(|sc| sc.name == schema && sc.encoding == "jsonschema")
+        });
+        if !ok {
+            return Err(format!("no {suffix} channel with json messages and schema {schema}"));
+        }
+    }
+    Ok(())
+}
+
+/// A file checked as an ehs-logger log. `partial`: also accept a file a killed logger left
+/// (no summary; ends at or inside its last record), as long as what it holds is undamaged
+/// (chunk CRCs) — `LogContents::truncated` says where it ends.
+pub fn validate(buf: &[u8], partial: bool) -> Result<LogContents, String> {
+    if buf.is_empty() {
+        return Err("empty file".into());
+    }
+    if !buf.starts_with(mcap::MAGIC) {
+        return Err("not an MCAP file (no magic at the start)".into());
+    }
+    let closed = match check_container(buf) {
+        Ok(()) => true,
+        Err(Container::Unclosed(_)) if partial => false,
+        Err(Container::Unclosed(e) | Container::Damaged(e)) => return Err(e),
+    };
+    let (l, stopped) = read_inner(buf)?;
+    match stopped {
+        Some(e) if closed => return Err(format!("unreadable message: {e}")),
+        // A killed logger leaves a short last record, never a damaged one.
+        Some(e) if !matches!(e, mcap::McapError::UnexpectedEof) => {
+            return Err(format!("damaged before its end: {e}"))
+        }
+        _ => {}
+    }
+    if closed {
+        check_summary(buf, &l)?;
+    }
+    if l.events.is_empty() {
+        return Err("no logger events: not an ehs-logger log".into());
+    }
+    Ok(l)
 }
 
 /// What `ehs-logger --check` reports of one file.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct FileCheck {
     pub file: String,
+    /// Closed cleanly: summary, index and both CRCs checked.
+    pub complete: bool,
     pub indexed: bool,
     pub truncated: Option<String>,
     pub samples: u64,
@@ -83,9 +280,15 @@ pub struct FileCheck {
     pub max_abs_e_m: f64,
 }
 
-/// Reads `path` back and checks its cycle sequence.
-pub fn check(path: &Path) -> Result<FileCheck, String> {
-    let l = read_mcap(path)?;
+/// Checks `path` ([`validate`]) and its cycle sequence; `Err` names the file and what is
+/// wrong with it.
+pub fn check(path: &Path, partial: bool) -> Result<FileCheck, String> {
+    let buf = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let l = validate(&buf, partial).map_err(|e| format!("{}: {e}", path.display()))?;
+    Ok(summarise(path, &l))
+}
+
+fn summarise(path: &Path, l: &LogContents) -> FileCheck {
     let mut g = super::gaps::GapDetector::new();
     let mut max_e = 0.0f64;
     let e_i = crate::telemetry::sample::field_index("e_m").expect("e_m is a field");
@@ -99,8 +302,9 @@ pub fn check(path: &Path) -> Result<FileCheck, String> {
         .filter(|e| e["kind"] == "gap" || e["kind"] == "restart")
         .filter_map(|e| e["lost"].as_u64())
         .sum();
-    Ok(FileCheck {
+    FileCheck {
         file: path.display().to_string(),
+        complete: l.truncated.is_none() && l.indexed,
         indexed: l.indexed,
         truncated: l.truncated.clone(),
         samples: l.telemetry.len() as u64,
@@ -112,5 +316,91 @@ pub fn check(path: &Path) -> Result<FileCheck, String> {
         status_samples: l.status.len() as u64,
         gap_events_lost,
         max_abs_e_m: max_e,
-    })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::logger::recorder::Recorder;
+    use crate::logger::LoggerConfig;
+    use crate::telemetry::{StatusSample, TelemetrySample};
+
+    /// A closed log of `n` cycles (and a status sample), as bytes.
+    fn log(n: u64) -> Vec<u8> {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = LoggerConfig { dir: dir.path().to_path_buf(), ..LoggerConfig::default() };
+        let mut r = Recorder::open(&cfg, "chk", 1_000).unwrap();
+        for c in 0..n {
+            let s = TelemetrySample {
+                cycle: c,
+                time_ns: 1_000_000 * (c + 1),
+                e_m: c as f64 * 1e-7,
+                ..Default::default()
+            };
+            r.telemetry(&s, false).unwrap();
+        }
+        r.status(&StatusSample { cycle: n, time_ns: 1_000_000 * n, ..Default::default() }).unwrap();
+        let st = r.close(1_000_000 * (n + 1), "test").unwrap();
+        std::fs::read(&st.files[0]).unwrap()
+    }
+
+    #[test]
+    fn a_closed_log_checks_out_and_every_flipped_bit_is_found() {
+        let good = log(30);
+        let l = validate(&good, false).unwrap();
+        assert_eq!(l.telemetry.len(), 30);
+        assert!(l.indexed && l.truncated.is_none());
+        for i in 0..good.len() {
+            let mut bad = good.clone();
+            bad[i] ^= 1 << (i % 8);
+            assert!(validate(&bad, false).is_err(), "bit {} of byte {i} flipped: accepted", i % 8);
+            assert!(validate(&bad, true).is_err(), "--partial, byte {i} flipped: accepted");
+        }
+    }
+
+    #[test]
+    fn empty_random_and_truncated_files_are_refused() {
+        let e = validate(&[], false).unwrap_err();
+        assert!(e.contains("empty"), "{e}");
+        let mut x = 0x2545_f491_4f6c_dd1du64;
+        let noise: Vec<u8> = (0..4096)
+            .map(|_| {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                x as u8
+            })
+            .collect();
+        assert!(validate(&noise, false).unwrap_err().contains("not an MCAP file"));
+        let mut with_magic = mcap::MAGIC.to_vec();
+        with_magic.extend(&noise);
+        assert!(validate(&with_magic, false).is_err());
+        assert!(validate(&with_magic, true).is_err());
+        let good = log(30);
+        for n in 0..good.len() {
+            let e = validate(&good[..n], false).unwrap_err();
+            if n >= mcap::MAGIC.len() {
+                assert!(e.contains("truncated") || e.contains("damaged"), "{n} bytes: {e}");
+            }
+        }
+    }
+
+    #[test]
+    fn partial_takes_what_a_killed_logger_left_up_to_its_last_record() {
+        let good = log(30);
+        let mut accepted = 0;
+        for n in 0..good.len() {
+            // A file cut anywhere before its data end is a killed logger's file: refused
+            // plainly, and with --partial either read up to its last complete record or
+            // refused when too little is left to be a log.
+            if let Ok(l) = validate(&good[..n], true) {
+                accepted += 1;
+                assert!(!l.indexed);
+                let c: Vec<u64> = l.telemetry.iter().map(|t| t.1.cycle).collect();
+                assert_eq!(c, (0..c.len() as u64).collect::<Vec<_>>(), "{n} bytes");
+            }
+        }
+        assert!(accepted > 0, "no cut of the file was accepted with --partial");
+    }
 }
