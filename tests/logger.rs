@@ -376,3 +376,73 @@ fn duration_stops_the_logger_by_itself() {
     assert_eq!((code, sum["exit_reason"].as_str()), (0, Some("duration")));
     assert!(read(&setup.files("mcap")[0]).indexed);
 }
+
+/// A tmpfs of `kib` KiB at a fresh folder, unmounted when dropped (needs root).
+struct SmallDisk(tempfile::TempDir);
+
+impl SmallDisk {
+    fn mount(kib: u64) -> Option<Self> {
+        let d = tempfile::tempdir().unwrap();
+        let ok = Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={kib}k"), "tmpfs"])
+            .arg(d.path())
+            .stderr(std::process::Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success());
+        ok.then_some(Self(d))
+    }
+}
+
+impl Drop for SmallDisk {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg(self.0.path()).status();
+    }
+}
+
+#[test]
+fn on_a_full_disk_the_resume_mark_is_what_the_file_holds() {
+    use ehsd::logger::recorder::Recorder;
+    use ehsd::logger::{resume, LoggerConfig};
+    let mut failures = Vec::new();
+    // Several sizes, so that the disk fills during a commit and while writing the mark.
+    for kib in [64, 80, 96, 112, 128, 144, 160, 176] {
+        let Some(disk) = SmallDisk::mount(kib) else {
+            eprintln!("skipped: cannot mount a tmpfs (needs root)");
+            return;
+        };
+        let cfg = LoggerConfig {
+            dir: disk.0.path().to_path_buf(),
+            compress: false,
+            ..LoggerConfig::default()
+        };
+        let mut r = Recorder::open(&cfg, "full", 0).unwrap();
+        let mut err = None;
+        for c in 0..100_000u64 {
+            let s = synth(c, 1_000_000 * (c + 1));
+            if let Err(e) =
+                r.telemetry(&s, false).and_then(|()| if c % 25 == 24 { r.tick(c) } else { Ok(()) })
+            {
+                err = Some(e);
+                break;
+            }
+        }
+        let e = err.expect("the disk fills");
+        drop(r); // the logger exits on the error
+        let files = std::fs::read_dir(disk.0.path())
+            .unwrap()
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+            .collect::<Vec<_>>();
+        assert_eq!(files.len(), 1, "{files:?}");
+        let bytes = std::fs::read(&files[0]).unwrap();
+        let held = ehsd::logger::read::validate(&bytes, true)
+            .unwrap_or_else(|v| panic!("{kib} KiB: the file ends in half a record: {v} ({e})"));
+        let last = held.telemetry.last().map(|t| t.1.cycle);
+        let mark = resume::read(disk.0.path(), "full").map(|p| p.cycle);
+        eprintln!("{kib} KiB: {e}; mark {mark:?}, file {last:?}");
+        if mark != last {
+            failures.push(format!("{kib} KiB ({e}): mark {mark:?}, file {last:?}"));
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}

@@ -1,9 +1,10 @@
 //! CSV log: one row per telemetry sample, the header from [`FIELDS`] (or the chosen
 //! `csv_fields`), values as in the JSON (integers exact, f64 shortest round-trip, `NaN`/`inf`
-//! where not finite); events go to `<stem>.events.csv` beside it.
+//! where not finite); events go to `<stem>.events.csv` beside it. Rows are staged in memory
+//! and reach the file at [`CsvLog::commit`] only, like the MCAP's chunks (see `resume`).
 
 use std::fs::File;
-use std::io::{BufWriter, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use super::events::LoggerEvent;
@@ -15,10 +16,12 @@ use crate::telemetry::{TelemetrySample, FIELDS};
 pub struct CsvLog {
     path: PathBuf,
     columns: Vec<usize>,
-    out: BufWriter<File>,
+    out: File,
+    /// Rows not in the file yet, and the file's length.
+    staged: Vec<u8>,
+    committed: u64,
     events: csv::Writer<File>,
     row: String,
-    bytes: u64,
 }
 
 fn create(path: &Path) -> Result<File, String> {
@@ -33,10 +36,9 @@ pub fn events_path(path: &Path) -> PathBuf {
 impl CsvLog {
     /// Creates `path` and its events file (neither may exist) and writes the headers.
     pub fn create(path: &Path, columns: Vec<usize>) -> Result<Self, String> {
-        let mut out = BufWriter::with_capacity(1 << 20, create(path)?);
+        let out = create(path)?;
         let header: Vec<&str> = columns.iter().map(|&i| FIELDS[i].name).collect();
         let line = header.join(",") + "\n";
-        out.write_all(line.as_bytes()).map_err(|e| format!("{}: {e}", path.display()))?;
         let ep = events_path(path);
         let mut events = csv::Writer::from_writer(create(&ep)?);
         events
@@ -46,9 +48,10 @@ impl CsvLog {
             path: path.to_path_buf(),
             columns,
             out,
+            staged: line.into_bytes(),
+            committed: 0,
             events,
             row: String::with_capacity(1024),
-            bytes: line.len() as u64,
         })
     }
 
@@ -56,9 +59,9 @@ impl CsvLog {
         &self.path
     }
 
-    /// Bytes of telemetry rows written (buffered included).
+    /// The file's length after the next [`Self::commit`].
     pub fn bytes(&self) -> u64 {
-        self.bytes
+        self.committed + self.staged.len() as u64
     }
 
     pub fn telemetry(&mut self, s: &TelemetrySample) -> Result<(), String> {
@@ -75,8 +78,8 @@ impl CsvLog {
             }
         }
         self.row.push('\n');
-        self.bytes += self.row.len() as u64;
-        self.out.write_all(self.row.as_bytes()).map_err(|e| format!("{}: {e}", self.path.display()))
+        self.staged.extend_from_slice(self.row.as_bytes());
+        Ok(())
     }
 
     pub fn event(&mut self, e: &LoggerEvent) -> Result<(), String> {
@@ -97,16 +100,23 @@ impl CsvLog {
             .map_err(|err| format!("{}: {err}", events_path(&self.path).display()))
     }
 
-    pub fn flush(&mut self) -> Result<(), String> {
-        self.out.flush().map_err(|e| format!("{}: {e}", self.path.display()))?;
+    /// Appends the staged rows to the file (on a failure, cut back to its length before, so
+    /// it never ends in half a row) and flushes the events file.
+    pub fn commit(&mut self) -> Result<(), String> {
+        let err = |e: std::io::Error| format!("{}: {e}", self.path.display());
+        if let Err(e) = self.out.write_all(&self.staged) {
+            let _ = self.out.set_len(self.committed);
+            let _ = std::io::Seek::seek(&mut self.out, std::io::SeekFrom::Start(self.committed));
+            return Err(err(e));
+        }
+        self.committed += self.staged.len() as u64;
+        self.staged.clear();
         self.events.flush().map_err(|e| format!("{}: {e}", events_path(&self.path).display()))
     }
 
-    /// Flushes and syncs both files.
+    /// Commits and syncs both files.
     pub fn finish(mut self) -> Result<(), String> {
-        self.flush()?;
-        let f =
-            self.out.into_inner().map_err(|e| format!("{}: {}", self.path.display(), e.error()))?;
-        f.sync_all().map_err(|e| format!("{}: {e}", self.path.display()))
+        self.commit()?;
+        self.out.sync_all().map_err(|e| format!("{}: {e}", self.path.display()))
     }
 }

@@ -4,15 +4,14 @@
 //! `/ehsd/<instance>/status` ([`StatusSample`], 10 Hz) and `/ehsd/<instance>/logger_events`
 //! ([`LoggerEvent`]). `log_time` = `publish_time` = the sample's `time_ns` (CLOCK_MONOTONIC);
 //! metadata `ehsd.clock` gives the offset to UTC. Chunks are zstd-compressed and finished at
-//! every [`McapLog::flush`], so a killed logger leaves a file readable up to its last flush;
-//! [`McapLog::finish`] writes the summary and index.
+//! every [`McapLog::flush`] and reach the file at [`McapLog::commit`], so a killed logger leaves
+//! a file readable up to its last commit; [`McapLog::finish`] writes the summary and index.
 
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::{BufWriter, Seek, Write};
+use std::io::{Seek, Write};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Compression, WriteOptions, Writer};
@@ -27,30 +26,107 @@ pub fn topics(instance: &str) -> [String; 3] {
     ["telemetry", "status", "logger_events"].map(|t| format!("/ehsd/{instance}/{t}"))
 }
 
-/// A `Write + Seek` that counts the bytes in the file (its end); the writer owns it, so the
-/// count is shared.
-struct Counted<W> {
-    inner: W,
+/// The writer's sink: bytes for the file are held in memory until [`Staged::commit`], so the
+/// file grows only at a commit, by a length known before it. The resume mark written just
+/// before a commit can then name the file's length before and after it (see [`super::resume`]).
+/// The writer seeks back only within the chunk it is finishing, which is never committed yet.
+struct Staged {
+    file: File,
+    /// Bytes in the file.
+    committed: u64,
+    /// Bytes after them, not written yet.
+    buf: Vec<u8>,
     pos: u64,
-    len: Arc<AtomicU64>,
 }
 
-impl<W: Write> Write for Counted<W> {
-    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        let n = self.inner.write(buf)?;
-        self.pos += n as u64;
-        self.len.fetch_max(self.pos, Ordering::Relaxed);
-        Ok(n)
+impl Staged {
+    fn new(file: File) -> Self {
+        Self { file, committed: 0, buf: Vec::with_capacity(1 << 20), pos: 0 }
+    }
+
+    /// The file's length once the staged bytes are committed.
+    fn len(&self) -> u64 {
+        self.committed + self.buf.len() as u64
+    }
+
+    /// Appends the staged bytes to the file. On a failure (a full disk) the file is cut back
+    /// to its length before, so it never ends in half a record.
+    fn commit(&mut self) -> std::io::Result<()> {
+        if self.buf.is_empty() {
+            return Ok(());
+        }
+        if let Err(e) = self.file.write_all(&self.buf) {
+            let _ = self.file.set_len(self.committed);
+            let _ = self.file.seek(std::io::SeekFrom::Start(self.committed));
+            return Err(e);
+        }
+        self.committed += self.buf.len() as u64;
+        self.buf.clear();
+        Ok(())
+    }
+
+    fn file(&self) -> &File {
+        &self.file
+    }
+}
+
+/// The writer owns its sink; the log keeps a handle to the same [`Staged`] to commit it.
+/// (Uncontended: both live on the writer thread.)
+#[derive(Clone)]
+struct Shared(Arc<Mutex<Staged>>);
+
+impl Shared {
+    fn lock(&self) -> std::sync::MutexGuard<'_, Staged> {
+        self.0.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+}
+
+impl Write for Shared {
+    fn write(&mut self, data: &[u8]) -> std::io::Result<usize> {
+        self.lock().write(data)
     }
     fn flush(&mut self) -> std::io::Result<()> {
-        self.inner.flush()
+        Ok(())
     }
 }
 
-impl<W: Seek> Seek for Counted<W> {
+impl Seek for Shared {
     fn seek(&mut self, to: std::io::SeekFrom) -> std::io::Result<u64> {
-        self.pos = self.inner.seek(to)?;
-        Ok(self.pos)
+        self.lock().seek(to)
+    }
+}
+
+impl Write for Staged {
+    fn write(&mut self, data: &[u8]) -> std::io::Result<usize> {
+        let at = usize::try_from(self.pos - self.committed).expect("staged bytes fit in memory");
+        let end = at + data.len();
+        if end > self.buf.len() {
+            self.buf.resize(end, 0);
+        }
+        self.buf[at..end].copy_from_slice(data);
+        self.pos += data.len() as u64;
+        Ok(data.len())
+    }
+    /// Nothing: bytes reach the file at [`Staged::commit`] only.
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+impl Seek for Staged {
+    fn seek(&mut self, to: std::io::SeekFrom) -> std::io::Result<u64> {
+        let target = match to {
+            std::io::SeekFrom::Start(p) => Some(p),
+            std::io::SeekFrom::End(d) => self.len().checked_add_signed(d),
+            std::io::SeekFrom::Current(d) => self.pos.checked_add_signed(d),
+        };
+        match target {
+            Some(p) if p >= self.committed && p <= self.len() => {
+                self.pos = p;
+                Ok(p)
+            }
+            _ => Err(std::io::Error::other("seek outside the staged bytes")),
+        }
     }
 }
 
@@ -64,12 +140,12 @@ pub struct ClockInfo {
 /// An open MCAP log file.
 pub struct McapLog {
     path: PathBuf,
-    writer: Writer<Counted<BufWriter<File>>>,
+    writer: Writer<Shared>,
+    sink: Shared,
     channels: [u16; 3],
     seq: [u32; 3],
     buf: String,
     messages: u64,
-    len: Arc<AtomicU64>,
 }
 
 impl McapLog {
@@ -82,16 +158,14 @@ impl McapLog {
     ) -> Result<Self, String> {
         let err = |e: &dyn std::fmt::Display| format!("{}: {e}", path.display());
         let file = File::create_new(path).map_err(|e| err(&e))?;
-        let len = Arc::new(AtomicU64::new(0));
-        let sink =
-            Counted { inner: BufWriter::with_capacity(1 << 20, file), pos: 0, len: len.clone() };
+        let sink = Shared(Arc::new(Mutex::new(Staged::new(file))));
         let opts = WriteOptions::new()
             .compression(compress.then_some(Compression::Zstd))
             // One thread: the host has two cores and the daemon's loop needs one.
             .compression_threads(0)
             .profile("")
             .library(concat!("ehs-logger ", env!("CARGO_PKG_VERSION")));
-        let mut writer = opts.create(sink).map_err(|e| err(&e))?;
+        let mut writer = opts.create(sink.clone()).map_err(|e| err(&e))?;
         let schemas = [
             (TELEMETRY_SCHEMA_NAME, telemetry_schema()),
             (STATUS_SCHEMA_NAME, status_schema()),
@@ -122,7 +196,7 @@ impl McapLog {
             seq: [0; 3],
             buf: String::with_capacity(2048),
             messages: 0,
-            len,
+            sink,
         })
     }
 
@@ -130,9 +204,10 @@ impl McapLog {
         &self.path
     }
 
-    /// Bytes written so far: finished chunks (the open one counts after [`Self::flush`]).
+    /// The file's length after the next [`Self::commit`]: finished chunks (the open one
+    /// counts after [`Self::flush`]).
     pub fn bytes(&self) -> u64 {
-        self.len.load(Ordering::Relaxed)
+        self.sink.lock().len()
     }
 
     /// Messages written so far.
@@ -171,19 +246,23 @@ impl McapLog {
         self.write(2, e.time_ns, &e.to_json())
     }
 
-    /// Finishes the open chunk and hands everything to the kernel.
+    /// Finishes the open chunk (into the staged bytes: see [`Self::commit`]).
     pub fn flush(&mut self) -> Result<(), String> {
         self.writer.flush().map_err(|e| format!("{}: {e}", self.path.display()))
+    }
+
+    /// Hands what is staged to the kernel; on a failure the file keeps its length before.
+    pub fn commit(&mut self) -> Result<(), String> {
+        self.sink.lock().commit().map_err(|e| format!("{}: {e}", self.path.display()))
     }
 
     /// Writes the summary (statistics, chunk and message indexes) and closes the file.
     pub fn finish(mut self) -> Result<u64, String> {
         let err = |e: &dyn std::fmt::Display| format!("{}: {e}", self.path.display());
         self.writer.finish().map_err(|e| err(&e))?;
-        let mut sink = self.writer.into_inner();
-        sink.flush().map_err(|e| err(&e))?;
-        let file = sink.inner.into_inner().map_err(|e| err(&e.error()))?;
-        file.sync_all().map_err(|e| err(&e))?;
+        let mut sink = self.sink.lock();
+        sink.commit().map_err(|e| err(&e))?;
+        sink.file().sync_all().map_err(|e| err(&e))?;
         Ok(self.messages)
     }
 }

@@ -9,7 +9,7 @@ use super::csv_writer::{events_path, CsvLog};
 use super::events::{EventKind, LoggerEvent};
 use super::gaps::{GapDetector, Step};
 use super::mcap_writer::{ClockInfo, McapLog};
-use super::resume::{self, Mark};
+use super::resume::{self, Mark, Point};
 use super::rotate::{free_stem, RotatePolicy};
 use crate::telemetry::{StatusSample, TelemetrySample};
 
@@ -51,10 +51,10 @@ pub struct Recorder {
     realtime_minus_monotonic_ns: i128,
     /// Where the previous recording of this instance ended (see [`resume`]); decided on the
     /// first sample: `pending` until then, `resumed` if it continues that recording.
-    pending: Option<Mark>,
-    resumed: Option<Mark>,
-    /// The cycle of the mark last written, so that an idle flush does not rewrite it.
-    marked: Option<u64>,
+    pending: Option<Point>,
+    resumed: Option<Point>,
+    /// The point of the mark last written (an idle flush does not rewrite it).
+    marked: Option<Point>,
     boot_id: Option<String>,
     /// The MCAP (else CSV) file being written, for the mark.
     current: String,
@@ -154,6 +154,10 @@ impl Recorder {
             }
         }
         let step = self.gaps.observe(s.cycle, s.time_ns);
+        if self.marked.is_none() {
+            // The files this logger writes continue that recording: the mark's "before".
+            self.marked = self.resumed.clone();
+        }
         let t = s.time_ns;
         if !step.keep() {
             return Ok(());
@@ -230,21 +234,20 @@ impl Recorder {
         }
     }
 
-    /// Flushes (a killed logger loses at most what came since), marks where the flushed
-    /// recording ends, and rotates when due.
+    /// Flushes (a killed logger loses at most what came since): finishes the open chunk,
+    /// marks where the recording will end, then commits it to the files (see [`resume`]);
+    /// rotates when due.
     pub fn tick(&mut self, now_ns: u64) -> Result<(), String> {
+        self.commit()?;
         let f = self.files();
         let mut bytes = 0;
-        if let Some(m) = &mut f.mcap {
-            m.flush()?;
+        if let Some(m) = &f.mcap {
             bytes = m.bytes();
         }
-        if let Some(c) = &mut f.csv {
-            c.flush()?;
+        if let Some(c) = &f.csv {
             bytes = bytes.max(c.bytes());
         }
         let opened = f.opened_ns;
-        self.mark()?;
         if self.policy.due(bytes, opened, now_ns) {
             let why = if self.policy.max_bytes.is_some_and(|m| bytes >= m) {
                 format!("rotated: {bytes} bytes >= rotate_mb")
@@ -253,6 +256,31 @@ impl Recorder {
             };
             let next = self.close_files(now_ns, &why)?;
             self.open_files(now_ns, format!("continues {next}"))?;
+        }
+        Ok(())
+    }
+
+    /// Stages everything written so far, writes the mark for it, and commits it. A mark that
+    /// cannot be written (a full disk) commits nothing, so the old mark still holds.
+    fn commit(&mut self) -> Result<(), String> {
+        let f = self.files();
+        let mut bytes = None;
+        if let Some(c) = &f.csv {
+            bytes = Some(c.bytes());
+        }
+        if let Some(m) = &mut f.mcap {
+            m.flush()?;
+            bytes = Some(m.bytes());
+        }
+        if let Some(b) = bytes {
+            self.mark(b)?;
+        }
+        let f = self.files();
+        if let Some(m) = &mut f.mcap {
+            m.commit()?;
+        }
+        if let Some(c) = &mut f.csv {
+            c.commit()?;
         }
         Ok(())
     }
@@ -278,28 +306,26 @@ impl Recorder {
         Ok(format!("from {name}"))
     }
 
-    /// Writes the resume mark (see [`resume`]) once the files hold a cycle it does not.
-    fn mark(&mut self) -> Result<(), String> {
+    /// Writes the resume mark (see [`resume`]) for the current file at `bytes` long, once
+    /// the files are to hold a cycle the last mark does not.
+    fn mark(&mut self, bytes: u64) -> Result<(), String> {
         let (Some((cycle, time_ns)), Some(boot_id)) = (self.gaps.last(), &self.boot_id) else {
             return Ok(());
         };
-        if self.marked == Some(cycle) {
+        if self.marked.as_ref().is_some_and(|p| p.cycle == cycle) {
             return Ok(());
         }
-        let file = self.current.clone();
-        resume::write(
-            &self.cfg.dir,
-            &self.instance,
-            &Mark { boot_id: boot_id.clone(), cycle, time_ns, file },
-        )?;
-        self.marked = Some(cycle);
-        Ok(())
+        let last = Point { cycle, time_ns, file: self.current.clone(), bytes };
+        let m = Mark { boot_id: boot_id.clone(), last: last.clone(), before: self.marked.take() };
+        let r = resume::write(&self.cfg.dir, &self.instance, &m);
+        self.marked = if r.is_ok() { Some(last) } else { m.before };
+        r
     }
 
     /// Closes the files with a stop event naming `reason`, and returns the counts.
     pub fn close(mut self, now_ns: u64, reason: &str) -> Result<RecorderStats, String> {
+        self.commit()?;
         self.close_files(now_ns, reason)?;
-        self.mark()?;
         let g = &self.gaps;
         self.stats.gaps = g.gaps;
         self.stats.lost_samples = g.lost;
@@ -311,5 +337,69 @@ impl Recorder {
     /// Counts so far (gaps included).
     pub fn gaps(&self) -> &GapDetector {
         &self.gaps
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::logger::read::{read_mcap, validate};
+    use std::path::Path;
+
+    fn sample(c: u64) -> TelemetrySample {
+        TelemetrySample { cycle: c, time_ns: 1_000_000 * (c + 1), ..Default::default() }
+    }
+
+    #[test]
+    fn a_mark_that_cannot_be_written_commits_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = LoggerConfig { dir: dir.path().to_path_buf(), ..LoggerConfig::default() };
+        let mut r = Recorder::open(&cfg, "m", 0).unwrap();
+        for c in 0..500 {
+            r.telemetry(&sample(c), false).unwrap();
+        }
+        r.tick(1).unwrap();
+        assert_eq!(resume::read(dir.path(), "m").map(|p| p.cycle), Some(499));
+        for c in 500..1000 {
+            r.telemetry(&sample(c), false).unwrap();
+        }
+        // The mark's temporary file cannot be created (as on a full disk).
+        std::fs::create_dir(resume::path(dir.path(), "m").with_extension("json.tmp")).unwrap();
+        let e = r.tick(2).unwrap_err();
+        assert!(e.contains("resume mark"), "{e}");
+        let file = r.stats.files[0].clone();
+        drop(r); // the logger exits on the error
+        let on_disk = read_mcap(&file).unwrap();
+        let last = on_disk.telemetry.last().map(|t| t.1.cycle);
+        assert_eq!(last, Some(499), "nothing past the mark reached the file");
+        assert_eq!(resume::read(dir.path(), "m").map(|p| p.cycle), last);
+        validate(&std::fs::read(&file).unwrap(), true).unwrap();
+    }
+
+    #[test]
+    fn the_mark_follows_every_commit_and_rotation() {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = LoggerConfig {
+            dir: dir.path().to_path_buf(),
+            format: crate::logger::Format::Both,
+            rotate_mb: 0.02,
+            ..LoggerConfig::default()
+        };
+        let mut r = Recorder::open(&cfg, "m", 0).unwrap();
+        for c in 0..600 {
+            r.telemetry(&sample(c), false).unwrap();
+            if c % 50 == 49 {
+                r.tick(c).unwrap();
+                let p = resume::read(dir.path(), "m").unwrap();
+                let l = read_mcap(&dir.path().join(Path::new(&p.file).file_name().unwrap()));
+                assert_eq!(
+                    (p.cycle, l.unwrap().telemetry.last().map(|t| t.1.cycle)),
+                    (c, Some(c)),
+                    "the mark names the file that holds its cycle, as its last"
+                );
+            }
+        }
+        let st = r.close(700, "test").unwrap();
+        assert!(st.files.len() > 3, "rotated: {:?}", st.files);
     }
 }
