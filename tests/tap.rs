@@ -187,7 +187,7 @@ fn csv_rows_carry_the_published_values_and_every_decimates() {
         "--history",
         "0",
     ]);
-    d.wait_subscribers(2);
+    d.wait_subscribers(1);
     let (code, err) = all.finish(|| d.send(|_, _| {}));
     assert_eq!(code, 0, "{err}");
     assert!(err.contains("300 rows (count reached); 0 gaps"), "{err}");
@@ -494,4 +494,190 @@ fn a_stalled_tap_loses_its_oldest_samples_and_counts_the_gap() {
     assert_eq!(cycles.len(), 100 + services::TELEMETRY_BUFFER, "the buffer's newest samples");
     assert_eq!((cycles[99], cycles[100], *cycles.last().unwrap()), (99, 100 + lost, last));
     assert!(err.contains(&format!("(signal); 1 gaps ({lost} samples lost)")), "{err}");
+}
+
+/// ehs-tap's terminal view on a pseudo-terminal this test owns: the tap's stdin, stdout and
+/// stderr are the pty's slave; a thread drains the master (else the tap blocks writing).
+struct PtyTap {
+    child: Child,
+    master_open: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    reader: Option<std::thread::JoinHandle<()>>,
+    screen: std::sync::Arc<std::sync::Mutex<Vec<u8>>>,
+}
+
+impl PtyTap {
+    /// `setsid`: start it in its own session with the pty as controlling terminal (as a
+    /// terminal emulator or tmux does), so that closing the master sends it SIGHUP.
+    fn spawn(d: &Daemon, setsid: bool, extra: &[&str]) -> Self {
+        use std::os::fd::AsFd;
+        use std::sync::atomic::{AtomicBool, Ordering};
+        let ws = nix::pty::Winsize { ws_row: 48, ws_col: 160, ws_xpixel: 0, ws_ypixel: 0 };
+        let pty = nix::pty::openpty(&ws, None).unwrap();
+        // openpty's descriptors are inherited by children: keep close-on-exec copies only,
+        // or the tap would hold the master open itself.
+        let master = std::fs::File::from(pty.master.try_clone().unwrap());
+        let slaves: Vec<_> = (0..3).map(|_| pty.slave.try_clone().unwrap()).collect();
+        drop(pty);
+        let mut slaves = slaves.into_iter().map(Stdio::from);
+        let mut cmd = if setsid {
+            let mut c = Command::new("setsid");
+            c.args(["--ctty", TAP]);
+            c
+        } else {
+            Command::new(TAP)
+        };
+        let root = d.dir.path().to_str().unwrap().to_owned();
+        let child = cmd
+            .args(["--instance", &d.names.instance, "--root", &root])
+            .args(extra)
+            .stdin(slaves.next().unwrap())
+            .stdout(slaves.next().unwrap())
+            .stderr(slaves.next().unwrap())
+            .spawn()
+            .unwrap();
+        drop(cmd); // the slave's last copies in this process
+        let master_open = std::sync::Arc::new(AtomicBool::new(true));
+        let screen = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let (open, out) = (master_open.clone(), screen.clone());
+        let reader = std::thread::spawn(move || {
+            let mut buf = [0u8; 65536];
+            while open.load(Ordering::Relaxed) {
+                let mut fds =
+                    [nix::poll::PollFd::new(master.as_fd(), nix::poll::PollFlags::POLLIN)];
+                if nix::poll::poll(&mut fds, nix::poll::PollTimeout::from(20u16)).unwrap_or(0) == 0
+                {
+                    continue;
+                }
+                match nix::unistd::read(master.as_fd(), &mut buf) {
+                    Ok(n) if n > 0 => out.lock().unwrap().extend_from_slice(&buf[..n]),
+                    _ => std::thread::sleep(Duration::from_millis(5)),
+                }
+            }
+            drop(master); // the terminal goes away
+        });
+        Self { child, master_open, reader: Some(reader), screen }
+    }
+
+    fn text(&self) -> String {
+        String::from_utf8_lossy(&self.screen.lock().unwrap()).into_owned()
+    }
+
+    /// Publishes until the view has drawn samples.
+    fn wait_drawn(&self, d: &mut Daemon) {
+        let t0 = Instant::now();
+        while !self.text().contains("enabled") {
+            assert!(t0.elapsed() < LIMIT, "not drawn: …{}", tail(&self.text()));
+            for _ in 0..5 {
+                d.send(|_, _| {});
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    /// Closes the pty's master, as a terminal emulator, ssh or `tmux kill-session` does.
+    fn close_terminal(&mut self) {
+        self.master_open.store(false, std::sync::atomic::Ordering::Relaxed);
+        self.reader.take().unwrap().join().unwrap();
+    }
+
+    /// The exit status, publishing meanwhile (kills it and fails after LIMIT).
+    fn exit(&mut self, d: &mut Daemon, what: &str) -> std::process::ExitStatus {
+        let t0 = Instant::now();
+        loop {
+            if let Some(st) = self.child.try_wait().unwrap() {
+                return st;
+            }
+            if t0.elapsed() > LIMIT {
+                let _ = self.child.kill();
+                let _ = self.child.wait();
+                panic!("ehs-tap did not exit {what}");
+            }
+            d.send(|_, _| {});
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+}
+
+impl Drop for PtyTap {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        if let Some(r) = self.reader.take() {
+            self.master_open.store(false, std::sync::atomic::Ordering::Relaxed);
+            let _ = r.join();
+        }
+    }
+}
+
+#[test]
+fn the_view_leaves_a_terminal_that_returns_eio() {
+    // No controlling terminal: no SIGHUP comes, reads return EIO once the master is closed.
+    let mut d = Daemon::new("eio");
+    let mut t = PtyTap::spawn(&d, false, &[]);
+    t.wait_drawn(&mut d);
+    t.close_terminal();
+    let st = t.exit(&mut d, "when its terminal returned EIO");
+    assert!(st.success(), "{st:?}");
+}
+
+#[test]
+fn the_view_leaves_when_its_session_hangs_up() {
+    if Command::new("setsid").arg("--version").output().is_err() {
+        eprintln!("skipped: util-linux `setsid` is not installed");
+        return;
+    }
+    // Controlling terminal: closing the master sends SIGHUP, and reads return EIO.
+    let mut d = Daemon::new("hup");
+    let mut t = PtyTap::spawn(&d, true, &[]);
+    t.wait_drawn(&mut d);
+    t.close_terminal();
+    let st = t.exit(&mut d, "when its session hung up");
+    assert!(st.success(), "{st:?}");
+}
+
+#[test]
+fn sighup_ends_the_view_and_the_csv_stream() {
+    let mut d = Daemon::new("sighup");
+    let mut t = PtyTap::spawn(&d, false, &[]);
+    t.wait_drawn(&mut d);
+    kill(Pid::from_raw(t.child.id() as i32), Signal::SIGHUP).unwrap();
+    let st = t.exit(&mut d, "on SIGHUP");
+    assert!(st.success(), "{st:?}");
+    let t0 = Instant::now();
+    while !t.text().contains("ehs-tap: received") {
+        assert!(t0.elapsed() < LIMIT, "summary: …{}", tail(&t.text()));
+        std::thread::sleep(Duration::from_millis(10));
+    }
+
+    let mut c = d.tap(&["--csv", "--fields", "cycle"]);
+    d.wait_subscribers(1);
+    kill(Pid::from_raw(c.child.id() as i32), Signal::SIGHUP).unwrap();
+    let (code, err) = c.finish(|| d.send(|_, _| {}));
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("(signal)"), "{err}");
+}
+
+#[test]
+fn duration_ends_every_mode_also_without_a_daemon() {
+    let dir = tempfile::tempdir().unwrap();
+    let inst = instance("nodaemon");
+    let mut csv =
+        tap_cmd(&inst, dir.path(), &["--csv", "--fields", "cycle,e_m", "--duration", "1"]);
+    let (code, err) = csv.finish(|| {});
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("0 rows: no daemon published"), "{err}");
+    assert_eq!(csv.got, ["cycle,e_m"], "the header, no rows");
+    let mut trig = tap_cmd(
+        &inst,
+        dir.path(),
+        &["--trigger", "e_m", "--level", "0", "--out", "/nonexistent/x.csv", "--duration", "1"],
+    );
+    let (code, err) = trig.finish(|| {});
+    assert_eq!(code, 1, "no capture: {err}");
+    assert!(err.contains("no capture") && err.contains("within --duration"), "{err}");
+    // The view, with a daemon, ends at its --duration too.
+    let mut d = Daemon::new("viewdur");
+    let mut v = PtyTap::spawn(&d, false, &["--duration", "1"]);
+    let st = v.exit(&mut d, "at --duration");
+    assert!(st.success(), "{st:?}");
 }

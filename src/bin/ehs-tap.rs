@@ -1,19 +1,20 @@
 //! ehs-tap: attach to a running ehsd at any time, look, detach; never perturbs the loop.
 //!
 //! Exit codes: 0 done (count/duration reached, reader closed the pipe, signal, daemon
-//! stopped), 1 runtime failure (iceoryx2, writing a capture, no trigger before the end),
-//! 2 bad command line or config file.
+//! stopped, the terminal went away), 1 runtime failure (iceoryx2, writing a capture, no
+//! trigger before the end), 2 bad command line or config file.
 
-use std::io::{self, BufWriter};
+use std::io::{self, BufWriter, Write};
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use clap::Parser;
 use ehsd::daemon::config::DaemonConfig;
 use ehsd::tap::csv_stream::{is_broken_pipe, CsvStream};
+use ehsd::tap::keys::Keyboard;
 use ehsd::tap::select;
 use ehsd::tap::source::{drive, stop_flag, End, FnSink, Tap, TapError};
 use ehsd::tap::trigger::{numbered_path, write_capture, Edge, Trigger, TriggerSpec};
@@ -38,7 +39,8 @@ Modes:
 
 The tap only subscribes: a slow or killed tap loses its own oldest samples, never the loop's
 time. Lost samples show as jumps of the cycle counter (counted as gaps). If the daemon is not
-running yet the tap waits for it.";
+running yet the tap waits for it (up to --duration, if given). Every mode ends on SIGINT,
+SIGTERM or SIGHUP; the terminal view also when its terminal goes away (hang-up, EOF, EIO).";
 
 #[derive(Parser, Debug)]
 #[command(
@@ -76,7 +78,7 @@ struct Cli {
     /// --csv: stop after N rows.
     #[arg(long, value_name = "N", requires = "csv")]
     count: Option<u64>,
-    /// --csv or --trigger: stop after S seconds.
+    /// Stop after S seconds from the start, waiting for the daemon included (every mode).
     #[arg(long, value_name = "S", value_parser = positive_seconds)]
     duration: Option<f64>,
 
@@ -137,8 +139,14 @@ fn positive_seconds(s: &str) -> Result<f64, String> {
     }
 }
 
+/// A line on stderr. Never panics (as `eprintln!` does when stderr is a terminal that went
+/// away).
 fn note(msg: &str) {
-    eprintln!("ehs-tap: {msg}");
+    let _ = writeln!(io::stderr(), "ehs-tap: {msg}");
+}
+
+fn error(msg: &str) {
+    let _ = writeln!(io::stderr(), "error: {msg}");
 }
 
 /// Instance and iceoryx2 options from --config or --instance/--root.
@@ -171,19 +179,29 @@ fn target(cli: &Cli) -> Result<(ServiceNames, IpcOptions), String> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    // --duration counts from the start: waiting for the daemon is part of it.
+    let deadline = cli.duration.map(|s| Instant::now() + Duration::from_secs_f64(s));
     let (names, opts) = match target(&cli) {
         Ok(t) => t,
         Err(e) => {
-            eprintln!("error: {e}");
+            error(&e);
             return ExitCode::from(2);
         }
     };
-    if !cli.csv && cli.trigger.is_none() {
-        if let Err(e) = ehsd::tap::tui::check_terminal() {
-            eprintln!("error: {e}");
-            return ExitCode::from(2);
+    let view = !cli.csv && cli.trigger.is_none();
+    let keys = if view {
+        match ehsd::tap::tui::check_terminal().and_then(|()| {
+            Keyboard::open().map_err(|e| format!("the terminal view's keyboard: {e}"))
+        }) {
+            Ok(k) => Some(k),
+            Err(e) => {
+                error(&e);
+                return ExitCode::from(2);
+            }
         }
-    }
+    } else {
+        None
+    };
     // A bad trigger is refused at once, not after waiting for a daemon.
     let trigger = cli.trigger.map(|field| TriggerSpec {
         field,
@@ -195,25 +213,43 @@ fn main() -> ExitCode {
         rearm: cli.rearm,
     });
     if let Some(Err(e)) = trigger.as_ref().map(TriggerSpec::validate) {
-        eprintln!("error: {e}");
+        error(&e.to_string());
         return ExitCode::from(2);
     }
     let stop = match stop_flag() {
         Ok(s) => s,
         Err(e) => {
-            eprintln!("error: signal handlers: {e}");
+            error(&format!("signal handlers: {e}"));
             return ExitCode::from(1);
         }
     };
-    let mut tap = match Tap::attach(&names, &opts, cli.history as usize, &stop, note) {
+    let past = || deadline.is_some_and(|d| Instant::now() >= d);
+    let give_up =
+        || stop.load(Ordering::Relaxed) || past() || keys.as_ref().is_some_and(Keyboard::hung_up);
+    let mut tap = match Tap::attach(&names, &opts, cli.history as usize, give_up, note) {
         Ok(Some(t)) => t,
+        Ok(None) if past() && !stop.load(Ordering::Relaxed) => {
+            let what = format!("no daemon published {} within --duration", names.telemetry);
+            return if let Some(spec) = trigger {
+                error(&format!("no capture: {what}; {} never armed", FIELDS[spec.field].name));
+                ExitCode::from(1)
+            } else {
+                if cli.csv {
+                    let fields =
+                        cli.fields.clone().map_or_else(|| (0..FIELDS.len()).collect(), |f| f.0);
+                    let mut csv = CsvStream::new(io::stdout().lock(), fields, 1, None);
+                    let _ = csv.write_header().and_then(|()| csv.flush());
+                }
+                note(&format!("0 rows: {what}"));
+                ExitCode::SUCCESS
+            };
+        }
         Ok(None) => return ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e}");
+            error(&e.to_string());
             return ExitCode::from(1);
         }
     };
-    let deadline = cli.duration.map(|s| Instant::now() + Duration::from_secs_f64(s));
     let fields = cli.fields.clone().map_or_else(|| (0..FIELDS.len()).collect(), |f| f.0);
     let result = if cli.csv {
         note(&format!("attached to {}", names.telemetry));
@@ -222,10 +258,16 @@ fn main() -> ExitCode {
         let out = cli.out.clone().expect("clap requires --out with --trigger");
         run_trigger(&mut tap, &stop, deadline, spec, &fields, &out)
     } else {
-        ehsd::tap::tui::run(&mut tap, &stop).map(|()| ExitCode::SUCCESS)
+        let keys = keys.as_ref().expect("opened for the view");
+        ehsd::tap::tui::run(&mut tap, keys, &stop, deadline).map(|end| {
+            if let ehsd::tap::tui::ViewEnd::TerminalGone(why) = end {
+                note(&format!("left the view: {why}"));
+            }
+            ExitCode::SUCCESS
+        })
     };
     let g = tap.gaps;
-    if !cli.csv && cli.trigger.is_none() {
+    if view {
         // The view has cleared the screen; leave the counts behind.
         note(&format!(
             "received {} samples, {} gaps ({} lost), {} restarts",
@@ -236,7 +278,7 @@ fn main() -> ExitCode {
         Ok(code) => code,
         Err(TapError::Io(e)) if is_broken_pipe(&e) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e}");
+            error(&e.to_string());
             ExitCode::from(1)
         }
     }
@@ -323,9 +365,9 @@ fn run_trigger(
         if lo <= hi { format!("it ranged over [{lo}, {hi}]") } else { "no samples arrived".into() };
     let state =
         if trig.is_capturing() { "; a capture was still collecting post samples" } else { "" };
-    eprintln!(
-        "error: no capture ({why}): {name} did not cross {} {edge}; {seen}{state}",
+    error(&format!(
+        "no capture ({why}): {name} did not cross {} {edge}; {seen}{state}",
         spec.level
-    );
+    ));
     Ok(ExitCode::from(1))
 }

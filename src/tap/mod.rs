@@ -9,10 +9,12 @@
 //! - [`csv_stream`]: selected fields as CSV rows to any writer (`--csv`).
 //! - [`trigger`]: an oscilloscope-style triggered capture with pre-trigger samples.
 //! - [`source`]: attaching to the iceoryx2 services (waits for the daemon).
-//! - [`view`]: the terminal view's state and rendering (ratatui); [`tui`] runs it.
+//! - [`view`]: the terminal view's state and rendering (ratatui); [`tui`] runs it, reading
+//!   keys with [`keys`] (which notices a terminal that went away).
 
 pub mod csv_stream;
 pub mod gaps;
+pub mod keys;
 pub mod select;
 pub mod source;
 pub mod trigger;

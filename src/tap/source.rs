@@ -75,12 +75,13 @@ fn exists(node: &Node<ipc::Service>, name: &str) -> Result<bool, IpcError> {
 impl Tap {
     /// Attaches to `names`' telemetry, waiting (polling every 100 ms) for the service to
     /// appear; `note` gets one message when it has to wait. `history`: past samples wanted at
-    /// connect (at most [`services::TELEMETRY_HISTORY`]). `None`: `stop` was set while waiting.
+    /// connect (at most [`services::TELEMETRY_HISTORY`]). `None`: `give_up` said so while
+    /// waiting (a signal, the deadline, the terminal gone).
     pub fn attach(
         names: &ServiceNames,
         opts: &IpcOptions,
         history: usize,
-        stop: &AtomicBool,
+        mut give_up: impl FnMut() -> bool,
         mut note: impl FnMut(&str),
     ) -> Result<Option<Self>, IpcError> {
         let node = services::create_node("ehs-tap", opts)?;
@@ -95,10 +96,10 @@ impl Tap {
                 ));
                 told = true;
             }
-            if stop.load(Ordering::Relaxed) {
+            if give_up() {
                 return Ok(None);
             }
-            std::thread::sleep(Duration::from_millis(100));
+            let _ = node.wait(Duration::from_millis(100));
         }
         let telemetry_service = services::telemetry_service(&node, names)?;
         let telemetry = telemetry_service

@@ -1,17 +1,20 @@
 //! Runs the [`view`](super::view) on the real terminal: drains the tap, redraws at 20 Hz,
-//! reads keys. The terminal is restored on every way out (quit, signal, error, panic).
+//! reads keys. The terminal is restored on every way out (quit, signal, error, panic), and the
+//! view leaves when its terminal goes away (hang-up, EOF, EIO: see [`keys`](super::keys)),
+//! when its parent dies, on SIGHUP/SIGINT/SIGTERM and at the deadline.
 
 use std::io::IsTerminal;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use ratatui::crossterm::event::{self, Event, KeyEventKind};
+use ratatui::crossterm::event::KeyEventKind;
 
+use super::keys::{Input, Keyboard};
 use super::source::{Tap, TapError};
 use super::view::{render, Action, ViewState};
 
 const FRAME: Duration = Duration::from_millis(50);
-/// Key poll timeout: also the receive period of the loop.
+/// Key wait: also the receive period of the loop.
 const KEY_POLL: Duration = Duration::from_millis(5);
 
 /// The view needs a terminal on stdout (checked before waiting for the daemon).
@@ -23,30 +26,57 @@ pub fn check_terminal() -> Result<(), String> {
     }
 }
 
-/// Runs until `q` or a signal.
-pub fn run(tap: &mut Tap, stop: &AtomicBool) -> Result<(), TapError> {
+/// Why the view ended.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ViewEnd {
+    Quit,
+    Signal,
+    Deadline,
+    /// The terminal went away, or the parent died: why.
+    TerminalGone(String),
+}
+
+/// Runs until `q`, a signal, `deadline`, or the terminal goes away.
+pub fn run(
+    tap: &mut Tap,
+    keys: &Keyboard,
+    stop: &AtomicBool,
+    deadline: Option<Instant>,
+) -> Result<ViewEnd, TapError> {
     check_terminal().map_err(|e| TapError::Io(std::io::Error::other(e)))?;
     let title = tap.names().telemetry.trim_end_matches("/telemetry").to_string();
     let mut terminal = ratatui::try_init()?;
-    let r = event_loop(&mut terminal, tap, stop, ViewState::new(title));
-    ratatui::restore();
+    let r = event_loop(&mut terminal, tap, keys, stop, deadline, ViewState::new(title));
+    // Not ratatui::restore(): it prints its failure, and printing to a dead terminal panics.
+    let _ = ratatui::try_restore();
+    if matches!(r, Ok(ViewEnd::TerminalGone(_))) {
+        // Dropping the terminal would show the cursor and print why it cannot: same panic.
+        std::mem::forget(terminal);
+    }
     r
 }
 
 fn event_loop(
     terminal: &mut ratatui::DefaultTerminal,
     tap: &mut Tap,
+    keys: &Keyboard,
     stop: &AtomicBool,
+    deadline: Option<Instant>,
     mut st: ViewState,
-) -> Result<(), TapError> {
+) -> Result<ViewEnd, TapError> {
     let mut last_draw: Option<Instant> = None;
     let mut last_sample = Instant::now();
-    // A view whose parent died (the terminal emulator, ssh, `script`) has lost its terminal:
-    // leave instead of spinning on a hung-up tty.
+    // A view whose parent died (the terminal emulator, ssh, `script`) has lost its terminal.
     let parent = std::os::unix::process::parent_id();
     loop {
-        if stop.load(Ordering::Relaxed) || std::os::unix::process::parent_id() != parent {
-            return Ok(());
+        if stop.load(Ordering::Relaxed) {
+            return Ok(ViewEnd::Signal);
+        }
+        if std::os::unix::process::parent_id() != parent {
+            return Ok(ViewEnd::TerminalGone("the parent process died".into()));
+        }
+        if deadline.is_some_and(|d| Instant::now() >= d) {
+            return Ok(ViewEnd::Deadline);
         }
         while let Some(s) = tap.receive()? {
             st.push(s);
@@ -62,16 +92,19 @@ fn event_loop(
             None
         };
         if last_draw.is_none_or(|t| t.elapsed() >= FRAME) {
-            terminal.draw(|f| render(f, &st))?;
+            if let Err(e) = terminal.draw(|f| render(f, &st)) {
+                return Ok(ViewEnd::TerminalGone(format!("drawing failed: {e}")));
+            }
             last_draw = Some(Instant::now());
         }
-        if stop.load(Ordering::Relaxed) {
-            return Ok(());
-        }
-        if event::poll(KEY_POLL)? {
-            if let Event::Key(k) = event::read()? {
-                if k.kind == KeyEventKind::Press && st.key(k) == Action::Quit {
-                    return Ok(());
+        match keys.wait(KEY_POLL) {
+            Input::Idle => {}
+            Input::Gone(why) => return Ok(ViewEnd::TerminalGone(why)),
+            Input::Keys(ks) => {
+                for k in ks {
+                    if k.kind == KeyEventKind::Press && st.key(k) == Action::Quit {
+                        return Ok(ViewEnd::Quit);
+                    }
                 }
             }
         }
