@@ -2,6 +2,7 @@
 //! becomes its exit code. Each binary's `main` is `cli::exit(run(Cli::parse()))`.
 
 use std::fmt::Display;
+use std::io::Write;
 use std::path::Path;
 use std::process::ExitCode;
 
@@ -41,7 +42,8 @@ pub fn exit(result: Result<ExitCode, Failure>) -> ExitCode {
         Ok(code) => code,
         Err(f) => {
             if let Some(m) = f.message {
-                eprintln!("error: {m}");
+                // Not `eprintln!`: it panics when stderr is a terminal that went away.
+                let _ = writeln!(std::io::stderr(), "error: {m}");
             }
             ExitCode::from(f.code)
         }

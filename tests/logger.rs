@@ -160,6 +160,28 @@ fn a_jump_in_the_cycle_counter_is_one_gap_event_with_the_lost_count() {
     let o = Command::new(LOGGER).args(["--check", "/nonexistent.mcap"]).output().unwrap();
     assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stderr).contains("/nonexistent.mcap"));
+
+    // Anything that is not a whole, undamaged log fails with the file and the reason.
+    let good = std::fs::read(&setup.files("mcap")[0]).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let mut flipped = good.clone();
+    flipped[good.len() / 2] ^= 0x10;
+    let noise: Vec<u8> =
+        (0..5000u32).map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8).collect();
+    for (name, bytes, why) in [
+        ("empty.mcap", &[][..], "empty file"),
+        ("noise.mcap", &noise[..], "not an MCAP file"),
+        ("flipped.mcap", &flipped[..], "damaged"),
+        ("cut.mcap", &good[..good.len() - 100], "truncated"),
+    ] {
+        let f = dir.path().join(name);
+        std::fs::write(&f, bytes).unwrap();
+        let o = Command::new(LOGGER).arg("--check").arg(&f).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{name}: {err}");
+        assert!(err.contains(name) && err.contains(why), "{name}: {err}");
+        assert!(o.stdout.is_empty(), "{name}: no JSON line for an invalid file");
+    }
 }
 
 #[test]
@@ -206,6 +228,17 @@ fn kill_9_and_restart_of_the_logger_never_disturbs_the_publisher() {
     let ca = cycles(&la);
     assert!(ca.len() >= 1000, "a killed logger keeps what it flushed: {} samples", ca.len());
     assert_eq!(ca, (0..ca.len() as u64).collect::<Vec<_>>());
+    // --check refuses it (not closed); --partial takes it, as not complete.
+    let o = Command::new(LOGGER).arg("--check").arg(&files[0]).output().unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--partial"));
+    let o = Command::new(LOGGER).args(["--partial", "--check"]).arg(&files[0]).output().unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    let c: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(
+        (c["complete"].as_bool(), c["samples"].as_u64()),
+        (Some(false), Some(ca.len() as u64))
+    );
     // The new one starts with the oldest sample of the history (3500 - 1000) and has every
     // cycle from there on.
     let lb = read(&files[1]);
@@ -342,4 +375,74 @@ fn duration_stops_the_logger_by_itself() {
     let (code, sum, _) = finish(logger);
     assert_eq!((code, sum["exit_reason"].as_str()), (0, Some("duration")));
     assert!(read(&setup.files("mcap")[0]).indexed);
+}
+
+/// A tmpfs of `kib` KiB at a fresh folder, unmounted when dropped (needs root).
+struct SmallDisk(tempfile::TempDir);
+
+impl SmallDisk {
+    fn mount(kib: u64) -> Option<Self> {
+        let d = tempfile::tempdir().unwrap();
+        let ok = Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={kib}k"), "tmpfs"])
+            .arg(d.path())
+            .stderr(std::process::Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success());
+        ok.then_some(Self(d))
+    }
+}
+
+impl Drop for SmallDisk {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg(self.0.path()).status();
+    }
+}
+
+#[test]
+fn on_a_full_disk_the_resume_mark_is_what_the_file_holds() {
+    use ehsd::logger::recorder::Recorder;
+    use ehsd::logger::{resume, LoggerConfig};
+    let mut failures = Vec::new();
+    // Several sizes, so that the disk fills during a commit and while writing the mark.
+    for kib in [64, 80, 96, 112, 128, 144, 160, 176] {
+        let Some(disk) = SmallDisk::mount(kib) else {
+            eprintln!("skipped: cannot mount a tmpfs (needs root)");
+            return;
+        };
+        let cfg = LoggerConfig {
+            dir: disk.0.path().to_path_buf(),
+            compress: false,
+            ..LoggerConfig::default()
+        };
+        let mut r = Recorder::open(&cfg, "full", 0).unwrap();
+        let mut err = None;
+        for c in 0..100_000u64 {
+            let s = synth(c, 1_000_000 * (c + 1));
+            if let Err(e) =
+                r.telemetry(&s, false).and_then(|()| if c % 25 == 24 { r.tick(c) } else { Ok(()) })
+            {
+                err = Some(e);
+                break;
+            }
+        }
+        let e = err.expect("the disk fills");
+        drop(r); // the logger exits on the error
+        let files = std::fs::read_dir(disk.0.path())
+            .unwrap()
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+            .collect::<Vec<_>>();
+        assert_eq!(files.len(), 1, "{files:?}");
+        let bytes = std::fs::read(&files[0]).unwrap();
+        let held = ehsd::logger::read::validate(&bytes, true)
+            .unwrap_or_else(|v| panic!("{kib} KiB: the file ends in half a record: {v} ({e})"));
+        let last = held.telemetry.last().map(|t| t.1.cycle);
+        let mark = resume::read(disk.0.path(), "full").map(|p| p.cycle);
+        eprintln!("{kib} KiB: {e}; mark {mark:?}, file {last:?}");
+        if mark != last {
+            failures.push(format!("{kib} KiB ({e}): mark {mark:?}, file {last:?}"));
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
 }
