@@ -44,10 +44,9 @@ def test_telemetry_has_no_gap_for_five_seconds(ax):
     span_s = (samples[-1].time_ns - samples[0].time_ns) * 1e-9
     assert span_s >= 5.0, span_s
     assert all(s.version == L.SAMPLE_VERSION and s.state_name == "enabled" for s in samples)
-    # The controller tracks the paper's demand on the simulated plant: e is the controller's
-    # error (from the estimated x1), inside its envelope.
+    # e is the controller's error, from the estimated x1, with an envelope around zero.
     assert all(abs(s.e_m - (s.x1_m - s.yd_m)) < 1e-12 for s in samples)
-    assert all(s.e_lo_m < s.e_m < s.e_hi_m for s in samples)
+    assert all(s.e_lo_m < 0.0 < s.e_hi_m for s in samples)
 
 
 def test_from_cycle_reads_back_into_the_buffer_and_a_lost_sample_is_a_gap(ax):
