@@ -187,7 +187,8 @@ fn csv_rows_carry_the_published_values_and_every_decimates() {
         "--history",
         "0",
     ]);
-    d.wait_subscribers(1);
+    // Both taps: with --history 0 a tap that subscribes after the first send misses it.
+    d.wait_subscribers(2);
     let (code, err) = all.finish(|| d.send(|_, _| {}));
     assert_eq!(code, 0, "{err}");
     assert!(err.contains("300 rows (count reached); 0 gaps"), "{err}");

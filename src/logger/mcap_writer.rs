@@ -2,7 +2,8 @@
 //!
 //! Channels: `/ehsd/<instance>/telemetry` ([`TelemetrySample`], one per cycle),
 //! `/ehsd/<instance>/status` ([`StatusSample`], 10 Hz) and `/ehsd/<instance>/logger_events`
-//! ([`LoggerEvent`]). `log_time` = `publish_time` = the sample's `time_ns` (CLOCK_MONOTONIC);
+//! ([`LoggerEvent`]). `log_time` = `publish_time` = the sample's `time_ns` (CLOCK_MONOTONIC; an event never
+//! earlier than the event before it);
 //! metadata `ehsd.clock` gives the offset to UTC. Chunks are zstd-compressed and finished at
 //! every [`McapLog::flush`] and reach the file at [`McapLog::commit`], so a killed logger leaves
 //! a file readable up to its last commit; [`McapLog::finish`] writes the summary and index.
@@ -146,6 +147,9 @@ pub struct McapLog {
     seq: [u32; 3],
     buf: String,
     messages: u64,
+    /// Log time of the last event: events go in log-time order (a reader's requirement) even
+    /// when one names an older sample (the first sample of a late logger came from history).
+    last_event_ns: u64,
 }
 
 impl McapLog {
@@ -196,6 +200,7 @@ impl McapLog {
             seq: [0; 3],
             buf: String::with_capacity(2048),
             messages: 0,
+            last_event_ns: 0,
             sink,
         })
     }
@@ -243,7 +248,8 @@ impl McapLog {
     }
 
     pub fn event(&mut self, e: &LoggerEvent) -> Result<(), String> {
-        self.write(2, e.time_ns, &e.to_json())
+        self.last_event_ns = self.last_event_ns.max(e.time_ns);
+        self.write(2, self.last_event_ns, &e.to_json())
     }
 
     /// Finishes the open chunk (into the staged bytes: see [`Self::commit`]).
