@@ -148,7 +148,9 @@ pub struct SafetyConfig {
     pub safe_command_v: f64,
     pub on_fault: OnFault,
     pub envelope_violation: EnvelopeAction,
-    /// Enable the valve by itself once sensors are fresh; false: wait for `ehs-ctl enable`.
+    /// Enable the valve by itself once sensors are fresh after a start. Default false: nothing
+    /// moves until an operator sends `ehs-ctl enable` (after a restart or a `reset` too). True
+    /// is for unattended test benches only and logs a warning at start.
     pub start_enabled: bool,
     /// Timer pacing: more periods than this missed in one stall while enabled latch `stall`
     /// (0 = never). 40: the loop was measured to bridge stalls of up to 43 periods and to run
@@ -163,7 +165,7 @@ impl Default for SafetyConfig {
             safe_command_v: 0.0,
             on_fault: OnFault::Latch,
             envelope_violation: EnvelopeAction::Count,
-            start_enabled: true,
+            start_enabled: false,
             max_missed_periods: 40,
         }
     }
@@ -357,7 +359,7 @@ impl AxisConfig {
                 self.estimator.delay_samples
             ));
         }
-        Reference::new(&self.reference).map_err(|e| e.to_string())?;
+        let reference = Reference::new(&self.reference).map_err(|e| e.to_string())?;
         let lim = &self.limits;
         if !(lim.position_min_m.is_finite()
             && lim.position_max_m.is_finite()
@@ -368,6 +370,7 @@ impl AxisConfig {
                 lim.position_min_m, lim.position_max_m
             ));
         }
+        reference.check_within(lim.position_min_m, lim.position_max_m)?;
         if !(lim.pressure_max_pa.is_finite() && lim.pressure_max_pa > 0.0) {
             return Err(format!(
                 "limits.pressure_max_pa must be positive, got {}",
@@ -470,6 +473,56 @@ mod tests {
         assert_eq!(c.reference.waveform, Waveform::PaperLow {});
         assert_eq!(c.reference.blend_s, 1.0);
         assert_eq!(c.safety.stale_cycles, 2);
+    }
+
+    #[test]
+    fn installed_defaults_do_not_move_the_cylinder() {
+        let c = AxisConfig::from_toml("").unwrap();
+        assert!(!c.safety.start_enabled, "nothing moves without an operator");
+        let shipped = std::fs::read_to_string(
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/ehsd.toml"),
+        )
+        .unwrap();
+        let c = AxisConfig::from_toml(&shipped).unwrap();
+        assert!(!c.safety.start_enabled);
+        assert_eq!(c.reference.waveform, Waveform::HoldPresent {});
+    }
+
+    #[test]
+    fn a_constant_needs_its_position() {
+        let e = AxisConfig::from_toml("[reference]\nkind = \"constant\"\n").unwrap_err();
+        assert!(e.contains("position_m") && e.contains("hold_present"), "{e}");
+        let c = AxisConfig::from_toml("[reference]\nkind = \"hold_present\"\n").unwrap();
+        assert_eq!(c.reference.waveform, Waveform::HoldPresent {});
+    }
+
+    #[test]
+    fn a_reference_beyond_the_limits_is_refused_with_field_and_value() {
+        // Issue 14: ±30 mm limits beside the paper's 55.8 mm demand.
+        let e = AxisConfig::from_toml("[limits]\nposition_min_m = -0.03\nposition_max_m = 0.03\n")
+            .unwrap_err();
+        assert!(e.contains("limits.position_max_m = 0.03") && e.contains("0.0558"), "{e}");
+        let e = AxisConfig::from_toml(
+            "[reference]\nkind = \"sine\"\namplitude_m = 0.01\nfrequency_hz = 1\noffset_m = -0.05\n\
+             [limits]\nposition_min_m = -0.055\n",
+        )
+        .unwrap_err();
+        assert!(e.contains("limits.position_min_m = -0.055") && e.contains("-0.06"), "{e}");
+        let e =
+            AxisConfig::from_toml("[reference]\nkind = \"ramp\"\nrate_mps = 0.001\n").unwrap_err();
+        assert!(e.contains("duration_s"), "{e}");
+        // Inside: accepted, and negative scale flips the range.
+        AxisConfig::from_toml(
+            "[reference]\nkind = \"step\"\nheight_m = 0.04\namplitude_scale = -1\n\
+             [limits]\nposition_min_m = -0.041\nposition_max_m = 0.001\n",
+        )
+        .unwrap();
+        let e = AxisConfig::from_toml(
+            "[reference]\nkind = \"step\"\nheight_m = 0.04\namplitude_scale = -1\n\
+             [limits]\nposition_min_m = -0.039\nposition_max_m = 0.05\n",
+        )
+        .unwrap_err();
+        assert!(e.contains("limits.position_min_m"), "{e}");
     }
 
     #[test]

@@ -36,7 +36,7 @@ fn start(tag: &str, extra: &str, telemetry: &str, secs: f64) -> Daemon {
     let instance = format!("{tag}{}", std::process::id() % 100_000);
     let root: PathBuf = dir.path().join("iox2");
     let toml = format!(
-        "[rt]\npolicy = \"best_effort\"\n{extra}\n[telemetry]\ninstance = \"{instance}\"\nroot_path = \"{}\"\n{telemetry}\n",
+        "[rt]\npolicy = \"best_effort\"\n[safety]\nstart_enabled = true\n{extra}\n[telemetry]\ninstance = \"{instance}\"\nroot_path = \"{}\"\n{telemetry}\n",
         root.display()
     );
     let path = dir.path().join("ehsd.toml");
@@ -203,7 +203,8 @@ fn operator_commands_act_in_the_loop_and_bad_ones_change_nothing() {
     });
     assert_eq!(s.state, ENABLED);
 
-    // Interlock: safe setpoint, latched; enable is refused; reset re-enables bumplessly.
+    // Interlock: safe setpoint, latched; enable is refused; reset clears it but does not
+    // enable (issue 14); enable then re-enables bumplessly.
     let r = c.cmd(CommandKind::Interlock);
     assert_eq!((r.command_result(), r.state), (Some(CommandResult::Ok), FAULT));
     let s = c.wait_for("interlocked", |s| s.state == FAULT && s.flags & FLAG_INTERLOCK != 0);
@@ -212,6 +213,11 @@ fn operator_commands_act_in_the_loop_and_bad_ones_change_nothing() {
     assert_eq!(c.cmd(CommandKind::Enable).command_result(), Some(CommandResult::Rejected));
     let r = c.cmd(CommandKind::ResetFault);
     assert_eq!(r.command_result(), Some(CommandResult::Ok), "{}", r.message());
+    c.wait_for("reset", |s| s.state != FAULT);
+    std::thread::sleep(Duration::from_millis(200));
+    let s = c.latest();
+    assert!(s.state != ENABLED && s.flags & FLAG_VALVE_ENABLE == 0, "reset is no enable: {s:?}");
+    assert_eq!(c.cmd(CommandKind::Enable).command_result(), Some(CommandResult::Ok));
     let s = c.wait_for("re-enabled", |s| s.state == ENABLED && s.flags & FLAG_VALVE_ENABLE != 0);
     assert_eq!(s.fault_bits, 0);
     assert_eq!(

@@ -37,6 +37,12 @@ fn config_file(toml: &str) -> (tempfile::TempDir, PathBuf) {
     (dir, path)
 }
 
+/// Auto-enable, as on an unattended test bench: these lockstep tests are about the loop.
+fn bench(mut c: AxisConfig) -> AxisConfig {
+    c.safety.start_enabled = true;
+    c
+}
+
 fn run_ehsd(args: &[&str]) -> Output {
     Command::new(EHSD).args(args).output().expect("ehsd runs")
 }
@@ -95,7 +101,8 @@ fn assert_tracking(st: &Value) {
 }
 
 /// Best effort RT so the tests also run unprivileged; the paper's low demand, 1 s blend.
-const BASE: &str = "[rt]\npolicy = \"best_effort\"\n";
+/// Auto-enable (as on a test bench): these tests are about the loop, not the operator.
+const BASE: &str = "[rt]\npolicy = \"best_effort\"\n[safety]\nstart_enabled = true\n";
 
 #[test]
 fn sim_run_tracks_the_paper_demand_without_fault() {
@@ -154,7 +161,7 @@ fn sigterm_sends_the_safe_setpoint_and_exits_0() {
 
 #[test]
 fn stopped_sensors_latch_a_stale_fault_within_n_plus_1_cycles() {
-    let toml = format!("{BASE}[safety]\nstale_cycles = 3\n[sim]\nstop_sensors_after_s = 1.0\n");
+    let toml = format!("{BASE}stale_cycles = 3\n[sim]\nstop_sensors_after_s = 1.0\n");
     let (code, st) = run_for(&toml, 2.0);
     assert_eq!(code, 3, "a latched fault exits 3: {st}");
     assert_eq!(s(&st, "/state"), "fault");
@@ -188,7 +195,7 @@ fn with_the_default_config_stopped_sensors_give_the_safe_setpoint_in_the_third_c
 
 #[test]
 fn on_fault_exit_stops_at_once() {
-    let toml = format!("{BASE}[safety]\non_fault = \"exit\"\n[sim]\nstop_sensors_after_s = 0.5\n");
+    let toml = format!("{BASE}on_fault = \"exit\"\n[sim]\nstop_sensors_after_s = 0.5\n");
     let (code, st) = run_for(&toml, 5.0);
     assert_eq!(code, 3);
     assert_eq!(s(&st, "/exit_reason"), "fault");
@@ -224,9 +231,11 @@ fn corrupted_frames_are_rejected_by_kind_and_the_loop_keeps_running() {
 
 #[test]
 fn position_limit_trips_and_the_valve_goes_safe() {
-    // Demand 30 mm from a 20 mm start, limit at 25 mm: the blend drives the piston through it.
+    // Demand 10 mm above the 20 mm start, limit at 25 mm: the blend drives the piston through
+    // it. (A constant 30 mm would be refused at start: it leaves [limits]. A hold_present offset
+    // is relative to the start, so only the measured limit can catch it.)
     let toml = format!(
-        "{BASE}[reference]\nkind = \"constant\"\nposition_m = 0.03\nblend_s = 1.0\n[limits]\nposition_max_m = 0.025\n"
+        "{BASE}[reference]\nkind = \"hold_present\"\noffset_m = 0.01\nblend_s = 1.0\n[limits]\nposition_max_m = 0.025\n"
     );
     let (code, st) = run_for(&toml, 2.0);
     assert_eq!(code, 3, "{st}");
@@ -337,7 +346,7 @@ fn one_cycle(cycle: &mut Cycle, bus: &mut SimBus, k: u64) -> DaemonState {
 
 #[test]
 fn lockstep_cycles_over_the_sim_bus_track_and_do_not_allocate() {
-    let cfg = AxisConfig::from_toml("").unwrap();
+    let cfg = bench(AxisConfig::from_toml("").unwrap());
     let mut cycle = Cycle::new(&cfg).unwrap();
     let mut bus = SimBus::new(&cfg.sim, Codec::default(), 0.0).unwrap();
     for k in 0..100 {
@@ -377,7 +386,7 @@ fn missing_can_interface_fails_start_up_with_exit_1() {
 fn lockstep_with_skipped_periods_keeps_tracking() {
     // A stall every 500 cycles skips 3 periods: the sim plant runs them under the held command
     // with its sensors free-running, and the cycle index jumps, as in the real loop.
-    let cfg = AxisConfig::from_toml("").unwrap();
+    let cfg = bench(AxisConfig::from_toml("").unwrap());
     let mut cycle = Cycle::new(&cfg).unwrap();
     let mut bus = SimBus::new(&cfg.sim, Codec::default(), 0.0).unwrap();
     let mut k = 0u64;
@@ -407,7 +416,7 @@ fn lockstep_on_the_uncertain_plant_matches_the_offline_simulator() {
     // (max |e| over the last 5 s of 10 s) of 0.124 mm for PPC on the low demand.
     let toml = "[sim.uncertainty]\ncd = 0.1\nbeta_e = 0.5\nk = 0.5\nb = 0.5\noil_density = -0.1\nctl = 0.2\n\
                 [sim.load]\nkind = \"sine\"\namplitude_n = 500.0\nfrequency_hz = 1.0\n";
-    let cfg = AxisConfig::from_toml(toml).unwrap();
+    let cfg = bench(AxisConfig::from_toml(toml).unwrap());
     let mut cycle = Cycle::new(&cfg).unwrap();
     let mut bus = SimBus::new(&cfg.sim, Codec::default(), 0.0).unwrap();
     for k in 0..10_000 {
@@ -421,8 +430,9 @@ fn lockstep_on_the_uncertain_plant_matches_the_offline_simulator() {
 fn lockstep_with_skipped_periods_and_sync_driven_sensors_keeps_tracking() {
     // Sensors answer SYNC only (like ehs-plant --sync): after a stall the newest sample is as
     // old as the stall, and the estimator must be propagated after the correction instead.
-    let cfg =
-        AxisConfig::from_toml("[loop]\nsend_sync = true\n[sim]\nsensors = \"on_sync\"\n").unwrap();
+    let cfg = bench(
+        AxisConfig::from_toml("[loop]\nsend_sync = true\n[sim]\nsensors = \"on_sync\"\n").unwrap(),
+    );
     let mut cycle = Cycle::new(&cfg).unwrap();
     let mut bus = SimBus::new(&cfg.sim, Codec::default(), 0.0).unwrap();
     let sync = cycle.sync_frame();
@@ -455,7 +465,7 @@ fn lockstep_with_skipped_periods_and_sync_driven_sensors_keeps_tracking() {
 fn lockstep_tolerates_a_third_of_a_period_of_valve_latency() {
     // Bus and amplifier latency: each new command acts 0.3 ms into its period. Measured:
     // 5 µm over the last second, as without latency; 0.5 ms gives about 40 µm.
-    let cfg = AxisConfig::from_toml("[sim]\nvalve_latency_s = 0.3e-3\n").unwrap();
+    let cfg = bench(AxisConfig::from_toml("[sim]\nvalve_latency_s = 0.3e-3\n").unwrap());
     let mut cycle = Cycle::new(&cfg).unwrap();
     let mut bus = SimBus::new(&cfg.sim, Codec::default(), 0.0).unwrap();
     for k in 0..4000 {

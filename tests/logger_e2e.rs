@@ -13,7 +13,8 @@ use logger_common::*;
 use serde_json::Value;
 
 const EHSD: &str = env!("CARGO_BIN_EXE_ehsd");
-const DAEMON: &str = "[bus]\nkind = \"sim\"\n[rt]\npolicy = \"best_effort\"\n";
+const DAEMON: &str =
+    "[bus]\nkind = \"sim\"\n[rt]\npolicy = \"best_effort\"\n[safety]\nstart_enabled = true\n";
 
 fn ehsd(setup: &Setup, secs: f64) -> std::process::Child {
     Command::new(EHSD)

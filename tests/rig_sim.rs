@@ -60,7 +60,7 @@ fn ehsd_logger_supervisor_and_tap_for_10_s() {
     std::fs::write(
         &cfg,
         format!(
-            "[rt]\npolicy = \"best_effort\"\n[telemetry]\ninstance = \"rig{}\"\nroot_path = \"{}\"\n",
+            "[rt]\npolicy = \"best_effort\"\n[safety]\nstart_enabled = true\n[telemetry]\ninstance = \"rig{}\"\nroot_path = \"{}\"\n",
             std::process::id() % 100_000,
             root.display()
         ),

@@ -35,7 +35,7 @@ impl Axis {
         let inst = unique(tag);
         let config = dir.path().join("ehsd.toml");
         let text = format!(
-            "[telemetry]\ninstance = \"{inst}\"\nroot_path = \"{}\"\n{extra}",
+            "[safety]\nstart_enabled = true\n[telemetry]\ninstance = \"{inst}\"\nroot_path = \"{}\"\n{extra}",
             dir.path().display()
         );
         std::fs::write(&config, text).unwrap();
@@ -142,7 +142,7 @@ fn a_supervisor_position_limit_interlocks_and_ehs_ctl_resets_it() {
     // The paper's low demand goes from 20 mm up past 50 mm within a few seconds.
     let axis = Axis::new(
         "trip",
-        "[supervisor.position]\nmax_m = 0.035\nmin_m = -0.1\naction = \"interlock\"\ndebounce_samples = 3\n",
+        "[supervisor.position]\nmax_m = 0.035\nmin_m = -0.1\naction = \"interlock\"\ndebounce_samples = 3\nhysteresis_m = 0.01\n",
     );
     let mut watch = Watch::new(axis.dir.path(), &axis.names());
     let daemon = axis.ehsd(30.0);
@@ -170,15 +170,30 @@ fn a_supervisor_position_limit_interlocks_and_ehs_ctl_resets_it() {
     assert_eq!(v["state"], "fault");
     assert!(v["faults"].as_array().unwrap().contains(&"interlock".into()), "{v}");
 
+    // Right after the trip the piston is still beyond the supervisor's re-arm level (max_m less
+    // the hysteresis, 25 mm): reset is refused
+    // with the reason (issue 14: a reset at 32.8 mm against max_m = 0.015 re-enabled the axis).
+    eprintln!("before reset x = {:.4} m", watch.seen.last().unwrap().x1_meas_m);
     let reset = axis.ctl(&["reset"]);
-    assert_eq!(
-        reset.status.code(),
-        Some(0),
-        "reset: {}{}",
-        String::from_utf8_lossy(&reset.stdout),
-        String::from_utf8_lossy(&reset.stderr)
-    );
-    let back = watch.until("re-enabled after reset", Duration::from_secs(5), enabled);
+    let said = String::from_utf8_lossy(&reset.stdout).into_owned();
+    assert_eq!(reset.status.code(), Some(1), "reset while violated: {said}");
+    assert!(said.contains("supervisor.position.max_m"), "{said}");
+    // The load spring brings the centred piston back inside by the hysteresis; then it is taken.
+    let t_reset = Instant::now();
+    loop {
+        let reset = axis.ctl(&["reset"]);
+        if reset.status.code() == Some(0) {
+            break;
+        }
+        assert!(t_reset.elapsed() < Duration::from_secs(20), "reset never accepted");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    // A reset is no enable: the valve stays off until `ehs-ctl enable`.
+    watch.for_(Duration::from_millis(300));
+    assert!(!enabled(watch.seen.last().unwrap()), "enabled without `enable`");
+    let en = axis.ctl(&["enable"]);
+    assert_eq!(en.status.code(), Some(0), "{}", String::from_utf8_lossy(&en.stdout));
+    let back = watch.until("re-enabled after reset and enable", Duration::from_secs(5), enabled);
     assert!(back.cycle > tripped.cycle);
 
     let sup_out = terminate(sup);

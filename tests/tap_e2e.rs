@@ -52,7 +52,7 @@ fn kill_9_and_restart_of_a_tap_leaves_the_daemon_undisturbed() {
     std::fs::write(
         &cfg,
         format!(
-            "[bus]\nkind = \"sim\"\n[telemetry]\nenabled = true\ninstance = \"{instance}\"\nroot_path = \"{}\"\n",
+            "[bus]\nkind = \"sim\"\n[safety]\nstart_enabled = true\n[telemetry]\nenabled = true\ninstance = \"{instance}\"\nroot_path = \"{}\"\n",
             dir.path().display()
         ),
     )

@@ -177,6 +177,8 @@ impl Translator {
                 let spec = ReferenceSpec::deserialize(toml::Value::Table(table))
                     .map_err(|e| format!("reference: {}", e.to_string().trim_end()))?;
                 let r = Reference::new(&spec).map_err(|e| e.to_string())?;
+                let l = &self.cfg.limits;
+                r.check_within(l.position_min_m, l.position_max_m)?;
                 (Some(LoopCommand::Reference(Box::new(r))), None)
             }
         })
@@ -272,7 +274,13 @@ fn response(
 
 fn response_of(a: &Applied) -> CommandResponse {
     let result = if a.ok { CommandResult::Ok } else { CommandResult::Rejected };
-    let mut r = CommandResponse::new(result, a.message);
+    let mut r = match a.refusal {
+        Some((measured, limit)) => CommandResponse::new(
+            result,
+            &format!("{}: measured {measured}, limit {limit}", a.message),
+        ),
+        None => CommandResponse::new(result, a.message),
+    };
     r.cycle = a.cycle;
     r.state = a.state as u8;
     r.fault_bits = a.fault_bits;

@@ -19,8 +19,10 @@ pub struct Heartbeat {
     fault_bits: AtomicU16,
     /// The loop thread finished its real-time set-up and entered the loop.
     running: AtomicBool,
-    /// The valve was enabled at least once (sensors were fresh and the reference blended).
-    was_enabled: AtomicBool,
+    /// The loop was ready at least once: sensors fresh and no fault (enabled, or ready to be).
+    was_ready: AtomicBool,
+    /// Ready in the latest cycle.
+    ready_now: AtomicBool,
     /// The loop left (stop, fault exit, or error).
     stopped: AtomicBool,
     /// What the loop thread's RT set-up obtained (set once, before `running`).
@@ -34,7 +36,10 @@ pub struct HeartbeatView {
     pub state: u8,
     pub fault_bits: u16,
     pub running: bool,
-    pub was_enabled: bool,
+    /// Ready at least once (systemd's READY=1: the loop runs and the valve can be enabled).
+    pub was_ready: bool,
+    /// Ready in the latest cycle (sensors fresh, no fault).
+    pub ready_now: bool,
     pub stopped: bool,
 }
 
@@ -51,7 +56,8 @@ impl Heartbeat {
             state: AtomicU8::new(DaemonState::Init as u8),
             fault_bits: AtomicU16::new(0),
             running: AtomicBool::new(false),
-            was_enabled: AtomicBool::new(false),
+            was_ready: AtomicBool::new(false),
+            ready_now: AtomicBool::new(false),
             stopped: AtomicBool::new(false),
             rt: OnceLock::new(),
         }
@@ -72,13 +78,15 @@ impl Heartbeat {
         self.running.store(true, Ordering::Release);
     }
 
-    /// Loop thread, once per cycle (a few relaxed stores).
+    /// Loop thread, once per cycle (a few relaxed stores). `ready`: sensors fresh and no fault
+    /// (`Cycle::ready_to_run`), whether or not an operator enabled the valve.
     #[inline]
-    pub fn beat(&self, cycles: u64, state: DaemonState, fault_bits: u16) {
+    pub fn beat(&self, cycles: u64, state: DaemonState, fault_bits: u16, ready: bool) {
         self.state.store(state as u8, Ordering::Relaxed);
         self.fault_bits.store(fault_bits, Ordering::Relaxed);
-        if state == DaemonState::Enabled {
-            self.was_enabled.store(true, Ordering::Relaxed);
+        self.ready_now.store(ready, Ordering::Relaxed);
+        if ready {
+            self.was_ready.store(true, Ordering::Relaxed);
         }
         self.cycles.store(cycles, Ordering::Release);
     }
@@ -94,7 +102,8 @@ impl Heartbeat {
             state: self.state.load(Ordering::Relaxed),
             fault_bits: self.fault_bits.load(Ordering::Relaxed),
             running: self.running.load(Ordering::Acquire),
-            was_enabled: self.was_enabled.load(Ordering::Relaxed),
+            was_ready: self.was_ready.load(Ordering::Relaxed),
+            ready_now: self.ready_now.load(Ordering::Relaxed),
             stopped: self.stopped.load(Ordering::Acquire),
         }
     }
@@ -110,18 +119,17 @@ mod tests {
         let h = Heartbeat::new();
         assert!(!h.view().running);
         h.set_running();
-        h.beat(5, DaemonState::WaitingForSensors, 0);
+        h.beat(5, DaemonState::WaitingForSensors, 0, false);
+        let v = h.view();
+        assert_eq!((v.cycles, v.state(), v.was_ready), (5, DaemonState::WaitingForSensors, false));
+        // Disabled by the operator with fresh sensors: ready, not enabled.
+        h.beat(6, DaemonState::WaitingForSensors, 0, true);
+        assert!(h.view().was_ready && h.view().ready_now);
+        h.beat(7, DaemonState::Fault, FaultKind::StalePosition.bit(), false);
         let v = h.view();
         assert_eq!(
-            (v.cycles, v.state(), v.was_enabled),
-            (5, DaemonState::WaitingForSensors, false)
-        );
-        h.beat(6, DaemonState::Enabled, 0);
-        h.beat(7, DaemonState::Fault, FaultKind::StalePosition.bit());
-        let v = h.view();
-        assert_eq!(
-            (v.cycles, v.state(), v.fault_bits, v.was_enabled),
-            (7, DaemonState::Fault, 1, true)
+            (v.cycles, v.state(), v.fault_bits, v.was_ready, v.ready_now),
+            (7, DaemonState::Fault, 1, true, false)
         );
     }
 }

@@ -172,6 +172,16 @@ pub fn run(cfg: &AxisConfig, opts: &RunOptions) -> Result<Status, RunError> {
     let stop = rt::install_shutdown_handler()
         .map_err(|e| RunError::Setup(format!("signal handlers: {e}")))?;
     let cycle = Cycle::new(cfg).map_err(RunError::Setup)?;
+    if cfg.safety.start_enabled {
+        tracing::warn!(
+            "safety.start_enabled = true: the valve ENABLES BY ITSELF once the sensors are fresh \
+             and the reference ({:?}) starts moving the cylinder without an operator; use this \
+             on unattended test benches only",
+            cfg.reference.waveform
+        );
+    } else {
+        tracing::info!("the valve stays off until `ehs-ctl enable` (safety.start_enabled = false)");
+    }
     let codec = *cycle.codec();
     let (chan, mailbox) = command::mailbox();
     let server = cfg.telemetry.enabled.then(|| {
@@ -382,7 +392,7 @@ impl CycleEnd<'_> {
         let out = cycle.finish();
         send_output(bus, &out, &mut stats.tx);
         stats.cycles += 1;
-        self.hb.beat(stats.cycles, out.state, cycle.fault_bits());
+        self.hb.beat(stats.cycles, out.state, cycle.fault_bits(), cycle.ready_to_run());
         let (ports, mailbox) = (&mut self.ports, &mut self.mailbox);
         after_cycle(ports, mailbox, cycle, stats, woke_ns, latency_ns, self.last_work_ns);
         let work = monotonic_now().saturating_sub(woke_ns);
@@ -670,7 +680,8 @@ mod tests {
             std::process::id(),
             dir.path().display()
         );
-        let cfg = AxisConfig::from_toml(&toml).unwrap();
+        let mut cfg = AxisConfig::from_toml(&toml).unwrap();
+        cfg.safety.start_enabled = true;
         let mut cycle = Cycle::new(&cfg).unwrap();
         let mut bus = SimBus::new(&cfg.sim, *cycle.codec(), 0.0).unwrap();
         let statics = StatusStatics { config_hash: 7, ..StatusStatics::UNKNOWN };
@@ -782,6 +793,7 @@ mod tests {
             "[loop]\npacing = \"sensor\"\nsend_sync = true\n[telemetry]\nenabled = false\n",
         )
         .unwrap();
+        cfg.safety.start_enabled = true;
         cfg.rt = crate::rt::RtConfig {
             fifo_priority: None,
             lock_memory: false,

@@ -1,8 +1,10 @@
 //! systemd integration of ehsd (`Type=notify`, `WatchdogSec=`), on a thread of its own that
 //! only reads the loop's [`Heartbeat`]: the loop never waits for it.
 //!
-//! - `READY=1` once the loop thread finished its RT set-up, entered the loop and enabled the
-//!   valve (both sensors fresh in one cycle): "started" means "controlling".
+//! - `READY=1` once the loop thread finished its RT set-up, entered the loop and saw both
+//!   sensors fresh in one cycle without a fault: "started" means "ready to enable", not
+//!   "enabled". The valve stays off until `ehs-ctl enable` (`safety.start_enabled = false`, the
+//!   default), so a start without an operator must not wait for the enable (`TimeoutStartSec=`).
 //! - `WATCHDOG=1` only if the cycle count advanced since the previous check, so a hung or
 //!   stopped loop (`kill -STOP`, a deadlock, a driver stuck in the kernel) lets the watchdog fire
 //!   even though this thread is fine. Checks run every `WATCHDOG_USEC / 4`: three checks in a row
@@ -87,6 +89,9 @@ pub fn status_text(
         format!("loop not progressing, stuck at cycle {}", v.cycles)
     } else {
         match v.state() {
+            DaemonState::Init | DaemonState::WaitingForSensors if v.ready_now => {
+                format!("ready, valve off until `ehs-ctl enable`, cycle {}", v.cycles)
+            }
             DaemonState::Init | DaemonState::WaitingForSensors => {
                 format!("waiting for sensors, cycle {}", v.cycles)
             }
@@ -174,7 +179,7 @@ impl Decider {
             watchdog: live && progressed,
             ..Messages::default()
         };
-        if !self.ready_sent && live && v.was_enabled {
+        if !self.ready_sent && live && v.was_ready {
             m.ready = true;
             self.ready_sent = true;
         }
@@ -387,10 +392,19 @@ mod tests {
         state: DaemonState,
         fault_bits: u16,
         running: bool,
-        was_enabled: bool,
+        was_ready: bool,
         stopped: bool,
     ) -> HeartbeatView {
-        HeartbeatView { cycles, state: state as u8, fault_bits, running, was_enabled, stopped }
+        let ready_now = was_ready && state != DaemonState::Fault;
+        HeartbeatView {
+            cycles,
+            state: state as u8,
+            fault_bits,
+            running,
+            was_ready,
+            ready_now,
+            stopped,
+        }
     }
 
     fn can() -> BusInfo {
@@ -463,6 +477,21 @@ mod tests {
         let m = d.step(&view(20, DaemonState::Enabled, 0, true, true, false), None, &can());
         assert!(!m.ready && m.watchdog);
         assert!(d.ready_sent());
+    }
+
+    #[test]
+    fn ready_while_disabled_with_fresh_sensors_so_a_disabled_start_does_not_time_out() {
+        let mut d = Decider::new();
+        let m =
+            d.step(&view(5, DaemonState::WaitingForSensors, 0, true, false, false), None, &can());
+        assert!(!m.ready);
+        let m =
+            d.step(&view(10, DaemonState::WaitingForSensors, 0, true, true, false), None, &can());
+        assert!(m.ready, "{m:?}");
+        assert_eq!(
+            m.status.as_deref(),
+            Some("ready, valve off until `ehs-ctl enable`, cycle 10; can vcan0")
+        );
     }
 
     #[test]

@@ -12,8 +12,8 @@
 //! TOML layout (the waveform is flattened next to the common keys):
 //! ```toml
 //! [reference]
-//! kind = "sine"          # paper_low | paper_high | multisine | constant | step | ramp | sine |
-//! amplitude_m = 0.01     # sweep_linear | sweep_log | profile
+//! kind = "sine"          # paper_low | paper_high | multisine | constant | hold_present | step |
+//! amplitude_m = 0.01     # ramp | sine | sweep_linear | sweep_log | profile
 //! frequency_hz = 0.5
 //! offset_m = 0.0         # default 0
 //! amplitude_scale = 1.0  # default 1
@@ -27,7 +27,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use waveform::{finite, non_negative, smoothstep5, Shape};
+use waveform::{finite, non_negative, smoothstep5, Extent, Shape};
 pub use waveform::{Interpolation, SineComponent, Waveform};
 
 /// Position demand and its time derivatives (m, m/s, m/s²).
@@ -119,6 +119,9 @@ impl<'de> Deserialize<'de> for ReferenceSpec {
             let msg = e.to_string();
             let hint = if msg.contains("unknown field") {
                 " (keys for every kind: amplitude_scale, offset_m, blend_s)"
+            } else if msg.contains("missing field `position_m`") {
+                " (a constant needs its position, m; kind = \"hold_present\" holds the position \
+                 measured at enable)"
             } else {
                 ""
             };
@@ -144,6 +147,8 @@ pub struct Reference {
     blend_s: f64,
     t0_s: f64,
     blend: Option<Blend>,
+    /// Position measured at `start`: the demand of `hold_present`, m.
+    present_m: f64,
 }
 
 impl Reference {
@@ -156,6 +161,7 @@ impl Reference {
             blend_s: non_negative("blend_s", spec.blend_s)?,
             t0_s: 0.0,
             blend: None,
+            present_m: 0.0,
         })
     }
 
@@ -165,8 +171,39 @@ impl Reference {
     /// so the demand never turns NaN; catching the sensor fault is the caller's job.
     pub fn start(&mut self, measured_position_m: f64, t0_s: f64) {
         self.t0_s = t0_s;
+        self.present_m = measured_position_m;
         self.blend = (self.blend_s > 0.0 && measured_position_m.is_finite())
             .then_some(Blend { from_m: measured_position_m, duration_s: self.blend_s });
+    }
+
+    /// Checks that every demand lies within `min_m..=max_m` (the daemon's `[limits]`): the
+    /// blend runs from the measured position, which the limits already hold, to the waveform.
+    /// `hold_present` passes (it demands where the piston is). Errors name the field and value.
+    pub fn check_within(&self, min_m: f64, max_m: f64) -> Result<(), String> {
+        let (lo, hi) = match self.shape.extent() {
+            Extent::AtStart => return Ok(()),
+            Extent::Unbounded => {
+                return Err(format!(
+                    "reference: a ramp without `duration_s` leaves limits.position_min_m..\
+                     position_max_m ({min_m}..{max_m} m); give it a duration_s"
+                ))
+            }
+            Extent::Bounded(lo, hi) => {
+                let (a, b) = (self.offset_m + self.scale * lo, self.offset_m + self.scale * hi);
+                (a.min(b), a.max(b))
+            }
+        };
+        if hi > max_m {
+            return Err(format!(
+                "reference: demands up to {hi:.6} m, beyond limits.position_max_m = {max_m} m"
+            ));
+        }
+        if lo < min_m {
+            return Err(format!(
+                "reference: demands down to {lo:.6} m, beyond limits.position_min_m = {min_m} m"
+            ));
+        }
+        Ok(())
     }
 
     /// Time set by the last `start` (0 before any), s.
@@ -186,8 +223,9 @@ impl Reference {
     /// Scaled, offset waveform at waveform time `tau_s` (s since start), without the blend.
     pub fn sample_raw(&self, tau_s: f64) -> Demand {
         let w = self.shape.eval(tau_s);
+        let base_m = if matches!(self.shape, Shape::HoldPresent) { self.present_m } else { 0.0 };
         Demand {
-            yd_m: self.offset_m + self.scale * w.yd_m,
+            yd_m: self.offset_m + base_m + self.scale * w.yd_m,
             yd_dot_mps: self.scale * w.yd_dot_mps,
             yd_ddot_mps2: self.scale * w.yd_ddot_mps2,
         }

@@ -66,6 +66,11 @@ impl Profile {
         Ok(Profile { t, y, m })
     }
 
+    /// Time of the last sample, s.
+    pub(crate) fn end_s(&self) -> f64 {
+        self.t.last().copied().unwrap_or(0.0)
+    }
+
     pub(crate) fn eval(&self, tau: f64) -> Demand {
         let n = self.t.len();
         if tau <= self.t[0] {

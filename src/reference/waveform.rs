@@ -40,11 +40,12 @@ pub enum Waveform {
     PaperHigh {},
     /// Sum of sines.
     Multisine { components: Vec<SineComponent> },
-    /// Fixed position (before `offset_m`/`amplitude_scale`).
-    Constant {
-        #[serde(default)]
-        position_m: f64,
-    },
+    /// Fixed position (before `offset_m`/`amplitude_scale`). `position_m` is required: a
+    /// silent default of 0 m drove a rig from 60 mm to 0 in 3 s (issue 14).
+    Constant { position_m: f64 },
+    /// Hold the position measured when the valve enables (plus `offset_m`): the commissioning
+    /// reference, which moves nothing whatever the cylinder's start position.
+    HoldPresent {},
     /// 0 before `at_s`, `height_m` after. `rise_s = 0` is a true step (yd_dot = 0 everywhere);
     /// `rise_s > 0` replaces the jump by a quintic smoothstep of that duration (C2, peak
     /// velocity 1.875·height/rise).
@@ -91,6 +92,8 @@ pub(crate) enum Shape {
     /// (amplitude m, angular frequency rad/s, phase rad)
     Multisine(Vec<(f64, f64, f64)>),
     Constant(f64),
+    /// 0 here; `Reference` adds the position measured at `start`.
+    HoldPresent,
     Step {
         height: f64,
         at: f64,
@@ -172,6 +175,7 @@ impl Waveform {
             Waveform::Constant { position_m } => {
                 Shape::Constant(finite("position_m", *position_m)?)
             }
+            Waveform::HoldPresent {} => Shape::HoldPresent,
             Waveform::Step { height_m, at_s, rise_s } => Shape::Step {
                 height: finite("height_m", *height_m)?,
                 at: finite("at_s", *at_s)?,
@@ -245,7 +249,55 @@ fn sine_of_phase(amplitude: f64, phi: f64, dphi: f64, ddphi: f64) -> Demand {
     }
 }
 
+/// Which positions a shape can demand (before scale and offset).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) enum Extent {
+    /// Lowest and highest demand, m.
+    Bounded(f64, f64),
+    /// Grows without end (a ramp without `duration_s`).
+    Unbounded,
+    /// Only known at start (`hold_present`).
+    AtStart,
+}
+
 impl Shape {
+    /// The demand's extremes: analytic where simple, else sampled finely over a horizon that
+    /// covers a shape's end or many periods (at most 2e6 samples; checked off the loop).
+    pub(crate) fn extent(&self) -> Extent {
+        let sampled = |end_s: f64, dt_s: f64| {
+            let n = ((end_s / dt_s).ceil() as u64).clamp(2, 2_000_000);
+            let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+            for i in 0..=n {
+                let y = self.eval(end_s * i as f64 / n as f64).yd_m;
+                (lo, hi) = (lo.min(y), hi.max(y));
+            }
+            Extent::Bounded(lo, hi)
+        };
+        match self {
+            Shape::Multisine(c) => {
+                let w_min = c.iter().map(|&(_, w, _)| w).fold(f64::INFINITY, f64::min);
+                let w_max = c.iter().map(|&(_, w, _)| w).fold(0.0, f64::max);
+                // 20 slowest periods (at least 60 s), 200 samples per fastest period.
+                sampled((20.0 * TAU / w_min).max(60.0), TAU / w_max / 200.0)
+            }
+            Shape::Constant(p) => Extent::Bounded(*p, *p),
+            Shape::HoldPresent => Extent::AtStart,
+            Shape::Step { height, .. } => Extent::Bounded(height.min(0.0), height.max(0.0)),
+            Shape::Ramp { rate, duration, .. } => {
+                if duration.is_finite() || *rate == 0.0 {
+                    let end = if *rate == 0.0 { 0.0 } else { rate * duration };
+                    Extent::Bounded(end.min(0.0), end.max(0.0))
+                } else {
+                    Extent::Unbounded
+                }
+            }
+            Shape::SweepLinear { amplitude, .. } | Shape::SweepLog { amplitude, .. } => {
+                Extent::Bounded(-amplitude.abs(), amplitude.abs())
+            }
+            Shape::Profile(p) => sampled(p.end_s().max(1e-3), p.end_s().max(1e-3) / 1e5),
+        }
+    }
+
     /// Demand at waveform time `tau` (s since start). Pure; analytic derivatives.
     pub(crate) fn eval(&self, tau: f64) -> Demand {
         match self {
@@ -258,6 +310,7 @@ impl Shape {
                 }
             }),
             Shape::Constant(p) => Demand { yd_m: *p, ..Demand::default() },
+            Shape::HoldPresent => Demand::default(),
             Shape::Step { height, at, rise } => {
                 if *rise > 0.0 {
                     let (w, dw, ddw) = smoothstep5((tau - at) / rise);

@@ -27,11 +27,12 @@ wait_until() {
 # quotes removed. Enough for the status files of ehsd and ehs-plant.
 jget() { grep -o "\"$1\": *[^,}]*" "$2" | head -n1 | sed 's/^[^:]*: *//; s/"//g'; }
 
-# ehsd_vcan_config FILE: an ehsd config on $CAN_IF (vCPU 0), then the scenario's own sections
-# from standard input.
+# ehsd_vcan_config FILE: an ehsd config on $CAN_IF (vCPU 0), auto-enabled as on an unattended
+# test bench (safety.start_enabled = true), then the scenario's own sections from standard input.
 ehsd_vcan_config() {
     {
         printf '[bus]\nkind = "can"\ninterface = "%s"\n[rt]\ncpus = [0]\n' "$CAN_IF"
+        printf '[safety]\nstart_enabled = true\n'
         cat
     } >"$1"
 }

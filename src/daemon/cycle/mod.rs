@@ -14,8 +14,11 @@
 //! - Fault: a sensor stale for more than `stale_cycles` cycles, a measured position or chamber
 //!   pressure beyond its limit, a non-finite estimate, a sensor-pacing timeout, or (if so
 //!   configured) a PPC envelope violation. Every cycle from then on sends the safe setpoint
-//!   (mode Safe, enable false, command `safe_command_v`). An operator `reset-fault` (ehs-ctl)
-//!   clears it once the cause is gone; the valve then re-enables through the bumpless start.
+//!   (mode Safe, enable false, command `safe_command_v`). An operator `reset` (ehs-ctl)
+//!   clears it once the cause is gone (daemon and supervisor limits); the valve then stays off
+//!   until `ehs-ctl enable`, which re-enables through the bumpless start.
+//! - Start: with `safety.start_enabled = false` (the default) the valve stays off after a start
+//!   until `ehs-ctl enable`; `true` enables by itself once sensors are fresh (test benches).
 //!
 //! Operator and supervisor commands ([`operator`]) are applied between cycles: disable and
 //! enable, reset, hold/release of the reference, interlock, and bumpless switches of
@@ -56,6 +59,34 @@ pub struct CycleConfig {
     pub envelope: EnvelopeAction,
     /// ControllerStatus every N cycles (0 = never).
     pub status_every_cycles: u32,
+    /// The supervisor's interlock limits, where `reset` must find the measurements back.
+    pub rearm: RearmBands,
+}
+
+/// Where the supervisor's interlocking limits re-arm (`[supervisor]` of the shared config
+/// file, which the daemon reads too): inside the limit by its hysteresis. `reset` is refused
+/// outside, so a reset never re-enables into a supervisor limit that is still tripped (issue 14:
+/// reset at 32.8 mm against `max_m = 0.015` re-enabled, and the supervisor tripped again).
+/// `None`: that limit does not interlock (action off, indicate or hold).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RearmBands {
+    /// (lowest, highest) measured position, m.
+    pub position_m: Option<(f64, f64)>,
+    /// Highest chamber pressure max(p_A, p_B), Pa.
+    pub pressure_max_pa: Option<f64>,
+}
+
+impl RearmBands {
+    pub fn of(s: &crate::supervisor::SupervisorConfig) -> Self {
+        use crate::supervisor::Action;
+        let p = &s.position;
+        let q = &s.pressure;
+        Self {
+            position_m: (p.action == Action::Interlock)
+                .then_some((p.min_m + p.hysteresis_m, p.max_m - p.hysteresis_m)),
+            pressure_max_pa: (q.action == Action::Interlock).then_some(q.max_pa - q.hysteresis_pa),
+        }
+    }
 }
 
 impl CycleConfig {
@@ -69,6 +100,7 @@ impl CycleConfig {
             limits: c.limits,
             envelope: c.safety.envelope_violation,
             status_every_cycles: c.loop_.status_every_cycles,
+            rearm: RearmBands::of(&c.supervisor),
         }
     }
 }
@@ -137,6 +169,8 @@ pub struct Cycle {
     transfer: Option<operator::Transfer>,
     /// What this cycle computed, for telemetry.
     trace: Trace,
+    /// The numbers of the latest refused command (taken by `apply`).
+    refusal: Option<(f64, f64)>,
 }
 
 impl Cycle {
@@ -171,6 +205,7 @@ impl Cycle {
             hold: None,
             transfer: None,
             trace: Trace::default(),
+            refusal: None,
         })
     }
 
@@ -201,6 +236,13 @@ impl Cycle {
     pub fn has_fresh_set(&self) -> bool {
         self.pos.is_some_and(|h| h.cycle == self.cycle)
             && self.pres.is_some_and(|h| h.cycle == self.cycle)
+    }
+
+    /// Sensors fresh in this cycle and no fault: the valve is enabled or can be (systemd's
+    /// READY=1, `daemon::notify`).
+    #[inline]
+    pub fn ready_to_run(&self) -> bool {
+        self.state != DaemonState::Fault && self.has_fresh_set()
     }
 
     /// Sensor pacing: the wait for a complete set timed out. A fault once enabled; while
@@ -506,7 +548,16 @@ mod tests {
         }
     }
 
+    /// A cycle that enables by itself (`safety.start_enabled = true`, a test bench): these
+    /// tests are about the loop; the operator's enable has its own tests.
     fn cycle(toml: &str) -> Cycle {
+        let mut c = AxisConfig::from_toml(toml).unwrap();
+        c.safety.start_enabled = true;
+        Cycle::new(&c).unwrap()
+    }
+
+    /// A cycle as installed: the valve stays off until an `Enable`.
+    fn cycle_disabled(toml: &str) -> Cycle {
         Cycle::new(&AxisConfig::from_toml(toml).unwrap()).unwrap()
     }
 
@@ -542,6 +593,83 @@ mod tests {
         let v = decode_valve(&c, &out.valve);
         assert!(v.enable && v.mode == ValveMode::ClosedLoop);
         assert_eq!(c.enabled_cycle(), Some(2));
+    }
+
+    #[test]
+    fn installed_default_stays_off_with_fresh_sensors_until_enable() {
+        let mut c = cycle_disabled("");
+        let mut s = Sensors::new();
+        for k in 0..50 {
+            let out = run(&mut c, k, &[s.position(0.02), s.pressure(5e6, 5e6)]);
+            assert_eq!(out.state, DaemonState::WaitingForSensors, "cycle {k}");
+            assert!(!decode_valve(&c, &out.valve).enable);
+            assert!(c.ready_to_run(), "ready to enable (systemd READY=1), cycle {k}");
+        }
+        assert!(c.apply(LoopCommand::Enable).ok);
+        let out = run(&mut c, 50, &[s.position(0.02), s.pressure(5e6, 5e6)]);
+        assert_eq!(out.state, DaemonState::Enabled);
+        assert!(decode_valve(&c, &out.valve).enable);
+    }
+
+    #[test]
+    fn reset_clears_the_fault_but_does_not_enable() {
+        let mut c = cycle("");
+        let mut s = Sensors::new();
+        run(&mut c, 0, &[s.position(0.02), s.pressure(5e6, 5e6)]);
+        assert!(c.apply(LoopCommand::Interlock).ok);
+        assert!(!c.apply(LoopCommand::Enable).ok, "enable refused while latched");
+        let a = c.apply(LoopCommand::ResetFault);
+        assert!(a.ok, "{}", a.message);
+        assert!(a.message.contains("ehs-ctl enable"), "{}", a.message);
+        for k in 1..30 {
+            let out = run(&mut c, k, &[s.position(0.02), s.pressure(5e6, 5e6)]);
+            assert_eq!(out.state, DaemonState::WaitingForSensors, "cycle {k}: no re-enable");
+            assert!(!decode_valve(&c, &out.valve).enable);
+        }
+        assert!(c.apply(LoopCommand::Enable).ok);
+        assert_eq!(
+            run(&mut c, 30, &[s.position(0.02), s.pressure(5e6, 5e6)]).state,
+            DaemonState::Enabled
+        );
+    }
+
+    #[test]
+    fn reset_is_refused_while_a_daemon_or_supervisor_limit_is_violated() {
+        // Issue 14: interlocked at 32.3 mm against supervisor max_m = 0.015, reset at 32.8 mm.
+        let mut c = cycle(
+            "[supervisor.position]\nmax_m = 0.015\nhysteresis_m = 0.002\n\
+             [supervisor.pressure]\nmax_pa = 10e6\nhysteresis_pa = 1e6\n",
+        );
+        let mut s = Sensors::new();
+        run(&mut c, 0, &[s.position(0.0323), s.pressure(5e6, 5e6)]);
+        assert!(c.apply(LoopCommand::Interlock).ok);
+        run(&mut c, 1, &[s.position(0.0328), s.pressure(5e6, 5e6)]);
+        let a = c.apply(LoopCommand::ResetFault);
+        assert!(!a.ok);
+        assert!(a.message.contains("supervisor.position.max_m"), "{}", a.message);
+        let (x, at) = a.refusal.unwrap();
+        assert!((x - 0.0328).abs() < 1e-6 && (at - 0.013).abs() < 1e-12, "{x} {at}");
+        // Inside max_m but not yet re-armed (the hysteresis band): still refused.
+        run(&mut c, 2, &[s.position(0.014), s.pressure(5e6, 5e6)]);
+        assert!(!c.apply(LoopCommand::ResetFault).ok);
+        // Position fine, pressure above the supervisor's re-arm level.
+        run(&mut c, 3, &[s.position(0.01), s.pressure(9.5e6, 1e6)]);
+        let a = c.apply(LoopCommand::ResetFault);
+        assert!(!a.ok && a.message.contains("supervisor.pressure.max_pa"), "{}", a.message);
+        assert_eq!(a.refusal, Some((9.5e6, 9e6)));
+        run(&mut c, 4, &[s.position(0.01), s.pressure(5e6, 5e6)]);
+        let a = c.apply(LoopCommand::ResetFault);
+        assert!(a.ok, "{}", a.message);
+        assert_eq!(a.refusal, None);
+    }
+
+    #[test]
+    fn a_supervisor_limit_that_does_not_interlock_does_not_block_reset() {
+        let mut c = cycle("[supervisor.position]\nmax_m = 0.015\naction = \"hold\"\n");
+        let mut s = Sensors::new();
+        run(&mut c, 0, &[s.position(0.03), s.pressure(5e6, 5e6)]);
+        assert!(c.apply(LoopCommand::Interlock).ok);
+        assert!(c.apply(LoopCommand::ResetFault).ok);
     }
 
     #[test]
@@ -637,7 +765,8 @@ mod tests {
 
     #[test]
     fn limits_trip_in_any_state() {
-        let mut c = cycle("[limits]\nposition_max_m = 0.05\n");
+        let mut c =
+            cycle("[reference]\nkind = \"hold_present\"\n[limits]\nposition_max_m = 0.05\n");
         let mut s = Sensors::new();
         run(&mut c, 0, &[s.position(0.02), s.pressure(5e6, 5e6)]);
         assert_eq!(
@@ -675,7 +804,7 @@ mod tests {
     #[test]
     fn envelope_violation_can_fault() {
         // A demand far from the measured position with no blend: e/rho is out of bounds at once.
-        let toml = "[reference]\nkind = \"constant\"\nposition_m = 0.12\nblend_s = 0.0\n[safety]\nenvelope_violation = \"fault\"\n";
+        let toml = "[reference]\nkind = \"constant\"\nposition_m = 0.12\nblend_s = 0.0\n[limits]\nposition_max_m = 0.15\n[safety]\nenvelope_violation = \"fault\"\n";
         let mut c = cycle(toml);
         let mut s = Sensors::new();
         let out = run(&mut c, 0, &[s.position(0.0), s.pressure(5e6, 5e6)]);

@@ -50,6 +50,8 @@ pub struct Applied {
     pub controller: u8,
     /// `STATUS_*` bits.
     pub flags: u8,
+    /// A refusal's numbers: (measured value, the limit it violates), SI units.
+    pub refusal: Option<(f64, f64)>,
     pub garbage: Garbage,
 }
 
@@ -94,11 +96,12 @@ impl Cycle {
     /// Applies one command between cycles. A rejected command changes nothing.
     pub fn apply(&mut self, cmd: LoopCommand) -> Applied {
         let mut garbage = Garbage::default();
+        self.refusal = None;
         let result = match cmd {
             LoopCommand::Status => Ok("ok"),
             LoopCommand::Enable => {
                 if self.state == DaemonState::Fault {
-                    Err("a fault is latched: reset-fault first")
+                    Err("a fault is latched: `ehs-ctl reset` first")
                 } else {
                     self.operator_disabled = false;
                     Ok("enabled: the valve enables with fresh sensors (bumpless start)")
@@ -138,7 +141,7 @@ impl Cycle {
                 self.latch(FaultKind::Interlock);
                 // An interlock wins over an earlier fault in the report: it needs the reset.
                 self.fault = Some(FaultKind::Interlock);
-                Ok("interlock latched: safe setpoint until reset-fault")
+                Ok("interlock latched: safe setpoint until `ehs-ctl reset` and `ehs-ctl enable`")
             }
         };
         let (ok, message) = match result {
@@ -153,6 +156,7 @@ impl Cycle {
             fault_bits: self.fault_bits(),
             controller: crate::telemetry::codes::controller_code(self.controller.kind()),
             flags: self.status_flags(),
+            refusal: self.refusal.take(),
             garbage,
         }
     }
@@ -174,22 +178,60 @@ impl Cycle {
         if self.state != DaemonState::Fault {
             return Err("no fault is latched");
         }
-        let l = self.cfg.limits;
-        if let Some(h) = self.pos {
-            if !(l.position_min_m..=l.position_max_m).contains(&h.sample.position_m) {
-                return Err("position is still beyond its limits");
-            }
-        }
-        if let Some(h) = self.pres {
-            if h.sample.p_a_pa > l.pressure_max_pa || h.sample.p_b_pa > l.pressure_max_pa {
-                return Err("a chamber pressure is still above its limit");
-            }
+        if let Some(refused) = self.still_violated() {
+            self.refusal = Some(refused.1);
+            return Err(refused.0);
         }
         self.fault = None;
         self.fault_cycle = None;
         self.hold = None;
         self.state = DaemonState::WaitingForSensors;
-        Ok("fault reset: the valve re-enables with fresh sensors (bumpless start)")
+        // A reset acknowledges the fault; it is not an enable (issue 14).
+        self.operator_disabled = true;
+        Ok("fault reset: the valve stays off until `ehs-ctl enable`")
+    }
+
+    /// The first daemon (`[limits]`) or supervisor (`[supervisor]` interlock, at its re-arm
+    /// band) limit the latest measurements still violate: the reason and (measured, limit).
+    fn still_violated(&self) -> Option<(&'static str, (f64, f64))> {
+        let l = self.cfg.limits;
+        let b = self.cfg.rearm;
+        if let Some(h) = self.pos {
+            let x = h.sample.position_m;
+            if x > l.position_max_m {
+                return Some((
+                    "reset refused: position beyond limits.position_max_m",
+                    (x, l.position_max_m),
+                ));
+            }
+            if x < l.position_min_m {
+                return Some((
+                    "reset refused: position beyond limits.position_min_m",
+                    (x, l.position_min_m),
+                ));
+            }
+            if let Some((lo, hi)) = b.position_m {
+                if x > hi {
+                    return Some(("reset refused: position beyond supervisor.position.max_m (re-arms inside by hysteresis_m)", (x, hi)));
+                }
+                if x < lo {
+                    return Some(("reset refused: position beyond supervisor.position.min_m (re-arms inside by hysteresis_m)", (x, lo)));
+                }
+            }
+        }
+        if let Some(h) = self.pres {
+            let p = h.sample.p_a_pa.max(h.sample.p_b_pa);
+            if p > l.pressure_max_pa {
+                return Some((
+                    "reset refused: a chamber pressure is above limits.pressure_max_pa",
+                    (p, l.pressure_max_pa),
+                ));
+            }
+            if let Some(max) = b.pressure_max_pa.filter(|&max| p > max) {
+                return Some(("reset refused: a chamber pressure is above supervisor.pressure.max_pa (re-arms below by hysteresis_pa)", (p, max)));
+            }
+        }
+        None
     }
 
     fn swap_controller(
