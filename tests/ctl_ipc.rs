@@ -52,6 +52,7 @@ fn simple_commands_send_their_kind_from_the_operator() {
         ("enable", CommandKind::Enable),
         ("disable", CommandKind::Disable),
         ("reset", CommandKind::ResetFault),
+        ("reset-fault", CommandKind::ResetFault),
         ("hold", CommandKind::Hold),
         ("release", CommandKind::Release),
         ("interlock", CommandKind::Interlock),
@@ -251,4 +252,64 @@ fn a_daemon_timeout_answer_exits_3() {
     );
     assert_eq!(out.status.code(), Some(3));
     assert!(stdout(&out).contains("enable: timeout: loop busy"));
+}
+
+/// Every `ehs-ctl SUBCOMMAND` the docs name exists: its `--help` exits 0 (issue 14: the docs
+/// named `reset-fault`, which did not exist).
+#[test]
+fn every_subcommand_the_docs_name_exists() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut files = vec![root.join("README.md")];
+    for e in std::fs::read_dir(root.join("docs")).unwrap() {
+        let p = e.unwrap().path();
+        if p.extension().is_some_and(|x| x == "md") {
+            files.push(p);
+        }
+    }
+    let mut named = std::collections::BTreeSet::new();
+    for f in &files {
+        let text = std::fs::read_to_string(f).unwrap();
+        // `ehs-ctl [--opt [value]]... word` in a code span, or at the start of a code-block line.
+        for (i, _) in text.match_indices("ehs-ctl") {
+            let before = text[..i].chars().last().unwrap_or('\n');
+            if !matches!(before, '`' | '\n' | ' ' | '$') {
+                continue;
+            }
+            let line_start = text[..i].rfind('\n').map_or(0, |n| n + 1);
+            let in_span = before == '`';
+            let at_line = text[line_start..i].trim_start_matches(['$', ' ', '\t']).is_empty()
+                || text[line_start..i].trim() == "sudo";
+            if !(in_span || at_line) {
+                continue;
+            }
+            let mut words = text[i + "ehs-ctl".len()..]
+                .split(|c: char| c.is_whitespace() || c == '`')
+                .filter(|w| !w.is_empty());
+            // Skip options; a value with '/', '.' or '=' after one is the option's (a path).
+            let mut word = words.next();
+            while word.is_some_and(|w| w.starts_with("--")) {
+                word = words.next();
+                if word.is_some_and(|v| v.contains(['/', '.', '='])) {
+                    word = words.next();
+                }
+            }
+            if let Some(w) = word.filter(|w| w.chars().all(|c| c.is_ascii_lowercase() || c == '-'))
+            {
+                named.insert(w.to_owned());
+            }
+        }
+    }
+    assert!(named.contains("enable") && named.contains("reset"), "{named:?}");
+    for sub in &named {
+        let o = Command::new(env!("CARGO_BIN_EXE_ehs-ctl"))
+            .args([sub.as_str(), "--help"])
+            .output()
+            .unwrap();
+        assert_eq!(
+            o.status.code(),
+            Some(0),
+            "`ehs-ctl {sub}` is in the docs but not a command: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
 }

@@ -53,7 +53,9 @@ enum Cmd {
     Enable,
     /// Safe command, valve disabled, until `enable`.
     Disable,
-    /// Clear a latched fault or interlock (its cause must be gone).
+    /// Clear a latched fault or interlock (refused while a daemon or supervisor limit is still
+    /// violated); the valve stays off until `enable`. Alias `reset-fault` (the wire name).
+    #[command(alias = "reset-fault")]
     Reset,
     /// Freeze the reference at its present value.
     Hold,
