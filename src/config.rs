@@ -382,6 +382,7 @@ impl AxisConfig {
                 return Err(format!("limits.command_max_v must be positive, got {u}"));
             }
         }
+        self.check_valve_scale()?;
         let s = &self.safety;
         if s.stale_cycles == 0 {
             return Err("safety.stale_cycles must be at least 1".into());
@@ -424,6 +425,31 @@ impl AxisConfig {
             if sim.corrupt_every == Some(0) {
                 return Err("sim.corrupt_every must be at least 1".into());
             }
+        }
+        Ok(())
+    }
+
+    /// One consistency check of the valve's scale (issue 14: `valve_full_scale_v = 10` beside
+    /// `command_max_v` = 1612 V clamped silently, a 161x gain error). The frame's ±100 % is the
+    /// full spool stroke ±`model.xv_max_m`, so `can.valve_full_scale_v` must be the model's
+    /// u_max = xv_max_m / ksv_mpv (the model's "V" stays inside the control law), and
+    /// `command_max_v` must not exceed it.
+    fn check_valve_scale(&self) -> Result<(), String> {
+        let fs = self.can.valve_full_scale_v;
+        let u_max = self.model.u_max_v();
+        if ((fs - u_max) / u_max).abs() > 1e-4 {
+            return Err(format!(
+                "can.valve_full_scale_v = {fs} V must equal model.xv_max_m / model.ksv_mpv = {} / {} = {u_max:.4} V \
+                 (100 % of the valve frame is the full spool stroke); fix the model's K_sv or x_vmax, or remove the key",
+                self.model.xv_max_m, self.model.ksv_mpv
+            ));
+        }
+        let u = self.command_max_v();
+        if u > fs * (1.0 + 1e-9) {
+            return Err(format!(
+                "limits.command_max_v = {u} V exceeds can.valve_full_scale_v = {fs} V (100 %): \
+                 the codec would clamp what the controller believes it sends"
+            ));
         }
         Ok(())
     }
@@ -540,6 +566,11 @@ mod tests {
         assert!(e.contains("safety.stale_cycles"), "{e}");
         let e = AxisConfig::from_toml("[controller.ppc]\nk2 = -1\n").unwrap_err();
         assert!(e.contains("controller.ppc.gains.k2"), "{e}");
+        let e = AxisConfig::from_toml("[can]\nvalve_full_scale_v = 10\n").unwrap_err();
+        assert!(e.contains("can.valve_full_scale_v = 10") && e.contains("model.ksv_mpv"), "{e}");
+        let e = AxisConfig::from_toml("[limits]\ncommand_max_v = 2000\n").unwrap_err();
+        assert!(e.contains("limits.command_max_v = 2000"), "{e}");
+        AxisConfig::from_toml("[limits]\ncommand_max_v = 800\n").unwrap();
         let e = AxisConfig::from_toml("[sim]\ncorrupt_every = 0\n").unwrap_err();
         assert!(e.contains("sim.corrupt_every"), "{e}");
     }

@@ -389,6 +389,8 @@ impl Cycle {
         };
         // The estimator is told the command the valve will really get (after quantisation).
         self.estimator.applied(self.codec.quantise_valve(&sp).command_v);
+        // A clamp in the codec (beyond ±100 %) is saturation too, not only a codec count.
+        let sat_saturated = sat.saturated || self.codec.encode_valve(&sp).clamped;
         let sig = *self.controller.signals();
         self.trace.record_control(
             &d,
@@ -396,10 +398,10 @@ impl Cycle {
             &sig,
             cmd.u_raw_v,
             sat.u_v,
-            cmd.saturated || sat.saturated,
+            cmd.saturated || sat_saturated,
         );
         self.counters.enabled_cycles += 1;
-        self.counters.saturated_cycles += u64::from(cmd.saturated || sat.saturated);
+        self.counters.saturated_cycles += u64::from(cmd.saturated || sat_saturated);
         self.tracking.record(sig.e_m);
         if sig.envelope_violation {
             self.counters.envelope_violations += 1;
@@ -670,6 +672,28 @@ mod tests {
         run(&mut c, 0, &[s.position(0.03), s.pressure(5e6, 5e6)]);
         assert!(c.apply(LoopCommand::Interlock).ok);
         assert!(c.apply(LoopCommand::ResetFault).ok);
+    }
+
+    #[test]
+    fn a_codec_clamp_counts_as_saturation() {
+        // Issue 14: full scale 10 V beside command_max_v 1612 V (validation now refuses it; the
+        // cycle still counts a clamp as saturation, as the docs tell operators to watch).
+        let mut cfg = AxisConfig::from_toml(
+            "[reference]\nkind = \"constant\"\nposition_m = 0.0202\nblend_s = 0\n",
+        )
+        .unwrap();
+        cfg.can.valve_full_scale_v = 10.0;
+        cfg.safety.start_enabled = true;
+        let mut c = Cycle::new(&cfg).unwrap();
+        let mut s = Sensors { codec: *c.codec(), pc: 0, qc: 0 };
+        for k in 0..20 {
+            run(&mut c, k, &[s.position(0.02), s.pressure(5e6, 5e6)]);
+        }
+        let n = c.counters();
+        let u = c.last_setpoint().command_v.abs();
+        assert!(u > 10.0 && u < cfg.command_max_v(), "controller not saturated: {u} V");
+        assert!(n.valve_encode_clamped > 0, "{n:?}");
+        assert!(n.saturated_cycles >= n.valve_encode_clamped, "{n:?}");
     }
 
     #[test]
