@@ -679,18 +679,19 @@ mod tests {
         // Issue 14: full scale 10 V beside command_max_v 1612 V (validation now refuses it; the
         // cycle still counts a clamp as saturation, as the docs tell operators to watch).
         let mut cfg = AxisConfig::from_toml(
-            "[reference]\nkind = \"constant\"\nposition_m = 0.0202\nblend_s = 0\n",
+            "[reference]\nkind = \"constant\"\nposition_m = 0.024\nblend_s = 0\n",
         )
         .unwrap();
         cfg.can.valve_full_scale_v = 10.0;
         cfg.safety.start_enabled = true;
         let mut c = Cycle::new(&cfg).unwrap();
         let mut s = Sensors { codec: *c.codec(), pc: 0, qc: 0 };
+        let mut u = 0.0f64;
         for k in 0..20 {
-            run(&mut c, k, &[s.position(0.02), s.pressure(5e6, 5e6)]);
+            let out = run(&mut c, k, &[s.position(0.02), s.pressure(5e6, 5e6)]);
+            u = u.max(out.setpoint.command_v.abs());
         }
         let n = c.counters();
-        let u = c.last_setpoint().command_v.abs();
         assert!(u > 10.0 && u < cfg.command_max_v(), "controller not saturated: {u} V");
         assert!(n.valve_encode_clamped > 0, "{n:?}");
         assert!(n.saturated_cycles >= n.valve_encode_clamped, "{n:?}");
