@@ -337,7 +337,8 @@ fn toml_paper_case_with_defaults() {
         (s.reference.blend_s, s.reference.amplitude_scale, s.reference.offset_m),
         (2.0, 1.0, 0.0)
     );
-    let s: Scenario = toml::from_str("[reference]\nkind = \"constant\"\n").unwrap();
+    let s: Scenario =
+        toml::from_str("[reference]\nkind = \"constant\"\nposition_m = 0.0\n").unwrap();
     assert_eq!(s.reference.blend_s, ReferenceSpec::DEFAULT_BLEND_S);
 }
 
