@@ -42,6 +42,42 @@ pub struct PlantParams {
     /// Spool stroke x_vmax (m); the command range is |u| ≤ x_vmax/K_sv (docs/control.md,
     /// "Valve range").
     pub xv_max_m: f64,
+
+    // The two-chamber plant beyond eq. (1) (docs/control.md, "The two-chamber plant"). The
+    // defaults are the paper's ideal cylinder: they change nothing for its small signals. The
+    // controller's `[model]` reads only the fields above.
+    /// Natural frequency of the servo valve's spool (Hz), a second-order lag from K_sv·u to
+    /// x_v. None: the paper's ideal valve, x_v = K_sv·u (Hypothesis 1).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub valve_natural_hz: Option<f64>,
+    /// Damping ratio ζ of the spool's second-order lag (–); unused without `valve_natural_hz`.
+    pub valve_damping: f64,
+    /// End stops of the piston (m): a stiff, damped contact at each end of the stroke. x1 = 0 is
+    /// mid-stroke, where eq. (1) holds. The defaults (±0.12 m) lie beyond the paper's ±55.8 mm
+    /// demand and beyond the daemon's default position limits (±0.1 m), so that a runaway in
+    /// simulation still trips them before it meets a stop.
+    pub stroke_min_m: f64,
+    pub stroke_max_m: f64,
+    /// Oil left in a chamber with the piston at its end stop (ports, lines to the valve), m³.
+    /// None: V_t/2, eq. (1)'s chamber volume (docs/control.md, "V_0").
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub dead_volume_m3: Option<f64>,
+    /// Contact stiffness (N/m) and damping (N·s/m) of the end stops.
+    pub stop_stiffness_npm: f64,
+    pub stop_damping_nspm: f64,
+    /// Coulomb friction F_c (N), opposing the velocity.
+    pub coulomb_n: f64,
+    /// Stribeck friction: extra break-away force F_s (N) above F_c that fades with speed as
+    /// exp(−(v/v_s)²); `stribeck_velocity_mps` v_s = 0 means none.
+    pub stribeck_n: f64,
+    pub stribeck_velocity_mps: f64,
+    /// Cracking pressure of the chamber relief valves (Pa). None: p_s, the pump's relief valve
+    /// (the paper's Figure 1).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub relief_pa: Option<f64>,
+    /// Lowest chamber pressure (Pa, on the same scale as p_s and p_r: absolute by default), where
+    /// the oil cavitates.
+    pub cavitation_pa: f64,
 }
 
 impl Default for PlantParams {
@@ -68,6 +104,18 @@ impl PlantParams {
             ps_pa: DEFAULT_SUPPLY_PA,
             pr_pa: 2.0 * BAR,
             xv_max_m: 7.9e-3,
+            valve_natural_hz: None,
+            valve_damping: 0.7,
+            stroke_min_m: -0.12,
+            stroke_max_m: 0.12,
+            dead_volume_m3: None,
+            stop_stiffness_npm: 1.0e8,
+            stop_damping_nspm: 2.0e4,
+            coulomb_n: 0.0,
+            stribeck_n: 0.0,
+            stribeck_velocity_mps: 0.0,
+            relief_pa: None,
+            cavitation_pa: 0.0,
         }
     }
 
@@ -106,6 +154,23 @@ impl PlantParams {
         (4.0 * self.beta_e_pa * self.ap_m2 * self.ap_m2 / (self.vt_m3 * self.m_kg)).sqrt()
     }
 
+    /// Relief pressure of the chambers (Pa): `relief_pa`, or p_s.
+    pub fn relief_or_supply_pa(&self) -> f64 {
+        self.relief_pa.unwrap_or(self.ps_pa)
+    }
+
+    /// Dead volume of each chamber at its end stop (m³): `dead_volume_m3`, or V_t/2.
+    pub fn dead_volume_or_default_m3(&self) -> f64 {
+        self.dead_volume_m3.unwrap_or(0.5 * self.vt_m3)
+    }
+
+    /// Chamber volume at mid-stroke V_0 (m³): the dead volume plus the piston area times the
+    /// longer half of the stroke, so neither chamber empties before its stop (docs/control.md,
+    /// "V_0").
+    pub fn v0_m3(&self) -> f64 {
+        self.dead_volume_or_default_m3() + self.ap_m2 * self.stroke_max_m.max(-self.stroke_min_m)
+    }
+
     /// Check that every parameter is finite and physically meaningful; names the first bad field.
     pub fn validate(&self) -> Result<(), String> {
         let positive = [
@@ -138,6 +203,60 @@ impl PlantParams {
         }
         if self.pr_pa >= self.ps_pa {
             return Err(format!("pr_pa ({}) must be below ps_pa ({})", self.pr_pa, self.ps_pa));
+        }
+        let optional_positive = [
+            ("valve_natural_hz", self.valve_natural_hz),
+            ("dead_volume_m3", self.dead_volume_m3),
+            ("relief_pa", self.relief_pa),
+        ];
+        for (name, v) in optional_positive {
+            if let Some(v) = v {
+                if !(v.is_finite() && v > 0.0) {
+                    return Err(format!("{name} must be a positive finite number, got {v}"));
+                }
+            }
+        }
+        for (name, v) in
+            [("valve_damping", self.valve_damping), ("stop_stiffness_npm", self.stop_stiffness_npm)]
+        {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("{name} must be a positive finite number, got {v}"));
+            }
+        }
+        for (name, v) in [
+            ("stop_damping_nspm", self.stop_damping_nspm),
+            ("coulomb_n", self.coulomb_n),
+            ("stribeck_n", self.stribeck_n),
+            ("stribeck_velocity_mps", self.stribeck_velocity_mps),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("{name} must be a non-negative finite number, got {v}"));
+            }
+        }
+        if !(self.stroke_min_m.is_finite() && self.stroke_min_m < 0.0) {
+            return Err(format!(
+                "stroke_min_m must be a finite number below 0 (mid-stroke), got {}",
+                self.stroke_min_m
+            ));
+        }
+        if !(self.stroke_max_m.is_finite() && self.stroke_max_m > 0.0) {
+            return Err(format!(
+                "stroke_max_m must be a finite number above 0 (mid-stroke), got {}",
+                self.stroke_max_m
+            ));
+        }
+        if self.stribeck_n > 0.0 && self.stribeck_velocity_mps == 0.0 {
+            return Err("stribeck_velocity_mps must be positive when stribeck_n is set".into());
+        }
+        let relief = self.relief_or_supply_pa();
+        if relief <= self.pr_pa {
+            return Err(format!("relief_pa ({relief}) must be above pr_pa ({})", self.pr_pa));
+        }
+        if !(self.cavitation_pa.is_finite() && self.cavitation_pa <= self.pr_pa) {
+            return Err(format!(
+                "cavitation_pa must be finite and at most pr_pa ({}), got {}",
+                self.pr_pa, self.cavitation_pa
+            ));
         }
         Ok(())
     }
@@ -201,5 +320,37 @@ mod tests {
         let p = PlantParams { pr_pa: 200.0 * BAR, ..PlantParams::nominal() };
         assert!(p.validate().unwrap_err().contains("pr_pa"));
         PlantParams::nominal().validate().unwrap();
+        for (toml_text, field) in [
+            ("valve_natural_hz = -3.0", "valve_natural_hz"),
+            ("valve_damping = 0.0", "valve_damping"),
+            ("stroke_min_m = 0.01", "stroke_min_m"),
+            ("stroke_max_m = -0.01", "stroke_max_m"),
+            ("dead_volume_m3 = 0.0", "dead_volume_m3"),
+            ("coulomb_n = -1.0", "coulomb_n"),
+            ("stribeck_n = 5.0", "stribeck_velocity_mps"),
+            ("relief_pa = 1.0e5", "relief_pa"),
+            ("cavitation_pa = 3.0e5", "cavitation_pa"),
+        ] {
+            let p: PlantParams = toml::from_str(toml_text).unwrap();
+            let e = p.validate().unwrap_err();
+            assert!(e.contains(field), "{toml_text}: {e}");
+        }
+    }
+
+    #[test]
+    fn old_files_read_as_the_ideal_paper_cylinder() {
+        let p: PlantParams = toml::from_str("m_kg = 1.739\n").unwrap();
+        assert_eq!(p, PlantParams::nominal());
+        assert_eq!(p.valve_natural_hz, None);
+        assert_eq!(p.relief_or_supply_pa(), p.ps_pa);
+        assert_eq!((p.coulomb_n, p.stribeck_n), (0.0, 0.0));
+        // V_0 leaves the dead volume V_t/2 at either stop of the ±0.12 m stroke.
+        let v0 = p.v0_m3();
+        assert!((v0 - p.ap_m2 * 0.12 - 0.5 * p.vt_m3).abs() < 1e-15);
+        let with_valve: PlantParams =
+            toml::from_str("valve_natural_hz = 200.0\nrelief_pa = 1.2e7\n").unwrap();
+        assert_eq!(with_valve.valve_natural_hz, Some(200.0));
+        assert_eq!(with_valve.relief_or_supply_pa(), 1.2e7);
+        with_valve.validate().unwrap();
     }
 }
