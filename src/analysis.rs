@@ -7,12 +7,22 @@
 //! eigenvalue magnitude (the spectral radius). Measuring the decay of the free response is the
 //! same number a Jacobian would give, without exposing every internal state.
 
+//!
+//! [`LinearLoop`] is the exact counterpart used by the gain design (src/control/design.rs): the
+//! Jacobian of one sample of the whole loop — the true plant linearised about mid-stroke with
+//! its servo-valve lag, discretised exactly for the held command, the measurement delay, and
+//! the real estimator and controller code differentiated numerically — and its eigenvalues.
+//! It costs microseconds where the free response costs milliseconds, so a design can check
+//! every corner of the uncertainty box at every rho; `tests::linear_and_free_response_agree`
+//! keeps the two methods honest with each other.
+
 use crate::control::{Controller, Demand, PpcDsc, PpcGains};
 use crate::estimator::{Estimator, EstimatorTuning, SensorSample};
 use crate::load::Load;
-use crate::params::PlantParams;
-use crate::plant::{Plant, State};
+use crate::params::{PlantParams, Uncertainty};
+use crate::plant::{valve_flow_m3ps, Plant, State};
 use crate::ppc::PerformanceFunction;
+use nalgebra::{Complex, DMatrix, DVector};
 
 /// Spectral radius of the sampled PPC loop at a frozen rho (rho_dot = 0), estimated from the
 /// envelope of the free response over samples 3000..3500 against 3500..4000 after a small
@@ -85,6 +95,408 @@ pub fn gain_margin(
         return hi;
     }
     for _ in 0..12 {
+        let mid = (lo * hi).sqrt();
+        if stable(mid) {
+            lo = mid
+        } else {
+            hi = mid
+        }
+    }
+    lo
+}
+
+/// `gains` with rho frozen at `rho` (rho_dot = 0): the loop about a standstill at one instant.
+fn frozen(gains: PpcGains, rho: f64) -> PpcGains {
+    PpcGains { rho: PerformanceFunction { rho0: rho, rho_inf: rho, ..gains.rho }, ..gains }
+}
+
+/// `gains` with k1, k2, k3 multiplied by κ: the family a gain margin is measured over.
+pub fn scale_gains(gains: PpcGains, kappa: f64) -> PpcGains {
+    PpcGains { k1: gains.k1 * kappa, k2: gains.k2 * kappa, k3: gains.k3 * kappa, ..gains }
+}
+
+/// The true plant of eq. (1) linearised about a standstill at mid-stroke, with the servo
+/// valve's second-order lag when it has one: ẋ = A x + B u + E F_L, states
+/// [x1 (m), x2 (m/s), p_L (Pa), (x_v (m), ẋ_v (m/s))], command u (V), load F_L (N).
+/// Coulomb and Stribeck friction are not smooth at standstill and are left out (they act as a
+/// disturbance, which the estimator's Δ2 absorbs); the viscous b stays.
+pub fn linear_plant(p: &PlantParams) -> (DMatrix<f64>, DVector<f64>, DVector<f64>) {
+    let n = if p.valve_natural_hz.is_some() { 5 } else { 3 };
+    let c = 4.0 * p.beta_e_pa / p.vt_m3;
+    // Flow per volt at p_L = 0 (the orifice law of the plant, regularisation included).
+    let q_per_v = valve_flow_m3ps(p, 1.0, 0.0);
+    let mut a = DMatrix::zeros(n, n);
+    let mut b = DVector::zeros(n);
+    let mut e = DVector::zeros(n);
+    a[(0, 1)] = 1.0;
+    a[(1, 0)] = -p.k_npm / p.m_kg;
+    a[(1, 1)] = -p.b_nspm / p.m_kg;
+    a[(1, 2)] = p.ap_m2 / p.m_kg;
+    e[1] = -1.0 / p.m_kg;
+    a[(2, 1)] = -c * p.ap_m2;
+    a[(2, 2)] = -c * p.ctl_m3ps_pa;
+    match p.valve_natural_hz {
+        Some(f_hz) => {
+            // ẍ_v = ω² (K_sv u − x_v) − 2ζω ẋ_v; the flow follows the spool.
+            let w = std::f64::consts::TAU * f_hz;
+            a[(2, 3)] = c * q_per_v / p.ksv_mpv;
+            a[(3, 4)] = 1.0;
+            a[(4, 3)] = -w * w;
+            a[(4, 4)] = -2.0 * p.valve_damping * w;
+            b[4] = w * w * p.ksv_mpv;
+        }
+        None => b[2] = c * q_per_v,
+    }
+    (a, b, e)
+}
+
+/// Exact zero-order-hold discretisation of ẋ = A x + B u (+ E F_L): (Φ, Γ, Γ_F).
+fn discretise(
+    a: &DMatrix<f64>,
+    b: &DVector<f64>,
+    e: &DVector<f64>,
+    dt_s: f64,
+) -> (DMatrix<f64>, DVector<f64>, DVector<f64>) {
+    let n = a.nrows();
+    let mut m = DMatrix::zeros(n + 2, n + 2);
+    m.view_mut((0, 0), (n, n)).copy_from(a);
+    m.view_mut((0, n), (n, 1)).copy_from(b);
+    m.view_mut((0, n + 1), (n, 1)).copy_from(e);
+    let x = (m * dt_s).exp();
+    (
+        x.view((0, 0), (n, n)).into_owned(),
+        x.column(n).rows(0, n).into(),
+        x.column(n + 1).rows(0, n).into(),
+    )
+}
+
+/// One operating point of the sampled loop: what [`LinearLoop`] linearises.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LoopSetup {
+    pub gains: PpcGains,
+    pub tuning: EstimatorTuning,
+    /// The true plant (uncertainty applied); its valve lag is part of the loop.
+    pub truth: PlantParams,
+    /// The nominal model of controller and estimator.
+    pub model: PlantParams,
+    pub dt_s: f64,
+}
+
+/// Natural sizes of one mode of the loop, from the nominal model: 1 µm, 1 mm/s, the pressure of
+/// 1 m/s², the spool opening and the command of 1 mm/s. The linearisation works in states
+/// divided by these, so its matrices are well conditioned.
+#[derive(Clone, Copy, Debug)]
+struct Sizes {
+    x_m: f64,
+    v_mps: f64,
+    p_pa: f64,
+    xv_m: f64,
+    u_v: f64,
+}
+
+impl Sizes {
+    fn of(model: &PlantParams) -> Self {
+        let (x_m, v_mps) = (1e-6, 1e-3);
+        let flow_per_m = valve_flow_m3ps(model, 1.0, 0.0) / model.ksv_mpv;
+        let xv_m = model.ap_m2 * v_mps / flow_per_m;
+        Self { x_m, v_mps, p_pa: model.m_kg / model.ap_m2, xv_m, u_v: xv_m / model.ksv_mpv }
+    }
+
+    /// Sizes of the control law's inputs: measurement (x1, p_L), estimator prior
+    /// [x1, x2, p_L, Δ2, Δ3], the command applied since the last measurement, α1, α2.
+    fn law_inputs(&self) -> [f64; 10] {
+        let s = self;
+        [s.x_m, s.p_pa, s.x_m, s.v_mps, s.p_pa, 1.0, s.p_pa * 1e3, s.u_v, s.v_mps, s.p_pa]
+    }
+}
+
+/// The true plant linearised (see [`linear_plant`]) and discretised for one sample period, in
+/// the scaled coordinates of the loop: the part of a [`LinearLoop`] that depends on the truth.
+#[derive(Clone, Debug)]
+pub struct DiscretePlant {
+    /// x_{k+1} = Φ x_k + Γ u_k + Γ_F F_L (scaled states, scaled command, load in N).
+    phi: DMatrix<f64>,
+    gamma: DVector<f64>,
+    gamma_f: DVector<f64>,
+}
+
+impl DiscretePlant {
+    /// `truth` sampled every `dt_s`, scaled by the sizes of the nominal `model`.
+    pub fn new(truth: &PlantParams, model: &PlantParams, dt_s: f64) -> Self {
+        let (a, b, e) = linear_plant(truth);
+        let (phi, gamma, gamma_f) = discretise(&a, &b, &e, dt_s);
+        let z = Sizes::of(model);
+        let mut size = vec![z.x_m, z.v_mps, z.p_pa];
+        if phi.nrows() == 5 {
+            size.extend([z.xv_m, z.xv_m * 1e3]);
+        }
+        let n = size.len();
+        Self {
+            phi: DMatrix::from_fn(n, n, |i, j| phi[(i, j)] * size[j] / size[i]),
+            gamma: DVector::from_fn(n, |i, _| gamma[i] * z.u_v / size[i]),
+            gamma_f: DVector::from_fn(n, |i, _| gamma_f[i] / size[i]),
+        }
+    }
+}
+
+/// Estimator and controller of one candidate, linearised about a standstill at a frozen rho:
+/// (u, prior', u_applied', α1', α2') as linear functions of (measurement seen, prior,
+/// u_applied, α1, α2) and of the demand (y_d, ẏ_d). It does not depend on the true plant, so a
+/// design differentiates it once and pairs it with every corner of the box.
+#[derive(Clone, Debug)]
+pub struct LinearLaw {
+    /// 9 × 10, scaled coordinates (rows: u, prior ×5, u_applied, α1, α2).
+    jac: DMatrix<f64>,
+    /// 9 × 2: columns per metre of y_d and per m/s of ẏ_d.
+    demand: DMatrix<f64>,
+    delay_samples: u32,
+    dt_s: f64,
+}
+
+/// The demand of one linearisation sample.
+#[derive(Clone, Copy, Debug, Default)]
+struct Inputs {
+    yd_m: f64,
+    yd_dot_mps: f64,
+}
+
+impl LinearLaw {
+    /// Central differences of the real `Estimator` (built for `model` and `tuning`; pass one
+    /// already built to skip its Riccati iteration) and the real `PpcDsc` with `gains` at `rho`.
+    pub fn new(
+        estimator: &Estimator,
+        gains: PpcGains,
+        model: &PlantParams,
+        tuning: &EstimatorTuning,
+        rho: f64,
+        dt_s: f64,
+    ) -> Self {
+        let controller = PpcDsc::new(frozen(gains, rho), *model);
+        let size = Sizes::of(model).law_inputs();
+        let out_size = {
+            let mut o = [0.0; 9];
+            o[0] = Sizes::of(model).u_v;
+            o[1..].copy_from_slice(&size[2..]);
+            o
+        };
+        let step = |x: &[f64; 10], d: Inputs| -> [f64; 9] {
+            let mut est = estimator.clone();
+            let mut ctl = controller.clone();
+            est.set_state([x[2], x[3], x[4], x[5], x[6]], x[7]);
+            ctl.set_surfaces(x[8], x[9]);
+            let m = est.estimate(&SensorSample { position_m: x[0], p_a_pa: x[1], p_b_pa: 0.0 });
+            let demand = Demand { yd_m: d.yd_m, yd_dot_mps: d.yd_dot_mps, yd_ddot_mps2: 0.0 };
+            let u = ctl.step(&m, &demand, dt_s).u_v;
+            est.applied(u);
+            let (prior, u_applied) = est.state();
+            let (a1, a2) = ctl.surfaces();
+            let a = [a1.unwrap_or(0.0), a2.unwrap_or(0.0)];
+            [u, prior[0], prior[1], prior[2], prior[3], prior[4], u_applied, a[0], a[1]]
+        };
+        // Central difference along x (scaled units) and d (SI), scaled outputs.
+        let diff = |dx: &[f64; 10], d: Inputs, per: f64| -> [f64; 9] {
+            let mut plus = [0.0; 10];
+            let mut minus = [0.0; 10];
+            for i in 0..10 {
+                plus[i] = dx[i] * size[i];
+                minus[i] = -plus[i];
+            }
+            let neg = Inputs { yd_m: -d.yd_m, yd_dot_mps: -d.yd_dot_mps };
+            let (fp, fm) = (step(&plus, d), step(&minus, neg));
+            let mut out = [0.0; 9];
+            for i in 0..9 {
+                out[i] = (fp[i] - fm[i]) / (2.0 * per * out_size[i]);
+            }
+            out
+        };
+        let mut jac = DMatrix::zeros(9, 10);
+        for c in 0..10 {
+            let mut dx = [0.0; 10];
+            dx[c] = 1.0;
+            jac.set_column(c, &DVector::from_row_slice(&diff(&dx, Inputs::default(), 1.0)));
+        }
+        let zero = [0.0; 10];
+        let mut demand = DMatrix::zeros(9, 2);
+        let by = diff(&zero, Inputs { yd_m: 1e-6, ..Inputs::default() }, 1e-6);
+        let bv = diff(&zero, Inputs { yd_dot_mps: 1e-3, ..Inputs::default() }, 1e-3);
+        demand.set_column(0, &DVector::from_row_slice(&by));
+        demand.set_column(1, &DVector::from_row_slice(&bv));
+        Self { jac, demand, delay_samples: tuning.delay_samples, dt_s }
+    }
+}
+
+/// The sampled loop linearised about a standstill at a frozen rho: x_{k+1} = J x_k + B d_k.
+///
+/// Its state is [plant (3 or 5), last measurement (x1, p_L), estimator prior (5), command
+/// applied since the last measurement, α1, α2]: everything the real code carries from one
+/// sample to the next, in the order `sim::run` updates it (measure, estimate, control, apply,
+/// advance the plant). The plant part is exact (ZOH); the estimator and controller are the
+/// real code differentiated ([`LinearLaw`]).
+pub struct LinearLoop {
+    j: DMatrix<f64>,
+    /// Columns per metre of y_d, per m/s of ẏ_d, per newton of load.
+    b: DMatrix<f64>,
+    /// Size of x1 in the scaled coordinates (m).
+    x1_size_m: f64,
+    dt_s: f64,
+}
+
+impl LinearLoop {
+    /// Everything built from `setup` (the estimator's Riccati iteration and the plant's matrix
+    /// exponential take most of the time: a design builds them once, see
+    /// [`LinearLoop::assemble`]).
+    pub fn new(setup: &LoopSetup, rho: f64) -> Self {
+        let plant = DiscretePlant::new(&setup.truth, &setup.model, setup.dt_s);
+        let estimator = Estimator::new(setup.model, setup.tuning, setup.dt_s);
+        let law =
+            LinearLaw::new(&estimator, setup.gains, &setup.model, &setup.tuning, rho, setup.dt_s);
+        Self::assemble(&plant, &law, &setup.model)
+    }
+
+    /// The loop of a discretised true plant and a linearised law.
+    pub fn assemble(plant: &DiscretePlant, law: &LinearLaw, model: &PlantParams) -> Self {
+        let np = plant.phi.nrows();
+        let n = np + 10;
+        let mut j = DMatrix::zeros(n, n);
+        // Which law inputs the measurement comes from: the stored last one, or (no delay) the
+        // plant's present position and pressure.
+        let seen = |j: &mut DMatrix<f64>, row: usize, coeff: &[f64; 2], scale: f64| {
+            if law.delay_samples == 0 {
+                j[(row, 0)] += scale * coeff[0];
+                j[(row, 2)] += scale * coeff[1];
+            } else {
+                j[(row, np)] += scale * coeff[0];
+                j[(row, np + 1)] += scale * coeff[1];
+            }
+        };
+        // Law rows: outputs 1..9 (prior, u_applied, α1, α2) are loop states np+2.., in the
+        // order of the law's inputs 2..10.
+        for r in 1..9 {
+            let row = np + 1 + r;
+            seen(&mut j, row, &[law.jac[(r, 0)], law.jac[(r, 1)]], 1.0);
+            for c in 2..10 {
+                j[(row, np + c)] += law.jac[(r, c)];
+            }
+        }
+        // Plant rows: x' = Φ x + Γ u, with u the law's first output.
+        let u_coeff = [law.jac[(0, 0)], law.jac[(0, 1)]];
+        for r in 0..np {
+            for c in 0..np {
+                j[(r, c)] = plant.phi[(r, c)];
+            }
+            let g = plant.gamma[r];
+            seen(&mut j, r, &u_coeff, g);
+            for c in 2..10 {
+                j[(r, np + c)] += g * law.jac[(0, c)];
+            }
+        }
+        // The stored measurement becomes the present (x1, p_L).
+        j[(np, 0)] = 1.0;
+        j[(np + 1, 2)] = 1.0;
+        let mut b = DMatrix::zeros(n, 3);
+        for k in 0..2 {
+            for r in 0..np {
+                b[(r, k)] = plant.gamma[r] * law.demand[(0, k)];
+            }
+            for r in 1..9 {
+                b[(np + 1 + r, k)] = law.demand[(r, k)];
+            }
+        }
+        for r in 0..np {
+            b[(r, 2)] = plant.gamma_f[r];
+        }
+        Self { j, b, x1_size_m: Sizes::of(model).x_m, dt_s: law.dt_s }
+    }
+
+    /// Number of loop states.
+    pub fn order(&self) -> usize {
+        self.j.nrows()
+    }
+
+    /// The one-sample Jacobian J in scaled coordinates (same eigenvalues as unscaled).
+    pub fn jacobian(&self) -> &DMatrix<f64> {
+        &self.j
+    }
+
+    /// Largest closed-loop eigenvalue magnitude: < 1 is stable.
+    pub fn spectral_radius(&self) -> f64 {
+        if !self.j.iter().all(|v| v.is_finite()) {
+            return f64::INFINITY;
+        }
+        self.j.clone().complex_eigenvalues().iter().map(|l| l.norm()).fold(0.0, f64::max)
+    }
+
+    /// Frequency responses at `f_hz` of the plant position x1 to the demand (y_d with its
+    /// derivative fed forward, as the reference supplies it) and to the load force (m/N).
+    pub fn response(&self, f_hz: f64) -> (Complex<f64>, Complex<f64>) {
+        let w = std::f64::consts::TAU * f_hz;
+        let col = |k: usize| self.b.column(k).map(|v| Complex::new(v, 0.0));
+        let demand = col(0) + col(1) * Complex::new(0.0, w);
+        let h = self.solve(f_hz, &[demand, col(2)]);
+        (h[0], h[1])
+    }
+
+    /// Frequency response of x1 to y_d alone (no velocity feed-forward): the feedback loop's
+    /// own bandwidth.
+    pub fn feedback_response(&self, f_hz: f64) -> Complex<f64> {
+        self.solve(f_hz, &[self.b.column(0).map(|v| Complex::new(v, 0.0))])[0]
+    }
+
+    /// x1 per unit input at f_hz for each input column: e1ᵀ (zI − J)⁻¹ b, z = e^{jωT}.
+    fn solve(&self, f_hz: f64, inputs: &[DVector<Complex<f64>>]) -> Vec<Complex<f64>> {
+        let z = Complex::from_polar(1.0, std::f64::consts::TAU * f_hz * self.dt_s);
+        let mut m: DMatrix<Complex<f64>> = self.j.map(|v| Complex::new(-v, 0.0));
+        for i in 0..self.order() {
+            m[(i, i)] += z;
+        }
+        let lu = m.lu();
+        inputs
+            .iter()
+            .map(|b| lu.solve(b).map_or(Complex::new(f64::NAN, 0.0), |x| x[0] * self.x1_size_m))
+            .collect()
+    }
+}
+
+/// The corners of the paper's uncertainty box (Section 4.2's magnitudes, both signs, times
+/// `fraction`) that matter to the loop, plus its centre: β_e, C_tl, K and b at both ends, and
+/// C_d/√ρ (the only way C_d and ρ enter) at its two extremes. 33 plants.
+pub fn uncertainty_corners(fraction: f64) -> Vec<Uncertainty> {
+    let u = Uncertainty::paper();
+    let mut v = vec![Uncertainty::none()];
+    for bits in 0..32u32 {
+        let sign = |i: u32| if bits & (1 << i) != 0 { fraction } else { -fraction };
+        let flow = sign(4);
+        v.push(Uncertainty {
+            beta_e: sign(0) * u.beta_e.abs(),
+            ctl: sign(1) * u.ctl.abs(),
+            k: sign(2) * u.k.abs(),
+            b: sign(3) * u.b.abs(),
+            // C_d up and ρ down both raise the flow gain.
+            cd: flow * u.cd.abs(),
+            oil_density: -flow * u.oil_density.abs(),
+        });
+    }
+    v
+}
+
+/// Largest κ in 0.05..20 by which k1, k2, k3 can all be multiplied with the linearised loop of
+/// `setup` (at a frozen rho) still stable; 0 if it is unstable already at 0.05.
+pub fn linear_gain_margin(setup: &LoopSetup, rho: f64) -> f64 {
+    let plant = DiscretePlant::new(&setup.truth, &setup.model, setup.dt_s);
+    let estimator = Estimator::new(setup.model, setup.tuning, setup.dt_s);
+    let stable = |kappa: f64| {
+        let g = scale_gains(setup.gains, kappa);
+        let law = LinearLaw::new(&estimator, g, &setup.model, &setup.tuning, rho, setup.dt_s);
+        LinearLoop::assemble(&plant, &law, &setup.model).spectral_radius() < 1.0
+    };
+    let (mut lo, mut hi) = (0.05f64, 20.0f64);
+    if !stable(lo) {
+        return 0.0;
+    }
+    if stable(hi) {
+        return hi;
+    }
+    for _ in 0..14 {
         let mid = (lo * hi).sqrt();
         if stable(mid) {
             lo = mid

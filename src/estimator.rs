@@ -159,6 +159,19 @@ impl Estimator {
         self.initialised = false;
         self.u_applied_v = 0.0;
     }
+
+    /// The filter's whole state: the prior [x1, x2, x3, Δ2, Δ3] and the command applied since
+    /// the last measurement (for the linearisation of the sampled loop in src/analysis.rs).
+    pub fn state(&self) -> ([f64; 5], f64) {
+        (self.prior.into(), self.u_applied_v)
+    }
+
+    /// Set the whole state (the inverse of [`Estimator::state`]); marks the filter started.
+    pub fn set_state(&mut self, prior: [f64; 5], u_applied_v: f64) {
+        self.prior = Vector5::from(prior);
+        self.u_applied_v = u_applied_v;
+        self.initialised = true;
+    }
 }
 
 /// Iterate the discrete Riccati equation to its fixed point (construction time only).

@@ -2,6 +2,7 @@
 //! as read from a TOML file under `config/scenarios/`, and the paper's Section 4 cases.
 
 use crate::can::{CanProtocol, Codec};
+use crate::control::spec::Resolved;
 use crate::control::{AnyController, ControllerKind, ControllerSpec};
 use crate::estimator::{Estimator, EstimatorTuning};
 use crate::load::{Load, LoadSpec};
@@ -202,9 +203,17 @@ impl Scenario {
         Ok(())
     }
 
-    /// Build the controller this scenario asks for.
+    /// Build the controller this scenario asks for, with its gains as written (see
+    /// [`Scenario::loop_parts`] for `design = "auto"`).
     pub fn build_controller(&self) -> AnyController {
         self.controller.build(&self.model)
+    }
+
+    /// The controller section with its design done (`design = "auto"`) and the estimator's
+    /// tuning for this scenario's timing.
+    pub fn resolved(&self) -> Result<Resolved, String> {
+        let tuning = EstimatorTuning { delay_samples: self.timing.delay_samples, ..self.estimator };
+        self.controller.resolve(&self.model, self.timing.dt_s, &tuning)
     }
 
     /// Run it; `on_row` sees every sample.
@@ -214,9 +223,9 @@ impl Scenario {
         let load = Load::from_spec(&self.load).map_err(ScenarioError::Invalid)?;
         let i = self.initial;
         let mut plant = Plant::new(truth, load, State::new(i.x1_m, i.x2_mps, i.x3_pa));
-        let mut controller = self.build_controller();
-        let tuning = EstimatorTuning { delay_samples: self.timing.delay_samples, ..self.estimator };
-        let mut estimator = Estimator::new(self.model, tuning, self.timing.dt_s);
+        let r = self.resolved().map_err(ScenarioError::Invalid)?;
+        let mut controller = r.spec.build(&self.model);
+        let mut estimator = Estimator::new(self.model, r.estimator, self.timing.dt_s);
         let codec =
             Codec::new(self.can).map_err(|e| ScenarioError::Invalid(format!("can: {e}")))?;
         let mut bus = Bus::new(codec, self.sensors);

@@ -32,6 +32,16 @@ impl DscFilter {
     pub fn reset(&mut self) {
         self.alpha = None;
     }
+
+    /// The filter output α, if set (for a linearisation of the loop, src/analysis.rs).
+    pub fn state(&self) -> Option<f64> {
+        self.alpha
+    }
+
+    /// Set α (a linearisation's perturbed state, or an anti-windup back-calculation).
+    pub fn set_state(&mut self, alpha: f64) {
+        self.alpha = Some(alpha);
+    }
 }
 
 #[cfg(test)]

@@ -5,6 +5,7 @@
 //! no allocation, no clock reads. Its time is the sum of the `dt` it was stepped with, so the
 //! same code runs in the 1 kHz loop, the offline simulator and the tests.
 
+pub mod design;
 pub mod dsc;
 pub mod pi;
 pub mod ppc_dsc;

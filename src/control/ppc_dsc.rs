@@ -138,6 +138,18 @@ impl PpcDsc {
         }
     }
 
+    /// The dynamic-surface outputs (α1, α2) of eq. (12), for the linearisation of the sampled
+    /// loop (src/analysis.rs).
+    pub fn surfaces(&self) -> (Option<f64>, Option<f64>) {
+        (self.filter1.state(), self.filter2.state())
+    }
+
+    /// Set α1, α2 (the inverse of [`PpcDsc::surfaces`]).
+    pub fn set_surfaces(&mut self, alpha1: f64, alpha2: f64) {
+        self.filter1.set_state(alpha1);
+        self.filter2.set_state(alpha2);
+    }
+
     /// ḡ2 = A_p / m (eq. 3).
     fn g2(&self) -> f64 {
         self.model.ap_m2 / self.model.m_kg

@@ -18,6 +18,7 @@ use super::config::DaemonConfig;
 use super::cycle::{Applied, Cycle, LoopCommand};
 use super::heartbeat::Heartbeat;
 use crate::analysis::gain_margin;
+use crate::control::spec::overlay;
 use crate::control::{ControllerKind, ControllerSpec, PpcGains};
 use crate::reference::{Reference, ReferenceSpec};
 use crate::rt::monotonic_now;
@@ -229,28 +230,6 @@ fn table_of(text: &str, path: &[&str]) -> Result<toml::Table, String> {
         }
     }
     Ok(t)
-}
-
-/// `base` with the keys of `table` replaced; unknown keys are errors naming `section`.
-fn overlay<T>(base: &T, table: toml::Table, section: &str) -> Result<T, String>
-where
-    T: serde::Serialize + serde::de::DeserializeOwned,
-{
-    let mut merged = toml::Table::try_from(base).map_err(|e| format!("{section}: {e}"))?;
-    merge(&mut merged, table);
-    T::deserialize(toml::Value::Table(merged))
-        .map_err(|e| format!("{section}: {}", e.to_string().trim_end()))
-}
-
-fn merge(into: &mut toml::Table, from: toml::Table) {
-    for (k, v) in from {
-        match (into.get_mut(&k), v) {
-            (Some(toml::Value::Table(a)), toml::Value::Table(b)) => merge(a, b),
-            (_, v) => {
-                into.insert(k, v);
-            }
-        }
-    }
 }
 
 /// The response for a request the loop did not answer (rejected here, or timed out): the

@@ -296,7 +296,16 @@ impl DaemonConfig {
         let c: DaemonConfig =
             toml::from_str(text).map_err(|e| e.to_string().trim_end().to_owned())?;
         c.validate()?;
-        Ok(c)
+        c.designed()
+    }
+
+    /// `[controller] design = "auto"`: the PPC gains and the estimator's process noises
+    /// designed for `[model]` at `loop.rate_hz` (src/control/design.rs); unchanged otherwise.
+    fn designed(mut self) -> Result<Self, String> {
+        let r = self.controller.resolve(&self.model, self.loop_.dt_s(), &self.estimator)?;
+        self.controller = r.spec;
+        self.estimator = r.estimator;
+        Ok(self)
     }
 
     /// Reads and validates a file; relative profile and load paths are taken from its folder.
@@ -315,8 +324,9 @@ impl DaemonConfig {
                 c.sim.load = LoadSpec::File { path: dir.join(p) };
             }
         }
-        c.validate().map_err(|message| ConfigError::Invalid { path: shown, message })?;
-        Ok(c)
+        c.validate()
+            .and_then(|()| c.designed())
+            .map_err(|message| ConfigError::Invalid { path: shown, message })
     }
 
     /// Checks values serde cannot; every message starts with the field's dotted path.
