@@ -22,6 +22,7 @@ fn controller_step(c: &mut Criterion) {
         x3_pa: 2.0e5,
         delta2_mps2: 1.0,
         delta3_paps: 1.0e4,
+        delta2_rate_mps3: 0.0,
     };
     let d = Demand { yd_m: 0.02, yd_dot_mps: 0.05, yd_ddot_mps2: 0.1 };
     c.bench_function("ppc_step", |b| {

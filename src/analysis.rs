@@ -17,7 +17,7 @@
 //! keeps the two methods honest with each other.
 
 use crate::control::{Controller, Demand, PpcDsc, PpcGains};
-use crate::estimator::{Estimator, EstimatorTuning, SensorSample};
+use crate::estimator::{self, Estimator, EstimatorTuning, SensorSample};
 use crate::load::Load;
 use crate::params::{PlantParams, Uncertainty};
 use crate::plant::{valve_flow_m3ps, Plant, State};
@@ -203,10 +203,10 @@ impl Sizes {
     }
 
     /// Sizes of the control law's inputs: measurement (x1, p_L), estimator prior
-    /// [x1, x2, p_L, Δ2, Δ3], the command applied since the last measurement, α1, α2.
-    fn law_inputs(&self) -> [f64; 10] {
+    /// [x1, x2, p_L, Δ2, Δ3, Δ̇2], the command applied since the last measurement, α1, α2.
+    fn law_inputs(&self) -> [f64; LAW_IN] {
         let s = self;
-        [s.x_m, s.p_pa, s.x_m, s.v_mps, s.p_pa, 1.0, s.p_pa * 1e3, s.u_v, s.v_mps, s.p_pa]
+        [s.x_m, s.p_pa, s.x_m, s.v_mps, s.p_pa, 1.0, s.p_pa * 1e3, 1e3, s.u_v, s.v_mps, s.p_pa]
     }
 }
 
@@ -245,13 +245,23 @@ impl DiscretePlant {
 /// design differentiates it once and pairs it with every corner of the box.
 #[derive(Clone, Debug)]
 pub struct LinearLaw {
-    /// 9 × 10, scaled coordinates (rows: u, prior ×5, u_applied, α1, α2).
+    /// LAW_OUT × LAW_IN, scaled coordinates (rows: u, prior, u_applied, α1, α2).
     jac: DMatrix<f64>,
-    /// 9 × 2: columns per metre of y_d and per m/s of ẏ_d.
+    /// LAW_OUT × 2: columns per metre of y_d and per m/s of ẏ_d.
     demand: DMatrix<f64>,
     delay_samples: u32,
     dt_s: f64,
+    /// The estimator's Δ̇2 state is used (its random walk is not 0).
+    rate_state: bool,
 }
+
+/// Finite-difference step relative to a state's natural size (see [`LinearLaw::new`]).
+const FD_STEP: f64 = 1e-4;
+
+/// The law's inputs: measurement (2), estimator prior, command applied, α1, α2 …
+const LAW_IN: usize = estimator::STATES + 5;
+/// … and outputs: command, estimator prior, command applied, α1, α2.
+const LAW_OUT: usize = estimator::STATES + 4;
 
 /// The demand of one linearisation sample.
 #[derive(Clone, Copy, Debug, Default)]
@@ -273,61 +283,75 @@ impl LinearLaw {
     ) -> Self {
         let controller = PpcDsc::new(frozen(gains, rho), *model);
         let size = Sizes::of(model).law_inputs();
-        let out_size = {
-            let mut o = [0.0; 9];
-            o[0] = Sizes::of(model).u_v;
-            o[1..].copy_from_slice(&size[2..]);
-            o
-        };
-        let step = |x: &[f64; 10], d: Inputs| -> [f64; 9] {
+        let mut out_size = [0.0; LAW_OUT];
+        out_size[0] = Sizes::of(model).u_v;
+        out_size[1..].copy_from_slice(&size[2..]);
+        const N: usize = estimator::STATES;
+        let step = |x: &[f64; LAW_IN], d: Inputs| -> [f64; LAW_OUT] {
             let mut est = estimator.clone();
             let mut ctl = controller.clone();
-            est.set_state([x[2], x[3], x[4], x[5], x[6]], x[7]);
-            ctl.set_surfaces(x[8], x[9]);
+            let mut prior = [0.0; N];
+            prior.copy_from_slice(&x[2..2 + N]);
+            est.set_state(prior, x[2 + N]);
+            ctl.set_surfaces(x[3 + N], x[4 + N]);
             let m = est.estimate(&SensorSample { position_m: x[0], p_a_pa: x[1], p_b_pa: 0.0 });
             let demand = Demand { yd_m: d.yd_m, yd_dot_mps: d.yd_dot_mps, yd_ddot_mps2: 0.0 };
             let u = ctl.step(&m, &demand, dt_s).u_v;
             est.applied(u);
             let (prior, u_applied) = est.state();
             let (a1, a2) = ctl.surfaces();
-            let a = [a1.unwrap_or(0.0), a2.unwrap_or(0.0)];
-            [u, prior[0], prior[1], prior[2], prior[3], prior[4], u_applied, a[0], a[1]]
+            let mut out = [0.0; LAW_OUT];
+            out[0] = u;
+            out[1..1 + N].copy_from_slice(&prior);
+            out[1 + N] = u_applied;
+            out[2 + N] = a1.unwrap_or(0.0);
+            out[3 + N] = a2.unwrap_or(0.0);
+            out
         };
-        // Central difference along x (scaled units) and d (SI), scaled outputs.
-        let diff = |dx: &[f64; 10], d: Inputs, per: f64| -> [f64; 9] {
-            let mut plus = [0.0; 10];
-            let mut minus = [0.0; 10];
-            for i in 0..10 {
-                plus[i] = dx[i] * size[i];
+        // Central difference along x (scaled units) and d (SI), scaled outputs. The step is
+        // 10⁻⁴ of a state's natural size: ḡ3 and the estimator's flow depend on sgn(u)·p_L,
+        // whose derivative has a kink at standstill, so the difference has an error of the
+        // order of step/(2 (p_s − p_r)) — 4·10⁻⁴ of the DC gain at the full size, 4·10⁻⁸ here.
+        let diff = |dx: &[f64; LAW_IN], d: Inputs, per: f64| -> [f64; LAW_OUT] {
+            let mut plus = [0.0; LAW_IN];
+            let mut minus = [0.0; LAW_IN];
+            for i in 0..LAW_IN {
+                plus[i] = dx[i] * size[i] * FD_STEP;
                 minus[i] = -plus[i];
             }
             let neg = Inputs { yd_m: -d.yd_m, yd_dot_mps: -d.yd_dot_mps };
             let (fp, fm) = (step(&plus, d), step(&minus, neg));
-            let mut out = [0.0; 9];
-            for i in 0..9 {
-                out[i] = (fp[i] - fm[i]) / (2.0 * per * out_size[i]);
+            let mut out = [0.0; LAW_OUT];
+            for i in 0..LAW_OUT {
+                out[i] = (fp[i] - fm[i]) / (2.0 * per * FD_STEP * out_size[i]);
             }
             out
         };
-        let mut jac = DMatrix::zeros(9, 10);
-        for c in 0..10 {
-            let mut dx = [0.0; 10];
+        let mut jac = DMatrix::zeros(LAW_OUT, LAW_IN);
+        for c in 0..LAW_IN {
+            let mut dx = [0.0; LAW_IN];
             dx[c] = 1.0;
             jac.set_column(c, &DVector::from_row_slice(&diff(&dx, Inputs::default(), 1.0)));
         }
-        let zero = [0.0; 10];
-        let mut demand = DMatrix::zeros(9, 2);
-        let by = diff(&zero, Inputs { yd_m: 1e-6, ..Inputs::default() }, 1e-6);
-        let bv = diff(&zero, Inputs { yd_dot_mps: 1e-3, ..Inputs::default() }, 1e-3);
+        let zero = [0.0; LAW_IN];
+        let mut demand = DMatrix::zeros(LAW_OUT, 2);
+        let by = diff(&zero, Inputs { yd_m: 1e-6 * FD_STEP, ..Inputs::default() }, 1e-6);
+        let bv = diff(&zero, Inputs { yd_dot_mps: 1e-3 * FD_STEP, ..Inputs::default() }, 1e-3);
         demand.set_column(0, &DVector::from_row_slice(&by));
         demand.set_column(1, &DVector::from_row_slice(&bv));
-        Self { jac, demand, delay_samples: tuning.delay_samples, dt_s }
+        Self {
+            jac,
+            demand,
+            delay_samples: tuning.delay_samples,
+            dt_s,
+            rate_state: tuning.delta2_rate_process_mps3 != 0.0,
+        }
     }
 }
 
 /// The sampled loop linearised about a standstill at a frozen rho: x_{k+1} = J x_k + B d_k.
 ///
-/// Its state is [plant (3 or 5), last measurement (x1, p_L), estimator prior (5), command
+/// Its state is [plant (3 or 5), last measurement (x1, p_L), estimator prior, command
 /// applied since the last measurement, α1, α2]: everything the real code carries from one
 /// sample to the next, in the order `sim::run` updates it (measure, estimate, control, apply,
 /// advance the plant). The plant part is exact (ZOH); the estimator and controller are the
@@ -356,37 +380,32 @@ impl LinearLoop {
     /// The loop of a discretised true plant and a linearised law.
     pub fn assemble(plant: &DiscretePlant, law: &LinearLaw, model: &PlantParams) -> Self {
         let np = plant.phi.nrows();
-        let n = np + 10;
+        let n = np + LAW_IN;
         let mut j = DMatrix::zeros(n, n);
         // Which law inputs the measurement comes from: the stored last one, or (no delay) the
         // plant's present position and pressure.
-        let seen = |j: &mut DMatrix<f64>, row: usize, coeff: &[f64; 2], scale: f64| {
-            if law.delay_samples == 0 {
-                j[(row, 0)] += scale * coeff[0];
-                j[(row, 2)] += scale * coeff[1];
-            } else {
-                j[(row, np)] += scale * coeff[0];
-                j[(row, np + 1)] += scale * coeff[1];
-            }
+        let seen = |j: &mut DMatrix<f64>, row: usize, coeff: [f64; 2], scale: f64| {
+            let (c0, c1) = if law.delay_samples == 0 { (0, 2) } else { (np, np + 1) };
+            j[(row, c0)] += scale * coeff[0];
+            j[(row, c1)] += scale * coeff[1];
         };
-        // Law rows: outputs 1..9 (prior, u_applied, α1, α2) are loop states np+2.., in the
-        // order of the law's inputs 2..10.
-        for r in 1..9 {
+        // Law rows: outputs 1.. (prior, u_applied, α1, α2) are loop states np+2.., in the
+        // order of the law's inputs 2...
+        for r in 1..LAW_OUT {
             let row = np + 1 + r;
-            seen(&mut j, row, &[law.jac[(r, 0)], law.jac[(r, 1)]], 1.0);
-            for c in 2..10 {
+            seen(&mut j, row, [law.jac[(r, 0)], law.jac[(r, 1)]], 1.0);
+            for c in 2..LAW_IN {
                 j[(row, np + c)] += law.jac[(r, c)];
             }
         }
         // Plant rows: x' = Φ x + Γ u, with u the law's first output.
-        let u_coeff = [law.jac[(0, 0)], law.jac[(0, 1)]];
         for r in 0..np {
             for c in 0..np {
                 j[(r, c)] = plant.phi[(r, c)];
             }
             let g = plant.gamma[r];
-            seen(&mut j, r, &u_coeff, g);
-            for c in 2..10 {
+            seen(&mut j, r, [law.jac[(0, 0)], law.jac[(0, 1)]], g);
+            for c in 2..LAW_IN {
                 j[(r, np + c)] += g * law.jac[(0, c)];
             }
         }
@@ -398,12 +417,19 @@ impl LinearLoop {
             for r in 0..np {
                 b[(r, k)] = plant.gamma[r] * law.demand[(0, k)];
             }
-            for r in 1..9 {
+            for r in 1..LAW_OUT {
                 b[(np + 1 + r, k)] = law.demand[(r, k)];
             }
         }
         for r in 0..np {
             b[(r, 2)] = plant.gamma_f[r];
+        }
+        if !law.rate_state {
+            // An unused Δ̇2 stays at 0 whatever happens: a mode at 1 nothing excites. Leave it
+            // out, or it would read as a marginally stable loop.
+            let i = np + 2 + 5;
+            j = j.remove_row(i).remove_column(i);
+            b = b.remove_row(i);
         }
         Self { j, b, x1_size_m: Sizes::of(model).x_m, dt_s: law.dt_s }
     }
@@ -416,6 +442,12 @@ impl LinearLoop {
     /// The one-sample Jacobian J in scaled coordinates (same eigenvalues as unscaled).
     pub fn jacobian(&self) -> &DMatrix<f64> {
         &self.j
+    }
+
+    /// The input matrix B (columns: y_d in m, ẏ_d in m/s, F_L in N; scaled state rows) and the
+    /// size of x1 in the scaled coordinates (m).
+    pub fn input_matrix(&self) -> (&DMatrix<f64>, f64) {
+        (&self.b, self.x1_size_m)
     }
 
     /// Largest closed-loop eigenvalue magnitude: < 1 is stable.
@@ -479,8 +511,11 @@ pub fn uncertainty_corners(fraction: f64) -> Vec<Uncertainty> {
     v
 }
 
-/// Largest κ in 0.05..20 by which k1, k2, k3 can all be multiplied with the linearised loop of
-/// `setup` (at a frozen rho) still stable; 0 if it is unstable already at 0.05.
+/// Gain margin of the linearised loop of `setup` at a frozen rho: the largest κ in 1..20 by
+/// which k1, k2, k3 can all be multiplied with the loop still stable (bisection); 0 if it is
+/// unstable as it is. Measured upwards from the gains themselves: with the Δ estimates as
+/// integral action a loop can also fail when its gains are *lowered* a lot, which this does
+/// not ask about.
 pub fn linear_gain_margin(setup: &LoopSetup, rho: f64) -> f64 {
     let plant = DiscretePlant::new(&setup.truth, &setup.model, setup.dt_s);
     let estimator = Estimator::new(setup.model, setup.tuning, setup.dt_s);
@@ -489,7 +524,7 @@ pub fn linear_gain_margin(setup: &LoopSetup, rho: f64) -> f64 {
         let law = LinearLaw::new(&estimator, g, &setup.model, &setup.tuning, rho, setup.dt_s);
         LinearLoop::assemble(&plant, &law, &setup.model).spectral_radius() < 1.0
     };
-    let (mut lo, mut hi) = (0.05f64, 20.0f64);
+    let (mut lo, mut hi) = (1.0f64, 20.0f64);
     if !stable(lo) {
         return 0.0;
     }
@@ -546,5 +581,103 @@ mod tests {
             let margin = gain_margin(g, truth, n, g.rho.rho_inf, 1e-3);
             assert!(margin > 1.5, "gain margin {margin}");
         }
+    }
+
+    #[test]
+    fn linear_and_free_response_agree() {
+        let n = PlantParams::nominal();
+        let u = n.with_uncertainty(&Uncertainty::paper());
+        for truth in [n, u] {
+            for rho in [0.95, 0.03] {
+                let g = PpcGains::SAMPLED_1KHZ;
+                let setup = LoopSetup {
+                    gains: g,
+                    tuning: EstimatorTuning::default(),
+                    truth,
+                    model: n,
+                    dt_s: 1e-3,
+                };
+                let lin = LinearLoop::new(&setup, rho).spectral_radius();
+                let free = spectral_radius(g, truth, n, rho, 1e-3);
+                assert!((lin - free).abs() < 3e-4, "rho {rho}: linear {lin}, free response {free}");
+            }
+        }
+    }
+
+    /// 30 s holding a constant demand 0.1 mm away with rho frozen at rho_inf; steady error (m).
+    fn hold(gains: PpcGains) -> f64 {
+        use crate::control::ControllerKind;
+        use crate::reference::{ReferenceSpec, Waveform};
+        use crate::scenario::{PaperDemand, PaperPlant, Scenario};
+        let mut s = Scenario::paper(ControllerKind::Ppc, PaperDemand::Low, PaperPlant::Nominal);
+        let rho_inf = gains.rho.rho_inf;
+        s.controller.ppc =
+            PpcGains { rho: PerformanceFunction { rho0: 1.01 * rho_inf, ..gains.rho }, ..gains };
+        s.duration_s = 30.0;
+        s.initial.x1_m = 1e-4;
+        s.reference = ReferenceSpec {
+            blend_s: 0.0,
+            ..ReferenceSpec::new(Waveform::Constant { position_m: 0.0 })
+        };
+        let m = s.run(|_| {}).unwrap();
+        if m.diverged {
+            f64::INFINITY
+        } else {
+            m.steady_max_error_m
+        }
+    }
+
+    #[test]
+    fn the_linear_margin_is_where_the_real_loop_starts_to_oscillate() {
+        // The real plant (RK4), CAN quantisation and the real code, against the linearisation.
+        let g = PpcGains::SAMPLED_1KHZ;
+        let n = PlantParams::nominal();
+        let setup = LoopSetup {
+            gains: g,
+            tuning: EstimatorTuning::default(),
+            truth: n,
+            model: n,
+            dt_s: 1e-3,
+        };
+        let margin = linear_gain_margin(&setup, g.rho.rho_inf);
+        assert!((2.3..2.6).contains(&margin), "margin {margin}");
+        let below = hold(scale_gains(g, 0.97 * margin));
+        let above = hold(scale_gains(g, 1.04 * margin));
+        assert!(below < 5e-6, "3 % under the margin the loop holds: {below} m");
+        assert!(above > 5e-5, "4 % over it it oscillates: {above} m");
+    }
+
+    #[test]
+    fn the_linearised_loop_has_unit_gain_at_dc() {
+        // Guards the finite differences: the kink of sgn(u)·p_L at standstill would show as a
+        // static gain error of step/(2 (p_s − p_r)).
+        let n = PlantParams::nominal();
+        let setup = LoopSetup {
+            gains: PpcGains::SAMPLED_1KHZ,
+            tuning: EstimatorTuning::default(),
+            truth: n,
+            model: n,
+            dt_s: 1e-3,
+        };
+        let h = LinearLoop::new(&setup, 0.04).response(1e-3).0;
+        assert!((h - 1.0).norm() < 1e-5, "H(0) = {h}");
+    }
+
+    #[test]
+    fn a_slow_servo_valve_costs_margin() {
+        let n = PlantParams::nominal();
+        let slow = PlantParams { valve_natural_hz: Some(80.0), ..n };
+        let at = |truth: PlantParams| {
+            let s = LoopSetup {
+                gains: PpcGains::SAMPLED_1KHZ,
+                tuning: EstimatorTuning::default(),
+                truth,
+                model: truth,
+                dt_s: 1e-3,
+            };
+            linear_gain_margin(&s, 0.03)
+        };
+        let (ideal, lagging) = (at(n), at(slow));
+        assert!(lagging < 0.8 * ideal, "ideal valve {ideal}, 80 Hz valve {lagging}");
     }
 }

@@ -4,7 +4,9 @@
 //! The controller needs x = [x1, x2, x3] at the time its command takes effect. The estimator
 //! is a steady-state Kalman filter on the nominal model of eq. (1), linearised only in the
 //! valve term (the flow Q̄(u, p_L) of the last command enters as a known input), augmented
-//! with a lumped acceleration disturbance d (load force and model error, m/s²). Each sample it
+//! with the lumped uncertainties Δ2 (load force and model error, m/s²) and Δ3 (Pa/s) of
+//! eq. (2), and optionally Δ2's rate (a random ramp instead of a random step, which follows a
+//! slowly varying load with a lag of second instead of first order). Each sample it
 //! corrects with the delayed measurement and predicts one period ahead with the command that
 //! was applied meanwhile, which removes the one-sample delay from the loop as far as the model
 //! is right. Why not a filtered difference: see docs/control.md, "Velocity estimation".
@@ -14,9 +16,11 @@ use crate::params::PlantParams;
 use crate::plant::valve_flow_m3ps;
 use nalgebra::{Matrix2, SMatrix, SVector, Vector2};
 
-type Vector5 = SVector<f64, 5>;
-type Matrix5 = SMatrix<f64, 5, 5>;
-type Matrix5x2 = SMatrix<f64, 5, 2>;
+/// Number of estimator states: [x1, x2, x3, Δ2, Δ3, Δ̇2].
+pub const STATES: usize = 6;
+type Vector6 = SVector<f64, STATES>;
+type Matrix6 = SMatrix<f64, STATES, STATES>;
+type Matrix6x2 = SMatrix<f64, STATES, 2>;
 use serde::{Deserialize, Serialize};
 
 /// What the sensors delivered for one sample (SI units).
@@ -50,6 +54,9 @@ pub struct EstimatorTuning {
     pub delta2_process_mps2: f64,
     /// Random walk of the Δ3 estimate per sample (Pa/s).
     pub delta3_process_paps: f64,
+    /// Random walk of Δ2's rate per sample (m/s³). 0 (the default): Δ2 is a random walk and
+    /// the rate state stays at 0, exactly the five-state filter.
+    pub delta2_rate_process_mps3: f64,
     /// Measurement age in samples: 1 = one sample late (the daemon), 0 = current.
     pub delay_samples: u32,
 }
@@ -63,6 +70,7 @@ impl Default for EstimatorTuning {
             pressure_process_pa: 2.0e4,
             delta2_process_mps2: 2.0,
             delta3_process_paps: 2.0e6,
+            delta2_rate_process_mps3: 0.0,
             delay_samples: 1,
         }
     }
@@ -73,11 +81,11 @@ impl Default for EstimatorTuning {
 pub struct Estimator {
     model: PlantParams,
     delay_samples: u32,
-    phi: Matrix5,
-    gamma: Vector5,
-    gain: Matrix5x2,
+    phi: Matrix6,
+    gamma: Vector6,
+    gain: Matrix6x2,
     /// Prior estimate for the next measurement's sample time.
-    prior: Vector5,
+    prior: Vector6,
     /// Command applied since the last measurement (V).
     u_applied_v: f64,
     initialised: bool,
@@ -87,8 +95,9 @@ impl Estimator {
     pub fn new(model: PlantParams, tuning: EstimatorTuning, dt_s: f64) -> Self {
         let p = &model;
         let c = 4.0 * p.beta_e_pa / p.vt_m3;
-        // Continuous model ξ̇ = A ξ + B q with ξ = [x1, x2, x3, Δ2, Δ3], q = valve flow (m³/s).
-        let mut m = SMatrix::<f64, 6, 6>::zeros();
+        // Continuous model ξ̇ = A ξ + B q with ξ = [x1, x2, x3, Δ2, Δ3, Δ̇2], q = valve flow
+        // (m³/s).
+        let mut m = SMatrix::<f64, 7, 7>::zeros();
         m[(0, 1)] = 1.0;
         m[(1, 0)] = -p.k_npm / p.m_kg;
         m[(1, 1)] = -p.b_nspm / p.m_kg;
@@ -97,11 +106,12 @@ impl Estimator {
         m[(2, 1)] = -c * p.ap_m2;
         m[(2, 2)] = -c * p.ctl_m3ps_pa;
         m[(2, 4)] = 1.0;
-        m[(2, 5)] = c;
+        m[(3, 5)] = 1.0;
+        m[(2, 6)] = c;
         // Exact ZOH discretisation through the augmented exponential.
         let e = (m * dt_s).exp();
-        let phi: Matrix5 = e.fixed_view::<5, 5>(0, 0).into_owned();
-        let gamma: Vector5 = e.fixed_view::<5, 1>(0, 5).into_owned();
+        let phi: Matrix6 = e.fixed_view::<6, 6>(0, 0).into_owned();
+        let gamma: Vector6 = e.fixed_view::<6, 1>(0, 6).into_owned();
         let gain = steady_state_gain(&phi, &tuning);
         Self {
             model,
@@ -109,7 +119,7 @@ impl Estimator {
             phi,
             gamma,
             gain,
-            prior: Vector5::zeros(),
+            prior: Vector6::zeros(),
             u_applied_v: 0.0,
             initialised: false,
         }
@@ -121,7 +131,7 @@ impl Estimator {
         let y = Vector2::new(s.position_m, s.load_pressure_pa());
         if !self.initialised {
             // Start at rest at the measured point: the bumpless start of the loop.
-            self.prior = Vector5::new(y[0], 0.0, y[1], 0.0, 0.0);
+            self.prior = Vector6::new(y[0], 0.0, y[1], 0.0, 0.0, 0.0);
             self.initialised = true;
         }
         let innovation = y - Vector2::new(self.prior[0], self.prior[2]);
@@ -140,6 +150,7 @@ impl Estimator {
             x3_pa: out[2],
             delta2_mps2: out[3],
             delta3_paps: out[4],
+            delta2_rate_mps3: out[5],
         }
     }
 
@@ -151,7 +162,7 @@ impl Estimator {
         }
     }
 
-    fn predict(&self, x: &Vector5, u_v: f64) -> Vector5 {
+    fn predict(&self, x: &Vector6, u_v: f64) -> Vector6 {
         self.phi * x + self.gamma * valve_flow_m3ps(&self.model, u_v, x[2])
     }
 
@@ -160,43 +171,95 @@ impl Estimator {
         self.u_applied_v = 0.0;
     }
 
-    /// The filter's whole state: the prior [x1, x2, x3, Δ2, Δ3] and the command applied since
-    /// the last measurement (for the linearisation of the sampled loop in src/analysis.rs).
-    pub fn state(&self) -> ([f64; 5], f64) {
+    /// The filter's whole state: the prior [x1, x2, x3, Δ2, Δ3, Δ̇2] and the command applied
+    /// since the last measurement (for the linearisation of the sampled loop in
+    /// src/analysis.rs).
+    pub fn state(&self) -> ([f64; STATES], f64) {
         (self.prior.into(), self.u_applied_v)
     }
 
     /// Set the whole state (the inverse of [`Estimator::state`]); marks the filter started.
-    pub fn set_state(&mut self, prior: [f64; 5], u_applied_v: f64) {
-        self.prior = Vector5::from(prior);
+    pub fn set_state(&mut self, prior: [f64; STATES], u_applied_v: f64) {
+        self.prior = Vector6::from(prior);
         self.u_applied_v = u_applied_v;
         self.initialised = true;
     }
 }
 
-/// Iterate the discrete Riccati equation to its fixed point (construction time only).
-fn steady_state_gain(phi: &Matrix5, t: &EstimatorTuning) -> Matrix5x2 {
-    let q = Matrix5::from_diagonal(&Vector5::new(
+/// The steady-state Kalman gain (construction time only). With Δ̇2 modelled, by the doubling
+/// algorithm (about ten steps; the gain design tries hundreds of tunings); without it, by the
+/// plain Riccati iteration this filter has always used, so today's tunings get today's gain
+/// to the last bit.
+fn steady_state_gain(phi: &Matrix6, t: &EstimatorTuning) -> Matrix6x2 {
+    if t.delta2_rate_process_mps3 != 0.0 {
+        if let Some(k) = doubling_gain(phi, t) {
+            return k;
+        }
+    }
+    iterated_gain(phi, t)
+}
+
+/// Process and measurement covariances and the measurement matrix of the filter.
+fn noise(t: &EstimatorTuning) -> (Matrix6, Matrix2<f64>, SMatrix<f64, 2, STATES>) {
+    let q = Matrix6::from_diagonal(&Vector6::new(
         1e-18,
         t.velocity_process_mps.powi(2),
         t.pressure_process_pa.powi(2),
         t.delta2_process_mps2.powi(2),
         t.delta3_process_paps.powi(2),
+        t.delta2_rate_process_mps3.powi(2),
     ));
     let r = Matrix2::from_diagonal(&Vector2::new(
         t.position_noise_m.powi(2),
         t.pressure_noise_pa.powi(2),
     ));
-    let mut h = SMatrix::<f64, 2, 5>::zeros();
+    let mut h = SMatrix::<f64, 2, STATES>::zeros();
     h[(0, 0)] = 1.0;
     h[(1, 2)] = 1.0;
-    let mut p = q * 1e3 + Matrix5::identity() * 1e-12;
-    let mut k = Matrix5x2::zeros();
+    (q, r, h)
+}
+
+/// The prior covariance P = Φ P Φᵀ − Φ P Hᵀ (H P Hᵀ + R)⁻¹ H P Φᵀ + Q by the structured
+/// doubling algorithm (the filter's DARE in control form, A = Φᵀ, G = Hᵀ R⁻¹ H), then
+/// K = P Hᵀ (H P Hᵀ + R)⁻¹. None if it does not converge.
+fn doubling_gain(phi: &Matrix6, t: &EstimatorTuning) -> Option<Matrix6x2> {
+    let (q, r, h) = noise(t);
+    let mut a = phi.transpose();
+    let mut g = h.transpose() * r.try_inverse()? * h;
+    let mut x = q;
+    for _ in 0..60 {
+        let w = (Matrix6::identity() + g * x).try_inverse()?;
+        let a_next = a * w * a;
+        let g_next = g + a * w * g * a.transpose();
+        let x_next = x + a.transpose() * x * w * a;
+        let done = (x_next - x).norm() <= 1e-14 * x_next.norm();
+        (a, g, x) =
+            (a_next, (g_next + g_next.transpose()) * 0.5, (x_next + x_next.transpose()) * 0.5);
+        if done {
+            let s = h * x * h.transpose() + r;
+            let k = x * h.transpose() * s.try_inverse()?;
+            return k.iter().all(|v| v.is_finite()).then_some(k);
+        }
+    }
+    None
+}
+
+/// Iterate the discrete Riccati equation to its fixed point.
+fn iterated_gain(phi: &Matrix6, t: &EstimatorTuning) -> Matrix6x2 {
+    let (q, r, h) = noise(t);
+    // Without a rate noise the rate state's covariance starts and stays exactly 0, so its gain
+    // row is 0 and the other gains are those of the five-state filter to the last bit.
+    let mut start = Vector6::repeat(1e-12);
+    if t.delta2_rate_process_mps3 == 0.0 {
+        start[5] = 0.0;
+    }
+    let mut p = q * 1e3 + Matrix6::from_diagonal(&start);
+    let mut k = Matrix6x2::zeros();
     for _ in 0..20_000 {
         let s = h * p * h.transpose() + r;
         let s_inv = s.try_inverse().expect("innovation covariance is positive definite");
         let k_new = p * h.transpose() * s_inv;
-        let p_post = (Matrix5::identity() - k_new * h) * p;
+        let p_post = (Matrix6::identity() - k_new * h) * p;
         p = phi * p_post * phi.transpose() + q;
         p = (p + p.transpose()) * 0.5;
         let done = (k_new - k).norm() <= 1e-12 * k_new.norm();
@@ -249,6 +312,18 @@ mod tests {
             assert!(vmax > 0.02, "excitation too small: {vmax}");
             assert!(err < 0.01 * vmax, "delay {delay}: velocity error {err} of {vmax}");
         }
+    }
+
+    #[test]
+    fn doubling_and_iteration_reach_the_same_gain() {
+        let phi = Estimator::new(PlantParams::nominal(), EstimatorTuning::default(), 1e-3).phi;
+        let t = EstimatorTuning { delta2_rate_process_mps3: 100.0, ..Default::default() };
+        let (d, i) = (doubling_gain(&phi, &t).unwrap(), iterated_gain(&phi, &t));
+        assert!((d - i).norm() <= 1e-9 * i.norm(), "doubling {d} iteration {i}");
+        assert_eq!(d.row(5).norm() > 0.0, true, "the rate state is corrected");
+        // Without the rate noise its gain row is exactly zero.
+        let k = iterated_gain(&phi, &EstimatorTuning::default());
+        assert_eq!(k.row(5).norm(), 0.0);
     }
 
     #[test]

@@ -59,7 +59,7 @@ pub struct DesignReport {
     /// Position error per newton of a 1 Hz load force (m/N), worst corner at rho_inf.
     pub load_compliance_1hz_m_per_n: f64,
     /// Predicted steady error of the design objective (m): that compliance times the reference
-    /// load plus the tracking error of a 25 mm, 0.8 Hz demand.
+    /// load (30 % of A_p (p_s − p_r)) plus the tracking errors of the paper's high demand.
     pub predicted_error_m: f64,
     /// The plant's own time scales the design worked from (Hz).
     pub hydraulic_hz: f64,
@@ -80,11 +80,10 @@ pub struct Design {
 /// The search's coordinates: every designed number follows from these.
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct Knobs {
-    /// k1 (1/s), the position loop's bandwidth.
+    /// k1, k2, k3 (1/s): the bandwidths of the position, velocity and pressure loops.
     k1: f64,
-    /// k2/k1 and k3/k2: the separation of the cascade's loops.
-    r21: f64,
-    r32: f64,
+    k2: f64,
+    k3: f64,
     /// γ r(rho_inf)² / (k1 k2): the weight of the backstepping cross term as a stiffness
     /// relative to the cascade's own.
     stiffness: f64,
@@ -94,7 +93,16 @@ struct Knobs {
     /// The pressure's process noise relative to the default: how far the estimator trusts the
     /// valve model over the pressure sensors (tight cylinders need the model).
     pp: f64,
+    /// Random walk of Δ̇2 relative to [`RATE_REF_MPS3`] (0: no rate state).
+    rate: f64,
+    /// Lead of the Δ2 cancellation relative to the lag it must bridge (2 dt + 1/k3).
+    lead: f64,
+    /// The dynamic surfaces' time constants τ1 = τ2, in sample periods.
+    tau: f64,
 }
+
+/// Δ̇2 random walk per sample at the 1 kHz defaults' k1 = 100 1/s (m/s³).
+const RATE_REF_MPS3: f64 = 100.0;
 
 /// Sample rate the defaults were tuned at; per-sample noises scale as √(dt/DT_REF).
 const DT_REF_S: f64 = 1e-3;
@@ -114,6 +122,8 @@ struct Problem {
     /// Load force of the objective (N).
     load_n: f64,
     candidates: usize,
+    /// The corner where the last infeasible candidate failed.
+    last_failure: usize,
 }
 
 /// Result of judging one candidate over some corners.
@@ -128,15 +138,16 @@ struct Verdict {
 
 impl Problem {
     fn gains(&self, k: &Knobs) -> PpcGains {
-        let k2 = k.k1 * k.r21;
         let r_inf = self.r_unit / self.template.rho.rho_inf;
+        let k2 = k.k2;
         PpcGains {
             k1: k.k1,
             k2,
-            k3: k2 * k.r32,
-            tau1_s: self.dt_s,
-            tau2_s: self.dt_s,
+            k3: k.k3,
+            tau1_s: k.tau * self.dt_s,
+            tau2_s: k.tau * self.dt_s,
             gamma: k.stiffness * k.k1 * k2 / (r_inf * r_inf),
+            disturbance_lead_s: k.lead * (2.0 * self.dt_s + 1.0 / k.k3),
             ..self.template
         }
     }
@@ -155,6 +166,8 @@ impl Problem {
             pressure_process_pa: d.pressure_process_pa * per_sample * k.pp,
             delta2_process_mps2: d.delta2_process_mps2 * per_sample * k.d2 * (g.k1 / 100.0).powi(2),
             delta3_process_paps: d.delta3_process_paps * per_sample * k.d3 * (g.k3 / 2000.0),
+            // n = 3 integrators from Δ̇2 to x1: σ ∝ k1³.
+            delta2_rate_process_mps3: RATE_REF_MPS3 * per_sample * k.rate * (g.k1 / 100.0).powi(3),
             ..self.base
         }
     }
@@ -184,12 +197,19 @@ impl Problem {
         let estimator = Estimator::new(self.model, self.tuning(k), self.dt_s);
         let mut v = Verdict { feasible: true, objective_m: f64::INFINITY, radius: 0.0, worst: 0 };
         let mut worst_slack = f64::INFINITY;
+        // The corner that failed last is tried first: most candidates that fail, fail there.
+        let mut order: Vec<usize> = corners.to_vec();
+        if let Some(i) = order.iter().position(|&c| c == self.last_failure) {
+            order.swap(0, i);
+        }
         for rho in self.rhos(full) {
             let laws =
                 [1.0, MARGIN_NOMINAL, MARGIN_BOX].map(|kappa| self.law(&estimator, k, rho, kappa));
-            for &c in corners {
-                let r1 = self.radius(c, &laws[0]);
+            for &c in &order {
                 let rk = self.radius(c, &laws[if c == 0 { 1 } else { 2 }]);
+                // While searching, stability at the margin stands for stability at κ = 1 too;
+                // the proof checks both.
+                let r1 = if full { self.radius(c, &laws[0]) } else { 0.0 };
                 v.radius = v.radius.max(r1);
                 if 1.0 - rk < worst_slack {
                     worst_slack = 1.0 - rk;
@@ -197,21 +217,24 @@ impl Problem {
                 }
                 if !(r1 < 1.0 && rk < 1.0) {
                     v.feasible = false;
+                    self.last_failure = c;
                     return v;
                 }
             }
         }
-        // Predicted steady error at rho_inf: load compliance at 1 Hz times the reference load,
-        // plus the tracking error of a 25 mm 0.8 Hz demand (the paper's fastest component).
+        // Predicted steady error at rho_inf: the tracking errors of the paper's high demand
+        // (25 mm at 0.2, 0.4 and 0.8 Hz) plus the error of the reference load at 1 Hz, on the
+        // nominal model plus the worst of the corners judged.
         let law = self.law(&estimator, k, self.template.rho.rho_inf, 1.0);
-        let mut objective: f64 = 0.0;
-        for c in [0, v.worst] {
+        let error = |c: usize| {
             let l = LinearLoop::assemble(&self.corners[c].1, &law, &self.model);
             let (_, hf) = l.response(1.0);
-            let (hy, _) = l.response(0.8);
-            objective = objective.max(hf.norm() * self.load_n + (hy - 1.0).norm() * 0.025);
-        }
-        v.objective_m = objective;
+            let tracking: f64 =
+                [0.2, 0.4, 0.8].iter().map(|&f| (l.response(f).0 - 1.0).norm() * 0.025).sum();
+            hf.norm() * self.load_n + tracking
+        };
+        let worst = corners.iter().map(|&c| error(c)).fold(0.0, f64::max);
+        v.objective_m = error(0) + worst;
         v
     }
 
@@ -257,8 +280,11 @@ fn first_guess(model: &PlantParams, dt_s: f64) -> Knobs {
     }
     let k2 = (k3 / 3.3).min(model.hydraulic_natural_frequency_radps() / 3.0);
     let k1 = k2 / 6.0;
-    Knobs { k1, r21: k2 / k1, r32: k3 / k2, stiffness: 1.5, d2: 1.0, d3: 1.0, pp: 1.0 }
+    Knobs { k1, k2, k3, stiffness: 1.5, d2: 0.3, d3: 1.0, pp: 1.0, rate: 1.0, lead: 1.2, tau: 0.5 }
 }
+
+/// The load the design objective rejects, as a fraction of the force A_p (p_s − p_r).
+const REFERENCE_LOAD: f64 = 0.3;
 
 /// Box fractions tried in turn when no gains hold the whole box.
 const BOX_FRACTIONS: [f64; 4] = [1.0, 0.5, 0.25, 0.0];
@@ -285,8 +311,9 @@ pub fn design(model: &PlantParams, dt_s: f64, base: &EstimatorTuning) -> Result<
             template,
             corners,
             r_unit: (b.e_max_m - b.e_min_m) / (b.e_max_m * -b.e_min_m),
-            load_n: 0.5 * model.ap_m2 * model.supply_drop_pa(),
+            load_n: REFERENCE_LOAD * model.ap_m2 * model.supply_drop_pa(),
             candidates,
+            last_failure: 0,
         };
         let found = search(&mut p);
         candidates = p.candidates;
@@ -302,43 +329,64 @@ pub fn design(model: &PlantParams, dt_s: f64, base: &EstimatorTuning) -> Result<
     ))
 }
 
-/// The search over one box: a coarse start, a coordinate search, the proof on every corner.
+/// The search over one box: a coarse grid, a coordinate search from its two best points, the
+/// proof on every corner.
 fn search(p: &mut Problem) -> Option<(Knobs, Verdict)> {
     let guess = first_guess(&p.model, p.dt_s);
-    // Start: the best feasible point of a coarse grid around the first guess (lower gains
-    // are not always safer: the Δ estimates are integral action, so both ends can fail).
-    let mut start: Option<(Knobs, Verdict)> = None;
-    for scale in [1.0, 0.5, 2.0, 0.25, 0.125] {
+    // Start: a coarse grid of loop speeds around the first guess and of how far the estimator
+    // trusts the valve model (lower gains are not always safer: the Δ estimates are integral
+    // action, so both ends can fail).
+    let mut starts: Vec<(Knobs, Verdict)> = Vec::new();
+    for i in -6..=2 {
+        let s = 2f64.powf(0.5 * f64::from(i));
         for pp in [1.0, 0.1, 0.01] {
-            let k = Knobs { k1: guess.k1 * scale, pp, ..guess };
+            let k = Knobs { k1: guess.k1 * s, k2: guess.k2 * s, k3: guess.k3 * s, pp, ..guess };
             let v = p.judge(&k, &SEARCH_CORNERS, false);
-            if v.feasible && start.is_none_or(|(_, s)| v.objective_m < s.objective_m) {
-                start = Some((k, v));
+            if v.feasible {
+                starts.push((k, v));
             }
         }
     }
-    let (mut best, mut v) = start?;
-    // Coordinate search: multiply one knob at a time, keep what lowers the objective.
-    let mut step = 1.6f64;
-    for _round in 0..3 {
+    starts.sort_by(|a, b| a.1.objective_m.total_cmp(&b.1.objective_m));
+    let mut found: Option<(Knobs, Verdict)> = None;
+    for (k, v) in starts.into_iter().take(2) {
+        let (k, _) = descend(p, k, v);
+        if let Some((k, fin)) = prove(p, k) {
+            if found.is_none_or(|(_, f)| fin.objective_m < f.objective_m) {
+                found = Some((k, fin));
+            }
+        }
+    }
+    found
+}
+
+/// Coordinate search: multiply one knob at a time, keep what lowers the objective.
+fn descend(p: &mut Problem, mut best: Knobs, mut v: Verdict) -> (Knobs, Verdict) {
+    let mut step = 1.5f64;
+    for _round in 0..2 {
         let mut improved = true;
         let mut sweeps = 0;
         while improved && sweeps < 3 {
             improved = false;
             sweeps += 1;
-            for knob in 0..7 {
+            for knob in 0..11 {
                 for dir in [step, 1.0 / step] {
                     let mut k = best;
                     match knob {
-                        0 => k.k1 *= dir,
-                        1 => k.r21 = (k.r21 * dir).max(2.0),
-                        2 => k.r32 = (k.r32 * dir).max(2.0),
-                        3 => k.stiffness *= dir,
-                        4 => k.d2 *= dir,
-                        5 => k.d3 *= dir,
-                        _ => k.pp *= dir,
+                        0 => (k.k1, k.k2, k.k3) = (k.k1 * dir, k.k2 * dir, k.k3 * dir),
+                        1 => k.k1 *= dir,
+                        2 => k.k2 *= dir,
+                        3 => k.k3 *= dir,
+                        4 => k.stiffness *= dir,
+                        5 => k.d2 *= dir,
+                        6 => k.d3 *= dir,
+                        7 => k.pp *= dir,
+                        8 => k.rate *= dir,
+                        9 => k.lead *= dir,
+                        _ => k.tau *= dir,
                     }
-                    if k == best {
+                    // Keep the cascade's loops apart: k3 ≥ 2 k2 ≥ 4 k1.
+                    if k == best || k.k2 < 2.0 * k.k1 || k.k3 < 2.0 * k.k2 {
                         continue;
                     }
                     let w = p.judge(&k, &SEARCH_CORNERS, false);
@@ -353,15 +401,19 @@ fn search(p: &mut Problem) -> Option<(Knobs, Verdict)> {
         }
         step = step.sqrt();
     }
-    // The proof: every corner, every rho of the grid. Back off (all loops together) if a
-    // corner the search skipped fails.
+    (best, v)
+}
+
+/// The proof: every corner, every rho of the grid. Backs off (all loops together) if a corner
+/// the search skipped fails.
+fn prove(p: &mut Problem, mut k: Knobs) -> Option<(Knobs, Verdict)> {
     let all: Vec<usize> = (0..p.corners.len()).collect();
     for _ in 0..8 {
-        let fin = p.judge(&best, &all, true);
+        let fin = p.judge(&k, &all, true);
         if fin.feasible {
-            return Some((best, fin));
+            return Some((k, fin));
         }
-        best.k1 *= 0.85;
+        (k.k1, k.k2, k.k3) = (k.k1 * 0.85, k.k2 * 0.85, k.k3 * 0.85);
     }
     None
 }
@@ -423,6 +475,8 @@ fn report(p: &Problem, k: &Knobs, fin: &Verdict, box_fraction: f64) -> DesignRep
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::analysis::linear_gain_margin;
+    use crate::analysis::LoopSetup;
 
     #[test]
     fn held_gain_is_dt_for_a_pure_integrator_and_one_over_a_for_a_fast_lag() {
@@ -430,5 +484,72 @@ mod tests {
         assert!((held_gain_s(1e5, 1e-3) - 1e-5).abs() < 1e-12);
         let exact = (1.0 - (-4.0f64).exp()) / 4000.0;
         assert!((held_gain_s(4000.0, 1e-3) - exact).abs() < 1e-15);
+    }
+
+    #[test]
+    fn the_papers_cylinder_gets_gains_that_hold_their_margins_at_1_2_and_4_khz() {
+        let model = PlantParams::nominal();
+        for rate_hz in [1000.0, 2000.0, 4000.0] {
+            let dt = 1.0 / rate_hz;
+            let d = design(&model, dt, &EstimatorTuning::default()).unwrap();
+            let r = &d.report;
+            assert_eq!(r.box_fraction, 1.0, "{rate_hz} Hz: {r:?}");
+            assert!(r.gain_margin_nominal >= MARGIN_NOMINAL, "{rate_hz} Hz: {r:?}");
+            assert!(r.gain_margin_box >= MARGIN_BOX, "{rate_hz} Hz: {r:?}");
+            assert!(r.spectral_radius_max < 1.0);
+            d.gains.validate().unwrap();
+            // Checked again from scratch, at rho_inf, on the paper's uncertain plant and on a
+            // corner the search did not use.
+            let corners = uncertainty_corners(1.0);
+            for (u, need) in [
+                (Uncertainty::none(), MARGIN_NOMINAL),
+                (Uncertainty::paper(), MARGIN_BOX),
+                (corners[31], MARGIN_BOX),
+            ] {
+                let s = LoopSetup {
+                    gains: d.gains,
+                    tuning: d.estimator,
+                    truth: model.with_uncertainty(&u),
+                    model,
+                    dt_s: dt,
+                };
+                let m = linear_gain_margin(&s, d.gains.rho.rho_inf);
+                assert!(m >= need, "{rate_hz} Hz, {u:?}: margin {m}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_issues_cylinders_get_gains_over_the_whole_box() {
+        let n = PlantParams::nominal();
+        for (name, model) in [
+            ("mass x3", PlantParams { m_kg: 3.0 * n.m_kg, ..n }),
+            ("mass x10", PlantParams { m_kg: 10.0 * n.m_kg, ..n }),
+            ("leakage /10", PlantParams { ctl_m3ps_pa: n.ctl_m3ps_pa / 10.0, ..n }),
+            ("80 Hz valve", PlantParams { valve_natural_hz: Some(80.0), ..n }),
+        ] {
+            let d = design(&model, 1e-3, &EstimatorTuning::default()).unwrap();
+            assert_eq!(d.report.box_fraction, 1.0, "{name}: {:?}", d.report);
+            assert!(d.report.gain_margin_box >= MARGIN_BOX, "{name}: {:?}", d.report);
+        }
+        // A tight cylinder (leakage /100: a lightly damped 300 Hz resonance) holds the margins
+        // over half the box at 1 kHz and over all of it at 2 kHz.
+        let tight = PlantParams { ctl_m3ps_pa: n.ctl_m3ps_pa / 100.0, ..n };
+        for (rate_hz, fraction) in [(1000.0, 0.5), (2000.0, 1.0)] {
+            let d = design(&tight, 1.0 / rate_hz, &EstimatorTuning::default()).unwrap();
+            assert!(d.report.box_fraction >= fraction, "{rate_hz} Hz: {:?}", d.report);
+        }
+    }
+
+    #[test]
+    fn virtual_control_limits_follow_what_the_cylinder_can_do() {
+        let n = PlantParams::nominal();
+        let light = virtual_limits(&n, PpcGains::default());
+        let heavy = virtual_limits(&PlantParams { m_kg: 60.0, ..n }, PpcGains::default());
+        // The heavy one stops from its limit within 10 mm with half its force, too.
+        let brake = 0.5 * n.ap_m2 * n.supply_drop_pa() / 60.0;
+        assert!((heavy.beta1_max_mps.powi(2) / (2.0 * brake) - 0.010).abs() < 1e-9);
+        assert!(heavy.beta1_max_mps < light.beta1_max_mps);
+        assert_eq!(heavy.beta2_max_fraction, 0.9);
     }
 }

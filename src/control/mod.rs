@@ -32,6 +32,8 @@ pub struct Measurement {
     pub delta2_mps2: f64,
     /// Estimate of the lumped uncertainty Δ3 of eq. (2), Pa/s (0 if none is available).
     pub delta3_paps: f64,
+    /// Estimate of Δ2's rate of change, m/s³ (0 unless the estimator models it).
+    pub delta2_rate_mps3: f64,
 }
 
 /// The valve command of one sample.

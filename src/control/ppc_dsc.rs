@@ -22,6 +22,9 @@ pub struct PpcGains {
     /// Fraction (0..1) of the estimated uncertainties Δ2, Δ3 cancelled in β2 and u
     /// (0 = the paper's law; docs/control.md, "Disturbance compensation").
     pub compensation: f64,
+    /// How far ahead (s) the cancelled Δ2 is predicted from its estimated rate, Δ̂2 + lead·Δ̂̇2:
+    /// the lag of the pressure loop and the filters it must pass (0 = Δ̂2 as estimated).
+    pub disturbance_lead_s: f64,
     /// Limit on the velocity demand β1 (m/s) and on the load-pressure demand β2 as a fraction
     /// of p_s − p_r: large-signal guards, inactive in normal tracking (docs/control.md,
     /// "Virtual-control limits").
@@ -41,6 +44,7 @@ impl PpcGains {
         tau2_s: 1e-3,
         gamma: 1.0,
         compensation: 0.0,
+        disturbance_lead_s: 0.0,
         beta1_max_mps: f64::INFINITY,
         beta2_max_fraction: f64::INFINITY,
         rho: PerformanceFunction::PAPER,
@@ -58,6 +62,7 @@ impl PpcGains {
         tau2_s: 1e-3,
         gamma: 0.2,
         compensation: 1.0,
+        disturbance_lead_s: 0.0,
         beta1_max_mps: 1.0,
         beta2_max_fraction: 0.9,
         rho: PerformanceFunction::PAPER,
@@ -92,6 +97,13 @@ impl PpcGains {
             return Err(format!(
                 "gains.beta2_max_fraction must be positive, got {}",
                 self.beta2_max_fraction
+            ));
+        }
+        if !(self.disturbance_lead_s.is_finite() && (0.0..=0.1).contains(&self.disturbance_lead_s))
+        {
+            return Err(format!(
+                "gains.disturbance_lead_s must be within 0..0.1 s, got {}",
+                self.disturbance_lead_s
             ));
         }
         if !(0.0..=1.0).contains(&self.compensation) {
@@ -192,7 +204,7 @@ impl Controller for PpcDsc {
         let z2 = m.x2_mps - alpha1; // eq. (11)
 
         let g2 = self.g2();
-        let delta2 = g.compensation * m.delta2_mps2;
+        let delta2 = g.compensation * (m.delta2_mps2 + g.disturbance_lead_s * m.delta2_rate_mps3);
         let p_max = g.beta2_max_fraction * self.model.supply_drop_pa();
         let beta2 = (-(g.k2 * z2 + g.gamma * r * z1 + self.f2(m) + delta2 + s1 / g.tau1_s) / g2)
             .clamp(-p_max, p_max);
