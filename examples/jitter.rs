@@ -40,9 +40,9 @@ fn main() {
             let dt = 1e-3 * (1.0 + jit * (2.0 * rng.random::<f64>() - 1.0));
             plant.step(u, dt);
             if k > 15000 {
-                maxe = maxe.max((plant.x[0] - d.yd_m).abs());
+                maxe = maxe.max((plant.position_m() - d.yd_m).abs());
             }
-            if !plant.x[0].is_finite() || plant.x[0].abs() > 1.0 {
+            if !plant.is_finite() || plant.at_end_stop() {
                 div = true;
                 println!("diverged at {k}");
                 break;

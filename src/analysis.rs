@@ -11,7 +11,7 @@ use crate::control::{Controller, Demand, PpcDsc, PpcGains};
 use crate::estimator::{Estimator, EstimatorTuning, SensorSample};
 use crate::load::Load;
 use crate::params::PlantParams;
-use crate::plant::{Plant, State};
+use crate::plant::{Eq1Plant, State};
 use crate::ppc::PerformanceFunction;
 
 /// Spectral radius of the sampled PPC loop at a frozen rho (rho_dot = 0), estimated from the
@@ -29,7 +29,9 @@ pub fn spectral_radius(
     let g = PpcGains { rho: PerformanceFunction { rho0: rho, rho_inf: rho, ..gains.rho }, ..gains };
     let mut controller = PpcDsc::new(g, model);
     let mut estimator = Estimator::new(model, EstimatorTuning::default(), dt_s);
-    let mut plant = Plant::new(truth, Load::None, State::new(1e-9, 1e-7, 1.0));
+    // Eq. (1) with fixed-step RK4: a linear method on a linearised loop, so the decay of a 1 nm
+    // perturbation is the same at every scale (an error-controlled step would not be).
+    let mut plant = Eq1Plant::new(truth, Load::None, State::new(1e-9, 1e-7, 1.0));
     let demand = Demand::default();
     let mut last = plant.sensors();
     let mut peak = [0.0f64; 2];

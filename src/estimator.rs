@@ -218,8 +218,8 @@ mod tests {
                 p_b_pa: seen.p_b_pa.round(),
             });
             if k > 500 {
-                max_v_err = max_v_err.max((m.x2_mps - plant.x[1]).abs());
-                max_v = max_v.max(plant.x[1].abs());
+                max_v_err = max_v_err.max((m.x2_mps - plant.velocity_mps()).abs());
+                max_v = max_v.max(plant.velocity_mps().abs());
             }
             let u = 2.0 * (k as f64 * 1e-3 * std::f64::consts::TAU * 2.0).sin();
             est.applied(u);

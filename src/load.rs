@@ -174,6 +174,89 @@ impl GridSampler<'_> {
     }
 }
 
+/// F_L over one sample [t0, t0 + dt] as a function of the time τ since t0, cheap enough to be
+/// evaluated at every stage of an implicit integrator (and a little beyond the interval, where
+/// a Rosenbrock stage may look).
+///
+/// A sine is a cubic Hermite polynomial through its values and slopes at both ends: two `sin_cos`
+/// per sample, error ≤ A·(ω·dt)⁴/384 (2·10⁻⁹ N for the paper's 500 N at 1 Hz and 1 ms; 0.2 N at
+/// 100 Hz). A step or a table is evaluated exactly; `break_s` says where a step switches.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LoadSegment<'a> {
+    load: &'a Load,
+    t0_s: f64,
+    /// Cubic F(τ) = c0 + c1 τ + c2 τ² + c3 τ³ for a sine.
+    cubic: Option<[f64; 4]>,
+}
+
+impl Load {
+    /// The load over [t0, t0 + dt].
+    pub fn segment(&self, t0_s: f64, dt_s: f64) -> LoadSegment<'_> {
+        let cubic = match self {
+            Load::Sine { amplitude_n, frequency_hz } => {
+                let w = TAU * frequency_hz;
+                let (s0, c0) = (w * t0_s).sin_cos();
+                let (s1, c1) = (w * (t0_s + dt_s)).sin_cos();
+                let (f0, f1) = (amplitude_n * s0, amplitude_n * s1);
+                let (d0, d1) = (amplitude_n * w * c0, amplitude_n * w * c1);
+                let slope = (f1 - f0) / dt_s;
+                Some([
+                    f0,
+                    d0,
+                    (3.0 * slope - 2.0 * d0 - d1) / dt_s,
+                    (d0 + d1 - 2.0 * slope) / (dt_s * dt_s),
+                ])
+            }
+            _ => None,
+        };
+        LoadSegment { load: self, t0_s, cubic }
+    }
+
+    /// The instant in (t0, t1) where the load jumps, if any (a `Step` inside the interval).
+    pub fn break_s(&self, t0_s: f64, t1_s: f64) -> Option<f64> {
+        match self {
+            Load::Step { at_s, .. } if *at_s > t0_s && *at_s < t1_s => Some(*at_s),
+            _ => None,
+        }
+    }
+}
+
+impl LoadSegment<'_> {
+    /// F_L (N) at τ seconds after the segment's start.
+    #[inline]
+    pub fn force_n(&self, tau_s: f64) -> f64 {
+        match self.cubic {
+            Some([c0, c1, c2, c3]) => c0 + tau_s * (c1 + tau_s * (c2 + tau_s * c3)),
+            None => self.load.force_n(self.t0_s + tau_s),
+        }
+    }
+
+    /// F_L (N) and dF_L/dt (N/s) at τ seconds after the segment's start.
+    #[inline]
+    pub fn force_and_rate(&self, tau_s: f64) -> (f64, f64) {
+        if let Some([c0, c1, c2, c3]) = self.cubic {
+            return (
+                c0 + tau_s * (c1 + tau_s * (c2 + tau_s * c3)),
+                c1 + tau_s * (2.0 * c2 + tau_s * 3.0 * c3),
+            );
+        }
+        let t = self.t0_s + tau_s;
+        match self.load {
+            Load::None => (0.0, 0.0),
+            Load::Table { t_s: ts, force_n: fs } => {
+                let i = ts.partition_point(|&x| x <= t);
+                let rate = if i == 0 || i == ts.len() {
+                    0.0
+                } else {
+                    (fs[i] - fs[i - 1]) / (ts[i] - ts[i - 1])
+                };
+                (self.load.force_n(t), rate)
+            }
+            other => (other.force_n(t), 0.0),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -215,6 +298,29 @@ mod tests {
                 assert!((f - direct).abs() < 1e-9, "{load:?} k {k}: {f} vs {direct}");
             }
         }
+    }
+
+    #[test]
+    fn segment_follows_the_load_and_its_rate() {
+        let sine = Load::Sine { amplitude_n: 500.0, frequency_hz: 1.0 };
+        let table = Load::parse_table("t,force\n0,0\n1,100\n2,-100\n").unwrap();
+        for (load, t0, tol) in [(&sine, 12.3456, 1e-8), (&table, 0.9995, 1e-12)] {
+            let seg = load.segment(t0, 1e-3);
+            for k in 0..=12 {
+                let tau = k as f64 * 1e-4;
+                let (f, rate) = seg.force_and_rate(tau);
+                assert!((f - load.force_n(t0 + tau)).abs() < tol, "{load:?} τ {tau}: {f}");
+                let numeric =
+                    (load.force_n(t0 + tau + 1e-7) - load.force_n(t0 + tau - 1e-7)) / 2e-7;
+                if (t0 + tau - 1.0).abs() > 1e-6 {
+                    assert!((rate - numeric).abs() < 1e-3, "{load:?} τ {tau}: {rate} {numeric}");
+                }
+            }
+        }
+        let step = Load::Step { force_n: 3.0, at_s: 1.0004 };
+        assert_eq!(step.break_s(1.0, 1.001), Some(1.0004));
+        assert_eq!(step.break_s(1.0004, 1.001), None);
+        assert_eq!(step.segment(1.0, 1e-3).force_and_rate(5e-4), (3.0, 0.0));
     }
 
     #[test]

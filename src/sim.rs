@@ -130,7 +130,8 @@ pub struct Metrics {
     /// plus samples where the controller had to clamp e/rho.
     pub envelope_violations: u64,
     pub duration_s: f64,
-    /// Non-finite plant state (a diverged loop): the run stopped there.
+    /// The loop ran away: the piston reached an end stop (or, impossible with a physical plant,
+    /// the state stopped being finite). The run stopped there.
     pub diverged: bool,
 }
 
@@ -165,7 +166,8 @@ pub fn run<C: Controller>(
         let u_v = bus.command(u_v);
         estimator.applied(u_v);
         let sig = *controller.signals();
-        let e = plant.x[0] - d.yd_m;
+        let x = plant.state();
+        let e = x[0] - d.yd_m;
         sq += e * e;
         if t >= steady_from - 1e-9 {
             steady_max = steady_max.max(e.abs());
@@ -178,9 +180,9 @@ pub fn run<C: Controller>(
         on_row(&TraceRow {
             t_s: t,
             yd_m: d.yd_m,
-            x1_m: plant.x[0],
-            x2_mps: plant.x[1],
-            x3_pa: plant.x[2],
+            x1_m: x[0],
+            x2_mps: x[1],
+            x3_pa: x[2],
             u_v,
             e_m: e,
             rho: sig.rho,
@@ -190,7 +192,7 @@ pub fn run<C: Controller>(
         last = now;
         plant.step(u_v, timing.dt_s);
         done = k + 1;
-        if !plant.x.iter().all(|v| v.is_finite()) || plant.x[0].abs() > 10.0 {
+        if !plant.is_finite() || plant.at_end_stop() {
             diverged = true;
             break;
         }

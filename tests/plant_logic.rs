@@ -100,11 +100,12 @@ fn watchdog_trips_after_n_ms_and_only_an_enabled_setpoint_recovers() {
     reference.step(fail_safe, (t_sp - T0) as f64 * 1e-9);
     reference.step(u, 0.020);
     reference.step(fail_safe, 0.001);
-    let x = rig.plant().x;
+    // Stepped in other pieces, the error-controlled integrator lands within its accuracy (1 nm,
+    // 100 Pa: docs/control.md, "Plant integration"); a trip one tick late would be 1.5 mm off.
+    let (x, r) = (rig.plant().state(), reference.state());
     assert!(
-        (x - reference.x).norm() < 1e-9 * (1.0 + reference.x.norm()),
-        "{x:?} vs {:?}",
-        reference.x
+        (x[0] - r[0]).abs() < 1e-8 && (x[1] - r[1]).abs() < 1e-5 && (x[2] - r[2]).abs() < 200.0,
+        "{x:?} vs {r:?}"
     );
 
     // A valid but disabled setpoint feeds the timer but does not recover.
@@ -183,7 +184,7 @@ fn lockstep_advances_one_ms_per_setpoint_and_answers_with_the_previous_state() {
         frames.extend(drain(&mut rig, now));
         direct.step(u, 1e-3);
         states.push(direct.clone());
-        assert_eq!(rig.plant().x, direct.x, "bit-identical after step {k}");
+        assert_eq!(rig.plant().state(), direct.state(), "bit-identical after step {k}");
         assert!((rig.plant().t_s - (k + 1) as f64 * 1e-3).abs() < 1e-12);
     }
     assert!(!rig.watchdog_tripped());
@@ -260,8 +261,8 @@ fn lockstep_closed_loop_reproduces_the_offline_simulation_exactly() {
             }
         }
         assert!(got_pair, "a sensor pair before step {k}");
-        assert_eq!(rig.plant().x[0], row.x1_m, "x1 at step {k}");
-        assert_eq!(rig.plant().x[2], row.x3_pa, "x3 at step {k}");
+        assert_eq!(rig.plant().position_m(), row.x1_m, "x1 at step {k}");
+        assert_eq!(rig.plant().load_pressure_pa(), row.x3_pa, "x3 at step {k}");
         let m = estimator.estimate(&seen);
         let d = reference.sample(k as f64 * s.timing.dt_s);
         let cmd = controller.step(&m, &d, s.timing.dt_s);

@@ -250,9 +250,9 @@ impl SimBus {
 
     fn update_record(&mut self) {
         self.rec.plant_t_s = self.plant.t_s;
-        self.rec.plant_position_m = self.plant.x[0];
-        self.rec.plant_velocity_mps = self.plant.x[1];
-        self.rec.plant_load_pressure_pa = self.plant.x[2];
+        self.rec.plant_position_m = self.plant.position_m();
+        self.rec.plant_velocity_mps = self.plant.velocity_mps();
+        self.rec.plant_load_pressure_pa = self.plant.load_pressure_pa();
     }
 
     fn push(&mut self, f: RawFrame) {

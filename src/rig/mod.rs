@@ -482,7 +482,7 @@ impl Rig {
     /// Counters and state for the status file (allocates nothing, but call it off the hot path).
     pub fn status(&self) -> RigStatus {
         let r = self.rx.rejects();
-        let x = self.plant.x;
+        let x = self.plant.state();
         RigStatus {
             pacing: self.cfg.pacing,
             frames_received: self.n.frames_received,

@@ -1,13 +1,14 @@
-//! The valve-controlled cylinder of eq. (1), integrated by fixed-step RK4.
+//! The valve-controlled cylinder of eq. (1) as the paper writes it, integrated by fixed-step RK4:
+//! the plant before the two-chamber model, kept as the reference that model reduces to for small
+//! strokes, for the benchmark beside it, and for its orifice law, which the estimator's model
+//! uses.
 //!
 //! States x = [x1, x2, x3] = [position (m), velocity (m/s), load pressure p_L (Pa)].
 
+use super::{SensorValues, State};
 use crate::load::Load;
 use crate::params::PlantParams;
 use nalgebra::Vector3;
-
-/// Plant state [x1 (m), x2 (m/s), x3 = p_L (Pa)].
-pub type State = Vector3<f64>;
 
 /// Default RK4 sub-step: 125 µs, 8 per 1 ms sample. The stiffest eigenvalue of the
 /// linearised model is about −4.5·10³ rad/s (uncertain β_e and C_tl), so h·|λ| ≈ 0.56, well
@@ -87,9 +88,9 @@ impl Coefficients {
     }
 }
 
-/// The simulated cylinder: parameters, load, state and its own clock.
+/// Eq. (1) simulated: parameters, load, state and its own clock.
 #[derive(Clone, Debug)]
-pub struct Plant {
+pub struct Eq1Plant {
     params: PlantParams,
     coeff: Coefficients,
     pub load: Load,
@@ -98,16 +99,7 @@ pub struct Plant {
     substep_s: f64,
 }
 
-/// What the rig's sensors see: position and the two chamber pressures.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct SensorValues {
-    pub position_m: f64,
-    pub p_a_pa: f64,
-    pub p_b_pa: f64,
-    pub p_s_pa: f64,
-}
-
-impl Plant {
+impl Eq1Plant {
     pub fn new(params: PlantParams, load: Load, x0: State) -> Self {
         Self {
             coeff: Coefficients::of(&params),
@@ -173,8 +165,8 @@ mod tests {
     use super::*;
     use crate::params::Uncertainty;
 
-    fn plant(x0: State) -> Plant {
-        Plant::new(PlantParams::nominal(), Load::None, x0)
+    fn plant(x0: State) -> Eq1Plant {
+        Eq1Plant::new(PlantParams::nominal(), Load::None, x0)
     }
 
     #[test]
@@ -190,7 +182,7 @@ mod tests {
     fn constant_opening_gives_the_flow_equation_velocity() {
         // Steady state of eq. (1) with K = 0: v = Q(u, p_L)/A_p − C_tl p_L/A_p with A_p p_L = b v.
         let params = PlantParams { k_npm: 0.0, ..PlantParams::nominal() };
-        let mut p = Plant::new(params, Load::None, State::zeros());
+        let mut p = Eq1Plant::new(params, Load::None, State::zeros());
         let u = 2.0;
         for _ in 0..200 {
             p.step(u, 1e-3);
@@ -228,7 +220,7 @@ mod tests {
     fn run_with_substep(h: f64) -> State {
         let params = PlantParams::nominal().with_uncertainty(&Uncertainty::paper());
         let load = Load::Sine { amplitude_n: 500.0, frequency_hz: 1.0 };
-        let mut p = Plant::new(params, load, State::new(0.02, 0.0, 0.0)).with_substep(h);
+        let mut p = Eq1Plant::new(params, load, State::new(0.02, 0.0, 0.0)).with_substep(h);
         for k in 0..50 {
             let u = 3.0 * (k as f64 * 0.2).sin() + 1.0;
             p.step(u, 1e-3);
