@@ -295,6 +295,12 @@ impl Cylinder {
         out
     }
 
+    /// Positive between the stops, negative in contact (the contact force's kink).
+    #[inline]
+    pub fn stop_switch(&self, x1: f64) -> f64 {
+        (self.x_max - x1) * (x1 - self.x_min)
+    }
+
     /// ∂ẋ2/∂t from the load's rate (the only explicit time dependence).
     #[inline]
     pub fn accel_rate(&self, load_rate_n_per_s: f64) -> f64 {
@@ -314,14 +320,15 @@ impl Cylinder {
         moved
     }
 
-    /// An upper estimate of |λ|max of the piston's Jacobian: the pressures' own rates (orifice
-    /// slopes, leakage, relief, knee), the mechanical damping rate, and the frequency of the
-    /// oil-mass and stop-mass oscillators (√ of the coupling products).
+    /// An estimate of |λ|max of the piston's Jacobian, from above for the cases measured
+    /// (docs/control.md, "Plant integration"): the pressure rows' Gershgorin radius (orifice
+    /// slopes, leakage, relief, knee and the leakage coupling of the two chambers), the mechanical
+    /// damping rate, and the frequency of the oil-mass and stop-mass oscillators.
     #[inline]
     pub fn piston_stiffness(j: &[[f64; 4]; 4]) -> f64 {
-        let rates = j[2][2].abs().max(j[3][3].abs()) + j[1][1].abs();
+        let pressures = (j[2][2].abs() + j[2][3].abs()).max(j[3][3].abs() + j[3][2].abs());
         let omega2 = (j[1][2] * j[2][1]).abs() + (j[1][3] * j[3][1]).abs() + j[1][0].abs();
-        rates + omega2.sqrt()
+        pressures + j[1][1].abs() + omega2.sqrt()
     }
 }
 
@@ -358,6 +365,12 @@ impl super::stepper::System<4> for IdealValve<'_> {
     fn stiffness(&self, jac: &[[f64; 4]; 4]) -> f64 {
         Cylinder::piston_stiffness(jac)
     }
+
+    /// The piston meets a stop.
+    #[inline]
+    fn switch(&self, y: &[f64; 4]) -> f64 {
+        self.cyl.stop_switch(y[0])
+    }
 }
 
 /// The plant with a second-order servo valve: six states, the spool's position and velocity
@@ -383,9 +396,9 @@ impl super::stepper::System<6> for LaggingValve<'_> {
         if let Some(j) = jac {
             let inside = if y[4].abs() < lim { 1.0 } else { 0.0 };
             *j = [[0.0; 6]; 6];
-            for i in 0..4 {
-                j[i][..4].copy_from_slice(&c.jac[i]);
-                j[i][4] = c.d_xv[i] * inside;
+            for ((row, piston), d_xv) in j.iter_mut().zip(&c.jac).zip(c.d_xv) {
+                row[..4].copy_from_slice(piston);
+                row[4] = d_xv * inside;
             }
             j[4][5] = 1.0;
             j[5][4] = -w * w;
@@ -411,6 +424,12 @@ impl super::stepper::System<6> for LaggingValve<'_> {
             moved = true;
         }
         moved
+    }
+
+    /// The spool crossing centre swaps the open lands; the piston meets a stop.
+    #[inline]
+    fn switch(&self, y: &[f64; 6]) -> f64 {
+        y[4] * self.cyl.stop_switch(y[0])
     }
 
     #[inline]

@@ -55,7 +55,7 @@ pub fn try_step<const N: usize, S: System<N>>(
     y: &[f64; N],
     k1: &[f64; N],
     h: f64,
-    atol: &[f64; N],
+    inv_atol: &[f64; N],
     jac1: &mut [[f64; N]; N],
 ) -> ([f64; N], [f64; N], f64) {
     let (mut k2, mut k3, mut k4, mut k5, mut k6, mut k7) =
@@ -80,7 +80,7 @@ pub fn try_step<const N: usize, S: System<N>>(
     let mut err = 0.0f64;
     for i in 0..N {
         let e = h * (E1 * k1[i] + E3 * k3[i] + E4 * k4[i] + E5 * k5[i] + E6 * k6[i] + E7 * k7[i]);
-        err = err.max(e.abs() / atol[i]);
+        err = err.max(e.abs() * inv_atol[i]);
     }
     (y1, k7, err)
 }

@@ -31,11 +31,12 @@ pub struct SensorValues {
     pub p_s_pa: f64,
 }
 
-/// Error tolerance of the integrator per state: x1 (m), x2 (m/s), p_A, p_B (Pa), x_v (m),
-/// ẋ_v (m/s). Chosen by measurement so that the paper's small signals stay as accurate as the
-/// RK4 plant was against a 1 µs reference (≤ 10⁻⁹ m, ≤ 100 Pa over 50 ms; `tests` below and
+/// Local error tolerance of the integrator per state: x1 (m), x2 (m/s), p_A, p_B (Pa), x_v (m),
+/// ẋ_v (m/s). Chosen by measurement: over 50 ms of the paper's uncertain plant against a 1 µs
+/// reference it leaves 2·10⁻¹⁰ m and 12 Pa, the RK4 plant's order (10⁻¹⁰ m, 20 Pa) and well
+/// inside the 10⁻⁹ m and 100 Pa (`tests::small_signals_are_as_accurate_as_the_rk4_plant`,
 /// docs/control.md, "Plant integration").
-pub const DEFAULT_ATOL: [f64; 6] = [1e-10, 1e-7, 20.0, 20.0, 1e-9, 1e-5];
+pub const DEFAULT_ATOL: [f64; 6] = [3e-9, 3e-6, 300.0, 300.0, 1e-8, 1e-4];
 
 /// The simulated cylinder: parameters, load, state and its own clock.
 #[derive(Clone, Debug)]

@@ -20,7 +20,7 @@ const GAMMA: f64 = 0.572_82;
 const A21: f64 = 2.0;
 const A31: f64 = 1.867_943_637_803_922;
 const A32: f64 = 0.234_444_971_139_915_6;
-const C21: f64 = -7.137_615_036_412_310;
+const C21: f64 = -7.137_615_036_412_31;
 const C31: f64 = 2.580_708_087_951_457;
 const C32: f64 = 0.651_595_007_644_797_5;
 const C41: f64 = -2.137_148_994_382_534;
@@ -30,7 +30,7 @@ const M: [f64; 4] =
     [2.255_570_073_418_735, 0.287_049_326_218_679_2, 0.435_317_943_184_018, 1.093_502_252_409_163];
 const E: [f64; 4] = [
     -0.281_543_193_214_115_5,
-    -0.072_761_991_249_389_20,
+    -0.072_761_991_249_389_2,
     -0.108_219_620_149_531_1,
     -1.093_502_252_409_163,
 ];
@@ -44,11 +44,13 @@ const GAMMAS: [f64; 4] =
 /// of opposite signs (mechanics ↔ pressures), which only grow the later pivots; a pivot below
 /// 10⁻⁶ of 1/(hγ) says otherwise, and the caller then halves the step. (Partial pivoting's row
 /// swaps on unknown indices cost three times the whole factorisation here.)
+// Index loops: the textbook form of the factorisation and the substitutions.
+#[allow(clippy::needless_range_loop)]
 #[inline(always)]
 fn lu<const N: usize>(a: &mut [[f64; N]; N], scale: f64) -> bool {
     for k in 0..N {
         let p = a[k][k];
-        if !(p.abs() > 1e-6 * scale) || !p.is_finite() {
+        if p.abs() <= 1e-6 * scale || !p.is_finite() {
             return false;
         }
         let inv = 1.0 / p;
@@ -65,6 +67,7 @@ fn lu<const N: usize>(a: &mut [[f64; N]; N], scale: f64) -> bool {
 }
 
 /// Solve LU x = b in place (b becomes x).
+#[allow(clippy::needless_range_loop)]
 #[inline(always)]
 fn solve<const N: usize>(a: &[[f64; N]; N], b: &mut [f64; N]) {
     for i in 1..N {
@@ -105,7 +108,7 @@ pub fn try_step<const N: usize, S: System<N>>(
     f0: &[f64; N],
     jac: &[[f64; N]; N],
     h: f64,
-    atol: &[f64; N],
+    inv_atol: &[f64; N],
 ) -> Option<([f64; N], f64)> {
     let dfdt = sys.dfdt(t, y);
     // G = I/(hγ) − J.
@@ -151,7 +154,7 @@ pub fn try_step<const N: usize, S: System<N>>(
     for i in 0..N {
         y1[i] += M[0] * k1[i] + M[1] * k2[i] + M[2] * k3[i] + M[3] * k4[i];
         let e = E[0] * k1[i] + E[1] * k2[i] + E[2] * k3[i] + E[3] * k4[i];
-        err = err.max(e.abs() / atol[i]);
+        err = err.max(e.abs() * inv_atol[i]);
     }
     if !err.is_finite() {
         return None;

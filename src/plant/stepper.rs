@@ -20,6 +20,11 @@ pub trait System<const N: usize> {
     fn project(&self, y: &mut [f64; N]) -> bool;
     /// An upper estimate of the largest eigenvalue magnitude of ∂f/∂y (s⁻¹).
     fn stiffness(&self, jac: &[[f64; N]; N]) -> f64;
+    /// A value whose sign change marks a kink of f (a valve land taking over from another):
+    /// steps are ended just past it, as an error estimate does not see a kink inside a step.
+    fn switch(&self, _y: &[f64; N]) -> f64 {
+        1.0
+    }
 }
 
 /// Counters of the integration, for tests and benchmarks.
@@ -31,6 +36,8 @@ pub struct Stats {
     pub rejected: u64,
     /// Steps taken at the smallest allowed step although the error test failed.
     pub forced: u64,
+    /// Steps shortened to end just past a kink (`System::switch`).
+    pub kinks: u64,
 }
 
 impl Stats {
@@ -44,8 +51,8 @@ impl Stats {
 pub const MIN_STEP_S: f64 = 1e-9;
 
 /// h·|λ|max up to which an explicit step is taken (Dormand–Prince's stability region reaches
-/// about 3.3 on the negative real axis and 3.4 on the imaginary one).
-pub const EXPLICIT_STABILITY: f64 = 2.5;
+/// about 3.3 on the negative real axis, where this plant's fast eigenvalues lie).
+pub const EXPLICIT_STABILITY: f64 = 3.0;
 
 /// Below this stability-limited explicit step (s) the Rosenbrock step is cheaper.
 pub const EXPLICIT_MIN_STEP_S: f64 = 50e-6;
@@ -90,9 +97,12 @@ pub fn integrate<const N: usize, S: System<N>>(
     atol: &[f64; N],
     stats: &mut Stats,
 ) {
+    let inv_atol = atol.map(|a| 1.0 / a);
     let mut t = t0;
     let mut h = mem.first_s.min(max_s);
     let mut first = true;
+    // A step shortened to end at a kink: it says nothing about the step the dynamics allow.
+    let mut to_kink: Option<f64> = None;
     let (mut f, mut jac, mut jac1) = ([0.0; N], [[0.0; N]; N], [[0.0; N]; N]);
     sys.eval(t, y, &mut f, Some(&mut jac));
     while t1 - t > 1e-15 * t1.abs().max(1.0) {
@@ -100,17 +110,31 @@ pub fn integrate<const N: usize, S: System<N>>(
         let explicit = stable_explicit >= EXPLICIT_MIN_STEP_S;
         let cap = if explicit { h.min(stable_explicit) } else { h };
         let remaining = t1 - t;
+        let cap = to_kink.take().map_or(cap, |k| k.min(cap));
         let last = cap >= 0.99 * remaining;
         let step = if last { remaining } else { cap };
         // f and ∂f/∂y at the end of an explicit step come with it.
         let mut f1 = None;
         let tried = if explicit {
-            let (y1, f_end, err) = explicit::try_step(sys, t, y, &f, step, atol, &mut jac1);
+            let (y1, f_end, err) = explicit::try_step(sys, t, y, &f, step, &inv_atol, &mut jac1);
             f1 = Some(f_end);
             Some((y1, err))
         } else {
-            rosenbrock::try_step(sys, t, y, &f, &jac, step, atol)
+            rosenbrock::try_step(sys, t, y, &f, &jac, step, &inv_atol)
         };
+        if let Some((y1, err)) = tried {
+            let (s0, s1) = (sys.switch(y), sys.switch(&y1));
+            if err <= 1.0 && s0 * s1 < 0.0 && step > 1e3 * MIN_STEP_S {
+                // End this step just past the crossing (linear in the switch value): one more
+                // step, and the kink lies on a step boundary.
+                let theta = s0 / (s0 - s1);
+                if theta < 0.999 {
+                    to_kink = Some(step * (theta + 1e-3).min(1.0));
+                    stats.kinks += 1;
+                    continue;
+                }
+            }
+        }
         match tried {
             Some((y1, err)) if err <= 1.0 || step <= MIN_STEP_S => {
                 if explicit {
@@ -167,8 +191,8 @@ mod tests {
 
     impl System<2> for Linear {
         fn eval(&self, t: f64, y: &[f64; 2], f: &mut [f64; 2], jac: Option<&mut [[f64; 2]; 2]>) {
-            for i in 0..2 {
-                f[i] = self.a[i][0] * y[0] + self.a[i][1] * y[1];
+            for (fi, row) in f.iter_mut().zip(&self.a) {
+                *fi = row[0] * y[0] + row[1] * y[1];
             }
             f[1] += (self.omega * t).sin();
             if let Some(j) = jac {
@@ -221,8 +245,8 @@ mod tests {
 
     #[test]
     fn the_rosenbrock_step_is_fourth_order() {
-        // Stiff enough (|λ| ≈ 3·10⁴ s⁻¹) that the explicit step would need < 50 µs.
-        order_of(&Linear { a: [[-3.0e4, 2.0], [-2.0, -1.0]], omega: 3.0 }, false);
+        // Stiff enough (|λ| ≈ 10⁵ s⁻¹) that the explicit step would need < 50 µs.
+        order_of(&Linear { a: [[-1.0e5, 2.0], [-2.0, -1.0]], omega: 3.0 }, false);
     }
 
     #[test]

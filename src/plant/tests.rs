@@ -101,25 +101,47 @@ fn small_signal_run(mut p: Plant) -> Plant {
     p
 }
 
-fn uncertain(x0: State) -> Plant {
-    let params = PlantParams::nominal().with_uncertainty(&Uncertainty::paper());
+fn uncertain(x0: State, valve_natural_hz: Option<f64>) -> Plant {
+    let params = PlantParams {
+        valve_natural_hz,
+        ..PlantParams::nominal().with_uncertainty(&Uncertainty::paper())
+    };
     Plant::new(params, Load::Sine { amplitude_n: 500.0, frequency_hz: 1.0 }, x0)
 }
 
 #[test]
 fn small_signals_are_as_accurate_as_the_rk4_plant() {
+    // The check, against a 1 µs reference: ≤ 1 nm and ≤ 100 Pa after 50 ms, with the
+    // paper's ideal valve and with a spool lag (whose centre crossings are kinks of the flow).
     let x0 = State::new(0.02, 0.0, 0.0);
-    let reference =
-        small_signal_run(uncertain(x0).with_max_substep(1e-6).with_tolerance_scale(1e-3));
-    let p = small_signal_run(uncertain(x0));
-    let (ex, ep) = (
-        (p.position_m() - reference.position_m()).abs(),
-        (p.load_pressure_pa() - reference.load_pressure_pa()).abs(),
-    );
-    assert!(ex < 1e-9, "position error {ex} m");
-    assert!(ep < 100.0, "load pressure error {ep} Pa");
-    let s = p.stats();
-    assert!(s.forced == 0, "{s:?}");
+    for valve in [None, Some(80.0), Some(250.0)] {
+        let reference = small_signal_run(
+            uncertain(x0, valve).with_max_substep(1e-6).with_tolerance_scale(1e-3),
+        );
+        let p = small_signal_run(uncertain(x0, valve));
+        let (ex, ep) = (
+            (p.position_m() - reference.position_m()).abs(),
+            (p.load_pressure_pa() - reference.load_pressure_pa()).abs(),
+        );
+        assert!(ex < 1e-9, "valve {valve:?}: position error {ex} m");
+        assert!(ep < 100.0, "valve {valve:?}: load pressure error {ep} Pa");
+        let s = p.stats();
+        assert!(s.forced == 0 && s.implicit == 0, "{s:?}");
+        assert_eq!(s.kinks > 0, valve.is_some(), "{s:?}");
+    }
+}
+
+#[test]
+fn stepping_allocates_nothing() {
+    // ehs-plant and the daemon's sim bus step the plant inside their real-time loops.
+    let mut p = uncertain(State::new(0.02, 0.0, 0.0), Some(150.0));
+    assert_no_alloc::reset_violation_count();
+    assert_no_alloc::assert_no_alloc(|| {
+        for k in 0..200 {
+            p.step(if k < 100 { 3.0 } else { 1612.0 }, 1e-3);
+        }
+    });
+    assert_eq!(assert_no_alloc::violation_count(), 0);
 }
 
 #[test]
