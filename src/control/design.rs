@@ -1,0 +1,555 @@
+//! `[controller] design = "auto"`: the PPC gains, the estimator's tuning and the limits of the
+//! virtual controls computed from the nominal model, the loop rate and the measurement delay
+//! (docs/control.md, "Designed gains").
+//!
+//! The law and its structure stay those of eq. (11)–(13); what changes with the cylinder are
+//! the numbers. A first guess comes from the three time scales the sampled loop has to respect
+//! (the pressure loop's per-sample gain, the servo valve's lag, the hydraulic resonance); then
+//! a short coordinate search trades bandwidth for robustness. Every candidate is judged by the
+//! linearised sampled loop of `src/analysis.rs` (estimator, delay, valve and all) over the
+//! model's uncertainty box: it must be stable at every corner and every rho, with gain margin
+//! [`MARGIN_NOMINAL`] on the nominal model and [`MARGIN_BOX`] at every corner. Among those, the
+//! search keeps the one with the smallest predicted steady error. It runs before the loop
+//! starts (tens of milliseconds), never on the real-time thread.
+
+use serde::{Deserialize, Serialize};
+
+use super::PpcGains;
+use crate::analysis::{scale_gains, uncertainty_corners, DiscretePlant, LinearLaw, LinearLoop};
+use crate::estimator::{Estimator, EstimatorTuning};
+use crate::params::{PlantParams, Uncertainty};
+
+/// Where the PPC gains come from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DesignMode {
+    /// `[controller.ppc]` as written, missing keys from `PpcGains::default()` (today's
+    /// behaviour; what an old file that has no `design` key gets).
+    #[default]
+    Fixed,
+    /// Designed from `[model]`, the loop rate and the measurement delay; keys written in
+    /// `[controller.ppc]` still override the designed values.
+    Auto,
+}
+
+/// Gain margin required on the nominal model (6 dB) …
+pub const MARGIN_NOMINAL: f64 = 2.0;
+/// … and at every corner of the uncertainty box (3.5 dB).
+pub const MARGIN_BOX: f64 = 1.5;
+
+/// What the design achieved, for the operator (printed by `ehs-sim design`).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct DesignReport {
+    pub rate_hz: f64,
+    pub delay_samples: u32,
+    /// Smallest gain margin over the rho grid, nominal model.
+    pub gain_margin_nominal: f64,
+    /// Smallest gain margin over every corner of the uncertainty box and the rho grid.
+    pub gain_margin_box: f64,
+    /// Largest closed-loop eigenvalue magnitude over box and rho grid (< 1: stable).
+    pub spectral_radius_max: f64,
+    /// The share of the paper's uncertainty box (±50 % β_e, K, b; ±20 % C_tl; ±10 % C_d, ρ)
+    /// the margins hold over: 1 = all of it; less when no gains hold the whole box.
+    pub box_fraction: f64,
+    /// The corner where the margin is smallest.
+    pub worst_corner: Uncertainty,
+    /// −3 dB bandwidth of the position loop, demand to position without the demand's
+    /// velocity fed forward (Hz), nominal model at rho_inf.
+    pub position_bandwidth_hz: f64,
+    /// Position error per newton of a 1 Hz load force (m/N), worst corner at rho_inf.
+    pub load_compliance_1hz_m_per_n: f64,
+    /// Predicted steady error of the design objective (m): that compliance times the reference
+    /// load (30 % of A_p (p_s − p_r)) plus the tracking errors of the paper's high demand.
+    pub predicted_error_m: f64,
+    /// The plant's own time scales the design worked from (Hz).
+    pub hydraulic_hz: f64,
+    pub leakage_pole_hz: f64,
+    pub valve_hz: Option<f64>,
+    /// Candidates the search evaluated.
+    pub candidates: usize,
+}
+
+/// A designed controller: gains, estimator tuning and what they achieve.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Design {
+    pub gains: PpcGains,
+    pub estimator: EstimatorTuning,
+    pub report: DesignReport,
+}
+
+/// The search's coordinates: every designed number follows from these.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Knobs {
+    /// k1, k2, k3 (1/s): the bandwidths of the position, velocity and pressure loops.
+    k1: f64,
+    k2: f64,
+    k3: f64,
+    /// γ r(rho_inf)² / (k1 k2): the weight of the backstepping cross term as a stiffness
+    /// relative to the cascade's own.
+    stiffness: f64,
+    /// Random walks of the Δ2 and Δ3 estimates relative to the defaults' continuous intensity.
+    d2: f64,
+    d3: f64,
+    /// The pressure's process noise relative to the default: how far the estimator trusts the
+    /// valve model over the pressure sensors (tight cylinders need the model).
+    pp: f64,
+    /// Random walk of Δ̇2 relative to [`RATE_REF_MPS3`] (0: no rate state).
+    rate: f64,
+    /// Lead of the Δ2 cancellation relative to the lag it must bridge (2 dt + 1/k3).
+    lead: f64,
+    /// The dynamic surfaces' time constants τ1 = τ2, in sample periods.
+    tau: f64,
+}
+
+/// Δ̇2 random walk per sample at the 1 kHz defaults' k1 = 100 1/s (m/s³).
+const RATE_REF_MPS3: f64 = 100.0;
+
+/// Sample rate the defaults were tuned at; per-sample noises scale as √(dt/DT_REF).
+const DT_REF_S: f64 = 1e-3;
+/// Corners of the uncertainty box used while searching (nominal + β_e, C_tl, flow gain at both
+/// ends); the final check uses all of [`uncertainty_corners`].
+const SEARCH_CORNERS: [usize; 9] = [0, 17, 18, 19, 20, 1, 2, 3, 4];
+
+struct Problem {
+    model: PlantParams,
+    dt_s: f64,
+    base: EstimatorTuning,
+    template: PpcGains,
+    /// Corners and their discretised true plants.
+    corners: Vec<(Uncertainty, DiscretePlant)>,
+    /// r at e = 0 for rho = 1 (r scales as 1/rho).
+    r_unit: f64,
+    /// Load force of the objective (N).
+    load_n: f64,
+    candidates: usize,
+    /// The corner where the last infeasible candidate failed.
+    last_failure: usize,
+}
+
+/// Result of judging one candidate over some corners.
+#[derive(Clone, Copy, Debug)]
+struct Verdict {
+    feasible: bool,
+    objective_m: f64,
+    /// Largest spectral radius seen, and the corner closest to instability at its margin.
+    radius: f64,
+    worst: usize,
+}
+
+impl Problem {
+    fn gains(&self, k: &Knobs) -> PpcGains {
+        let r_inf = self.r_unit / self.template.rho.rho_inf;
+        let k2 = k.k2;
+        PpcGains {
+            k1: k.k1,
+            k2,
+            k3: k.k3,
+            tau1_s: k.tau * self.dt_s,
+            tau2_s: k.tau * self.dt_s,
+            gamma: k.stiffness * k.k1 * k2 / (r_inf * r_inf),
+            disturbance_lead_s: k.lead * (2.0 * self.dt_s + 1.0 / k.k3),
+            ..self.template
+        }
+    }
+
+    /// The estimator's process noises. The Δ estimates are the loop's integral action: their
+    /// bandwidth must follow the loop's. A Kalman filter's bandwidth grows as (q/r)^(1/2n) for
+    /// n integrators between the disturbance and what is measured: n = 2 from Δ2 to x1 (p_L is
+    /// measured), n = 1 from Δ3 to p_L, so σ_Δ2 ∝ k1² and σ_Δ3 ∝ k3 keep them in step with
+    /// the 1 kHz defaults (k1 = 100, k3 = 2000 1/s); d2, d3 move them from there.
+    fn tuning(&self, k: &Knobs) -> EstimatorTuning {
+        let per_sample = (self.dt_s / DT_REF_S).sqrt();
+        let d = EstimatorTuning::default();
+        let g = self.gains(k);
+        EstimatorTuning {
+            velocity_process_mps: d.velocity_process_mps * per_sample,
+            pressure_process_pa: d.pressure_process_pa * per_sample * k.pp,
+            delta2_process_mps2: d.delta2_process_mps2 * per_sample * k.d2 * (g.k1 / 100.0).powi(2),
+            delta3_process_paps: d.delta3_process_paps * per_sample * k.d3 * (g.k3 / 2000.0),
+            // n = 3 integrators from Δ̇2 to x1: σ ∝ k1³.
+            delta2_rate_process_mps3: RATE_REF_MPS3 * per_sample * k.rate * (g.k1 / 100.0).powi(3),
+            ..self.base
+        }
+    }
+
+    fn rhos(&self, full: bool) -> Vec<f64> {
+        let r = self.template.rho;
+        if full {
+            vec![r.rho_inf, (r.rho_inf * r.rho0).sqrt(), r.rho0]
+        } else {
+            vec![r.rho_inf, r.rho0]
+        }
+    }
+
+    /// The law of `k` linearised at `rho` with its k1..k3 scaled by κ.
+    fn law(&self, est: &Estimator, k: &Knobs, rho: f64, kappa: f64) -> LinearLaw {
+        let g = scale_gains(self.gains(k), kappa);
+        LinearLaw::new(est, g, &self.model, &self.tuning(k), rho, self.dt_s)
+    }
+
+    fn radius(&self, corner: usize, law: &LinearLaw) -> f64 {
+        LinearLoop::assemble(&self.corners[corner].1, law, &self.model).spectral_radius()
+    }
+
+    /// Stability with margin at the given corners; objective at the nominal and worst corner.
+    fn judge(&mut self, k: &Knobs, corners: &[usize], full: bool) -> Verdict {
+        self.candidates += 1;
+        let estimator = Estimator::new(self.model, self.tuning(k), self.dt_s);
+        let mut v = Verdict { feasible: true, objective_m: f64::INFINITY, radius: 0.0, worst: 0 };
+        let mut worst_slack = f64::INFINITY;
+        // The corner that failed last is tried first: most candidates that fail, fail there.
+        let mut order: Vec<usize> = corners.to_vec();
+        if let Some(i) = order.iter().position(|&c| c == self.last_failure) {
+            order.swap(0, i);
+        }
+        for rho in self.rhos(full) {
+            let laws =
+                [1.0, MARGIN_NOMINAL, MARGIN_BOX].map(|kappa| self.law(&estimator, k, rho, kappa));
+            for &c in &order {
+                let rk = self.radius(c, &laws[if c == 0 { 1 } else { 2 }]);
+                // While searching, stability at the margin stands for stability at κ = 1 too;
+                // the proof checks both.
+                let r1 = if full { self.radius(c, &laws[0]) } else { 0.0 };
+                v.radius = v.radius.max(r1);
+                if 1.0 - rk < worst_slack {
+                    worst_slack = 1.0 - rk;
+                    v.worst = c;
+                }
+                if !(r1 < 1.0 && rk < 1.0) {
+                    v.feasible = false;
+                    self.last_failure = c;
+                    return v;
+                }
+            }
+        }
+        // Predicted steady error at rho_inf: the tracking errors of the paper's high demand
+        // (25 mm at 0.2, 0.4 and 0.8 Hz) plus the error of the reference load at 1 Hz, on the
+        // nominal model plus the worst of the corners judged.
+        let law = self.law(&estimator, k, self.template.rho.rho_inf, 1.0);
+        let error = |c: usize| {
+            let l = LinearLoop::assemble(&self.corners[c].1, &law, &self.model);
+            let (_, hf) = l.response(1.0);
+            let tracking: f64 =
+                [0.2, 0.4, 0.8].iter().map(|&f| (l.response(f).0 - 1.0).norm() * 0.025).sum();
+            hf.norm() * self.load_n + tracking
+        };
+        let worst = corners.iter().map(|&c| error(c)).fold(0.0, f64::max);
+        v.objective_m = error(0) + worst;
+        v
+    }
+
+    /// Largest κ in 1..20 keeping `corner` stable at `rho` (bisection).
+    fn margin(&self, est: &Estimator, k: &Knobs, corner: usize, rho: f64) -> f64 {
+        let stable = |kappa: f64| self.radius(corner, &self.law(est, k, rho, kappa)) < 1.0;
+        let (mut lo, mut hi) = (1.0f64, 20.0f64);
+        if stable(hi) {
+            return hi;
+        }
+        for _ in 0..12 {
+            let mid = (lo * hi).sqrt();
+            if stable(mid) {
+                lo = mid
+            } else {
+                hi = mid
+            }
+        }
+        lo
+    }
+}
+
+/// Per-sample gain of a first-order lag with pole −a (1/s) over a held sample of dt:
+/// (1 − e^{−a dt})/a (dt itself when a → 0).
+fn held_gain_s(a_per_s: f64, dt_s: f64) -> f64 {
+    if a_per_s * dt_s < 1e-9 {
+        dt_s
+    } else {
+        -(-a_per_s * dt_s).exp_m1() / a_per_s
+    }
+}
+
+/// The first guess: the pressure loop takes half its per-sample error away (k3 φ(a) = 1/2,
+/// the 1 kHz redesign's value) and stays under the valve's bandwidth; the velocity and position
+/// loops follow with the 1 kHz redesign's separations, the velocity loop under a third of the
+/// hydraulic resonance.
+fn first_guess(model: &PlantParams, dt_s: f64) -> Knobs {
+    let c = 4.0 * model.beta_e_pa / model.vt_m3;
+    let a = c * model.ctl_m3ps_pa;
+    let mut k3 = 0.5 / held_gain_s(a, dt_s);
+    if let Some(f) = model.valve_natural_hz {
+        k3 = k3.min(0.5 * std::f64::consts::TAU * f);
+    }
+    let k2 = (k3 / 3.3).min(model.hydraulic_natural_frequency_radps() / 3.0);
+    let k1 = k2 / 6.0;
+    Knobs { k1, k2, k3, stiffness: 1.5, d2: 0.3, d3: 1.0, pp: 1.0, rate: 1.0, lead: 1.2, tau: 0.5 }
+}
+
+/// The load the design objective rejects, as a fraction of the force A_p (p_s − p_r).
+const REFERENCE_LOAD: f64 = 0.3;
+
+/// Box fractions tried in turn when no gains hold the whole box.
+const BOX_FRACTIONS: [f64; 4] = [1.0, 0.5, 0.25, 0.0];
+
+/// Design the PPC gains and the estimator's tuning for `model` sampled every `dt_s` with the
+/// measurement delay and sensor noise of `base` (its four process noises are designed).
+pub fn design(model: &PlantParams, dt_s: f64, base: &EstimatorTuning) -> Result<Design, String> {
+    model.validate().map_err(|e| format!("model.{e}"))?;
+    if !(dt_s.is_finite() && dt_s > 0.0 && dt_s <= 0.01) {
+        return Err(format!("design: the loop period must be within (0, 10] ms, got {dt_s} s"));
+    }
+    let template = PpcGains { compensation: 1.0, ..virtual_limits(model, PpcGains::default()) };
+    let b = template.bounds;
+    let mut candidates = 0;
+    for fraction in BOX_FRACTIONS {
+        let corners = uncertainty_corners(fraction)
+            .into_iter()
+            .map(|u| (u, DiscretePlant::new(&model.with_uncertainty(&u), model, dt_s)))
+            .collect();
+        let mut p = Problem {
+            model: *model,
+            dt_s,
+            base: *base,
+            template,
+            corners,
+            r_unit: (b.e_max_m - b.e_min_m) / (b.e_max_m * -b.e_min_m),
+            load_n: REFERENCE_LOAD * model.ap_m2 * model.supply_drop_pa(),
+            candidates,
+            last_failure: 0,
+        };
+        let found = search(&mut p);
+        candidates = p.candidates;
+        if let Some((best, fin)) = found {
+            let report = report(&p, &best, &fin, fraction);
+            return Ok(Design { gains: p.gains(&best), estimator: p.tuning(&best), report });
+        }
+    }
+    Err(format!(
+        "design: no gains keep the sampled loop stable with gain margin {MARGIN_NOMINAL} on this \
+         model at {:.0} Hz ({candidates} candidates tried)",
+        1.0 / dt_s
+    ))
+}
+
+/// The search over one box: a coarse grid, a coordinate search from its two best points, the
+/// proof on every corner.
+fn search(p: &mut Problem) -> Option<(Knobs, Verdict)> {
+    let guess = first_guess(&p.model, p.dt_s);
+    // Start: a coarse grid of loop speeds around the first guess and of how far the estimator
+    // trusts the valve model (lower gains are not always safer: the Δ estimates are integral
+    // action, so both ends can fail).
+    let mut starts: Vec<(Knobs, Verdict)> = Vec::new();
+    for i in -6..=2 {
+        let s = 2f64.powf(0.5 * f64::from(i));
+        for pp in [1.0, 0.1, 0.01] {
+            let k = Knobs { k1: guess.k1 * s, k2: guess.k2 * s, k3: guess.k3 * s, pp, ..guess };
+            let v = p.judge(&k, &SEARCH_CORNERS, false);
+            if v.feasible {
+                starts.push((k, v));
+            }
+        }
+    }
+    starts.sort_by(|a, b| a.1.objective_m.total_cmp(&b.1.objective_m));
+    let mut found: Option<(Knobs, Verdict)> = None;
+    for (k, v) in starts.into_iter().take(2) {
+        let (k, _) = descend(p, k, v);
+        if let Some((k, fin)) = prove(p, k) {
+            if found.is_none_or(|(_, f)| fin.objective_m < f.objective_m) {
+                found = Some((k, fin));
+            }
+        }
+    }
+    found
+}
+
+/// Coordinate search: multiply one knob at a time, keep what lowers the objective.
+fn descend(p: &mut Problem, mut best: Knobs, mut v: Verdict) -> (Knobs, Verdict) {
+    let mut step = 1.5f64;
+    for _round in 0..2 {
+        let mut improved = true;
+        let mut sweeps = 0;
+        while improved && sweeps < 3 {
+            improved = false;
+            sweeps += 1;
+            for knob in 0..11 {
+                for dir in [step, 1.0 / step] {
+                    let mut k = best;
+                    match knob {
+                        0 => (k.k1, k.k2, k.k3) = (k.k1 * dir, k.k2 * dir, k.k3 * dir),
+                        1 => k.k1 *= dir,
+                        2 => k.k2 *= dir,
+                        3 => k.k3 *= dir,
+                        4 => k.stiffness *= dir,
+                        5 => k.d2 *= dir,
+                        6 => k.d3 *= dir,
+                        7 => k.pp *= dir,
+                        8 => k.rate *= dir,
+                        9 => k.lead *= dir,
+                        _ => k.tau *= dir,
+                    }
+                    // Keep the cascade's loops apart: k3 ≥ 2 k2 ≥ 4 k1.
+                    if k == best || k.k2 < 2.0 * k.k1 || k.k3 < 2.0 * k.k2 {
+                        continue;
+                    }
+                    let w = p.judge(&k, &SEARCH_CORNERS, false);
+                    if w.feasible && w.objective_m < v.objective_m * 0.995 {
+                        best = k;
+                        v = w;
+                        improved = true;
+                        break;
+                    }
+                }
+            }
+        }
+        step = step.sqrt();
+    }
+    (best, v)
+}
+
+/// The proof: every corner, every rho of the grid. Backs off (all loops together) if a corner
+/// the search skipped fails.
+fn prove(p: &mut Problem, mut k: Knobs) -> Option<(Knobs, Verdict)> {
+    let all: Vec<usize> = (0..p.corners.len()).collect();
+    for _ in 0..8 {
+        let fin = p.judge(&k, &all, true);
+        if fin.feasible {
+            return Some((k, fin));
+        }
+        (k.k1, k.k2, k.k3) = (k.k1 * 0.85, k.k2 * 0.85, k.k3 * 0.85);
+    }
+    None
+}
+
+/// The limits of the virtual controls from what the cylinder can do: the velocity demand β1 is
+/// one it can stop from within 10 mm with half its force (and half the valve's no-load
+/// velocity at most), the pressure demand β2 at most 90 % of the supply.
+pub fn virtual_limits(model: &PlantParams, g: PpcGains) -> PpcGains {
+    let brake_mps2 = 0.5 * model.ap_m2 * model.supply_drop_pa() / model.m_kg;
+    let stop_mps = (2.0 * brake_mps2 * 0.010).sqrt();
+    let valve_mps = 0.5 * model.velocity_gain_mps_per_v() * model.u_max_v();
+    PpcGains { beta1_max_mps: stop_mps.min(valve_mps), beta2_max_fraction: 0.9, ..g }
+}
+
+fn report(p: &Problem, k: &Knobs, fin: &Verdict, box_fraction: f64) -> DesignReport {
+    let tuning = p.tuning(k);
+    let estimator = Estimator::new(p.model, tuning, p.dt_s);
+    let rhos = p.rhos(true);
+    let min_over_rho = |c: usize| {
+        rhos.iter().map(|&r| p.margin(&estimator, k, c, r)).fold(f64::INFINITY, f64::min)
+    };
+    let nominal = min_over_rho(0);
+    let worst = min_over_rho(fin.worst);
+    let rho_inf = p.template.rho.rho_inf;
+    let law = p.law(&estimator, k, rho_inf, 1.0);
+    let l0 = LinearLoop::assemble(&p.corners[0].1, &law, &p.model);
+    // Feedback-only −3 dB bandwidth, scanned up to Nyquist.
+    let nyquist = 0.5 / p.dt_s;
+    let mut bw = f64::NAN;
+    let mut f = 0.1;
+    while f < nyquist {
+        if l0.feedback_response(f).norm() < std::f64::consts::FRAC_1_SQRT_2 {
+            bw = f;
+            break;
+        }
+        f *= 1.05;
+    }
+    let lw = LinearLoop::assemble(&p.corners[fin.worst].1, &law, &p.model);
+    let (_, hf) = lw.response(1.0);
+    let c = 4.0 * p.model.beta_e_pa / p.model.vt_m3;
+    DesignReport {
+        rate_hz: 1.0 / p.dt_s,
+        delay_samples: tuning.delay_samples,
+        gain_margin_nominal: nominal,
+        gain_margin_box: worst.min(nominal),
+        spectral_radius_max: fin.radius,
+        box_fraction,
+        worst_corner: p.corners[fin.worst].0,
+        position_bandwidth_hz: bw,
+        load_compliance_1hz_m_per_n: hf.norm(),
+        predicted_error_m: fin.objective_m,
+        hydraulic_hz: p.model.hydraulic_natural_frequency_radps() / std::f64::consts::TAU,
+        leakage_pole_hz: c * p.model.ctl_m3ps_pa / std::f64::consts::TAU,
+        valve_hz: p.model.valve_natural_hz,
+        candidates: p.candidates,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::analysis::linear_gain_margin;
+    use crate::analysis::LoopSetup;
+
+    #[test]
+    fn held_gain_is_dt_for_a_pure_integrator_and_one_over_a_for_a_fast_lag() {
+        assert_eq!(held_gain_s(0.0, 1e-3), 1e-3);
+        assert!((held_gain_s(1e5, 1e-3) - 1e-5).abs() < 1e-12);
+        let exact = (1.0 - (-4.0f64).exp()) / 4000.0;
+        assert!((held_gain_s(4000.0, 1e-3) - exact).abs() < 1e-15);
+    }
+
+    #[test]
+    fn the_papers_cylinder_gets_gains_that_hold_their_margins_at_1_2_and_4_khz() {
+        let model = PlantParams::nominal();
+        for rate_hz in [1000.0, 2000.0, 4000.0] {
+            let dt = 1.0 / rate_hz;
+            let d = design(&model, dt, &EstimatorTuning::default()).unwrap();
+            let r = &d.report;
+            assert_eq!(r.box_fraction, 1.0, "{rate_hz} Hz: {r:?}");
+            assert!(r.gain_margin_nominal >= MARGIN_NOMINAL, "{rate_hz} Hz: {r:?}");
+            assert!(r.gain_margin_box >= MARGIN_BOX, "{rate_hz} Hz: {r:?}");
+            assert!(r.spectral_radius_max < 1.0);
+            d.gains.validate().unwrap();
+            // Checked again from scratch, at rho_inf, on the paper's uncertain plant and on a
+            // corner the search did not use.
+            let corners = uncertainty_corners(1.0);
+            for (u, need) in [
+                (Uncertainty::none(), MARGIN_NOMINAL),
+                (Uncertainty::paper(), MARGIN_BOX),
+                (corners[31], MARGIN_BOX),
+            ] {
+                let s = LoopSetup {
+                    gains: d.gains,
+                    tuning: d.estimator,
+                    truth: model.with_uncertainty(&u),
+                    model,
+                    dt_s: dt,
+                };
+                let m = linear_gain_margin(&s, d.gains.rho.rho_inf);
+                assert!(m >= need, "{rate_hz} Hz, {u:?}: margin {m}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_issues_cylinders_get_gains_over_the_whole_box() {
+        let n = PlantParams::nominal();
+        for (name, model) in [
+            ("mass x3", PlantParams { m_kg: 3.0 * n.m_kg, ..n }),
+            ("mass x10", PlantParams { m_kg: 10.0 * n.m_kg, ..n }),
+            ("leakage /10", PlantParams { ctl_m3ps_pa: n.ctl_m3ps_pa / 10.0, ..n }),
+            ("80 Hz valve", PlantParams { valve_natural_hz: Some(80.0), ..n }),
+        ] {
+            let d = design(&model, 1e-3, &EstimatorTuning::default()).unwrap();
+            assert_eq!(d.report.box_fraction, 1.0, "{name}: {:?}", d.report);
+            assert!(d.report.gain_margin_box >= MARGIN_BOX, "{name}: {:?}", d.report);
+        }
+        // A tight cylinder (leakage /100: a lightly damped 300 Hz resonance) holds the margins
+        // over half the box at 1 kHz and over all of it at 2 kHz.
+        let tight = PlantParams { ctl_m3ps_pa: n.ctl_m3ps_pa / 100.0, ..n };
+        for (rate_hz, fraction) in [(1000.0, 0.5), (2000.0, 1.0)] {
+            let d = design(&tight, 1.0 / rate_hz, &EstimatorTuning::default()).unwrap();
+            assert!(d.report.box_fraction >= fraction, "{rate_hz} Hz: {:?}", d.report);
+        }
+    }
+
+    #[test]
+    fn virtual_control_limits_follow_what_the_cylinder_can_do() {
+        let n = PlantParams::nominal();
+        let light = virtual_limits(&n, PpcGains::default());
+        let heavy = virtual_limits(&PlantParams { m_kg: 60.0, ..n }, PpcGains::default());
+        // The heavy one stops from its limit within 10 mm with half its force, too.
+        let brake = 0.5 * n.ap_m2 * n.supply_drop_pa() / 60.0;
+        assert!((heavy.beta1_max_mps.powi(2) / (2.0 * brake) - 0.010).abs() < 1e-9);
+        assert!(heavy.beta1_max_mps < light.beta1_max_mps);
+        assert_eq!(heavy.beta2_max_fraction, 0.9);
+    }
+}
