@@ -10,7 +10,7 @@ use crate::estimator::EstimatorTuning;
 use crate::params::PlantParams;
 
 /// The controller section: which one runs, and the gains of both.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(try_from = "RawSpec")]
 pub struct ControllerSpec {
     pub kind: ControllerKind,
@@ -48,6 +48,16 @@ impl TryFrom<RawSpec> for ControllerSpec {
     fn try_from(r: RawSpec) -> Result<Self, String> {
         let ppc = overlay(&PpcGains::default(), r.ppc.clone(), "controller.ppc")?;
         Ok(Self { kind: r.kind, design: r.design, ppc, pi: r.pi, ppc_keys: r.ppc })
+    }
+}
+
+/// Equal when they run the same controller: with `design = "fixed"` the keys that were written
+/// are only how `ppc` was given (a file that spells out the defaults equals the built-in spec);
+/// with `"auto"` they are overrides still to apply, so they count.
+impl PartialEq for ControllerSpec {
+    fn eq(&self, o: &Self) -> bool {
+        (self.kind, self.design, &self.ppc, &self.pi) == (o.kind, o.design, &o.ppc, &o.pi)
+            && (self.design == DesignMode::Fixed || self.ppc_keys == o.ppc_keys)
     }
 }
 
