@@ -296,10 +296,25 @@ pub enum ConfigError {
 impl AxisConfig {
     /// Parses TOML text and validates it; `Err` is a message naming the field.
     pub fn from_toml(text: &str) -> Result<Self, String> {
-        let c: AxisConfig =
-            toml::from_str(text).map_err(|e| e.to_string().trim_end().to_owned())?;
+        let c = Self::parse(text)?;
         c.validate()?;
         c.designed()
+    }
+
+    /// The typed parse (its errors name line and key), then what depends on other sections:
+    /// the supervisor's limits that are not given follow `[limits]`.
+    fn parse(text: &str) -> Result<Self, String> {
+        let mut c: AxisConfig =
+            toml::from_str(text).map_err(|e| e.to_string().trim_end().to_owned())?;
+        let raw: toml::Table = toml::from_str(text).map_err(|e| e.to_string())?;
+        let l = c.limits;
+        c.supervisor.follow_limits(
+            raw.get("supervisor").and_then(|v| v.as_table()),
+            l.position_min_m,
+            l.position_max_m,
+            l.pressure_max_pa,
+        );
+        Ok(c)
     }
 
     /// `[controller] design = "auto"`: the PPC gains and the estimator's process noises
@@ -316,10 +331,8 @@ impl AxisConfig {
         let shown = path.display().to_string();
         let text = std::fs::read_to_string(path)
             .map_err(|source| ConfigError::Read { path: shown.clone(), source })?;
-        let mut c: AxisConfig = toml::from_str(&text).map_err(|e| ConfigError::Invalid {
-            path: shown.clone(),
-            message: e.to_string().trim_end().to_owned(),
-        })?;
+        let mut c = Self::parse(&text)
+            .map_err(|message| ConfigError::Invalid { path: shown.clone(), message })?;
         let dir = path.parent().unwrap_or(Path::new("."));
         c.reference = c.reference.with_base_dir(dir);
         if let LoadSpec::File { path: p } = &c.sim.load {
@@ -337,7 +350,6 @@ impl AxisConfig {
         self.telemetry.validate(self.loop_.rate_hz)?;
         // The other programs' sections of the shared file: --check-config checks them too.
         self.logger.validate()?;
-        self.supervisor.validate()?;
         if self.bus.kind == BusKind::Can && self.bus.interface.is_empty() {
             return Err("bus.interface must name a CAN interface (e.g. \"vcan0\")".into());
         }
@@ -392,6 +404,8 @@ impl AxisConfig {
                 return Err(format!("limits.command_max_v must be positive, got {u}"));
             }
         }
+        // After [limits]: the supervisor's band follows them (follow_limits).
+        self.supervisor.validate()?;
         self.check_valve_scale()?;
         let s = &self.safety;
         if s.stale_cycles == 0 {
@@ -583,5 +597,30 @@ mod tests {
         AxisConfig::from_toml("[limits]\ncommand_max_v = 800\n").unwrap();
         let e = AxisConfig::from_toml("[sim]\ncorrupt_every = 0\n").unwrap_err();
         assert!(e.contains("sim.corrupt_every"), "{e}");
+    }
+
+    /// Issue 14, point 8: a tightened `[limits]` moves the supervisor's band with it (still
+    /// inside, so its interlock comes first); what `[supervisor]` sets is kept.
+    #[test]
+    fn supervisor_limits_follow_the_daemon_limits() {
+        let d = AxisConfig::from_toml("").unwrap();
+        assert_eq!(d.supervisor, SupervisorConfig::default(), "defaults are the derived values");
+        let c = AxisConfig::from_toml(
+            "[reference]\nkind = \"hold_present\"\n\
+             [limits]\nposition_min_m = -0.03\nposition_max_m = 0.01\npressure_max_pa = 9e6\n",
+        )
+        .unwrap();
+        let (p, q) = (c.supervisor.position, c.supervisor.pressure);
+        assert!((p.min_m - (-0.029)).abs() < 1e-12 && (p.max_m - 0.009).abs() < 1e-12, "{p:?}");
+        assert!((q.max_pa - 8.4e6).abs() < 1e-6, "{q:?}");
+        let c = AxisConfig::from_toml(
+            "[reference]\nkind = \"hold_present\"\n\
+             [limits]\nposition_min_m = -0.03\nposition_max_m = 0.03\n\
+             [supervisor.position]\nmax_m = 0.02\n[supervisor.pressure]\nmax_pa = 5e6\n",
+        )
+        .unwrap();
+        let (p, q) = (c.supervisor.position, c.supervisor.pressure);
+        assert_eq!((p.max_m, q.max_pa), (0.02, 5e6), "given keys are kept");
+        assert!((p.min_m - (-0.0285)).abs() < 1e-12, "the key not given follows: {p:?}");
     }
 }

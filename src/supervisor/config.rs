@@ -55,7 +55,8 @@ pub struct PositionLimit {
 }
 
 impl Default for PositionLimit {
-    /// Inside the daemon's own default `[limits]` of ±0.1 m, so the graded action comes first.
+    /// Inside the daemon's own default `[limits]` of ±0.1 m, so the graded action comes first
+    /// (an axis config replaces the band by [`SupervisorConfig::follow_limits`]).
     fn default() -> Self {
         Self {
             action: Action::Interlock,
@@ -211,7 +212,41 @@ fn debounce(key: &str, n: u32) -> Result<(), String> {
     Ok(())
 }
 
+/// Share of the `[limits]` position band the supervisor's default band stays inside, at each
+/// end: its interlock comes before the daemon's latched fault (2.5 % of ±0.1 m = 5 mm).
+pub const POSITION_MARGIN: f64 = 0.025;
+/// The supervisor's default pressure limit as a share of `limits.pressure_max_pa` (14 of 15 MPa).
+pub const PRESSURE_SHARE: f64 = 14.0 / 15.0;
+
 impl SupervisorConfig {
+    /// The supervisor's position and pressure limits that `given` (the raw `[supervisor]`
+    /// table, if any) does not set follow the daemon's `[limits]`, just inside them: a rig
+    /// that tightens `[limits]` gets a supervisor that trips first, without a second edit.
+    pub fn follow_limits(
+        &mut self,
+        given: Option<&toml::Table>,
+        position_min_m: f64,
+        position_max_m: f64,
+        pressure_max_pa: f64,
+    ) {
+        let set = |section: &str, key: &str| {
+            given
+                .and_then(|t| t.get(section))
+                .and_then(|s| s.as_table())
+                .is_some_and(|s| s.contains_key(key))
+        };
+        let margin = POSITION_MARGIN * (position_max_m - position_min_m);
+        if !set("position", "min_m") {
+            self.position.min_m = position_min_m + margin;
+        }
+        if !set("position", "max_m") {
+            self.position.max_m = position_max_m - margin;
+        }
+        if !set("pressure", "max_pa") {
+            self.pressure.max_pa = PRESSURE_SHARE * pressure_max_pa;
+        }
+    }
+
     /// Checks values serde cannot; every message starts with the key's dotted path.
     pub fn validate(&self) -> Result<(), String> {
         positive("telemetry_timeout_ms", self.telemetry_timeout_ms)?;
