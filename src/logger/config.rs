@@ -66,6 +66,12 @@ pub struct LoggerConfig {
     pub compress: bool,
     /// Record the history (up to 1000 samples) a late-starting logger is handed at connect.
     pub record_history: bool,
+    /// Retention: the oldest files of this instance in `dir` are removed (at start and at each
+    /// rotation) while all of them together exceed this many MiB (0 = keep everything). At
+    /// ≈ 0.8 GB per hour of 1 kHz MCAP, the default 20 GiB keeps about a day.
+    pub keep_mb: f64,
+    /// Retention by age: files last written more than this many days ago are removed (0 = off).
+    pub keep_days: f64,
 }
 
 impl Default for LoggerConfig {
@@ -81,6 +87,8 @@ impl Default for LoggerConfig {
             flush_ms: 500.0,
             compress: true,
             record_history: true,
+            keep_mb: 20_480.0,
+            keep_days: 0.0,
         }
     }
 }
@@ -91,7 +99,12 @@ impl LoggerConfig {
         if self.dir.as_os_str().is_empty() {
             return Err("logger.dir must name a folder".into());
         }
-        for (key, v) in [("rotate_mb", self.rotate_mb), ("rotate_s", self.rotate_s)] {
+        for (key, v) in [
+            ("rotate_mb", self.rotate_mb),
+            ("rotate_s", self.rotate_s),
+            ("keep_mb", self.keep_mb),
+            ("keep_days", self.keep_days),
+        ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!("logger.{key} must be >= 0 (0 = off), got {v}"));
             }
@@ -124,6 +137,15 @@ impl LoggerConfig {
     /// Size limit in bytes, if any.
     pub fn rotate_bytes(&self) -> Option<u64> {
         (self.rotate_mb > 0.0).then_some((self.rotate_mb * 1024.0 * 1024.0) as u64)
+    }
+
+    /// What [`Retention`](super::rotate::Retention) keeps.
+    pub fn retention(&self) -> super::rotate::Retention {
+        super::rotate::Retention {
+            max_bytes: (self.keep_mb > 0.0).then_some((self.keep_mb * 1024.0 * 1024.0) as u64),
+            max_age: (self.keep_days > 0.0)
+                .then(|| std::time::Duration::from_secs_f64(self.keep_days * 86_400.0)),
+        }
     }
 
     /// Age limit in ns, if any.

@@ -121,6 +121,16 @@ impl Recorder {
         } else {
             None
         };
+        // Retention, with the new files already there (they stay): the oldest files go.
+        let open: Vec<PathBuf> = self.stats.files.iter().rev().take(3).cloned().collect();
+        let removed =
+            self.cfg.retention().prune(&self.cfg.dir, &self.instance, &open, SystemTime::now());
+        let why = if removed.is_empty() {
+            why
+        } else {
+            tracing::info!(files = removed.len(), "logger retention: removed the oldest files");
+            format!("{why}; retention removed {} old file(s)", removed.len())
+        };
         self.current = match (&mcap, &csv) {
             (Some(m), _) => m.path().display().to_string(),
             (None, Some(c)) => c.path().display().to_string(),
@@ -401,5 +411,41 @@ mod tests {
         }
         let st = r.close(700, "test").unwrap();
         assert!(st.files.len() > 3, "rotated: {:?}", st.files);
+    }
+
+    /// Issue 14, point 8: with `keep_mb`, rotation removes the oldest files, so the folder
+    /// stays bounded however long the logger runs; the files being written are never removed.
+    #[test]
+    fn retention_bounds_the_folder() {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = LoggerConfig {
+            dir: dir.path().to_path_buf(),
+            format: crate::logger::Format::Csv,
+            rotate_mb: 0.02,
+            keep_mb: 0.08,
+            ..LoggerConfig::default()
+        };
+        let mut r = Recorder::open(&cfg, "m", 0).unwrap();
+        let mut most = 0u64;
+        for c in 0..3000 {
+            r.telemetry(&sample(c), false).unwrap();
+            if c % 50 == 49 {
+                r.tick(c).unwrap();
+                let total: u64 = std::fs::read_dir(dir.path())
+                    .unwrap()
+                    .filter_map(|e| e.ok()?.metadata().ok())
+                    .map(|m| m.len())
+                    .sum();
+                most = most.max(total);
+                let current = resume::read(dir.path(), "m").unwrap();
+                assert!(dir.path().join(Path::new(&current.file).file_name().unwrap()).exists());
+            }
+        }
+        let st = r.close(3000, "test").unwrap();
+        let left = std::fs::read_dir(dir.path()).unwrap().count();
+        assert!(st.files.len() > 20, "rotated often: {}", st.files.len());
+        assert!(left < st.files.len() / 2, "old files removed: {left} of {}", st.files.len());
+        // keep_mb plus the file being filled (rotate_mb) and the mark.
+        assert!(most < ((0.08 + 0.03) * 1048576.0) as u64, "folder peaked at {most} bytes");
     }
 }

@@ -48,6 +48,79 @@ pub fn free_stem(
     }
 }
 
+/// Which old files of an instance to remove (`logger.keep_mb`, `logger.keep_days`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Retention {
+    /// Most bytes the instance's files in the folder may take together.
+    pub max_bytes: Option<u64>,
+    /// Files last written longer ago than this go.
+    pub max_age: Option<std::time::Duration>,
+}
+
+/// True for a file this logger writes for `instance`: `<instance>-<YYYYMMDDTHHMMSSZ>-<seq>`
+/// with extension `.mcap`, `.csv` or `.events.csv` (another instance's, whose name only
+/// starts the same, is not).
+fn is_log_of(name: &str, instance: &str) -> bool {
+    let Some(rest) = name.strip_prefix(instance).and_then(|r| r.strip_prefix('-')) else {
+        return false;
+    };
+    let b = rest.as_bytes();
+    let stamp_ok = b.len() > 21
+        && b[..8].iter().all(u8::is_ascii_digit)
+        && b[8] == b'T'
+        && b[9..15].iter().all(u8::is_ascii_digit)
+        && b[15] == b'Z'
+        && b[16] == b'-'
+        && b[17..21].iter().all(u8::is_ascii_digit);
+    stamp_ok && [".mcap", ".csv", ".events.csv"].contains(&&rest[21..])
+}
+
+impl Retention {
+    /// Removes the oldest files of `instance` in `dir` (by name, which sorts by start time)
+    /// until what is left is within the limits; `keep` (the files being written) always stays.
+    /// Returns the files removed; a file that cannot be removed is skipped, not an error.
+    pub fn prune(
+        &self,
+        dir: &Path,
+        instance: &str,
+        keep: &[PathBuf],
+        now: SystemTime,
+    ) -> Vec<PathBuf> {
+        if self.max_bytes.is_none() && self.max_age.is_none() {
+            return Vec::new();
+        }
+        let Ok(entries) = std::fs::read_dir(dir) else { return Vec::new() };
+        let mut files: Vec<(String, u64, SystemTime)> = entries
+            .filter_map(Result::ok)
+            .filter_map(|e| {
+                let name = e.file_name().into_string().ok()?;
+                let m = e.metadata().ok()?;
+                (m.is_file() && is_log_of(&name, instance))
+                    .then(|| (name, m.len(), m.modified().unwrap_or(now)))
+            })
+            .filter(|(n, ..)| !keep.iter().any(|k| k.file_name().is_some_and(|f| f == n.as_str())))
+            .collect();
+        files.sort();
+        let mut total: u64 = files.iter().map(|f| f.1).sum::<u64>()
+            + keep.iter().filter_map(|k| std::fs::metadata(k).ok()).map(|m| m.len()).sum::<u64>();
+        let mut removed = Vec::new();
+        for (name, len, modified) in files {
+            let too_old =
+                self.max_age.is_some_and(|a| now.duration_since(modified).is_ok_and(|age| age > a));
+            let too_big = self.max_bytes.is_some_and(|m| total > m);
+            if !(too_old || too_big) {
+                continue;
+            }
+            let p = dir.join(&name);
+            if std::fs::remove_file(&p).is_ok() {
+                total -= len;
+                removed.push(p);
+            }
+        }
+        removed
+    }
+}
+
 /// When to start a new file.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct RotatePolicy {
@@ -84,6 +157,50 @@ mod tests {
         assert!(p.due(1000, 100, 200));
         assert!(p.due(0, 100, 5_100));
         assert!(!RotatePolicy::default().due(u64::MAX, 0, u64::MAX));
+    }
+
+    #[test]
+    fn log_names_of_one_instance_only() {
+        assert!(is_log_of("axis1-20261217T053000Z-0003.mcap", "axis1"));
+        assert!(is_log_of("axis1-20261217T053000Z-0003.events.csv", "axis1"));
+        assert!(!is_log_of("axis10-20261217T053000Z-0003.mcap", "axis1"), "another instance");
+        assert!(!is_log_of("axis1-20261217T053000Z-0003.mcap.tmp", "axis1"));
+        assert!(!is_log_of("axis1.resume", "axis1"));
+        assert!(!is_log_of("axis1-notes.txt", "axis1"));
+    }
+
+    /// Oldest first until the total fits; the open file, other instances and other files stay;
+    /// by age, whatever was last written too long ago.
+    #[test]
+    fn retention_removes_the_oldest_files_of_the_instance() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        let names = [
+            "ax-20261201T000000Z-0000.mcap",
+            "ax-20261202T000000Z-0000.mcap",
+            "ax-20261203T000000Z-0000.csv",
+            "ax-20261204T000000Z-0000.mcap",
+        ];
+        for n in names {
+            std::fs::write(d.join(n), [0u8; 1000]).unwrap();
+        }
+        std::fs::write(d.join("ax1-20261130T000000Z-0000.mcap"), [0u8; 5000]).unwrap();
+        std::fs::write(d.join("notes.txt"), [0u8; 5000]).unwrap();
+        let open = d.join("ax-20261205T000000Z-0000.mcap");
+        std::fs::write(&open, [0u8; 1000]).unwrap();
+        let r = Retention { max_bytes: Some(3000), max_age: None };
+        let gone = r.prune(d, "ax", std::slice::from_ref(&open), SystemTime::now());
+        let gone: Vec<_> = gone.iter().map(|p| p.file_name().unwrap().to_str().unwrap()).collect();
+        assert_eq!(gone, names[..2], "the two oldest: 5000 -> 3000 bytes");
+        for keep in [&names[2], &names[3], "ax1-20261130T000000Z-0000.mcap", "notes.txt"] {
+            assert!(d.join(keep).exists(), "{keep}");
+        }
+        assert!(open.exists());
+        let later = SystemTime::now() + Duration::from_secs(3 * 86_400);
+        let r = Retention { max_bytes: None, max_age: Some(Duration::from_secs(86_400)) };
+        assert_eq!(r.prune(d, "ax", std::slice::from_ref(&open), later).len(), 2);
+        assert!(open.exists() && d.join("notes.txt").exists());
+        assert!(Retention::default().prune(d, "ax", &[], later).is_empty());
     }
 
     #[test]
