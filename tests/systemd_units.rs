@@ -8,12 +8,13 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-const UNITS: [&str; 5] = [
+const UNITS: [&str; 6] = [
     "ehsd@.service",
     "ehs-logger@.service",
     "ehs-supervisor@.service",
     "ehs-plant@.service",
     "ehsd-rig@.target",
+    "ehsd-can@.service",
 ];
 
 /// Exposure budgets (issue 5): ehsd needs CAN and RT, the logger neither.
@@ -45,7 +46,7 @@ fn staged() -> tempfile::TempDir {
     let dir = tempfile::tempdir().unwrap();
     let bin = dir.path().join("bin");
     std::fs::create_dir(&bin).unwrap();
-    for b in ["ehsd", "ehs-logger", "ehs-supervisor", "ehs-plant"] {
+    for b in ["ehsd", "ehs-logger", "ehs-supervisor", "ehs-plant", "can-up"] {
         let p = bin.join(b);
         std::fs::write(&p, "#!/bin/sh\nexit 0\n").unwrap();
         use std::os::unix::fs::PermissionsExt;
@@ -53,7 +54,9 @@ fn staged() -> tempfile::TempDir {
     }
     for u in UNITS {
         let text = std::fs::read_to_string(units_dir().join(u)).unwrap();
-        let text = text.replace("/usr/local/bin/", &format!("{}/", bin.display()));
+        let text = text
+            .replace("/usr/local/bin/", &format!("{}/", bin.display()))
+            .replace("/usr/local/lib/ehsd/", &format!("{}/", bin.display()));
         std::fs::write(dir.path().join(u), text).unwrap();
     }
     dir
@@ -77,6 +80,7 @@ fn units_verify_clean_as_templates_and_instances() {
     args.push("./ehsd-rig@axis1.target".into());
     args.push("./ehsd@axis1.service".into());
     args.push("./ehs-plant@axis1.service".into());
+    args.push("./ehsd-can@can0.service".into());
     let a: Vec<&str> = args.iter().map(String::as_str).collect();
     let (ok, out) = run(dir.path(), &a);
     assert!(ok, "systemd-analyze verify failed:\n{out}");
