@@ -40,8 +40,9 @@ class Daemon:
         self.root = str(tmp / "iox2")
         self.config = tmp / "ehsd.toml"
         # A host stall must not latch the "stall" fault: these tests are about the interface.
+        # The simulated bench enables by itself (start_enabled; a rig's config never does).
         self.config.write_text(
-            f'[rt]\npolicy = "best_effort"\n[safety]\nmax_missed_periods = 0\n{extra}\n'
+            f'[rt]\npolicy = "best_effort"\n[safety]\nmax_missed_periods = 0\nstart_enabled = true\n{extra}\n'
             f'[telemetry]\ninstance = "{self.instance}"\nroot_path = "{self.root}"\n'
         )
         self.summary = tmp / "summary.json"
