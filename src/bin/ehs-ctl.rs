@@ -299,7 +299,7 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> Result<ExitCode, Failure> {
     let (kind, req) = request(&cli.cmd).map_err(|e| fail(EXIT_USAGE, e))?;
     let (names, opts) = ipc(&cli).map_err(|e| fail(EXIT_USAGE, e))?;
-    let root = opts.root_path.clone().unwrap_or_else(|| services::default_root().to_path_buf());
+    let root = services::effective_root(&opts);
     let no_daemon = |e: &dyn std::fmt::Display| {
         let m = format!("{e} (instance {:?}, root {})", names.instance, root.display());
         fail(EXIT_NO_DAEMON, m)

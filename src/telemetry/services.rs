@@ -172,6 +172,16 @@ pub fn ipc_config(opts: &IpcOptions) -> Result<Config, IpcError> {
     Ok(cfg)
 }
 
+/// The iceoryx2 root the processes of `opts` meet under: the replaced root, else the one of
+/// iceoryx2's global config file (`/etc/iceoryx2/iceoryx2.toml` on an installed rig), else
+/// iceoryx2's default. What error messages name, so an operator sees where a tool looked.
+pub fn effective_root(opts: &IpcOptions) -> std::path::PathBuf {
+    match ipc_config(opts) {
+        Ok(cfg) => std::path::PathBuf::from(cfg.global.root_path().to_string()),
+        Err(_) => opts.root_path.clone().unwrap_or_else(|| default_root().to_path_buf()),
+    }
+}
+
 /// Creates a node named `name` with the signal handling left to the program (ehsd has its
 /// own SIGTERM handler). Node creation also removes resources of dead nodes (a `kill -9`ed
 /// process), so a restart just works.
