@@ -192,7 +192,7 @@ mod tests {
         let gone = r.prune(d, "ax", std::slice::from_ref(&open), SystemTime::now());
         let gone: Vec<_> = gone.iter().map(|p| p.file_name().unwrap().to_str().unwrap()).collect();
         assert_eq!(gone, names[..2], "the two oldest: 5000 -> 3000 bytes");
-        for keep in [&names[2], &names[3], "ax1-20261130T000000Z-0000.mcap", "notes.txt"] {
+        for keep in [names[2], names[3], "ax1-20261130T000000Z-0000.mcap", "notes.txt"] {
             assert!(d.join(keep).exists(), "{keep}");
         }
         assert!(open.exists());
