@@ -14,6 +14,7 @@ pub mod ctl;
 pub mod daemon;
 pub mod estimator;
 pub mod histogram;
+pub mod ident;
 pub mod load;
 pub mod logger;
 pub mod logging;

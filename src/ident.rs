@@ -1,0 +1,454 @@
+//! Plant identification from a closed-loop run (issue 10): the physical parameters of eq. (1)
+//! fitted to measured position, load pressure and applied valve command.
+//!
+//! Equation error, linear in the parameters, after one zero-phase low-pass applied to every
+//! signal and regressor alike (a linear filter commutes with the linear-in-parameters
+//! equations, so the fit is unbiased by it; it only removes the sensor noise that numerical
+//! differentiation would amplify):
+//!
+//! - load flow (eq. 1, third row): `A_p ẋ = k_q·φ(u_v, p_L) − C_tl p_L − (V_t/4β_e) ṗ_L`, with
+//!   `φ = u_v √(p_s − p_r − sgn(u_v) p_L)` and `u_v` the spool's response to the command (valve
+//!   natural frequency, damping and the loop's delay chosen by the smallest residual over a grid);
+//! - force balance (second row): `A_p p_L = m ẍ + b ẋ + K x + F_c sgn(ẋ) + F_0`.
+//!
+//! `A_p`, `V_t`, `p_s`, `p_r` come from a base model (datasheet geometry, the supply's gauge);
+//! everything else is fitted, except β_e, which this experiment cannot separate from the flow
+//! law's own error (see [`Identified::beta_e_pa`]): the base model's value is kept. Standard deviations are those of least squares with white
+//! residuals: optimistic for coloured ones, a lower bound. Pure computation: no I/O.
+
+use nalgebra::{DMatrix, DVector};
+
+use crate::params::PlantParams;
+
+/// One logged run, sampled every `dt_s`.
+#[derive(Clone, Debug, Default)]
+pub struct Record {
+    pub dt_s: f64,
+    /// Measured piston position (m).
+    pub x_m: Vec<f64>,
+    /// Measured load pressure p_A − p_B (Pa).
+    pub p_l_pa: Vec<f64>,
+    /// Valve command applied in each sample (model V, after saturation).
+    pub u_v: Vec<f64>,
+}
+
+impl Record {
+    /// The longest run of enabled samples in consecutive periods of a log (ehs-logger's MCAP, decoded),
+    /// with the measured position, load pressure and applied command. `None` if no sample
+    /// was enabled.
+    pub fn from_log(samples: &[crate::logger::json::Decoded], dt_s: f64) -> Option<Self> {
+        use crate::telemetry::codes::DaemonState;
+        use crate::telemetry::sample::field_index;
+        let [x, p, u, st, period] = ["x1_meas_m", "p_l_pa", "u_v", "state", "period"]
+            .map(|n| field_index(n).expect("a telemetry field"));
+        // Consecutive periods, not cycles: a stall of the host skips periods (the plant moved
+        // on with the held command) but not cycle numbers.
+        let enabled = f64::from(DaemonState::Enabled as u8);
+        let (mut best, mut start) = ((0, 0), None::<usize>);
+        for i in 0..=samples.len() {
+            let on = samples.get(i).is_some_and(|s| s.values[st] == enabled)
+                && start.is_none_or(|s0| {
+                    samples[i].values[period] == samples[s0].values[period] + (i - s0) as f64
+                });
+            match (on, start) {
+                (true, None) => start = Some(i),
+                (false, Some(s0)) => {
+                    if i - s0 > best.1 - best.0 {
+                        best = (s0, i);
+                    }
+                    // A gap ends a run; the sample after it may start the next one.
+                    start = samples.get(i).filter(|s| s.values[st] == enabled).map(|_| i);
+                }
+                _ => {}
+            }
+        }
+        let run = &samples[best.0..best.1];
+        (!run.is_empty()).then(|| Record {
+            dt_s,
+            x_m: run.iter().map(|s| s.values[x]).collect(),
+            p_l_pa: run.iter().map(|s| s.values[p]).collect(),
+            u_v: run.iter().map(|s| s.values[u]).collect(),
+        })
+    }
+}
+
+/// What the fit found, each with its standard deviation.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Identified {
+    /// The base model with the fitted parameters written in.
+    pub model: PlantParams,
+    /// Flow gain C_d w K_sv / √ρ (m³/s per V per √Pa) and its standard deviation.
+    pub flow_gain: (f64, f64),
+    /// The bulk modulus the load-flow equation suggests, if positive. **Not written into
+    /// `model`** (which keeps the base β_e): under a position loop the compressibility flow
+    /// (V_t/4β_e)·ṗ_L is a fraction (ω/ω_h)² of the piston flow, below 1 % for a loop of a few
+    /// Hz against a 300 Hz cylinder, so any 0.1 % mismatch of the flow law moves it by tens of
+    /// percent (measured on the two-chamber plant: +37 % and +108 %; docs/commissioning.md).
+    pub beta_e_pa: Option<(f64, f64)>,
+    pub ctl_m3ps_pa: (f64, f64),
+    pub m_kg: (f64, f64),
+    pub b_nspm: (f64, f64),
+    pub k_npm: (f64, f64),
+    pub coulomb_n: (f64, f64),
+    /// Constant force (N) the fit attributes to a load or an offset of the pressure sensors.
+    pub offset_n: f64,
+    /// `None`: the ideal valve fitted best.
+    pub valve_natural_hz: Option<f64>,
+    pub valve_damping: f64,
+    /// Samples between the logged command and the flow it makes.
+    pub delay_samples: usize,
+    /// 1 − R² of the flow and force equations (0 = perfect).
+    pub flow_misfit: f64,
+    pub force_misfit: f64,
+    /// Share of samples with the command at the valve's rail.
+    pub saturated_fraction: f64,
+}
+
+/// Tuning of the fit.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct IdentOptions {
+    /// Cut-off of the zero-phase low-pass (Hz).
+    pub cutoff_hz: f64,
+    /// Seconds dropped at each end (filter transients).
+    pub trim_s: f64,
+    /// Velocity below which Coulomb friction is taken as smoothly switching (m/s).
+    pub stiction_velocity_mps: f64,
+}
+
+impl Default for IdentOptions {
+    fn default() -> Self {
+        Self { cutoff_hz: 60.0, trim_s: 0.3, stiction_velocity_mps: 1e-3 }
+    }
+}
+
+/// Valve natural frequencies tried (Hz); `None` is the ideal valve.
+const VALVE_GRID_HZ: [Option<f64>; 12] = [
+    None,
+    Some(40.0),
+    Some(60.0),
+    Some(80.0),
+    Some(100.0),
+    Some(130.0),
+    Some(160.0),
+    Some(200.0),
+    Some(250.0),
+    Some(320.0),
+    Some(400.0),
+    Some(500.0),
+];
+const DAMPING_GRID: [f64; 3] = [0.5, 0.7, 1.0];
+const MAX_DELAY: usize = 3;
+
+/// Why a run cannot be identified.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum IdentError {
+    #[error("too short: {0:.2} s of data, at least 2 s needed")]
+    TooShort(f64),
+    #[error("signals of different lengths (x {x}, p_L {p}, u {u})")]
+    Lengths { x: usize, p: usize, u: usize },
+    #[error("not finite: sample {0} holds NaN or infinity")]
+    NotFinite(usize),
+    #[error(
+        "saturated: the command is at the valve's rail in {0:.1} % of the samples (at most 2 %): \
+         lower the excitation amplitude"
+    )]
+    Saturated(f64),
+    #[error(
+        "too little excitation: the piston moved {0:.3} mm RMS (at least 0.2 mm): raise the \
+         excitation amplitude"
+    )]
+    TooLittleMotion(f64),
+    #[error(
+        "too little excitation for {what}: its standard deviation is {rel:.0} % of its value \
+         (at most 20 %): add higher frequencies or steps to the excitation"
+    )]
+    Unidentifiable { what: &'static str, rel: f64 },
+    #[error(
+        "the model does not explain the data ({what} equation misfit {misfit:.2}, at most 0.3): \
+         sensor noise too high, a load acting during the run, or the wrong base geometry"
+    )]
+    Misfit { what: &'static str, misfit: f64 },
+}
+
+/// Fits the plant to `r`. `base` gives A_p, V_t, p_s, p_r and the valve's stroke, K_sv, w and
+/// ρ (the flow gain is written back through C_d).
+pub fn identify(
+    r: &Record,
+    base: &PlantParams,
+    opts: &IdentOptions,
+) -> Result<Identified, IdentError> {
+    let n = r.x_m.len();
+    if r.p_l_pa.len() != n || r.u_v.len() != n {
+        return Err(IdentError::Lengths { x: n, p: r.p_l_pa.len(), u: r.u_v.len() });
+    }
+    if (n as f64) * r.dt_s < 2.0 {
+        return Err(IdentError::TooShort(n as f64 * r.dt_s));
+    }
+    if let Some(k) =
+        (0..n).find(|&k| !(r.x_m[k].is_finite() && r.p_l_pa[k].is_finite() && r.u_v[k].is_finite()))
+    {
+        return Err(IdentError::NotFinite(k));
+    }
+    let u_rail = base.xv_max_m / base.ksv_mpv;
+    let sat = r.u_v.iter().filter(|u| u.abs() >= 0.98 * u_rail).count() as f64 / n as f64;
+    if sat > 0.02 {
+        return Err(IdentError::Saturated(100.0 * sat));
+    }
+    let mean = r.x_m.iter().sum::<f64>() / n as f64;
+    let rms = (r.x_m.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64).sqrt();
+    if rms < 2e-4 {
+        return Err(IdentError::TooLittleMotion(rms * 1e3));
+    }
+
+    let dt = r.dt_s;
+    let lp = |v: &[f64]| filtfilt(v, opts.cutoff_hz, dt);
+    let x = lp(&r.x_m);
+    let p = lp(&r.p_l_pa);
+    let v = derivative(&x, dt);
+    let a = derivative(&v, dt);
+    let pdot = derivative(&p, dt);
+    let trim = ((opts.trim_s / dt).round() as usize).max(3);
+    if n <= 2 * trim + 100 {
+        return Err(IdentError::TooShort(n as f64 * dt));
+    }
+    let rows = trim..n - trim;
+
+    // Load flow: the valve model (lag, delay) with the smallest residual.
+    let drop = base.supply_drop_pa();
+    let target: Vec<f64> = rows.clone().map(|k| base.ap_m2 * v[k]).collect();
+    let mut best: Option<(f64, Fit, Option<f64>, f64, usize)> = None;
+    for &f_hz in &VALVE_GRID_HZ {
+        let zetas: &[f64] = if f_hz.is_some() { &DAMPING_GRID } else { &[0.7] };
+        for &zeta in zetas {
+            let spool = valve_response(&r.u_v, f_hz, zeta, dt);
+            for d in 0..=MAX_DELAY {
+                let phi: Vec<f64> = (0..n)
+                    .map(|k| {
+                        let u = spool[k.saturating_sub(d)];
+                        u * (drop - u.signum() * r.p_l_pa[k]).max(0.0).sqrt()
+                    })
+                    .collect();
+                let phi = lp(&phi);
+                let cols = [
+                    rows.clone().map(|k| phi[k]).collect::<Vec<_>>(),
+                    rows.clone().map(|k| -p[k]).collect(),
+                    rows.clone().map(|k| -pdot[k]).collect(),
+                ];
+                let fit = least_squares(&cols, &target);
+                if best.as_ref().is_none_or(|b| fit.rss < b.0) {
+                    best = Some((fit.rss, fit, f_hz, zeta, d));
+                }
+            }
+        }
+    }
+    let (_, flow, valve_hz, zeta, delay) = best.expect("the grid is not empty");
+
+    // Force balance.
+    let vs = opts.stiction_velocity_mps;
+    let fc_reg: Vec<f64> = v.iter().map(|&w| (w / vs).tanh()).collect();
+    let cols = [
+        rows.clone().map(|k| a[k]).collect::<Vec<_>>(),
+        rows.clone().map(|k| v[k]).collect(),
+        rows.clone().map(|k| x[k]).collect(),
+        rows.clone().map(|k| fc_reg[k]).collect(),
+        rows.clone().map(|_| 1.0).collect(),
+    ];
+    let target: Vec<f64> = rows.clone().map(|k| base.ap_m2 * p[k]).collect();
+    let force = least_squares(&cols, &target);
+
+    for (what, fit) in [("flow", &flow), ("force", &force)] {
+        if fit.misfit > 0.3 {
+            return Err(IdentError::Misfit { what, misfit: fit.misfit });
+        }
+    }
+    let rel = |(value, sd): (f64, f64)| if value > 0.0 { sd / value } else { f64::INFINITY };
+    let kq = flow.param(0);
+    let ctl = flow.param(1);
+    let c = flow.param(2); // V_t / (4 β_e)
+    let m = force.param(0);
+    for (what, p) in [("the flow gain", kq), ("the moving mass", m)] {
+        if rel(p) > 0.2 {
+            return Err(IdentError::Unidentifiable { what, rel: 100.0 * rel(p) });
+        }
+    }
+    let beta = (c.0 > 0.0).then(|| {
+        let b = base.vt_m3 / (4.0 * c.0);
+        (b, b * c.1 / c.0)
+    });
+
+    let mut model = *base;
+    model.cd = kq.0 * base.oil_density_kgpm3.sqrt() / (base.w_m * base.ksv_mpv);
+    model.ctl_m3ps_pa = ctl.0.max(0.0);
+    model.m_kg = m.0;
+    model.b_nspm = force.param(1).0.max(0.0);
+    model.k_npm = force.param(2).0.max(0.0);
+    model.coulomb_n = force.param(3).0.max(0.0);
+    model.valve_natural_hz = valve_hz;
+    model.valve_damping = zeta;
+    Ok(Identified {
+        model,
+        flow_gain: kq,
+        beta_e_pa: beta,
+        ctl_m3ps_pa: ctl,
+        m_kg: m,
+        b_nspm: force.param(1),
+        k_npm: force.param(2),
+        coulomb_n: force.param(3),
+        offset_n: -force.param(4).0,
+        valve_natural_hz: valve_hz,
+        valve_damping: zeta,
+        delay_samples: delay,
+        flow_misfit: flow.misfit,
+        force_misfit: force.misfit,
+        saturated_fraction: sat,
+    })
+}
+
+/// A least-squares fit: parameters, their standard deviations, residual.
+#[derive(Clone, Debug)]
+struct Fit {
+    theta: DVector<f64>,
+    sd: DVector<f64>,
+    rss: f64,
+    misfit: f64,
+}
+
+impl Fit {
+    fn param(&self, i: usize) -> (f64, f64) {
+        (self.theta[i], self.sd[i])
+    }
+}
+
+/// `target ≈ Σ θ_j cols[j]`, columns scaled to unit norm for conditioning.
+fn least_squares(cols: &[Vec<f64>], target: &[f64]) -> Fit {
+    let (n, p) = (target.len(), cols.len());
+    let scale: Vec<f64> = cols
+        .iter()
+        .map(|c| c.iter().map(|v| v * v).sum::<f64>().sqrt().max(f64::MIN_POSITIVE))
+        .collect();
+    let x = DMatrix::from_fn(n, p, |i, j| cols[j][i] / scale[j]);
+    let y = DVector::from_column_slice(target);
+    let xtx = x.transpose() * &x;
+    let xty = x.transpose() * &y;
+    let inv =
+        xtx.clone().try_inverse().unwrap_or_else(|| DMatrix::from_element(p, p, f64::INFINITY));
+    let theta_s = &inv * xty;
+    let resid = &y - &x * &theta_s;
+    let rss = resid.norm_squared();
+    let mean = y.mean();
+    let tss = y.iter().map(|v| (v - mean).powi(2)).sum::<f64>().max(f64::MIN_POSITIVE);
+    let sigma2 = rss / (n.saturating_sub(p).max(1)) as f64;
+    let theta = DVector::from_fn(p, |j, _| theta_s[j] / scale[j]);
+    let sd = DVector::from_fn(p, |j, _| (sigma2 * inv[(j, j)]).max(0.0).sqrt() / scale[j]);
+    Fit { theta, sd, rss, misfit: rss / tss }
+}
+
+/// The spool position in command units: a second-order lag of natural frequency `f_hz` and
+/// damping `zeta` driven by the command held over each sample (`None`: the ideal valve).
+fn valve_response(u: &[f64], f_hz: Option<f64>, zeta: f64, dt: f64) -> Vec<f64> {
+    let Some(f) = f_hz else { return u.to_vec() };
+    let w = 2.0 * std::f64::consts::PI * f;
+    const SUB: usize = 20;
+    let h = dt / SUB as f64;
+    let (mut y, mut yd) = (u.first().copied().unwrap_or(0.0), 0.0);
+    let mut out = Vec::with_capacity(u.len());
+    for &uk in u {
+        out.push(y);
+        for _ in 0..SUB {
+            // Semi-implicit Euler: stable for w·h < 2, here w·h ≤ 0.16.
+            yd += h * (w * w * (uk - y) - 2.0 * zeta * w * yd);
+            y += h * yd;
+        }
+    }
+    out
+}
+
+/// Central differences (one-sided at the ends).
+fn derivative(v: &[f64], dt: f64) -> Vec<f64> {
+    let n = v.len();
+    (0..n)
+        .map(|k| match k {
+            0 => (v[1] - v[0]) / dt,
+            k if k == n - 1 => (v[k] - v[k - 1]) / dt,
+            k => (v[k + 1] - v[k - 1]) / (2.0 * dt),
+        })
+        .collect()
+}
+
+/// Zero-phase second-order Butterworth low-pass (forward, then backward), started at rest on
+/// the first and last values.
+fn filtfilt(v: &[f64], cutoff_hz: f64, dt: f64) -> Vec<f64> {
+    let k = (std::f64::consts::PI * cutoff_hz * dt).tan();
+    let q = std::f64::consts::FRAC_1_SQRT_2;
+    let norm = 1.0 / (1.0 + k / q + k * k);
+    let b0 = k * k * norm;
+    let (b1, b2) = (2.0 * b0, b0);
+    let a1 = 2.0 * (k * k - 1.0) * norm;
+    let a2 = (1.0 - k / q + k * k) * norm;
+    let pass = |input: &mut dyn Iterator<Item = f64>, first: f64| -> Vec<f64> {
+        let (mut x1, mut x2, mut y1, mut y2) = (first, first, first, first);
+        input
+            .map(|x0| {
+                let y0 = b0 * x0 + b1 * x1 + b2 * x2 - a1 * y1 - a2 * y2;
+                (x2, x1, y2, y1) = (x1, x0, y1, y0);
+                y0
+            })
+            .collect()
+    };
+    let Some(&first) = v.first() else { return Vec::new() };
+    let fwd = pass(&mut v.iter().copied(), first);
+    let last = *fwd.last().unwrap_or(&first);
+    let mut back = pass(&mut fwd.iter().rev().copied(), last);
+    back.reverse();
+    back
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn filtfilt_passes_slow_and_removes_fast_without_delay() {
+        let dt = 1e-3;
+        let slow: Vec<f64> =
+            (0..4000).map(|k| (std::f64::consts::TAU * 2.0 * k as f64 * dt).sin()).collect();
+        let fast: Vec<f64> = (0..4000)
+            .map(|k| slow[k] + 0.5 * (std::f64::consts::TAU * 400.0 * k as f64 * dt).sin())
+            .collect();
+        let y = filtfilt(&fast, 60.0, dt);
+        let err = (500..3500).map(|k| (y[k] - slow[k]).abs()).fold(0.0, f64::max);
+        assert!(err < 0.01, "zero phase, 400 Hz removed: {err}");
+    }
+
+    #[test]
+    fn least_squares_recovers_a_linear_model() {
+        let a: Vec<f64> = (0..500).map(|k| (k as f64 * 0.1).sin()).collect();
+        let b: Vec<f64> = (0..500).map(|k| (k as f64 * 0.037).cos() * 1e6).collect();
+        let y: Vec<f64> = (0..500).map(|k| 3.0 * a[k] - 2e-6 * b[k]).collect();
+        let f = least_squares(&[a, b], &y);
+        assert!((f.theta[0] - 3.0).abs() < 1e-9 && (f.theta[1] + 2e-6).abs() < 1e-15, "{f:?}");
+        assert!(f.misfit < 1e-12);
+    }
+
+    #[test]
+    fn a_bad_run_is_refused_with_its_reason() {
+        let base = PlantParams::nominal();
+        let n = 5000;
+        let still =
+            Record { dt_s: 1e-3, x_m: vec![0.01; n], p_l_pa: vec![0.0; n], u_v: vec![0.0; n] };
+        assert!(matches!(
+            identify(&still, &base, &IdentOptions::default()),
+            Err(IdentError::TooLittleMotion(_))
+        ));
+        let rail = base.xv_max_m / base.ksv_mpv;
+        let saturated = Record { u_v: vec![rail; n], ..still.clone() };
+        let e = identify(&saturated, &base, &IdentOptions::default()).unwrap_err();
+        assert!(matches!(e, IdentError::Saturated(p) if p > 99.0), "{e}");
+        let short =
+            Record { x_m: vec![0.0; 100], p_l_pa: vec![0.0; 100], u_v: vec![0.0; 100], dt_s: 1e-3 };
+        assert!(matches!(
+            identify(&short, &base, &IdentOptions::default()),
+            Err(IdentError::TooShort(_))
+        ));
+    }
+}
