@@ -159,6 +159,7 @@ pub struct IpcOptions {
 /// `/etc/iceoryx2/iceoryx2.toml` written by tools/install, or its defaults), with the root
 /// path replaced if `opts` names one.
 pub fn ipc_config(opts: &IpcOptions) -> Result<Config, IpcError> {
+    quiet_iceoryx2_logs(); // loading the global config logs at Info
     let mut cfg = Config::global_config().clone();
     if let Some(root) = &opts.root_path {
         let mut s = root.to_string_lossy().into_owned();
