@@ -8,6 +8,7 @@ pub mod analysis;
 pub mod can;
 pub mod canbus;
 pub mod cli;
+pub mod commission;
 pub mod config;
 pub mod control;
 pub mod ctl;

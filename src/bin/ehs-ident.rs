@@ -6,14 +6,18 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use clap::Parser;
+use clap::{Parser, Subcommand};
 use ehsd::cli::{self, Failure};
+use ehsd::commission;
 use ehsd::ident::{identify, IdentOptions, Identified, Record};
+use ehsd::params::PlantParams;
 
 #[derive(Parser, Debug)]
 #[command(
     name = "ehs-ident",
     version,
+    args_conflicts_with_subcommands = true,
+    subcommand_negates_reqs = true,
     about = "Fits the cylinder's physical parameters to a logged closed-loop run",
     long_about = "Reads an ehs-logger MCAP file, takes its longest run of enabled samples \
 (measured position, load pressure, applied valve command) and fits eq. (1) of the paper to it: \
@@ -23,12 +27,17 @@ return pressure and the valve's stroke come from the config's [model] (datasheet
 bulk modulus is kept from it too (a position loop's run cannot separate it, see \
 docs/commissioning.md). Prints the fit with standard deviations and writes the identified \
 [model] section with --out.\n\nA run is refused with the reason when the valve was saturated, \
-the piston hardly moved, or a parameter is not determined by it.\n\nExit codes: 0 identified, 1 \
-refused (reason on stderr), 2 bad arguments, config or log."
+the piston hardly moved, or a parameter is not determined by it.\n\n`ehs-ident experiment` \
+prints the identification run's config, `ehs-ident apply` the commissioned one \
+(tools/commission runs all three).\n\nExit codes: 0 identified, 1 refused (reason on stderr), 2 \
+bad arguments, config or log."
 )]
 struct Cli {
+    #[command(subcommand)]
+    cmd: Option<Cmd>,
     /// The MCAP log of the identification run (ehs-logger).
-    log: PathBuf,
+    #[arg(required = true)]
+    log: Option<PathBuf>,
     /// The axis config: its [model] is the base (geometry, p_s), its loop.rate_hz the sample time.
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
@@ -40,19 +49,68 @@ struct Cli {
     json: bool,
 }
 
+#[derive(Subcommand, Debug)]
+enum Cmd {
+    /// Print the axis config running the identification experiment (PI at low gain, a 1–25 Hz
+    /// multisine around the middle of [limits]); every other section as it is.
+    Experiment {
+        /// The axis config.
+        #[arg(long, value_name = "FILE")]
+        config: PathBuf,
+    },
+    /// Print the axis config with the identified [model] and the PPC controller designed from
+    /// it (design = "auto"); every other section as it is.
+    Apply {
+        /// The axis config.
+        #[arg(long, value_name = "FILE")]
+        config: PathBuf,
+        /// The identified model (ehs-ident --out).
+        #[arg(long, value_name = "FILE")]
+        model: PathBuf,
+    },
+}
+
 fn main() -> ExitCode {
     cli::exit(run(Cli::parse()))
 }
 
+fn read(path: &std::path::Path) -> Result<String, Failure> {
+    std::fs::read_to_string(path).map_err(|e| Failure::usage(format!("{}: {e}", path.display())))
+}
+
 fn run(cli: Cli) -> Result<ExitCode, Failure> {
+    match &cli.cmd {
+        Some(Cmd::Experiment { config }) => {
+            let text = commission::experiment_config(&read(config)?)
+                .map_err(|e| Failure::usage(format!("{}: {e}", config.display())))?;
+            print!("{text}");
+            return Ok(ExitCode::SUCCESS);
+        }
+        Some(Cmd::Apply { config, model }) => {
+            let m: toml::Table = toml::from_str(&read(model)?)
+                .map_err(|e| Failure::usage(format!("{}: {e}", model.display())))?;
+            let m: PlantParams = m
+                .get("model")
+                .cloned()
+                .ok_or_else(|| Failure::usage(format!("{}: no [model]", model.display())))?
+                .try_into()
+                .map_err(|e| Failure::usage(format!("{}: [model]: {e}", model.display())))?;
+            let text = commission::commissioned_config(&read(config)?, &m)
+                .map_err(|e| Failure::usage(format!("{}: {e}", config.display())))?;
+            print!("{text}");
+            return Ok(ExitCode::SUCCESS);
+        }
+        None => {}
+    }
+    let log_path = cli.log.clone().expect("clap requires LOG without a subcommand");
     let (cfg, _) = cli::axis_config(cli.config.as_deref())?;
-    let log = ehsd::logger::read::read_mcap(&cli.log).map_err(Failure::usage)?;
+    let log = ehsd::logger::read::read_mcap(&log_path).map_err(Failure::usage)?;
     let samples: Vec<_> = log.telemetry.into_iter().map(|(_, d)| d).collect();
     let record = Record::from_log(&samples, cfg.loop_.dt_s()).ok_or_else(|| {
-        Failure::usage(format!("{}: no enabled sample in the log", cli.log.display()))
+        Failure::usage(format!("{}: no enabled sample in the log", log_path.display()))
     })?;
     let id = identify(&record, &cfg.model, &IdentOptions::default())
-        .map_err(|e| Failure::runtime(format!("{}: {e}", cli.log.display())))?;
+        .map_err(|e| Failure::runtime(format!("{}: {e}", log_path.display())))?;
     if let Some(out) = &cli.out {
         let text = model_toml(&id).map_err(Failure::runtime)?;
         std::fs::write(out, text)

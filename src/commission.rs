@@ -1,0 +1,120 @@
+//! The configs of commissioning (issue 10, docs/commissioning.md): the identification
+//! experiment derived from an axis config, and the axis config with the identified model and
+//! designed gains written in. TOML text in, TOML text out; every other section is kept as it
+//! was. No I/O.
+
+use crate::config::AxisConfig;
+use crate::params::PlantParams;
+
+/// The identification experiment's controller and reference (docs/commissioning.md): PI at low
+/// gain, a multisine of 1–25 Hz and at most 7 mm around the middle of `[limits]` (set by
+/// [`experiment_config`]), reached from the position at enable by a 3 s blend.
+pub const EXPERIMENT: &str = r#"
+[controller]
+kind = "pi"
+[controller.pi]
+kp_per_s = 60.0
+ki_per_s2 = 5.0
+[reference]
+kind = "multisine"
+blend_s = 3.0
+[[reference.components]]
+amplitude_m = 0.002
+frequency_hz = 1.0
+[[reference.components]]
+amplitude_m = 0.0016
+frequency_hz = 2.3
+phase_rad = 1.3
+[[reference.components]]
+amplitude_m = 0.0012
+frequency_hz = 4.7
+phase_rad = 2.6
+[[reference.components]]
+amplitude_m = 0.0009
+frequency_hz = 9.1
+phase_rad = 3.9
+[[reference.components]]
+amplitude_m = 0.0007
+frequency_hz = 15.0
+phase_rad = 5.2
+[[reference.components]]
+amplitude_m = 0.0005
+frequency_hz = 25.0
+phase_rad = 6.5
+"#;
+
+fn parse(text: &str) -> Result<toml::Table, String> {
+    toml::from_str(text).map_err(|e| e.to_string().trim_end().to_owned())
+}
+
+/// `sections` of `with` replace those of `base`; the result must be a valid axis config.
+fn replace(base: &str, with: toml::Table, why: &str) -> Result<String, String> {
+    let mut t = parse(base)?;
+    for (k, v) in with {
+        t.insert(k, v);
+    }
+    let out = toml::to_string(&t).map_err(|e| e.to_string())?;
+    AxisConfig::from_toml(&out).map_err(|e| format!("{why}: {e}"))?;
+    Ok(out)
+}
+
+/// The axis config `text` running the identification experiment instead of its own controller
+/// and reference (limits, bus, model, everything else as they are).
+pub fn experiment_config(text: &str) -> Result<String, String> {
+    let l = AxisConfig::from_toml(text).map_err(|e| format!("the axis config: {e}"))?.limits;
+    let mut with = parse(EXPERIMENT).expect("EXPERIMENT is TOML");
+    let centre = 0.5 * (l.position_min_m + l.position_max_m);
+    if let Some(toml::Value::Table(r)) = with.get_mut("reference") {
+        r.insert("offset_m".into(), toml::Value::Float(centre));
+    }
+    replace(text, with, "the experiment config")
+}
+
+/// The axis config `text` with `model` as its `[model]` and the PPC controller designed from
+/// it (`design = "auto"`); its reference and everything else as they are.
+pub fn commissioned_config(text: &str, model: &PlantParams) -> Result<String, String> {
+    let mut with = toml::Table::new();
+    with.insert("model".into(), toml::Value::try_from(model).map_err(|e| e.to_string())?);
+    let ctl = parse("kind = \"ppc\"\ndesign = \"auto\"\n").expect("TOML");
+    with.insert("controller".into(), toml::Value::Table(ctl));
+    replace(text, with, "the commissioned config")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::design::DesignMode;
+    use crate::control::ControllerKind;
+
+    const AXIS: &str =
+        "[bus]\nkind = \"sim\"\n[limits]\nposition_min_m = -0.05\nposition_max_m = 0.05\n\
+                        [reference]\nkind = \"hold_present\"\n[sim.plant]\nm_kg = 6.0\n";
+
+    #[test]
+    fn the_experiment_keeps_everything_but_controller_and_reference() {
+        let c = AxisConfig::from_toml(&experiment_config(AXIS).unwrap()).unwrap();
+        assert_eq!(c.controller.kind, ControllerKind::Pi);
+        assert_eq!(c.controller.pi.kp_per_s, 60.0);
+        assert_eq!(c.limits.position_max_m, 0.05);
+        assert_eq!(c.sim.plant.m_kg, 6.0);
+        assert_eq!(c.reference.offset_m, 0.0, "the middle of [limits]");
+        // Tighter limits than the experiment's stroke are refused, naming the reference.
+        let tight = AXIS.replace("0.05", "0.004");
+        let e = experiment_config(&tight).unwrap_err();
+        assert!(e.contains("experiment") && e.contains("limits.position"), "{e}");
+    }
+
+    #[test]
+    fn the_commissioned_config_has_the_model_and_designs_its_gains() {
+        let mut m = PlantParams::nominal();
+        m.m_kg = 5.8;
+        let c = AxisConfig::from_toml(&commissioned_config(AXIS, &m).unwrap()).unwrap();
+        assert_eq!(c.model.m_kg, 5.8);
+        assert_eq!(
+            (c.controller.kind, c.controller.design),
+            (ControllerKind::Ppc, DesignMode::Auto)
+        );
+        assert_ne!(c.controller.ppc, crate::control::PpcGains::default(), "designed gains");
+        assert_eq!(c.sim.plant.m_kg, 6.0, "the truth of the sim bus stays");
+    }
+}
