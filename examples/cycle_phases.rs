@@ -64,9 +64,7 @@ fn main() {
     let period_ns = cfg.loop_.period_ns();
     let dt_s = cfg.loop_.dt_s();
     let mut cycle = Cycle::new(&cfg).expect("cycle");
-    let mut bus = SimBus::new(&cfg.sim, *cycle.codec(), cfg.safety.safe_command_v)
-        .expect("sim")
-        .with_sensor_period(dt_s);
+    let mut bus = SimBus::new(&cfg.sim, *cycle.codec()).expect("sim").with_sensor_period(dt_s);
     let (mut tx, rx) = publish::channel(&cfg.telemetry, cfg.loop_.rate_hz, StatusStatics::UNKNOWN);
     let done = tx.done_signal();
     let tcfg = cfg.telemetry.clone();

@@ -103,6 +103,11 @@ pub struct LimitsConfig {
     pub pressure_max_pa: f64,
     /// Command saturation, V; `None` = the model's x_vmax/K_sv.
     pub command_max_v: Option<f64>,
+    /// Lowest allowed supply pressure p_S (Pa, the sensor's scale): below it (an HPU that is
+    /// off) the `supply_pressure` fault latches. `None` (absent) = not checked.
+    pub supply_min_pa: Option<f64>,
+    /// Highest allowed supply pressure p_S (Pa); `None` (absent) = not checked.
+    pub supply_max_pa: Option<f64>,
 }
 
 impl Default for LimitsConfig {
@@ -112,6 +117,8 @@ impl Default for LimitsConfig {
             position_max_m: 0.1,
             pressure_max_pa: 15.0e6,
             command_max_v: None,
+            supply_min_pa: None,
+            supply_max_pa: None,
         }
     }
 }
@@ -200,6 +207,18 @@ pub struct SimConfig {
     pub stop_sensors_after_s: Option<f64>,
     /// Fault injection: every N-th position frame gets a flipped data bit (bad CRC).
     pub corrupt_every: Option<u64>,
+    /// Fault injection: the hydraulic power unit goes off at this plant time (s): p_S then
+    /// reads the tank pressure p_r (as `ehs-plant --hpu-off-after`).
+    pub hpu_off_after_s: Option<f64>,
+    /// With `hpu_off_after_s`: the HPU comes on again at this plant time (s).
+    pub hpu_on_after_s: Option<f64>,
+}
+
+impl SimConfig {
+    /// The HPU-off window [off, on) in plant time, if any.
+    pub fn hpu_off_window(&self) -> Option<(f64, Option<f64>)> {
+        self.hpu_off_after_s.map(|t| (t, self.hpu_on_after_s))
+    }
 }
 
 impl Default for SimConfig {
@@ -213,6 +232,8 @@ impl Default for SimConfig {
             valve_latency_s: 0.0,
             stop_sensors_after_s: None,
             corrupt_every: None,
+            hpu_off_after_s: None,
+            hpu_on_after_s: None,
         }
     }
 }
@@ -393,14 +414,15 @@ impl AxisConfig {
             }
         }
         self.check_valve_scale()?;
+        self.check_supply_window()?;
         let s = &self.safety;
         if s.stale_cycles == 0 {
             return Err("safety.stale_cycles must be at least 1".into());
         }
-        if !s.safe_command_v.is_finite() || s.safe_command_v.abs() > self.command_max_v() {
+        if s.safe_command_v != 0.0 {
             return Err(format!(
-                "safety.safe_command_v must be finite and within ±{} V, got {}",
-                self.command_max_v(),
+                "safety.safe_command_v = {} V: a disabled or Safe valve frame's command is ignored by the amplifier, \
+                 which centres the spool itself (docs/can-protocol.md, \"Valve amplifier\"); it must be 0 (or absent)",
                 s.safe_command_v
             ));
         }
@@ -435,6 +457,12 @@ impl AxisConfig {
             if sim.corrupt_every == Some(0) {
                 return Err("sim.corrupt_every must be at least 1".into());
             }
+            let hpu =
+                crate::rig::FaultConfig { hpu_off_s: sim.hpu_off_window(), ..Default::default() };
+            hpu.validate().map_err(|e| format!("sim.hpu_off_after_s / sim.hpu_on_after_s: {e}"))?;
+            if sim.hpu_on_after_s.is_some() && sim.hpu_off_after_s.is_none() {
+                return Err("sim.hpu_on_after_s needs sim.hpu_off_after_s".into());
+            }
         }
         Ok(())
     }
@@ -459,6 +487,31 @@ impl AxisConfig {
             return Err(format!(
                 "limits.command_max_v = {u} V exceeds can.valve_full_scale_v = {fs} V (100 %): \
                  the codec would clamp what the controller believes it sends"
+            ));
+        }
+        Ok(())
+    }
+
+    /// `[limits] supply_min_pa` / `supply_max_pa` must be positive, ordered and hold the
+    /// model's own p_s (a window without it would trip on a healthy supply at once).
+    fn check_supply_window(&self) -> Result<(), String> {
+        let l = &self.limits;
+        let ps = self.model.ps_pa;
+        for (key, v) in [("supply_min_pa", l.supply_min_pa), ("supply_max_pa", l.supply_max_pa)] {
+            if let Some(v) = v {
+                if !(v.is_finite() && v > 0.0) {
+                    return Err(format!("limits.{key} must be a positive pressure in Pa, got {v}"));
+                }
+            }
+        }
+        if let Some(lo) = l.supply_min_pa.filter(|&lo| lo >= ps) {
+            return Err(format!(
+                "limits.supply_min_pa = {lo} Pa is not below model.ps_pa = {ps} Pa: a healthy supply would trip it"
+            ));
+        }
+        if let Some(hi) = l.supply_max_pa.filter(|&hi| hi <= ps) {
+            return Err(format!(
+                "limits.supply_max_pa = {hi} Pa is not above model.ps_pa = {ps} Pa: a healthy supply would trip it"
             ));
         }
         Ok(())

@@ -1,7 +1,7 @@
 //! Lockstep offline co-simulation of controller and plant with the daemon's timing:
 //! 1 kHz zero-order hold, measurements one sample late, sensor quantisation and optional noise.
 
-use crate::can::{Codec, PositionSample, PressureSample, ValveMode, ValveSetpoint};
+use crate::can::{Codec, PositionSample, PressureSample, ValveMode};
 use crate::control::{Command, Controller, Demand};
 use crate::estimator::{Estimator, SensorSample};
 use crate::plant::{Plant, SensorValues};
@@ -83,9 +83,8 @@ impl Bus {
 
     /// The command the valve receives for `u_v`.
     pub fn command(&self, u_v: f64) -> f64 {
-        let s =
-            ValveSetpoint { command_v: u_v, enable: true, mode: ValveMode::ClosedLoop, counter: 0 };
-        self.codec.quantise_valve(&s).command_v
+        let s = self.codec.setpoint_v(u_v, true, ValveMode::ClosedLoop);
+        self.codec.v_from_pct(self.codec.quantise_valve(&s).command_pct)
     }
 }
 

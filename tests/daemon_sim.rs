@@ -348,7 +348,7 @@ fn one_cycle(cycle: &mut Cycle, bus: &mut SimBus, k: u64) -> DaemonState {
 fn lockstep_cycles_over_the_sim_bus_track_and_do_not_allocate() {
     let cfg = bench(AxisConfig::from_toml("").unwrap());
     let mut cycle = Cycle::new(&cfg).unwrap();
-    let mut bus = SimBus::new(&cfg.sim, Codec::default(), 0.0).unwrap();
+    let mut bus = SimBus::new(&cfg.sim, Codec::default()).unwrap();
     for k in 0..100 {
         one_cycle(&mut cycle, &mut bus, k);
     }
@@ -388,7 +388,7 @@ fn lockstep_with_skipped_periods_keeps_tracking() {
     // with its sensors free-running, and the cycle index jumps, as in the real loop.
     let cfg = bench(AxisConfig::from_toml("").unwrap());
     let mut cycle = Cycle::new(&cfg).unwrap();
-    let mut bus = SimBus::new(&cfg.sim, Codec::default(), 0.0).unwrap();
+    let mut bus = SimBus::new(&cfg.sim, Codec::default()).unwrap();
     let mut k = 0u64;
     while k < 5000 {
         let periods = if k % 500 == 499 { 4 } else { 1 };
@@ -418,7 +418,7 @@ fn lockstep_on_the_uncertain_plant_matches_the_offline_simulator() {
                 [sim.load]\nkind = \"sine\"\namplitude_n = 500.0\nfrequency_hz = 1.0\n";
     let cfg = bench(AxisConfig::from_toml(toml).unwrap());
     let mut cycle = Cycle::new(&cfg).unwrap();
-    let mut bus = SimBus::new(&cfg.sim, Codec::default(), 0.0).unwrap();
+    let mut bus = SimBus::new(&cfg.sim, Codec::default()).unwrap();
     for k in 0..10_000 {
         assert_eq!(one_cycle(&mut cycle, &mut bus, k), DaemonState::Enabled);
     }
@@ -434,7 +434,7 @@ fn lockstep_with_skipped_periods_and_sync_driven_sensors_keeps_tracking() {
         AxisConfig::from_toml("[loop]\nsend_sync = true\n[sim]\nsensors = \"on_sync\"\n").unwrap(),
     );
     let mut cycle = Cycle::new(&cfg).unwrap();
-    let mut bus = SimBus::new(&cfg.sim, Codec::default(), 0.0).unwrap();
+    let mut bus = SimBus::new(&cfg.sim, Codec::default()).unwrap();
     let sync = cycle.sync_frame();
     let mut k = 0u64;
     while k < 5000 {
@@ -467,7 +467,7 @@ fn lockstep_tolerates_a_third_of_a_period_of_valve_latency() {
     // 5 µm over the last second, as without latency; 0.5 ms gives about 40 µm.
     let cfg = bench(AxisConfig::from_toml("[sim]\nvalve_latency_s = 0.3e-3\n").unwrap());
     let mut cycle = Cycle::new(&cfg).unwrap();
-    let mut bus = SimBus::new(&cfg.sim, Codec::default(), 0.0).unwrap();
+    let mut bus = SimBus::new(&cfg.sim, Codec::default()).unwrap();
     for k in 0..4000 {
         assert_eq!(one_cycle(&mut cycle, &mut bus, k), DaemonState::Enabled);
     }

@@ -110,9 +110,16 @@ fn default_scaling_is_the_dbc_scaling() {
     };
     assert!(close(factor(0x181, "Position"), c.position_m_per_bit()));
     assert!(close(factor(0x182, "PressureA"), c.pressure_pa_per_bit()));
-    assert!(close(factor(0x201, "ValveCommand"), c.valve_v_per_bit()));
+    // The valve command is in % of spool stroke: 100 % is raw 1 000 000 and the codec's
+    // full scale in volts, whatever the volts are.
     let cmd = dbc.signal_by_name(MessageId::Standard(0x201), "ValveCommand").unwrap();
-    assert!(close(num(&cmd.max), CanProtocol::default().valve_full_scale_v));
+    assert_eq!(cmd.unit, "%");
+    assert!(close(num(&cmd.max), 100.0) && close(num(&cmd.min), -100.0));
+    assert!(close(factor(0x201, "ValveCommand") * 1e6, 100.0));
+    for fs in [10.0, CanProtocol::default().valve_full_scale_v] {
+        let c = Codec::new(CanProtocol { valve_full_scale_v: fs, ..Default::default() }).unwrap();
+        assert!(close(c.pct_from_v(fs), num(&cmd.max)), "{fs} V is 100 %");
+    }
 }
 
 #[test]
@@ -126,7 +133,132 @@ fn valve_mode_value_table_matches_enum() {
         let v =
             vals.iter().find(|v| v.id == mode as i64).unwrap_or_else(|| panic!("{mode:?} missing"));
         assert_eq!(v.description, mode.name());
-        assert_eq!(ValveMode::from_bits(mode as u8), mode);
+        assert_eq!(ValveMode::from_bits(mode as u8), Some(mode));
+    }
+    // Mode 3 is not defined: no value, and the DBC's range stops at 2.
+    assert_eq!(ValveMode::from_bits(3), None);
+    let sig = dbc.signal_by_name(MessageId::Standard(0x201), "ValveMode").unwrap();
+    assert_eq!(num(&sig.max), 2.0);
+}
+
+/// One item of a message comment's "Layout:" list: a name (a signal or `reserved`) and the bits.
+#[derive(Debug)]
+struct LayoutItem {
+    name: String,
+    start_bit: u64,
+    len: u64,
+}
+
+/// Parses `Layout: Name bytes 0-3; Other byte 4 bit 0; reserved byte 4 bits 1-7; ...` from a
+/// message comment (byte ranges inclusive; bits within the byte).
+fn parse_layout(comment: &str) -> Vec<LayoutItem> {
+    let list = comment.split("Layout:").nth(1).unwrap_or_else(|| panic!("no Layout: in {comment}"));
+    let list = list.trim().trim_end_matches('.');
+    let range = |s: &str| -> (u64, u64) {
+        let mut it =
+            s.split('-').map(|n| n.parse::<u64>().unwrap_or_else(|_| panic!("bad range {s}")));
+        let a = it.next().unwrap();
+        (a, it.next().unwrap_or(a))
+    };
+    list.split(';')
+        .map(|item| {
+            let w: Vec<&str> = item.split_whitespace().collect();
+            assert!(
+                w.len() == 3 || w.len() == 5,
+                "layout item `{item}` is not `NAME byte(s) A[-B] [bit(s) C[-D]]`"
+            );
+            assert!(matches!(w[1], "byte" | "bytes"), "`{item}`");
+            let (b0, b1) = range(w[2]);
+            assert_eq!(w[1] == "bytes", b1 > b0, "`{item}`: byte vs bytes");
+            let (start_bit, len) = if w.len() == 5 {
+                assert!(matches!(w[3], "bit" | "bits") && b0 == b1, "`{item}`");
+                let (c0, c1) = range(w[4]);
+                assert!(c1 < 8, "`{item}`");
+                (8 * b0 + c0, c1 - c0 + 1)
+            } else {
+                (8 * b0, 8 * (b1 - b0 + 1))
+            };
+            LayoutItem { name: w[0].to_owned(), start_bit, len }
+        })
+        .collect()
+}
+
+#[test]
+fn every_message_comment_states_the_byte_layout_of_its_signals() {
+    let dbc = load();
+    for spec in MESSAGES.iter().filter(|m| m.dlc > 0) {
+        let m = dbc_message(&dbc, spec);
+        let id = MessageId::Standard(spec.default_id as u16);
+        let comment =
+            dbc.message_comment(id).unwrap_or_else(|| panic!("{} has no comment", spec.name));
+        let items = parse_layout(comment);
+        let mut covered = 0u64;
+        for it in &items {
+            let bits = if it.len == 64 { u64::MAX } else { ((1u64 << it.len) - 1) << it.start_bit };
+            assert_eq!(covered & bits, 0, "{}: `{}` overlaps another item", spec.name, it.name);
+            covered |= bits;
+            if it.name != "reserved" {
+                let sig = m.signals.iter().find(|s| s.name == it.name).unwrap_or_else(|| {
+                    panic!("{}: comment names `{}`, not a signal", spec.name, it.name)
+                });
+                assert_eq!(
+                    (sig.start_bit, sig.size),
+                    (it.start_bit, it.len),
+                    "{}: comment puts {} at bit {} length {}, the signal is {}|{}",
+                    spec.name,
+                    it.name,
+                    it.start_bit,
+                    it.len,
+                    sig.start_bit,
+                    sig.size
+                );
+            }
+        }
+        for sig in &m.signals {
+            assert_eq!(
+                items.iter().filter(|it| it.name == sig.name).count(),
+                1,
+                "{}: signal {} is not in the comment's layout exactly once",
+                spec.name,
+                sig.name
+            );
+        }
+        assert_eq!(
+            covered,
+            u64::MAX >> (64 - 8 * spec.dlc),
+            "{}: layout leaves bits undescribed",
+            spec.name
+        );
+    }
+}
+
+#[test]
+fn every_signal_comment_states_sign_and_unit() {
+    let dbc = load();
+    for spec in &MESSAGES {
+        let id = MessageId::Standard(spec.default_id as u16);
+        for s in spec.signals {
+            let c = dbc
+                .signal_comment(id, s.name)
+                .unwrap_or_else(|| panic!("{} has no comment", s.name));
+            let lower = c.to_lowercase();
+            let says_unsigned = lower.contains("unsigned");
+            let says_signed = lower.replace("unsigned", "").contains("signed");
+            assert_eq!(
+                (says_signed, says_unsigned),
+                (s.signed, !s.signed),
+                "{}: sign: {c}",
+                s.name
+            );
+            if !s.unit.is_empty() {
+                assert!(
+                    c.contains(s.unit),
+                    "{}: comment does not name the unit {}: {c}",
+                    s.name,
+                    s.unit
+                );
+            }
+        }
     }
 }
 
@@ -197,20 +329,22 @@ proptest! {
     }
 
     #[test]
-    fn valve_codec_agrees_with_dbc(cmd in -10.0f64..10.0, enable: bool, mode in 0u8..4, counter in 0u8..16) {
+    fn valve_codec_agrees_with_dbc(cmd in -1612.0f64..1612.0, enable: bool, mode in 0u8..3, counter in 0u8..16) {
         let dbc = load();
         let c = Codec::default();
-        let s = ValveSetpoint { command_v: cmd, enable, mode: ValveMode::from_bits(mode), counter };
+        // The controller's volts, converted by the codec, come out of the DBC as %.
+        let s = ValveSetpoint { counter, ..c.setpoint_v(cmd, enable, ValveMode::from_bits(mode).unwrap()) };
         let f = c.encode_valve(&s).frame;
         let q = c.quantise_valve(&s);
         check_frame(&dbc, FrameKind::Valve, &f, &[
-            ("ValveCommand", q.command_v),
+            ("ValveCommand", q.command_pct),
             ("ValveEnable", f64::from(u8::from(enable))),
             ("ValveMode", f64::from(mode)),
             ("ValveCounter", f64::from(counter)),
             ("ValveCrc", f64::from(frame_crc(f.id, &f.data))),
         ]);
-        prop_assert!((dbc_physical(&dbc, 0x201, "ValveCommand", &f.data) - cmd).abs() <= 0.5 * c.valve_v_per_bit() + 1e-12);
+        let pct = dbc_physical(&dbc, 0x201, "ValveCommand", &f.data);
+        prop_assert!((pct - 100.0 * cmd / CanProtocol::default().valve_full_scale_v).abs() <= 0.5e-4 + 1e-12);
     }
 
     #[test]

@@ -31,8 +31,15 @@ fn cfg(pacing: Pacing) -> RigConfig {
     RigConfig { pacing, ..RigConfig::default() }
 }
 
+/// A setpoint frame for a command in the model's volts (sent as % of stroke).
 fn setpoint(command_v: f64, enable: bool, mode: ValveMode, counter: u8) -> RawFrame {
-    Codec::default().encode_valve(&ValveSetpoint { command_v, enable, mode, counter }).frame
+    let c = Codec::default();
+    c.encode_valve(&ValveSetpoint { counter, ..c.setpoint_v(command_v, enable, mode) }).frame
+}
+
+/// A fail-safe position in % of stroke and the plant input (V) it means.
+fn fail_safe_at(pct: f64) -> (f64, f64) {
+    (pct, Codec::default().v_from_pct(pct))
 }
 
 fn enabled(command_v: f64, counter: u8) -> RawFrame {
@@ -65,12 +72,9 @@ fn pairs(frames: &[RawFrame]) -> Vec<(f64, f64, f64, u8)> {
 
 #[test]
 fn watchdog_trips_after_n_ms_and_only_an_enabled_setpoint_recovers() {
-    let fail_safe = -3.0;
-    let c = RigConfig {
-        watchdog_ns: Some(20 * MS),
-        fail_safe_v: fail_safe,
-        ..cfg(Pacing::FreeRunning)
-    };
+    let (fail_safe_pct, fail_safe) =
+        fail_safe_at(-300.0 / ehsd::can::protocol::DEFAULT_VALVE_FULL_SCALE_V);
+    let c = RigConfig { watchdog_ns: Some(20 * MS), fail_safe_pct, ..cfg(Pacing::FreeRunning) };
     let mut rig = Rig::new(c, plant(), T0).unwrap();
     // Not armed before the first setpoint: 100 ms of silence is no trip.
     for k in 1..=100 {
@@ -131,16 +135,15 @@ fn watchdog_trips_after_n_ms_and_only_an_enabled_setpoint_recovers() {
 
 #[test]
 fn disabled_off_and_safe_setpoints_apply_the_fail_safe_position() {
-    let fail_safe = 7.5;
-    let c = RigConfig { fail_safe_v: fail_safe, ..cfg(Pacing::FreeRunning) };
+    let (fail_safe_pct, fail_safe) = fail_safe_at(0.465);
+    let c = RigConfig { fail_safe_pct, ..cfg(Pacing::FreeRunning) };
     let mut rig = Rig::new(c, plant(), T0).unwrap();
     let cases = [
         (setpoint(100.0, false, ValveMode::ClosedLoop, 0), CommandSource::Disabled, fail_safe),
         (setpoint(100.0, true, ValveMode::Off, 1), CommandSource::Disabled, fail_safe),
         (setpoint(100.0, true, ValveMode::Safe, 2), CommandSource::SafeMode, fail_safe),
         (setpoint(-100.0, true, ValveMode::ClosedLoop, 3), CommandSource::Setpoint, -100.0),
-        (setpoint(60.0, true, ValveMode::Test, 4), CommandSource::Setpoint, 60.0),
-        (setpoint(60.0, false, ValveMode::Test, 5), CommandSource::Disabled, fail_safe),
+        (setpoint(0.0, false, ValveMode::Safe, 4), CommandSource::Disabled, fail_safe),
     ];
     for (k, (frame, source, u)) in cases.iter().enumerate() {
         rig.on_frame(T0 + k as u64 * MS, frame);
@@ -153,6 +156,14 @@ fn disabled_off_and_safe_setpoints_apply_the_fail_safe_position() {
     }
     assert_eq!(rig.status().setpoints_accepted, cases.len() as u64);
     assert!(!rig.watchdog_tripped());
+    // Mode 3 (no longer defined) is rejected as out of range: the last valid frame stays.
+    let mut f = setpoint(60.0, true, ValveMode::ClosedLoop, 5);
+    f.data[4] |= 0b110;
+    f.data[7] = ehsd::can::frame_crc(f.id, &f.data);
+    rig.on_frame(T0 + 10 * MS, &f);
+    assert_eq!(rig.status().rejects.out_of_range, 1);
+    assert_eq!(rig.command_source(), CommandSource::Disabled);
+    assert!((rig.status().applied_command_pct - fail_safe_pct).abs() < 1e-12);
 }
 
 #[test]
@@ -169,14 +180,8 @@ fn lockstep_advances_one_ms_per_setpoint_and_answers_with_the_previous_state() {
     for k in 0..n {
         let u_v = 30.0 * ((k as f64) * 0.3).sin();
         let f = enabled(u_v, (k % 16) as u8);
-        let u = codec
-            .quantise_valve(&ValveSetpoint {
-                command_v: u_v,
-                enable: true,
-                mode: ValveMode::ClosedLoop,
-                counter: 0,
-            })
-            .command_v;
+        let q = codec.quantise_valve(&codec.setpoint_v(u_v, true, ValveMode::ClosedLoop));
+        let u = codec.v_from_pct(q.command_pct);
         // Wall time means nothing in lockstep: long gaps neither move the plant nor trip.
         let now = T0 + k * 100 * MS;
         rig.on_tick(now);
@@ -267,12 +272,10 @@ fn lockstep_closed_loop_reproduces_the_offline_simulation_exactly() {
         let d = reference.sample(k as f64 * s.timing.dt_s);
         let cmd = controller.step(&m, &d, s.timing.dt_s);
         let sp = ValveSetpoint {
-            command_v: cmd.u_v,
-            enable: true,
-            mode: ValveMode::ClosedLoop,
             counter: (k % 16) as u8,
+            ..codec.setpoint_v(cmd.u_v, true, ValveMode::ClosedLoop)
         };
-        let u = codec.quantise_valve(&sp).command_v;
+        let u = codec.v_from_pct(codec.quantise_valve(&sp).command_pct);
         estimator.applied(u);
         assert_eq!(u, row.u_v, "u at step {k}");
         rig.on_frame(T0, &codec.encode_valve(&sp).frame);
@@ -397,7 +400,7 @@ fn drop_freeze_and_delay() {
 fn setpoint_text_round_trips_through_the_cansend_syntax() {
     let f = rig::encode_setpoint(
         &Default::default(),
-        &ValveSetpoint { command_v: 1.0, enable: true, mode: ValveMode::ClosedLoop, counter: 3 },
+        &ValveSetpoint { command_pct: 1.0, enable: true, mode: ValveMode::ClosedLoop, counter: 3 },
     )
     .unwrap();
     let text = rig::cansend_text(&f);
@@ -408,7 +411,7 @@ fn setpoint_text_round_trips_through_the_cansend_syntax() {
     assert!(rig::parse_cansend_text("181#0").is_none());
     assert!(rig::encode_setpoint(
         &Default::default(),
-        &ValveSetpoint { command_v: 1e6, ..Default::default() }
+        &ValveSetpoint { command_pct: 100.01, ..Default::default() }
     )
     .is_err());
     assert_eq!(Codec::default().kind_of(f.id), Some(FrameKind::Valve));
@@ -464,7 +467,7 @@ fn cli_encode_setpoint_and_check_dump_agree_with_the_codec() {
     use std::process::{Command, Stdio};
     let exe = env!("CARGO_BIN_EXE_ehs-plant");
     let out = Command::new(exe)
-        .args(["encode-setpoint", "--command-v", "-12.5", "--counter", "9", "--mode", "test"])
+        .args(["encode-setpoint", "--command-v", "-12.5", "--counter", "9", "--mode", "safe"])
         .output()
         .unwrap();
     assert!(out.status.success());
@@ -472,11 +475,18 @@ fn cli_encode_setpoint_and_check_dump_agree_with_the_codec() {
     let f = rig::parse_cansend_text(text.trim()).unwrap();
     match Codec::default().decode(&f).unwrap() {
         Decoded::Valve(sp) => {
-            assert!((sp.command_v + 12.5).abs() < 2e-3);
-            assert_eq!((sp.enable, sp.mode, sp.counter), (true, ValveMode::Test, 9));
+            assert!((Codec::default().v_from_pct(sp.command_pct) + 12.5).abs() < 2e-3);
+            assert_eq!((sp.enable, sp.mode, sp.counter), (true, ValveMode::Safe, 9));
         }
         other => panic!("{other:?}"),
     }
+    // The frame carries % of spool stroke: --command-pct 25 is raw 250000.
+    let out = Command::new(exe).args(["encode-setpoint", "--command-pct", "25"]).output().unwrap();
+    assert!(out.status.success());
+    let f = rig::parse_cansend_text(String::from_utf8(out.stdout).unwrap().trim()).unwrap();
+    assert_eq!(i32::from_le_bytes([f.data[0], f.data[1], f.data[2], f.data[3]]), 250_000);
+    let out = Command::new(exe).args(["encode-setpoint", "--mode", "test"]).output().unwrap();
+    assert!(!out.status.success(), "mode test is not defined any more");
 
     // A dump with two good position frames, a repeat and a corrupted pressure frame.
     let c = Codec::default();
@@ -570,4 +580,29 @@ fn lockstep_start_on_sync_waits_for_the_first_sync_and_then_ignores_sync() {
     assert_eq!(pairs(&frames).len(), 6, "still N + 1 pairs");
     assert_eq!(rig.status().lockstep_steps, 5);
     assert!((rig.plant().t_s - 0.005).abs() < 1e-12);
+}
+
+#[test]
+fn hpu_off_drops_the_supply_pressure_to_tank_for_its_window() {
+    let faults = FaultConfig { hpu_off_s: Some((0.005, Some(0.010))), ..Default::default() };
+    let mut rig = Rig::new(RigConfig { faults, ..cfg(Pacing::FreeRunning) }, plant(), T0).unwrap();
+    let mut v = RxValidator::new(Codec::default());
+    let mut p_s = Vec::new();
+    for k in 0..15u64 {
+        rig.on_tick(T0 + k * MS);
+        for f in drain(&mut rig, T0 + k * MS) {
+            if let Ok(Decoded::Pressure(q)) = v.accept(&f) {
+                p_s.push(q.p_s_pa);
+            }
+        }
+        assert_eq!(rig.status().hpu_off, (5..10).contains(&k), "tick {k}");
+    }
+    let (ps, pr) = (plant().params().ps_pa, plant().params().pr_pa);
+    for (k, p) in p_s.iter().enumerate() {
+        let want = if (5..10).contains(&k) { pr } else { ps };
+        assert!((p - want).abs() <= 500.0, "sample {k}: p_S {p} Pa, want {want}");
+    }
+    assert_eq!(rig.status().faults.hpu_off_samples, 5);
+    let bad = FaultConfig { hpu_off_s: Some((1.0, Some(0.5))), ..Default::default() };
+    assert!(Rig::new(RigConfig { faults: bad, ..cfg(Pacing::FreeRunning) }, plant(), T0).is_err());
 }

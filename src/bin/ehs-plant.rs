@@ -32,7 +32,7 @@ use ehsd::sim::SensorNoise;
     long_about = "Simulated electro-hydraulic cylinder on a CAN bus.\n\n\
         Reads ValveSetpoint frames (checked like the daemon checks its input: id, DLC, CRC, alive counter, \
         range), drives the valve like an amplifier (enable clear or mode Off/Safe -> fail-safe spool \
-        position; ClosedLoop/Test -> the command), integrates eq. (1) with the TRUE plant parameters and \
+        position, centre; enable with ClosedLoop -> the command, % of spool stroke; mode 3 is rejected as out_of_range), integrates eq. (1) with the TRUE plant parameters and \
         publishes SensorPosition and SensorPressure frames: every 1 ms (default), on every SYNC frame \
         (--sync), or one simulated millisecond per setpoint (--lockstep).\n\n\
         Valve watchdog (not in --lockstep): after --watchdog-ms without a valid setpoint the spool goes to \
@@ -64,7 +64,10 @@ enum Command {
 
 #[derive(Args, Debug)]
 struct EncodeArgs {
-    /// Valve command in V (±x_vmax/K_sv = ±1612.245 V is ±100 %).
+    /// Valve command in % of full spool stroke (what the frame carries).
+    #[arg(long, value_name = "PCT", allow_negative_numbers = true, conflicts_with = "command_v")]
+    command_pct: Option<f64>,
+    /// Valve command in the model's V (±x_vmax/K_sv = ±1612.245 V is ±100 %), converted to %.
     #[arg(long, value_name = "V", allow_negative_numbers = true, default_value_t = 0.0)]
     command_v: f64,
     /// Alive counter 0..=15.
@@ -82,7 +85,6 @@ enum ModeArg {
     Off,
     ClosedLoop,
     Safe,
-    Test,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum, PartialEq)]
@@ -111,9 +113,17 @@ struct RunArgs {
     /// Valve watchdog in ms (0 = off): no valid setpoint for this long -> fail-safe spool position.
     #[arg(long, value_name = "N", default_value_t = 20)]
     watchdog_ms: u64,
-    /// Fail-safe spool position, as a valve command in V (0 = centre).
-    #[arg(long, value_name = "V", allow_negative_numbers = true, default_value_t = 0.0)]
-    fail_safe_v: f64,
+    /// Fail-safe spool position in % of stroke. The spec requires centre (0, the default);
+    /// another value lets a test tell the fail-safe position from a 0 % command.
+    #[arg(long, value_name = "PCT", allow_negative_numbers = true, default_value_t = 0.0)]
+    fail_safe_pct: f64,
+    /// Switch the hydraulic power unit off at this plant time (s): p_S then reads the tank
+    /// pressure p_r (exercises the daemon's limits.supply_min_pa interlock).
+    #[arg(long, value_name = "S")]
+    hpu_off_after: Option<f64>,
+    /// With --hpu-off-after: switch the HPU on again at this plant time (s).
+    #[arg(long, value_name = "S", requires = "hpu_off_after")]
+    hpu_on_after: Option<f64>,
     /// True plant = nominal with the paper's Section 4.2 deviations (ΔC_d = 0.1, Δβ_e = 0.5, …).
     #[arg(long, conflicts_with = "scenario")]
     uncertain: bool,
@@ -207,9 +217,10 @@ fn encode(a: &EncodeArgs) -> anyhow::Result<()> {
         ModeArg::Off => ValveMode::Off,
         ModeArg::ClosedLoop => ValveMode::ClosedLoop,
         ModeArg::Safe => ValveMode::Safe,
-        ModeArg::Test => ValveMode::Test,
     };
-    let sp = ValveSetpoint { command_v: a.command_v, enable: !a.disable, mode, counter: a.counter };
+    let codec = Codec::default();
+    let command_pct = a.command_pct.unwrap_or_else(|| codec.pct_from_v(a.command_v));
+    let sp = ValveSetpoint { command_pct, enable: !a.disable, mode, counter: a.counter };
     let f = rig::encode_setpoint(&CanProtocol::default(), &sp).map_err(anyhow::Error::msg)?;
     println!("{}", rig::cansend_text(&f));
     Ok(())
@@ -317,7 +328,7 @@ fn build(a: &RunArgs) -> anyhow::Result<(RigConfig, Plant)> {
         pacing,
         period_ns: rig::DEFAULT_PERIOD_NS,
         watchdog_ns: (a.watchdog_ms > 0).then(|| a.watchdog_ms * 1_000_000),
-        fail_safe_v: a.fail_safe_v,
+        fail_safe_pct: a.fail_safe_pct,
         noise,
         faults: FaultConfig {
             drop_sensors_after_s: a.drop_sensors_after,
@@ -325,6 +336,7 @@ fn build(a: &RunArgs) -> anyhow::Result<(RigConfig, Plant)> {
             corrupt_every: a.corrupt_every,
             stale_counter_every: a.stale_counter_every,
             delay_ns: a.delay_ms * 1_000_000,
+            hpu_off_s: a.hpu_off_after.map(|t| (t, a.hpu_on_after)),
         },
         lockstep_start_on_sync: a.start_on_sync,
     };
@@ -410,8 +422,8 @@ fn run(a: &RunArgs, cfg: RigConfig, plant: Plant) -> anyhow::Result<ExitCode> {
             // Rare event, once per trip: worth a line even in the loop.
             trips_seen = rig.watchdog_trips();
             eprintln!(
-                "ehs-plant: watchdog_tripped: no valid setpoint for {} ms, spool to fail-safe {} V (trip {trips_seen})",
-                a.watchdog_ms, cfg.fail_safe_v
+                "ehs-plant: watchdog_tripped: no valid setpoint for {} ms, spool to fail-safe {} % (trip {trips_seen})",
+                a.watchdog_ms, cfg.fail_safe_pct
             );
         }
     }

@@ -48,32 +48,31 @@ impl RawFrame {
     }
 }
 
-/// Valve amplifier mode (2 bits; every value is valid).
+/// Valve amplifier mode (2 bits). Value 3 (formerly "Test") is not defined: a frame carrying it
+/// is rejected as `Reject::OutOfRange`, so the amplifier keeps its last valid frame (and its
+/// watchdog runs on).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
 #[repr(u8)]
 pub enum ValveMode {
-    /// Amplifier output off.
+    /// Amplifier output off: fail-safe spool position.
     #[default]
     Off = 0,
-    /// Follow `command_v`.
+    /// Follow `command_pct` (with `enable` set).
     ClosedLoop = 1,
-    /// Go to the valve's fail-safe position, ignoring `command_v`.
+    /// Fail-safe spool position, ignoring `command_pct`.
     Safe = 2,
-    /// Bench/test mode; follow `command_v` without the controller's supervision.
-    Test = 3,
 }
 
 impl ValveMode {
-    pub const ALL: [ValveMode; 4] =
-        [ValveMode::Off, ValveMode::ClosedLoop, ValveMode::Safe, ValveMode::Test];
+    pub const ALL: [ValveMode; 3] = [ValveMode::Off, ValveMode::ClosedLoop, ValveMode::Safe];
 
-    /// Mode from the low 2 bits of `bits`.
-    pub const fn from_bits(bits: u8) -> Self {
+    /// Mode from the low 2 bits of `bits`; `None` for the undefined value 3.
+    pub const fn from_bits(bits: u8) -> Option<Self> {
         match bits & 0b11 {
-            0 => ValveMode::Off,
-            1 => ValveMode::ClosedLoop,
-            2 => ValveMode::Safe,
-            _ => ValveMode::Test,
+            0 => Some(ValveMode::Off),
+            1 => Some(ValveMode::ClosedLoop),
+            2 => Some(ValveMode::Safe),
+            _ => None,
         }
     }
 
@@ -83,7 +82,6 @@ impl ValveMode {
             ValveMode::Off => "Off",
             ValveMode::ClosedLoop => "ClosedLoop",
             ValveMode::Safe => "Safe",
-            ValveMode::Test => "Test",
         }
     }
 }
@@ -112,11 +110,13 @@ pub struct PressureSample {
     pub counter: u8,
 }
 
-/// `ValveSetpoint` in SI units.
+/// `ValveSetpoint` as the amplifier reads it: the command in % of full spool stroke (what
+/// the frame carries; `Codec::pct_from_v` and `Codec::v_from_pct` convert from and to the
+/// controller's model volts).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct ValveSetpoint {
-    /// Valve command, V (±`valve_full_scale_v` = ±100 %).
-    pub command_v: f64,
+    /// Spool position demand, % of full stroke (±100 %; + extends the piston).
+    pub command_pct: f64,
     /// Amplifier enable; with `false` the amplifier must not drive the valve.
     pub enable: bool,
     pub mode: ValveMode,
@@ -125,9 +125,17 @@ pub struct ValveSetpoint {
 }
 
 impl ValveSetpoint {
-    /// The command the controller sends when it gives up control: zero, disabled, safe mode.
+    /// The command the controller sends when it gives up control: 0 %, disabled, safe mode.
     pub const fn fail_safe(counter: u8) -> Self {
-        Self { command_v: 0.0, enable: false, mode: ValveMode::Safe, counter }
+        Self { command_pct: 0.0, enable: false, mode: ValveMode::Safe, counter }
+    }
+
+    /// The one amplifier rule (docs/can-protocol.md "Valve amplifier"), shared by the sim
+    /// bus, ehs-plant and the spec: only `enable = 1` with mode ClosedLoop drives the spool to
+    /// `command_pct`; anything else (enable = 0, Off, Safe) ignores the command and puts the
+    /// spool at the amplifier's own fail-safe position (`None` here; centre, 0 %).
+    pub fn drive_pct(&self) -> Option<f64> {
+        (self.enable && self.mode == ValveMode::ClosedLoop).then_some(self.command_pct)
     }
 }
 
@@ -195,7 +203,7 @@ pub enum Reject {
     #[error("skipped alive counter")]
     SkippedCounter = 4,
     /// A value outside its physical range (position beyond the limit, pressure above the
-    /// limit, valve command beyond ±100 %).
+    /// limit, valve command beyond ±100 %, the undefined valve mode 3).
     #[error("value out of range")]
     OutOfRange = 5,
     /// The position sensor flags itself faulty; its value must not be used.
@@ -373,6 +381,22 @@ impl Codec {
         self.valve_v_per_bit
     }
 
+    /// Controller volts (the paper's model "V") as % of full spool stroke:
+    /// 100 % = `valve_full_scale_v`.
+    pub fn pct_from_v(&self, u_v: f64) -> f64 {
+        u_v * (100.0 / self.proto.valve_full_scale_v)
+    }
+
+    /// % of full spool stroke as the controller's model volts.
+    pub fn v_from_pct(&self, pct: f64) -> f64 {
+        pct * (self.proto.valve_full_scale_v / 100.0)
+    }
+
+    /// A setpoint for a command in model volts (converted to % of stroke).
+    pub fn setpoint_v(&self, u_v: f64, enable: bool, mode: ValveMode) -> ValveSetpoint {
+        ValveSetpoint { command_pct: self.pct_from_v(u_v), enable, mode, counter: 0 }
+    }
+
     /// Adds counter (byte 6 low nibble) and CRC (byte 7).
     fn seal(&self, kind: FrameKind, mut data: [u8; 8], counter: u8) -> RawFrame {
         let id = self.id(kind);
@@ -410,7 +434,7 @@ impl Codec {
 
     pub fn encode_valve(&self, s: &ValveSetpoint) -> Encoded {
         let lim = VALVE_FULL_SCALE_RAW;
-        let (raw, clamped) = quantise(s.command_v, self.valve_v_per_bit, -lim, lim);
+        let (raw, clamped) = quantise(s.command_pct, VALVE_PCT_PER_BIT, -lim, lim);
         let mut data = [0u8; 8];
         put(&mut data, &SIG_VALVE_COMMAND, raw as u64);
         put(&mut data, &SIG_VALVE_ENABLE, u64::from(s.enable));
@@ -490,13 +514,14 @@ impl Codec {
             }
             FrameKind::Valve => {
                 let raw = get_i(d, &SIG_VALVE_COMMAND);
-                if raw.abs() > VALVE_FULL_SCALE_RAW {
+                let mode = ValveMode::from_bits(get_u(d, &SIG_VALVE_MODE) as u8);
+                let (Some(mode), true) = (mode, raw.abs() <= VALVE_FULL_SCALE_RAW) else {
                     return Err(Reject::OutOfRange);
-                }
+                };
                 Ok(Decoded::Valve(ValveSetpoint {
-                    command_v: raw as f64 * self.valve_v_per_bit,
+                    command_pct: raw as f64 * VALVE_PCT_PER_BIT,
                     enable: get_u(d, &SIG_VALVE_ENABLE) != 0,
-                    mode: ValveMode::from_bits(get_u(d, &SIG_VALVE_MODE) as u8),
+                    mode,
                     counter,
                 }))
             }
@@ -573,30 +598,54 @@ mod tests {
     fn known_valve_frame_bytes() {
         let c = Codec::default();
         let fs = DEFAULT_VALVE_FULL_SCALE_V;
-        let e = c.encode_valve(&ValveSetpoint {
-            command_v: 0.25 * fs,
-            enable: true,
-            mode: ValveMode::Safe,
-            counter: 3,
-        });
+        let e = c.encode_valve(&c.setpoint_v(0.25 * fs, true, ValveMode::Safe));
         assert!(!e.clamped);
-        // 250000 = 0x0003D090; enable bit 32, mode 2 in bits 33..34 -> byte 4 = 0b101.
-        assert_eq!(&e.frame.data[..7], &[0x90, 0xD0, 0x03, 0x00, 0x05, 0, 3]);
+        // 25 % = 250000 = 0x0003D090; enable bit 32, mode 2 in bits 33..34 -> byte 4 = 0b101.
+        assert_eq!(&e.frame.data[..7], &[0x90, 0xD0, 0x03, 0x00, 0x05, 0, 0]);
+        let e =
+            c.encode_valve(&ValveSetpoint { command_pct: -12.5, counter: 3, ..Default::default() });
+        // -12.5 % = -125000 = 0xFFFE17B8.
+        assert_eq!(&e.frame.data[..7], &[0xB8, 0x17, 0xFE, 0xFF, 0x00, 0, 3]);
+    }
+
+    #[test]
+    fn volts_and_percent_convert_with_the_full_scale() {
+        let c = Codec::new(CanProtocol { valve_full_scale_v: 10.0, ..Default::default() }).unwrap();
+        assert_eq!(c.pct_from_v(2.5), 25.0);
+        assert_eq!(c.v_from_pct(-40.0), -4.0);
+        let d = Codec::default();
+        assert!((d.pct_from_v(DEFAULT_VALVE_FULL_SCALE_V) - 100.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn mode_3_is_rejected_and_only_enabled_closed_loop_drives() {
+        let c = Codec::default();
+        let mut f = c
+            .encode_valve(&ValveSetpoint { command_pct: 10.0, enable: true, ..Default::default() })
+            .frame;
+        f.data[4] |= 0b110; // mode bits 1-2 = 3
+        f.data[7] = frame_crc(f.id, &f.data);
+        assert_eq!(c.decode(&f), Err(Reject::OutOfRange));
+        let sp = |enable, mode| ValveSetpoint { command_pct: 10.0, enable, mode, counter: 0 };
+        assert_eq!(sp(true, ValveMode::ClosedLoop).drive_pct(), Some(10.0));
+        for (en, m) in [
+            (false, ValveMode::ClosedLoop),
+            (true, ValveMode::Off),
+            (true, ValveMode::Safe),
+            (false, ValveMode::Safe),
+        ] {
+            assert_eq!(sp(en, m).drive_pct(), None, "{en} {m:?}");
+        }
     }
 
     #[test]
     fn encoding_saturates_and_reports() {
         let c = Codec::default();
         let fs = DEFAULT_VALVE_FULL_SCALE_V;
-        let e = c.encode_valve(&ValveSetpoint { command_v: 1.2 * fs, ..Default::default() });
+        let e = c.encode_valve(&c.setpoint_v(1.2 * fs, false, ValveMode::Off));
         assert!(e.clamped);
-        assert!(
-            (c.quantise_valve(&ValveSetpoint { command_v: 1.2 * fs, ..Default::default() })
-                .command_v
-                - fs)
-                .abs()
-                < 1e-9
-        );
+        let q = c.quantise_valve(&c.setpoint_v(1.2 * fs, false, ValveMode::Off));
+        assert!((q.command_pct - 100.0).abs() < 1e-9);
         let e = c.encode_position(&PositionSample { position_m: f64::NAN, ..Default::default() });
         assert!(e.clamped);
         assert_eq!(c.decode(&e.frame).unwrap(), Decoded::Position(PositionSample::default()));
@@ -631,7 +680,7 @@ mod tests {
     fn configured_ids_and_scale_are_used() {
         let p = CanProtocol { valve_id: 0x211, valve_full_scale_v: 24.0, ..Default::default() };
         let c = Codec::new(p).unwrap();
-        let f = c.encode_valve(&ValveSetpoint { command_v: 12.0, ..Default::default() }).frame;
+        let f = c.encode_valve(&c.setpoint_v(12.0, false, ValveMode::Off)).frame;
         assert_eq!(f.id, 0x211);
         assert_eq!(i32::from_le_bytes([f.data[0], f.data[1], f.data[2], f.data[3]]), 500_000);
         assert_eq!(Codec::default().decode(&f), Err(Reject::UnknownId));

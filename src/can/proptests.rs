@@ -14,12 +14,12 @@ fn any_frame() -> impl Strategy<Value = RawFrame> {
         (0.0f64..4e7, 0.0f64..4e7, 0.0f64..4e7, any::<u8>()).prop_map(move |(a, b, s, counter)| {
             c.encode_pressure(&PressureSample { p_a_pa: a, p_b_pa: b, p_s_pa: s, counter }).frame
         }),
-        (-10.0f64..10.0, any::<bool>(), 0u8..4, any::<u8>()).prop_map(
+        (-100.0f64..100.0, any::<bool>(), 0u8..3, any::<u8>()).prop_map(
             move |(v, en, m, counter)| {
                 c.encode_valve(&ValveSetpoint {
-                    command_v: v,
+                    command_pct: v,
                     enable: en,
-                    mode: ValveMode::from_bits(m),
+                    mode: ValveMode::from_bits(m).unwrap(),
                     counter,
                 })
                 .frame
@@ -81,13 +81,13 @@ proptest! {
     }
 
     #[test]
-    fn valve_round_trip(v in -10.0f64..=10.0, enable: bool, mode in 0u8..4, counter: u8) {
+    fn valve_round_trip(v in -100.0f64..=100.0, enable: bool, mode in 0u8..3, counter: u8) {
         let c = Codec::default();
-        let s = ValveSetpoint { command_v: v, enable, mode: ValveMode::from_bits(mode), counter };
+        let s = ValveSetpoint { command_pct: v, enable, mode: ValveMode::from_bits(mode).unwrap(), counter };
         let e = c.encode_valve(&s);
         prop_assert!(!e.clamped);
         let Ok(Decoded::Valve(q)) = c.decode(&e.frame) else { panic!() };
-        prop_assert!((q.command_v - v).abs() <= 0.5 * crate::can::protocol::DEFAULT_VALVE_FULL_SCALE_V / 1.0e6 + 1e-12);
+        prop_assert!((q.command_pct - v).abs() <= 0.5e-4 + 1e-12);
         prop_assert_eq!((q.enable, q.mode, q.counter), (enable, s.mode, counter & 0x0F));
     }
 
@@ -116,13 +116,14 @@ proptest! {
         prop_assert_eq!(e.clamped, !((-500.0..=4e7 + 500.0).contains(&pr)));
         if !pr.is_nan() { prop_assert!((q.p_a_pa - pr.clamp(0.0, 4e7)).abs() <= 500.0 + 1e-6); }
 
-        let e = c.encode_valve(&ValveSetpoint { command_v: v, ..Default::default() });
+        let e = c.encode_valve(&c.setpoint_v(v, false, ValveMode::Off));
         let Ok(Decoded::Valve(q)) = c.decode(&e.frame) else { panic!() };
         let fs = crate::can::protocol::DEFAULT_VALVE_FULL_SCALE_V;
         let step = fs / 1.0e6;
+        let q_v = c.v_from_pct(q.command_pct);
         prop_assert_eq!(e.clamped, v.is_nan() || v.abs() > fs + 0.5 * step);
-        if v.is_nan() { prop_assert_eq!(q.command_v, 0.0); }
-        else { prop_assert!((q.command_v - v.clamp(-fs, fs)).abs() <= 0.5 * step * (1.0 + 1e-9)); }
+        if v.is_nan() { prop_assert_eq!(q_v, 0.0); }
+        else { prop_assert!((q_v - v.clamp(-fs, fs)).abs() <= 0.5 * step * (1.0 + 1e-9)); }
     }
 
     /// CRC-8 detects every single-byte error, so no corrupted byte yields a (different) valid
@@ -278,9 +279,9 @@ proptest! {
         let Ok(Decoded::Pressure(q)) = c.decode(&f) else { panic!() };
         prop_assert!((q.p_s_pa - p).abs() <= 0.5 * p_step * (1.0 + 1e-9));
         let v = (2.0 * frac - 1.0) * fs;
-        let f = c.encode_valve(&ValveSetpoint { command_v: v, ..Default::default() }).frame;
+        let f = c.encode_valve(&c.setpoint_v(v, false, ValveMode::Off)).frame;
         prop_assert_eq!(f.id, base + 2);
         let Ok(Decoded::Valve(q)) = c.decode(&f) else { panic!() };
-        prop_assert!((q.command_v - v).abs() <= 0.5 * fs / 1.0e6 * (1.0 + 1e-9));
+        prop_assert!((c.v_from_pct(q.command_pct) - v).abs() <= 0.5 * fs / 1.0e6 * (1.0 + 1e-9));
     }
 }

@@ -120,8 +120,10 @@ pub const CRC_BYTE: usize = 7;
 /// Bytes covered by the CRC after the 2-byte data id.
 pub const CRC_COVERED_BYTES: usize = 7;
 
-/// Raw valve command that means 100 % of the valve range.
+/// Raw valve command that means 100 % of the spool stroke (0.0001 % per bit).
 pub const VALVE_FULL_SCALE_RAW: i64 = 1_000_000;
+/// The valve command on the bus is in % of full spool stroke: 100 % at raw ±1 000 000.
+pub const VALVE_PCT_PER_BIT: f64 = 100.0 / VALVE_FULL_SCALE_RAW as f64;
 /// Default volts at 100 % valve command: the paper's x_vmax/K_sv = 7.9 mm / 4.9 µm/V
 /// (docs/control.md, "Valve range"). 32 bits keep the step at 1 ppm of the range.
 pub const DEFAULT_VALVE_FULL_SCALE_V: f64 = 7.9e-3 / 4.9e-6;
@@ -148,19 +150,13 @@ pub const SIG_PRESSURE_COUNTER: SignalSpec =
     sig("PressureCounter", COUNTER_START_BIT, COUNTER_LEN, false, 1.0, 0.0, 15.0, "");
 pub const SIG_PRESSURE_CRC: SignalSpec = sig("PressureCrc", 56, 8, false, 1.0, 0.0, 255.0, "");
 
-/// Valve command: i32, ±1 000 000 = ±100 % = ±x_vmax/K_sv by default.
-pub const SIG_VALVE_COMMAND: SignalSpec = sig(
-    "ValveCommand",
-    0,
-    32,
-    true,
-    DEFAULT_VALVE_FULL_SCALE_V / VALVE_FULL_SCALE_RAW as f64,
-    -DEFAULT_VALVE_FULL_SCALE_V,
-    DEFAULT_VALVE_FULL_SCALE_V,
-    "V",
-);
+/// Valve command: i32 in % of full spool stroke, ±1 000 000 = ±100 % (0.0001 % per bit).
+/// The controller's model volts map onto it through `valve_full_scale_v` (100 %).
+pub const SIG_VALVE_COMMAND: SignalSpec =
+    sig("ValveCommand", 0, 32, true, VALVE_PCT_PER_BIT, -100.0, 100.0, "%");
 pub const SIG_VALVE_ENABLE: SignalSpec = sig("ValveEnable", 32, 1, false, 1.0, 0.0, 1.0, "");
-pub const SIG_VALVE_MODE: SignalSpec = sig("ValveMode", 33, 2, false, 1.0, 0.0, 3.0, "");
+/// 0 Off, 1 ClosedLoop, 2 Safe; 3 is not defined (a frame with it is `Reject::OutOfRange`).
+pub const SIG_VALVE_MODE: SignalSpec = sig("ValveMode", 33, 2, false, 1.0, 0.0, 2.0, "");
 pub const SIG_VALVE_COUNTER: SignalSpec =
     sig("ValveCounter", COUNTER_START_BIT, COUNTER_LEN, false, 1.0, 0.0, 15.0, "");
 pub const SIG_VALVE_CRC: SignalSpec = sig("ValveCrc", 56, 8, false, 1.0, 0.0, 255.0, "");
@@ -247,7 +243,8 @@ pub struct CanProtocol {
     pub pressure_pa_per_bit: f64,
     /// Largest valid pressure in Pa, default 40e6 (400 bar).
     pub pressure_limit_pa: f64,
-    /// Volts that a 100 % (raw ±1 000 000) valve command means, default x_vmax/K_sv = 1612.245 V.
+    /// The controller's model volts that 100 % spool stroke (raw ±1 000 000) means: the codec
+    /// converts V ↔ % with it. Default x_vmax/K_sv = 1612.245 V (must equal the model's).
     pub valve_full_scale_v: f64,
 }
 

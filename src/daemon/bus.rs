@@ -6,8 +6,7 @@
 use serde::Serialize;
 
 use crate::can::{
-    Codec, Decoded, PositionSample, PressureSample, RawFrame, Reject, RxValidator, ValveMode,
-    ValveSetpoint,
+    Codec, Decoded, PositionSample, PressureSample, RawFrame, Reject, RxValidator, ValveSetpoint,
 };
 use crate::canbus::{CanBus, CanBusError, CanStats, SendOutcome};
 use crate::load::Load;
@@ -91,18 +90,30 @@ impl Bus for CanBusAdapter {
 /// stall); beyond it the oldest are dropped and the controller sees a counter skip.
 const QUEUE: usize = 64;
 
+/// The amplifier's own fail-safe spool position: centre (0 %, 0 V).
+const FAIL_SAFE_V: f64 = 0.0;
+
 /// The valve setpoint as the simulated amplifier last received it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct ValveRecord {
+    /// % of full spool stroke, as on the bus.
+    pub command_pct: f64,
+    /// The same in the model's volts (`valve_full_scale_v` = 100 %).
     pub command_v: f64,
     pub enable: bool,
     pub mode: &'static str,
     pub counter: u8,
 }
 
-impl From<ValveSetpoint> for ValveRecord {
-    fn from(s: ValveSetpoint) -> Self {
-        Self { command_v: s.command_v, enable: s.enable, mode: s.mode.name(), counter: s.counter }
+impl ValveRecord {
+    fn new(s: ValveSetpoint, codec: &Codec) -> Self {
+        Self {
+            command_pct: s.command_pct,
+            command_v: codec.v_from_pct(s.command_pct),
+            enable: s.enable,
+            mode: s.mode.name(),
+            counter: s.counter,
+        }
     }
 }
 
@@ -135,13 +146,16 @@ pub struct SimRecord {
 /// The built-in simulation bus: a [`Plant`] run in process, sampled into encoded
 /// `SensorPosition`/`SensorPressure` frames and driven by decoded `ValveSetpoint` frames.
 ///
-/// The valve follows `command_v` only with `enable` set in mode ClosedLoop or Test; disabled,
-/// Off or Safe put it at the safe command. Without a new frame it holds the last one.
+/// The amplifier applies the one rule of `ValveSetpoint::drive_pct` (docs/can-protocol.md):
+/// only `enable` with mode ClosedLoop drives the spool to the frame's %, anything else puts it
+/// at its fail-safe position, centre (0 %). It maps % to the plant's input through
+/// `valve_full_scale_v` (100 %), so the plant's own K_sv (with `[sim.uncertainty]`) turns it into
+/// the spool position and a K_sv error stays a gain error. Without a new frame it holds the last
+/// one (no watchdog: the loop itself drives this bus). p_S can be dropped with `[sim] hpu_off_s`.
 pub struct SimBus {
     plant: Plant,
     codec: Codec,
     valve_rx: RxValidator,
-    safe_command_v: f64,
     /// The command the plant integrates (V).
     applied_v: f64,
     /// The command before the last valve frame, still applied for `valve_latency_s`.
@@ -156,6 +170,8 @@ pub struct SimBus {
     len: usize,
     stop_after_s: Option<f64>,
     corrupt_every: Option<u64>,
+    /// HPU off in this plant-time window: p_S reads p_r (`[sim] hpu_off_after_s`).
+    hpu_off_s: Option<(f64, Option<f64>)>,
     /// Sensor sample period (s): `advance` samples once per period it covers.
     sensor_period_s: f64,
     sensors: SimSensors,
@@ -174,9 +190,8 @@ struct SelfClock {
 }
 
 impl SimBus {
-    /// A plant from `[sim]`, at rest at `initial_position_m`. `safe_command_v` is where the
-    /// simulated valve goes when disabled or in Safe mode.
-    pub fn new(sim: &SimConfig, codec: Codec, safe_command_v: f64) -> Result<Self, String> {
+    /// A plant from `[sim]`, at rest at `initial_position_m`, spool at its fail-safe centre.
+    pub fn new(sim: &SimConfig, codec: Codec) -> Result<Self, String> {
         let truth = sim.plant.with_uncertainty(&sim.uncertainty);
         let load = Load::from_spec(&sim.load).map_err(|e| format!("sim.{e}"))?;
         let plant = Plant::new(truth, load, State::new(sim.initial_position_m, 0.0, 0.0));
@@ -184,10 +199,9 @@ impl SimBus {
             plant,
             codec,
             valve_rx: RxValidator::new(codec),
-            safe_command_v,
-            applied_v: safe_command_v,
+            applied_v: FAIL_SAFE_V,
             follows: false,
-            prev_applied_v: safe_command_v,
+            prev_applied_v: FAIL_SAFE_V,
             valve_latency_s: sim.valve_latency_s,
             pos_counter: 0,
             pres_counter: 0,
@@ -196,6 +210,7 @@ impl SimBus {
             len: 0,
             stop_after_s: sim.stop_sensors_after_s,
             corrupt_every: sim.corrupt_every,
+            hpu_off_s: sim.hpu_off_window(),
             sensor_period_s: 1e-3,
             sensors: sim.sensors,
             pending: None,
@@ -280,10 +295,11 @@ impl SimBus {
             sensor_fault: false,
             counter: self.pos_counter,
         };
+        let hpu_off = crate::rig::hpu_off_at(self.hpu_off_s, self.plant.t_s);
         let pre = PressureSample {
             p_a_pa: v.p_a_pa,
             p_b_pa: v.p_b_pa,
-            p_s_pa: v.p_s_pa,
+            p_s_pa: if hpu_off { self.plant.params().pr_pa } else { v.p_s_pa },
             counter: self.pres_counter,
         };
         self.pos_counter = crate::can::next_counter(self.pos_counter);
@@ -325,11 +341,11 @@ impl Bus for SimBus {
         match self.valve_rx.accept(frame) {
             Ok(Decoded::Valve(s)) => {
                 self.rec.valve_frames += 1;
-                self.rec.last_valve = Some(s.into());
-                self.follows =
-                    s.enable && matches!(s.mode, ValveMode::ClosedLoop | ValveMode::Test);
+                self.rec.last_valve = Some(ValveRecord::new(s, &self.codec));
+                let drive = s.drive_pct();
+                self.follows = drive.is_some();
                 self.prev_applied_v = self.applied_v;
-                self.applied_v = if self.follows { s.command_v } else { self.safe_command_v };
+                self.applied_v = drive.map_or(FAIL_SAFE_V, |pct| self.codec.v_from_pct(pct));
             }
             Ok(Decoded::Sync) => {
                 self.rec.sync_frames += 1;
@@ -428,9 +444,10 @@ impl Bus for SimBus {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::can::ValveMode;
 
     fn bus() -> SimBus {
-        SimBus::new(&SimConfig::default(), Codec::default(), 0.0).unwrap()
+        SimBus::new(&SimConfig::default(), Codec::default()).unwrap()
     }
 
     #[test]
@@ -468,11 +485,18 @@ mod tests {
         let mut b = bus();
         let c = Codec::default();
         let send = |b: &mut SimBus, v: f64, enable: bool, mode: ValveMode, counter: u8| {
-            b.send(&c.encode_valve(&ValveSetpoint { command_v: v, enable, mode, counter }).frame);
+            let sp = ValveSetpoint { counter, ..c.setpoint_v(v, enable, mode) };
+            b.send(&c.encode_valve(&sp).frame);
             b.applied_command_v()
         };
         assert_eq!(send(&mut b, 5.0, false, ValveMode::ClosedLoop, 0), 0.0);
         assert!((send(&mut b, 5.0, true, ValveMode::ClosedLoop, 1) - 5.0).abs() < 1e-2);
+        assert!(
+            (b.record().last_valve.unwrap().command_pct
+                - 100.0 * 5.0 / c.protocol().valve_full_scale_v)
+                .abs()
+                < 1e-4
+        );
         assert_eq!(send(&mut b, 5.0, true, ValveMode::Safe, 2), 0.0);
         assert_eq!(send(&mut b, 5.0, true, ValveMode::Off, 3), 0.0);
         // A repeated counter is refused by the amplifier: it holds the last good command.
@@ -488,7 +512,7 @@ mod tests {
             corrupt_every: Some(2),
             ..SimConfig::default()
         };
-        let mut b = SimBus::new(&sim, Codec::default(), 0.0).unwrap();
+        let mut b = SimBus::new(&sim, Codec::default()).unwrap();
         let mut v = RxValidator::new(Codec::default());
         let mut bad = 0;
         for _ in 0..10 {

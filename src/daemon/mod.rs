@@ -274,7 +274,7 @@ fn run_bus(
 ) -> Result<Status, RunError> {
     match cfg.bus.kind {
         BusKind::Sim => {
-            let mut sim = SimBus::new(&cfg.sim, codec, cfg.safety.safe_command_v)
+            let mut sim = SimBus::new(&cfg.sim, codec)
                 .map_err(RunError::Setup)?
                 .with_sensor_period(cfg.loop_.dt_s());
             if cfg.loop_.pacing == Pacing::Sensor {
@@ -600,7 +600,8 @@ fn build_status<B: Bus>(
         counters: *cycle.counters(),
         tracking: cycle.tracking().summary(),
         last_setpoint: serde_json::json!({
-            "command_v": sp.command_v, "enable": sp.enable, "mode": sp.mode.name(), "counter": sp.counter,
+            "command_pct": sp.command_pct, "command_v": cycle.codec().v_from_pct(sp.command_pct),
+            "enable": sp.enable, "mode": sp.mode.name(), "counter": sp.counter,
         }),
         rt_is_realtime: rt.is_realtime(),
         rt,
@@ -688,7 +689,7 @@ mod tests {
         let mut cfg = AxisConfig::from_toml(&toml).unwrap();
         cfg.safety.start_enabled = true;
         let mut cycle = Cycle::new(&cfg).unwrap();
-        let mut bus = SimBus::new(&cfg.sim, *cycle.codec(), 0.0).unwrap();
+        let mut bus = SimBus::new(&cfg.sim, *cycle.codec()).unwrap();
         let statics = StatusStatics { config_hash: 7, ..StatusStatics::UNKNOWN };
         let (tx, mut rx) = publish::channel(&cfg.telemetry, 1000.0, statics);
         let mut ports = Some(tx);
@@ -807,7 +808,7 @@ mod tests {
             ..crate::rt::RtConfig::default()
         };
         let cycle = Cycle::new(&cfg).unwrap();
-        let sim = SimBus::new(&cfg.sim, *cycle.codec(), 0.0).unwrap();
+        let sim = SimBus::new(&cfg.sim, *cycle.codec()).unwrap();
         let bus = Lockstep { sim, sync_id: cycle.sync_frame().id };
         let opts = super::RunOptions { duration_s: Some(0.5), ..Default::default() };
         let (_chan, mb) = mailbox();

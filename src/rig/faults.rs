@@ -19,6 +19,10 @@ pub struct FaultConfig {
     pub stale_counter_every: u64,
     /// Send sensor frames this long after they were sampled (ns).
     pub delay_ns: u64,
+    /// The hydraulic power unit is off for t in [start, end) (s; end `None` = for good): the
+    /// supply pressure p_S reads the tank pressure p_r (the controller's `supply_min_pa`
+    /// interlock is what this exercises).
+    pub hpu_off_s: Option<(f64, Option<f64>)>,
 }
 
 impl FaultConfig {
@@ -35,7 +39,19 @@ impl FaultConfig {
                 }
             }
         }
+        if let Some((a, b)) = self.hpu_off_s {
+            if !(a.is_finite() && a >= 0.0 && b.is_none_or(|b| b.is_finite() && b > a)) {
+                return Err(format!(
+                    "HPU off window must start at >= 0 s and end after it, got {a} .. {b:?}"
+                ));
+            }
+        }
         Ok(())
+    }
+
+    /// The HPU is off at plant time `t_s`.
+    pub fn hpu_off(&self, t_s: f64) -> bool {
+        hpu_off_at(self.hpu_off_s, t_s)
     }
 }
 
@@ -50,6 +66,14 @@ pub struct FaultCounters {
     pub stale_frames: u64,
     /// Frames lost because the delay queue was full.
     pub outbox_overflow: u64,
+    /// Sensor pairs published with the HPU off (p_S = p_r).
+    pub hpu_off_samples: u64,
+}
+
+/// The HPU is off at `t_s` in the window [start, end) (end `None` = for good). The sim bus and
+/// ehs-plant share it, so both drop p_S alike.
+pub fn hpu_off_at(window: Option<(f64, Option<f64>)>, t_s: f64) -> bool {
+    window.is_some_and(|(a, b)| t_s >= a && b.is_none_or(|b| t_s < b))
 }
 
 /// True for every `n`th item (1-based `seq`); never for `n` = 0.

@@ -15,7 +15,7 @@
 
 mod faults;
 
-pub use faults::{FaultConfig, FaultCounters};
+pub use faults::{hpu_off_at, FaultConfig, FaultCounters};
 
 use std::collections::VecDeque;
 
@@ -52,7 +52,7 @@ pub enum Pacing {
 pub enum CommandSource {
     /// No valid setpoint yet: fail-safe position.
     Startup,
-    /// An enabled `ClosedLoop` or `Test` setpoint: its command.
+    /// An enabled `ClosedLoop` setpoint: its command.
     Setpoint,
     /// A setpoint with the enable bit clear or mode `Off`: fail-safe position.
     Disabled,
@@ -72,8 +72,10 @@ pub struct RigConfig {
     /// Trip after this long without a valid setpoint (ns); `None` = no watchdog. Ignored in
     /// lockstep. Armed by the first valid setpoint.
     pub watchdog_ns: Option<u64>,
-    /// Spool position the amplifier goes to when not commanded, as a command (V); 0 = centre.
-    pub fail_safe_v: f64,
+    /// Spool position the amplifier goes to when not commanded, % of full stroke. The spec
+    /// requires centre (0 %, the default); another value only lets a test tell it from a 0 %
+    /// command.
+    pub fail_safe_pct: f64,
     /// Gaussian sensor noise and its seed (the same generator as `crate::sim::Bus`).
     pub noise: SensorNoise,
     pub faults: FaultConfig,
@@ -92,7 +94,7 @@ impl Default for RigConfig {
             pacing: Pacing::FreeRunning,
             period_ns: DEFAULT_PERIOD_NS,
             watchdog_ns: Some(DEFAULT_WATCHDOG_NS),
-            fail_safe_v: 0.0,
+            fail_safe_pct: 0.0,
             noise: SensorNoise::default(),
             faults: FaultConfig::default(),
             lockstep_start_on_sync: false,
@@ -115,6 +117,9 @@ pub struct RejectCounts {
 /// The last setpoint accepted, as decoded.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct SetpointStatus {
+    /// % of full spool stroke, as on the bus.
+    pub command_pct: f64,
+    /// The same in the model's volts (`valve_full_scale_v` = 100 %).
     pub command_v: f64,
     pub enable: bool,
     pub mode: &'static str,
@@ -151,8 +156,12 @@ pub struct RigStatus {
     pub setpoints_before_start: u64,
     pub watchdog_trips: u64,
     pub watchdog_tripped: bool,
+    /// The spool demand applied now, in the plant model's volts and in % of stroke.
     pub applied_command_v: f64,
+    pub applied_command_pct: f64,
     pub command_source: CommandSource,
+    /// The HPU is off now (`FaultConfig::hpu_off_s`): p_S reads the tank pressure.
+    pub hpu_off: bool,
     pub last_setpoint: Option<SetpointStatus>,
     pub faults: FaultCounters,
     pub state: StateStatus,
@@ -206,8 +215,11 @@ impl Rig {
         if cfg.period_ns == 0 {
             return Err("period must be > 0".into());
         }
-        if !cfg.fail_safe_v.is_finite() {
-            return Err("fail-safe command must be finite".into());
+        if !(cfg.fail_safe_pct.is_finite() && cfg.fail_safe_pct.abs() <= 100.0) {
+            return Err(format!(
+                "fail-safe position must be within ±100 %, got {}",
+                cfg.fail_safe_pct
+            ));
         }
         cfg.faults.validate()?;
         // Room for every pair still in flight during the delay, plus slack for bursts.
@@ -218,7 +230,7 @@ impl Rig {
             bus: Bus::new(codec, cfg.noise),
             plant,
             t_ns: now_ns,
-            applied_v: cfg.fail_safe_v,
+            applied_v: codec.v_from_pct(cfg.fail_safe_pct),
             source: CommandSource::Startup,
             last_setpoint: None,
             last_valid_ns: None,
@@ -330,7 +342,7 @@ impl Rig {
             self.tripped = false;
         }
         if self.tripped {
-            self.applied_v = self.cfg.fail_safe_v;
+            self.applied_v = self.fail_safe_v();
             self.source = CommandSource::Watchdog;
         } else {
             self.applied_v = u;
@@ -338,15 +350,19 @@ impl Rig {
         }
     }
 
-    /// The amplifier's reading of a setpoint: enable bit and mode decide.
+    /// The amplifier's fail-safe spool position as the plant's input (V).
+    fn fail_safe_v(&self) -> f64 {
+        self.codec.v_from_pct(self.cfg.fail_safe_pct)
+    }
+
+    /// The amplifier's reading of a setpoint: the one rule of `ValveSetpoint::drive_pct`. The %
+    /// becomes the plant's input through `valve_full_scale_v` (100 %), and the true K_sv makes
+    /// it a spool position.
     fn command_for(&self, sp: &ValveSetpoint) -> (f64, CommandSource) {
-        let fs = self.cfg.fail_safe_v;
-        match (sp.enable, sp.mode) {
-            (false, _) | (true, ValveMode::Off) => (fs, CommandSource::Disabled),
-            (true, ValveMode::Safe) => (fs, CommandSource::SafeMode),
-            (true, ValveMode::ClosedLoop | ValveMode::Test) => {
-                (sp.command_v, CommandSource::Setpoint)
-            }
+        match (sp.drive_pct(), sp.mode) {
+            (Some(pct), _) => (self.codec.v_from_pct(pct), CommandSource::Setpoint),
+            (None, ValveMode::Safe) if sp.enable => (self.fail_safe_v(), CommandSource::SafeMode),
+            (None, _) => (self.fail_safe_v(), CommandSource::Disabled),
         }
     }
 
@@ -376,7 +392,7 @@ impl Rig {
                 self.integrate_to(trip_at);
                 self.tripped = true;
                 self.trips += 1;
-                self.applied_v = self.cfg.fail_safe_v;
+                self.applied_v = self.fail_safe_v();
                 self.source = CommandSource::Watchdog;
             }
         }
@@ -416,6 +432,14 @@ impl Rig {
             }
         };
         let pos = PositionSample { position_m: sample.position_m, sensor_fault: false, counter: 0 };
+        // HPU off: the supply line reads the tank pressure p_r (the plant still has its supply;
+        // this exercises the controller's p_S interlock, not the hydraulics of a stopped pump).
+        let p_s = if faults.hpu_off(t) {
+            self.fc.hpu_off_samples += 1;
+            self.plant.params().pr_pa
+        } else {
+            p_s
+        };
         let pre = PressureSample {
             p_a_pa: sample.p_a_pa,
             p_b_pa: sample.p_b_pa,
@@ -507,9 +531,12 @@ impl Rig {
             watchdog_trips: self.trips,
             watchdog_tripped: self.tripped,
             applied_command_v: self.applied_v,
+            applied_command_pct: self.codec.pct_from_v(self.applied_v),
             command_source: self.source,
+            hpu_off: self.cfg.faults.hpu_off(self.plant.t_s),
             last_setpoint: self.last_setpoint.map(|s| SetpointStatus {
-                command_v: s.command_v,
+                command_pct: s.command_pct,
+                command_v: self.codec.v_from_pct(s.command_pct),
                 enable: s.enable,
                 mode: s.mode.name(),
                 counter: s.counter,
@@ -525,10 +552,7 @@ pub fn encode_setpoint(protocol: &CanProtocol, sp: &ValveSetpoint) -> Result<Raw
     let codec = Codec::new(*protocol).map_err(|e| format!("CAN protocol: {e}"))?;
     let e = codec.encode_valve(sp);
     if e.clamped {
-        return Err(format!(
-            "command {} V is outside ±{} V (100 % valve)",
-            sp.command_v, protocol.valve_full_scale_v
-        ));
+        return Err(format!("command {} % is outside ±100 % of the spool stroke", sp.command_pct));
     }
     Ok(e.frame)
 }

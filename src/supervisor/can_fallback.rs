@@ -41,9 +41,10 @@ pub struct FallbackCounts {
     pub valve_frames_seen: u64,
 }
 
-/// The safe setpoint for `counter`.
-pub fn safe_setpoint(safe_command_v: f64, counter: u8) -> ValveSetpoint {
-    ValveSetpoint { command_v: safe_command_v, enable: false, mode: ValveMode::Safe, counter }
+/// The safe setpoint for `counter` (`safe_command_v` in the model's volts, sent as %; the
+/// amplifier ignores it in a Safe frame and centres the spool).
+pub fn safe_setpoint(codec: &Codec, safe_command_v: f64, counter: u8) -> ValveSetpoint {
+    ValveSetpoint { counter, ..codec.setpoint_v(safe_command_v, false, ValveMode::Safe) }
 }
 
 /// A SocketCAN writer of the safe setpoint.
@@ -101,7 +102,7 @@ impl CanFallback {
 
     /// The next safe frame.
     pub fn next_frame(&mut self) -> RawFrame {
-        let sp = safe_setpoint(self.safe_command_v, self.follower.take_next());
+        let sp = safe_setpoint(&self.codec, self.safe_command_v, self.follower.take_next());
         self.codec.encode_valve(&sp).frame
     }
 
@@ -141,7 +142,7 @@ mod tests {
             let mut c = 0u8;
             for _ in 0..=stop_at {
                 let sp = ValveSetpoint {
-                    command_v: 0.3,
+                    command_pct: 0.3,
                     enable: true,
                     mode: ValveMode::ClosedLoop,
                     counter: c,
@@ -151,11 +152,11 @@ mod tests {
                 c = next_counter(c);
             }
             for _ in 0..20 {
-                let f = codec.encode_valve(&safe_setpoint(0.0, follower.take_next())).frame;
+                let f = codec.encode_valve(&safe_setpoint(&codec, 0.0, follower.take_next())).frame;
                 match plant.accept(&f) {
                     Ok(Decoded::Valve(v)) => {
                         assert!(!v.enable);
-                        assert_eq!((v.mode, v.command_v), (ValveMode::Safe, 0.0));
+                        assert_eq!((v.mode, v.command_pct), (ValveMode::Safe, 0.0));
                     }
                     other => panic!("stopped at {stop_at}: {other:?}"),
                 }
@@ -172,7 +173,7 @@ mod tests {
         let mut f = CounterFollower::default();
         for _ in 0..3 {
             assert!(plant
-                .accept(&codec.encode_valve(&safe_setpoint(0.1, f.take_next())).frame)
+                .accept(&codec.encode_valve(&safe_setpoint(&codec, 0.1, f.take_next())).frame)
                 .is_ok());
         }
     }

@@ -85,11 +85,14 @@ pub enum FaultKind {
     SupervisorLost = 8,
     /// The loop missed more than `safety.max_missed_periods` periods in a row while enabled.
     Stall = 9,
+    /// Supply pressure p_S outside `limits.supply_min_pa..=supply_max_pa` (an HPU that is off
+    /// or a failing pump / relief valve).
+    SupplyPressure = 10,
 }
 
 impl FaultKind {
     /// Every fault, in bit order.
-    pub const ALL: [FaultKind; 10] = [
+    pub const ALL: [FaultKind; 11] = [
         Self::StalePosition,
         Self::StalePressure,
         Self::PositionLimit,
@@ -100,6 +103,7 @@ impl FaultKind {
         Self::Interlock,
         Self::SupervisorLost,
         Self::Stall,
+        Self::SupplyPressure,
     ];
 
     pub const fn bit(self) -> u16 {
@@ -119,6 +123,7 @@ impl FaultKind {
             Self::Interlock => "interlock",
             Self::SupervisorLost => "supervisor_lost",
             Self::Stall => "stall",
+            Self::SupplyPressure => "supply_pressure",
         }
     }
 

@@ -105,6 +105,20 @@ impl CycleConfig {
     }
 }
 
+/// The `[limits]` supply window p_S violates, if any: (reset's refusal, the limit). NaN is
+/// outside.
+fn supply_violation(l: &LimitsConfig, p_s_pa: f64) -> Option<(&'static str, f64)> {
+    if let Some(lo) = l.supply_min_pa.filter(|&lo| !(p_s_pa >= lo)) {
+        return Some((
+            "reset refused: supply pressure p_S below limits.supply_min_pa (HPU off?)",
+            lo,
+        ));
+    }
+    l.supply_max_pa
+        .filter(|&hi| !(p_s_pa <= hi))
+        .map(|hi| ("reset refused: supply pressure p_S above limits.supply_max_pa", hi))
+}
+
 /// Frames to send at the end of a cycle.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CycleOutput {
@@ -280,6 +294,8 @@ impl Cycle {
             let s = h.sample;
             if s.p_a_pa > l.pressure_max_pa || s.p_b_pa > l.pressure_max_pa {
                 self.latch(FaultKind::PressureLimit);
+            } else if supply_violation(&l, s.p_s_pa).is_some() {
+                self.latch(FaultKind::SupplyPressure);
             }
         }
     }
@@ -327,12 +343,9 @@ impl Cycle {
         let setpoint = match self.state {
             DaemonState::Enabled => self.control(t_s),
             DaemonState::Fault => self.safe_setpoint(),
-            DaemonState::Init | DaemonState::WaitingForSensors => ValveSetpoint {
-                command_v: self.cfg.safe_command_v,
-                enable: false,
-                mode: ValveMode::Off,
-                counter: 0,
-            },
+            DaemonState::Init | DaemonState::WaitingForSensors => {
+                self.codec.setpoint_v(self.cfg.safe_command_v, false, ValveMode::Off)
+            }
         };
         self.emit(setpoint)
     }
@@ -381,14 +394,10 @@ impl Cycle {
             }
         }
         let sat = saturate(cmd.u_v, self.cfg.command_max_v);
-        let sp = ValveSetpoint {
-            command_v: sat.u_v,
-            enable: true,
-            mode: ValveMode::ClosedLoop,
-            counter: 0,
-        };
+        // On the bus in % of spool stroke; the model's volts stay inside the law.
+        let sp = self.codec.setpoint_v(sat.u_v, true, ValveMode::ClosedLoop);
         // The estimator is told the command the valve will really get (after quantisation).
-        self.estimator.applied(self.codec.quantise_valve(&sp).command_v);
+        self.estimator.applied(self.codec.v_from_pct(self.codec.quantise_valve(&sp).command_pct));
         // A clamp in the codec (beyond ±100 %) is saturation too, not only a codec count.
         let sat_saturated = sat.saturated || self.codec.encode_valve(&sp).clamped;
         let sig = *self.controller.signals();
@@ -414,12 +423,7 @@ impl Cycle {
     }
 
     fn safe_setpoint(&self) -> ValveSetpoint {
-        ValveSetpoint {
-            command_v: self.cfg.safe_command_v,
-            enable: false,
-            mode: ValveMode::Safe,
-            counter: 0,
-        }
+        self.codec.setpoint_v(self.cfg.safe_command_v, false, ValveMode::Safe)
     }
 
     /// Encodes `sp` with the next valve counter, plus the status frame when due.
@@ -431,6 +435,7 @@ impl Cycle {
         self.last_setpoint = sp;
         self.trace.record_output(
             &sp,
+            self.codec.v_from_pct(sp.command_pct),
             self.hold.is_some(),
             self.fault == Some(FaultKind::Interlock),
         );
@@ -689,7 +694,7 @@ mod tests {
         let mut u = 0.0f64;
         for k in 0..20 {
             let out = run(&mut c, k, &[s.position(0.02), s.pressure(5e6, 5e6)]);
-            u = u.max(out.setpoint.command_v.abs());
+            u = u.max(c.codec().v_from_pct(out.setpoint.command_pct).abs());
         }
         let n = c.counters();
         assert!(u > 10.0 && u < cfg.command_max_v(), "controller not saturated: {u} V");
@@ -747,7 +752,7 @@ mod tests {
         assert_eq!(c.fault(), Some(FaultKind::StalePosition));
         assert_eq!(c.fault_cycle(), Some(13));
         let v = decode_valve(&c, &out.valve);
-        assert_eq!((v.enable, v.mode, v.command_v), (false, ValveMode::Safe, 0.0));
+        assert_eq!((v.enable, v.mode, v.command_pct), (false, ValveMode::Safe, 0.0));
         // Fresh sensors again do not clear the latch.
         let out = run(&mut c, 14, &[s.position(0.02), s.pressure(5e6, 5e6)]);
         assert_eq!(out.state, DaemonState::Fault);

@@ -231,6 +231,10 @@ impl Cycle {
             if let Some(max) = b.pressure_max_pa.filter(|&max| p > max) {
                 return Some(("reset refused: a chamber pressure is above supervisor.pressure.max_pa (re-arms below by hysteresis_pa)", (p, max)));
             }
+            let p_s = h.sample.p_s_pa;
+            if let Some((reason, limit)) = super::supply_violation(&l, p_s) {
+                return Some((reason, (p_s, limit)));
+            }
         }
         None
     }
@@ -241,7 +245,7 @@ impl Cycle {
         garbage: &mut Garbage,
     ) -> Result<&'static str, &'static str> {
         let enabled = self.state == DaemonState::Enabled;
-        let u_last = self.last_setpoint.command_v;
+        let u_last = self.codec.v_from_pct(self.last_setpoint.command_pct);
         new.reset();
         self.transfer = None;
         if enabled {

@@ -62,10 +62,18 @@ impl Trace {
         }
     }
 
-    pub(super) fn record_output(&mut self, sp: &ValveSetpoint, hold: bool, interlock: bool) {
-        self.u_v = sp.command_v;
+    /// `u_v`: the setpoint's command in the model's volts (the frame carries %); an enabled
+    /// cycle keeps the controller's exact volts from `record_control`.
+    pub(super) fn record_output(
+        &mut self,
+        sp: &ValveSetpoint,
+        u_v: f64,
+        hold: bool,
+        interlock: bool,
+    ) {
         if !sp.enable {
-            self.u_raw_v = sp.command_v;
+            self.u_v = u_v;
+            self.u_raw_v = u_v;
         }
         self.flags |= (u8::from(sp.enable) * FLAG_VALVE_ENABLE)
             | (u8::from(hold) * FLAG_HOLD)
