@@ -637,4 +637,33 @@ mod tests {
         let e = AxisConfig::from_toml("[sim]\ncorrupt_every = 0\n").unwrap_err();
         assert!(e.contains("sim.corrupt_every"), "{e}");
     }
+
+    #[test]
+    fn supply_window_and_safe_command_are_checked() {
+        // The model's p_s (100 bar) must lie inside the window, or a healthy supply trips it.
+        let ok =
+            AxisConfig::from_toml("[limits]\nsupply_min_pa = 8e6\nsupply_max_pa = 12e6\n").unwrap();
+        assert_eq!((ok.limits.supply_min_pa, ok.limits.supply_max_pa), (Some(8e6), Some(12e6)));
+        assert_eq!(
+            AxisConfig::from_toml("").unwrap().limits.supply_min_pa,
+            None,
+            "off when absent"
+        );
+        let e = AxisConfig::from_toml("[limits]\nsupply_min_pa = 11e6\n").unwrap_err();
+        assert!(e.contains("limits.supply_min_pa = 11000000") && e.contains("model.ps_pa"), "{e}");
+        let e = AxisConfig::from_toml("[limits]\nsupply_max_pa = 9e6\n").unwrap_err();
+        assert!(e.contains("limits.supply_max_pa"), "{e}");
+        let e = AxisConfig::from_toml("[limits]\nsupply_min_pa = -1.0\n").unwrap_err();
+        assert!(e.contains("limits.supply_min_pa must be a positive"), "{e}");
+        // The amplifier ignores a Safe frame's command: a non-zero one would only mislead.
+        let e = AxisConfig::from_toml("[safety]\nsafe_command_v = 5.0\n").unwrap_err();
+        assert!(e.contains("safety.safe_command_v = 5") && e.contains("centres the spool"), "{e}");
+        assert!(
+            AxisConfig::from_toml("[safety]\nsafe_command_v = 0.0\n").is_ok(),
+            "old configs keep working"
+        );
+        let e = AxisConfig::from_toml("[sim]\nhpu_off_after_s = 2.0\nhpu_on_after_s = 1.0\n")
+            .unwrap_err();
+        assert!(e.contains("sim.hpu_off_after_s"), "{e}");
+    }
 }

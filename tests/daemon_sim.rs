@@ -474,3 +474,58 @@ fn lockstep_tolerates_a_third_of_a_period_of_valve_latency() {
     let e = cycle.tracking().summary().max_abs_last_1s_m;
     assert!(e < 2e-5, "max |e| over the last second {e} m with 0.3 ms valve latency");
 }
+
+#[test]
+fn hpu_off_latches_supply_pressure_and_reset_waits_for_the_hpu_and_then_for_enable() {
+    use ehsd::daemon::cycle::{FaultKind, LoopCommand};
+    // The HPU is off from 0.2 s to 0.4 s of plant time: p_S reads the tank's 2 bar.
+    let cfg = AxisConfig::from_toml(
+        "[limits]\nsupply_min_pa = 8e6\nsupply_max_pa = 12e6\n\
+         [sim]\nhpu_off_after_s = 0.2\nhpu_on_after_s = 0.4\n",
+    )
+    .unwrap();
+    let mut cycle = Cycle::new(&cfg).unwrap();
+    let mut bus = SimBus::new(&cfg.sim, *cycle.codec()).unwrap();
+    let mut k = 0u64;
+    let mut run_to = |cycle: &mut Cycle, bus: &mut SimBus, end: u64| {
+        let mut last = DaemonState::Init;
+        while k < end {
+            last = one_cycle(cycle, bus, k);
+            k += 1;
+        }
+        last
+    };
+    assert_eq!(run_to(&mut cycle, &mut bus, 50), DaemonState::WaitingForSensors);
+    assert!(cycle.apply(LoopCommand::Enable).ok);
+    assert_eq!(run_to(&mut cycle, &mut bus, 190), DaemonState::Enabled);
+    let driven = bus.record().driven_steps;
+    assert!(driven > 100, "the valve was driven while the HPU was on");
+
+    // HPU off -> fault, valve safe (the amplifier centres the spool).
+    assert_eq!(run_to(&mut cycle, &mut bus, 250), DaemonState::Fault);
+    assert_eq!(cycle.fault(), Some(FaultKind::SupplyPressure));
+    let v = bus.record().last_valve.unwrap();
+    assert_eq!((v.enable, v.mode, v.command_pct), (false, "Safe", 0.0));
+    assert_eq!(bus.applied_command_v(), 0.0);
+    let driven_at_fault = bus.record().driven_steps;
+    assert!(driven_at_fault < 205, "driven after the fault: {driven_at_fault}");
+
+    // Reset while p_S is still low: refused with the reason and the numbers.
+    let a = cycle.apply(LoopCommand::ResetFault);
+    assert!(!a.ok, "reset accepted with the HPU off");
+    assert!(a.message.contains("limits.supply_min_pa"), "{}", a.message);
+    let (p_s, limit) = a.refusal.unwrap();
+    assert!((p_s - cfg.sim.plant.pr_pa).abs() <= 500.0 && limit == 8e6, "{p_s} {limit}");
+
+    // HPU on again: reset accepted, but the valve stays off until an explicit enable.
+    assert_eq!(run_to(&mut cycle, &mut bus, 420), DaemonState::Fault);
+    let a = cycle.apply(LoopCommand::ResetFault);
+    assert!(a.ok, "{}", a.message);
+    assert_eq!(run_to(&mut cycle, &mut bus, 600), DaemonState::WaitingForSensors);
+    let v = bus.record().last_valve.unwrap();
+    assert_eq!((v.enable, v.mode), (false, "Off"));
+    assert_eq!(bus.record().driven_steps, driven_at_fault, "nothing moved before enable");
+    assert!(cycle.apply(LoopCommand::Enable).ok);
+    assert_eq!(run_to(&mut cycle, &mut bus, 650), DaemonState::Enabled);
+    assert!(bus.record().driven_steps > driven_at_fault);
+}
