@@ -145,8 +145,10 @@ fn error(msg: &str) {
     let _ = writeln!(io::stderr(), "error: {msg}");
 }
 
-/// Instance and iceoryx2 options from --config or --instance/--root.
-fn target(cli: &Cli) -> Result<(ServiceNames, IpcOptions), Failure> {
+/// Instance, iceoryx2 options and the valve's full scale (V at 100 %) from --config, or
+/// --instance/--root and the default full scale.
+fn target(cli: &Cli) -> Result<(ServiceNames, IpcOptions, f64), Failure> {
+    let mut full_scale_v = ehsd::can::protocol::DEFAULT_VALVE_FULL_SCALE_V;
     let (instance, opts) = match &cli.config {
         Some(path) => {
             let (cfg, _) = cli::axis_config(Some(path))?;
@@ -156,6 +158,7 @@ fn target(cli: &Cli) -> Result<(ServiceNames, IpcOptions), Failure> {
                     path.display()
                 ));
             }
+            full_scale_v = cfg.can.valve_full_scale_v;
             (cfg.telemetry.instance.clone(), cfg.telemetry.ipc_options())
         }
         None => {
@@ -171,7 +174,7 @@ fn target(cli: &Cli) -> Result<(ServiceNames, IpcOptions), Failure> {
         }
     };
     let names = ServiceNames::new(&instance).map_err(Failure::usage)?;
-    Ok((names, opts))
+    Ok((names, opts, full_scale_v))
 }
 
 fn main() -> ExitCode {
@@ -181,7 +184,7 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> Result<ExitCode, Failure> {
     // --duration counts from the start: waiting for the daemon is part of it.
     let deadline = cli.duration.map(|s| Instant::now() + Duration::from_secs_f64(s));
-    let (names, opts) = target(&cli)?;
+    let (names, opts, valve_full_scale_v) = target(&cli)?;
     let view = !cli.csv && cli.trigger.is_none();
     let keys = if view {
         let k = ehsd::tap::tui::check_terminal().and_then(|()| {
@@ -238,7 +241,7 @@ fn run(cli: Cli) -> Result<ExitCode, Failure> {
         run_trigger(&mut tap, &stop, deadline, spec, &fields, &out)
     } else {
         let keys = keys.as_ref().expect("opened for the view");
-        ehsd::tap::tui::run(&mut tap, keys, &stop, deadline).map(|end| {
+        ehsd::tap::tui::run(&mut tap, keys, &stop, deadline, valve_full_scale_v).map(|end| {
             if let ehsd::tap::tui::ViewEnd::TerminalGone(why) = end {
                 note(&format!("left the view: {why}"));
             }

@@ -42,11 +42,14 @@ pub fn run(
     keys: &Keyboard,
     stop: &AtomicBool,
     deadline: Option<Instant>,
+    valve_full_scale_v: f64,
 ) -> Result<ViewEnd, TapError> {
     check_terminal().map_err(|e| TapError::Io(std::io::Error::other(e)))?;
     let title = tap.names().telemetry.trim_end_matches("/telemetry").to_string();
     let mut terminal = ratatui::try_init()?;
-    let r = event_loop(&mut terminal, tap, keys, stop, deadline, ViewState::new(title));
+    let mut st = ViewState::new(title);
+    st.valve_full_scale_v = valve_full_scale_v;
+    let r = event_loop(&mut terminal, tap, keys, stop, deadline, st);
     // Not ratatui::restore(): it prints its failure, and printing to a dead terminal panics.
     let _ = ratatui::try_restore();
     if matches!(r, Ok(ViewEnd::TerminalGone(_))) {

@@ -110,6 +110,8 @@ pub struct ViewState {
     pub error_view: ErrorView,
     /// A line about the connection (e.g. the daemon stopped), shown in the top pane.
     pub note: Option<String>,
+    /// The daemon's `can.valve_full_scale_v` (100 % of spool stroke): `u` is shown in V and %.
+    pub valve_full_scale_v: f64,
 }
 
 impl ViewState {
@@ -123,6 +125,7 @@ impl ViewState {
             window: DEFAULT_WINDOW,
             error_view: ErrorView::Envelope,
             note: None,
+            valve_full_scale_v: crate::can::protocol::DEFAULT_VALVE_FULL_SCALE_V,
         }
     }
 
@@ -320,7 +323,7 @@ fn values_lines(st: &ViewState) -> Vec<Line<'static>> {
         label("  rho "),
         Span::raw(format!("{:.4}", s.rho)),
         label("  u "),
-        Span::raw(format!("{:.3} V", s.u_v)),
+        Span::raw(format!("{:.3} V = {:.2} %", s.u_v, 100.0 * s.u_v / st.valve_full_scale_v)),
         label("  pA "),
         Span::raw(format!("{:.2} MPa", s.p_a_pa * 1e-6)),
         label("  pB "),
@@ -557,7 +560,7 @@ mod tests {
             "controller PPC",
             "cycle 3099",
             "flags valve",
-            "u 2.500 V",
+            "u 2.500 V = 0.16 %",
             "pA 7.50 MPa",
             "pB 2.25 MPa",
             "e 3.00 µm in [-20.00, 20.00] µm",

@@ -352,6 +352,7 @@ FAULT_BITS = {
     7: "interlock",
     8: "supervisor_lost",
     9: "stall",
+    10: "supply_pressure",
 }
 
 #: bit number -> name: flags of the telemetry sample

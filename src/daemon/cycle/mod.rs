@@ -108,14 +108,14 @@ impl CycleConfig {
 /// The `[limits]` supply window p_S violates, if any: (reset's refusal, the limit). NaN is
 /// outside.
 fn supply_violation(l: &LimitsConfig, p_s_pa: f64) -> Option<(&'static str, f64)> {
-    if let Some(lo) = l.supply_min_pa.filter(|&lo| !(p_s_pa >= lo)) {
+    if let Some(lo) = l.supply_min_pa.filter(|&lo| p_s_pa.is_nan() || p_s_pa < lo) {
         return Some((
             "reset refused: supply pressure p_S below limits.supply_min_pa (HPU off?)",
             lo,
         ));
     }
     l.supply_max_pa
-        .filter(|&hi| !(p_s_pa <= hi))
+        .filter(|&hi| p_s_pa.is_nan() || p_s_pa > hi)
         .map(|hi| ("reset refused: supply pressure p_S above limits.supply_max_pa", hi))
 }
 
