@@ -671,6 +671,19 @@ mod tests {
     }
 
     #[test]
+    fn supply_window_checks_both_bounds_and_nan_only_when_configured() {
+        let mut l = LimitsConfig::default();
+        assert_eq!(supply_violation(&l, 0.0), None, "off when absent");
+        l.supply_min_pa = Some(8e6);
+        l.supply_max_pa = Some(12e6);
+        assert_eq!(supply_violation(&l, 10e6), None);
+        assert_eq!(supply_violation(&l, 8e6), None, "the bound itself is inside");
+        assert!(supply_violation(&l, 7.9e6).unwrap().0.contains("supply_min_pa"));
+        assert_eq!(supply_violation(&l, 12.1e6).map(|v| v.1), Some(12e6));
+        assert!(supply_violation(&l, f64::NAN).is_some(), "NaN is outside");
+    }
+
+    #[test]
     fn a_supervisor_limit_that_does_not_interlock_does_not_block_reset() {
         let mut c = cycle("[supervisor.position]\nmax_m = 0.015\naction = \"hold\"\n");
         let mut s = Sensors::new();
