@@ -103,6 +103,11 @@ pub struct LimitsConfig {
     pub pressure_max_pa: f64,
     /// Command saturation, V; `None` = the model's x_vmax/K_sv.
     pub command_max_v: Option<f64>,
+    /// Lowest allowed supply pressure p_S (Pa, the sensor's scale): below it (an HPU that is
+    /// off) the `supply_pressure` fault latches. `None` (absent) = not checked.
+    pub supply_min_pa: Option<f64>,
+    /// Highest allowed supply pressure p_S (Pa); `None` (absent) = not checked.
+    pub supply_max_pa: Option<f64>,
 }
 
 impl Default for LimitsConfig {
@@ -112,6 +117,8 @@ impl Default for LimitsConfig {
             position_max_m: 0.1,
             pressure_max_pa: 15.0e6,
             command_max_v: None,
+            supply_min_pa: None,
+            supply_max_pa: None,
         }
     }
 }
@@ -200,6 +207,18 @@ pub struct SimConfig {
     pub stop_sensors_after_s: Option<f64>,
     /// Fault injection: every N-th position frame gets a flipped data bit (bad CRC).
     pub corrupt_every: Option<u64>,
+    /// Fault injection: the hydraulic power unit goes off at this plant time (s): p_S then
+    /// reads the tank pressure p_r (as `ehs-plant --hpu-off-after`).
+    pub hpu_off_after_s: Option<f64>,
+    /// With `hpu_off_after_s`: the HPU comes on again at this plant time (s).
+    pub hpu_on_after_s: Option<f64>,
+}
+
+impl SimConfig {
+    /// The HPU-off window [off, on) in plant time, if any.
+    pub fn hpu_off_window(&self) -> Option<(f64, Option<f64>)> {
+        self.hpu_off_after_s.map(|t| (t, self.hpu_on_after_s))
+    }
 }
 
 impl Default for SimConfig {
@@ -213,6 +232,8 @@ impl Default for SimConfig {
             valve_latency_s: 0.0,
             stop_sensors_after_s: None,
             corrupt_every: None,
+            hpu_off_after_s: None,
+            hpu_on_after_s: None,
         }
     }
 }
@@ -407,14 +428,15 @@ impl AxisConfig {
         // After [limits]: the supervisor's band follows them (follow_limits).
         self.supervisor.validate()?;
         self.check_valve_scale()?;
+        self.check_supply_window()?;
         let s = &self.safety;
         if s.stale_cycles == 0 {
             return Err("safety.stale_cycles must be at least 1".into());
         }
-        if !s.safe_command_v.is_finite() || s.safe_command_v.abs() > self.command_max_v() {
+        if s.safe_command_v != 0.0 {
             return Err(format!(
-                "safety.safe_command_v must be finite and within ±{} V, got {}",
-                self.command_max_v(),
+                "safety.safe_command_v = {} V: a disabled or Safe valve frame's command is ignored by the amplifier, \
+                 which centres the spool itself (docs/can-protocol.md, \"Valve amplifier\"); it must be 0 (or absent)",
                 s.safe_command_v
             ));
         }
@@ -449,6 +471,12 @@ impl AxisConfig {
             if sim.corrupt_every == Some(0) {
                 return Err("sim.corrupt_every must be at least 1".into());
             }
+            let hpu =
+                crate::rig::FaultConfig { hpu_off_s: sim.hpu_off_window(), ..Default::default() };
+            hpu.validate().map_err(|e| format!("sim.hpu_off_after_s / sim.hpu_on_after_s: {e}"))?;
+            if sim.hpu_on_after_s.is_some() && sim.hpu_off_after_s.is_none() {
+                return Err("sim.hpu_on_after_s needs sim.hpu_off_after_s".into());
+            }
         }
         Ok(())
     }
@@ -473,6 +501,31 @@ impl AxisConfig {
             return Err(format!(
                 "limits.command_max_v = {u} V exceeds can.valve_full_scale_v = {fs} V (100 %): \
                  the codec would clamp what the controller believes it sends"
+            ));
+        }
+        Ok(())
+    }
+
+    /// `[limits] supply_min_pa` / `supply_max_pa` must be positive, ordered and hold the
+    /// model's own p_s (a window without it would trip on a healthy supply at once).
+    fn check_supply_window(&self) -> Result<(), String> {
+        let l = &self.limits;
+        let ps = self.model.ps_pa;
+        for (key, v) in [("supply_min_pa", l.supply_min_pa), ("supply_max_pa", l.supply_max_pa)] {
+            if let Some(v) = v {
+                if !(v.is_finite() && v > 0.0) {
+                    return Err(format!("limits.{key} must be a positive pressure in Pa, got {v}"));
+                }
+            }
+        }
+        if let Some(lo) = l.supply_min_pa.filter(|&lo| lo >= ps) {
+            return Err(format!(
+                "limits.supply_min_pa = {lo} Pa is not below model.ps_pa = {ps} Pa: a healthy supply would trip it"
+            ));
+        }
+        if let Some(hi) = l.supply_max_pa.filter(|&hi| hi <= ps) {
+            return Err(format!(
+                "limits.supply_max_pa = {hi} Pa is not above model.ps_pa = {ps} Pa: a healthy supply would trip it"
             ));
         }
         Ok(())
@@ -622,5 +675,34 @@ mod tests {
         let (p, q) = (c.supervisor.position, c.supervisor.pressure);
         assert_eq!((p.max_m, q.max_pa), (0.02, 5e6), "given keys are kept");
         assert!((p.min_m - (-0.0285)).abs() < 1e-12, "the key not given follows: {p:?}");
+    }
+
+    #[test]
+    fn supply_window_and_safe_command_are_checked() {
+        // The model's p_s (100 bar) must lie inside the window, or a healthy supply trips it.
+        let ok =
+            AxisConfig::from_toml("[limits]\nsupply_min_pa = 8e6\nsupply_max_pa = 12e6\n").unwrap();
+        assert_eq!((ok.limits.supply_min_pa, ok.limits.supply_max_pa), (Some(8e6), Some(12e6)));
+        assert_eq!(
+            AxisConfig::from_toml("").unwrap().limits.supply_min_pa,
+            None,
+            "off when absent"
+        );
+        let e = AxisConfig::from_toml("[limits]\nsupply_min_pa = 11e6\n").unwrap_err();
+        assert!(e.contains("limits.supply_min_pa = 11000000") && e.contains("model.ps_pa"), "{e}");
+        let e = AxisConfig::from_toml("[limits]\nsupply_max_pa = 9e6\n").unwrap_err();
+        assert!(e.contains("limits.supply_max_pa"), "{e}");
+        let e = AxisConfig::from_toml("[limits]\nsupply_min_pa = -1.0\n").unwrap_err();
+        assert!(e.contains("limits.supply_min_pa must be a positive"), "{e}");
+        // The amplifier ignores a Safe frame's command: a non-zero one would only mislead.
+        let e = AxisConfig::from_toml("[safety]\nsafe_command_v = 5.0\n").unwrap_err();
+        assert!(e.contains("safety.safe_command_v = 5") && e.contains("centres the spool"), "{e}");
+        assert!(
+            AxisConfig::from_toml("[safety]\nsafe_command_v = 0.0\n").is_ok(),
+            "old configs keep working"
+        );
+        let e = AxisConfig::from_toml("[sim]\nhpu_off_after_s = 2.0\nhpu_on_after_s = 1.0\n")
+            .unwrap_err();
+        assert!(e.contains("sim.hpu_off_after_s"), "{e}");
     }
 }
