@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 use ehsd::telemetry::command::SOURCE_OPERATOR;
 use ehsd::telemetry::sample::{FLAG_HOLD, FLAG_INTERLOCK, FLAG_VALVE_ENABLE};
 use ehsd::telemetry::services::{self, IpcOptions, ServiceNames};
+use ehsd::telemetry::status::STATUS_HOLD;
 use ehsd::telemetry::{
     CommandKind, CommandRequest, CommandResponse, CommandResult, TelemetrySample,
 };
@@ -239,4 +240,143 @@ fn a_daemon_that_requires_a_supervisor_interlocks_without_one() {
     assert_eq!(s.flags & FLAG_VALVE_ENABLE, 0);
     let r = c.cmd(CommandKind::Status);
     assert_eq!(r.state, FAULT);
+}
+
+const CTL: &str = env!("CARGO_BIN_EXE_ehs-ctl");
+
+impl Daemon {
+    /// ehs-ctl with this daemon's instance and root: (exit code, stdout, stderr).
+    fn ctl(&self, args: &[&str]) -> (i32, String, String) {
+        let root = self.opts.root_path.as_ref().unwrap();
+        let o = Command::new(CTL)
+            .args(["--instance", &self.names.instance, "--root", root.to_str().unwrap()])
+            .args(args)
+            .output()
+            .unwrap();
+        let text = |b: &[u8]| String::from_utf8_lossy(b).into_owned();
+        (o.status.code().unwrap_or(-1), text(&o.stdout), text(&o.stderr))
+    }
+}
+
+/// A CSV profile of `rows` rows 1 ms apart, all at `position_m`.
+fn profile(dir: &std::path::Path, name: &str, rows: usize, position_m: f64) -> PathBuf {
+    let mut text = String::with_capacity(rows * 20 + 16);
+    text.push_str("t,position\n");
+    for k in 0..rows {
+        text.push_str(&format!("{:.3},{position_m}\n", k as f64 * 1e-3));
+    }
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// The reference starts at 0 m; a profile at 4 mm, if ever applied, shows in yd.
+const AT_ZERO: &str = "[reference]\nkind = \"constant\"\nposition_m = 0.0\nblend_s = 0.1";
+
+#[test]
+fn a_command_not_applied_by_its_deadline_is_never_applied() {
+    let d = start("late", AT_ZERO, "", 30.0);
+    let mut c = Client::connect(&d);
+    c.wait_for("valve enabled", |s| s.state == ENABLED && s.flags & FLAG_VALVE_ENABLE != 0);
+    let dir = tempfile::tempdir().unwrap();
+    // 300 000 rows: tens of ms to read and check, far past a 1 ms deadline.
+    let csv = profile(dir.path(), "long.csv", 300_000, 0.004);
+    let (code, out, err) =
+        d.ctl(&["reference", "--csv", csv.to_str().unwrap(), "--timeout-ms", "1"]);
+    assert_eq!(code, 3, "stdout {out} stderr {err}");
+    // Watch for 1.5 s: the demand never leaves 0 (applied, it would blend to 4 mm in 0.1 s).
+    let t0 = Instant::now();
+    let before = c.latest().cycle;
+    while t0.elapsed() < Duration::from_millis(1500) {
+        let s = c.latest();
+        assert_eq!(s.yd_m, 0.0, "the timed-out reference was applied later, at cycle {}", s.cycle);
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert!(c.latest().cycle > before + 500, "the loop ran meanwhile");
+    assert!(
+        out.contains("timeout: not applied") || err.contains("will not act on this one"),
+        "the answer says it was not applied: {out} {err}"
+    );
+    // With time enough, the same file is applied.
+    let (code, out, err) =
+        d.ctl(&["reference", "--csv", csv.to_str().unwrap(), "--timeout-ms", "5000"]);
+    assert_eq!(code, 0, "stdout {out} stderr {err}");
+    c.wait_for("the profile applied", |s| s.yd_m == 0.004);
+}
+
+#[test]
+fn size_limits_refuse_a_long_profile_and_a_long_table_at_once() {
+    let d = start("size", AT_ZERO, "", 30.0);
+    let mut c = Client::connect(&d);
+    c.wait_for("valve enabled", |s| s.state == ENABLED);
+    let dir = tempfile::tempdir().unwrap();
+    // 1.3 million rows, about 19 MiB: beyond the 16 MiB a profile may have.
+    let csv = profile(dir.path(), "huge.csv", 1_300_000, 0.004);
+    let (code, out, err) = d.ctl(&["reference", "--csv", csv.to_str().unwrap()]);
+    assert_eq!(code, 1, "rejected: stdout {out} stderr {err}");
+    assert!(out.contains("huge.csv is 1") && out.contains("at most 16 MiB"), "{out}");
+    std::thread::sleep(Duration::from_millis(300));
+    assert_eq!(c.latest().yd_m, 0.0, "nothing changed");
+    // A [reference] table longer than a request holds is refused by ehs-ctl, exit 2.
+    let comps: Vec<String> = (0..60)
+        .map(|k| {
+            format!(
+                "{{ amplitude_m = 0.000{k:02}1, frequency_hz = {}.25, phase_rad = 0.0 }}",
+                k + 1
+            )
+        })
+        .collect();
+    let table = format!("[reference]\nkind = \"multisine\"\ncomponents = [{}]\n", comps.join(", "));
+    let f = dir.path().join("long.toml");
+    std::fs::write(&f, table).unwrap();
+    let (code, _, err) = d.ctl(&["reference", "--file", f.to_str().unwrap()]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("a request carries at most 2048"), "{err}");
+}
+
+#[test]
+fn rejects_are_counted_and_every_answer_carries_the_loops_state() {
+    let d = start("fresh", "", "", 30.0);
+    let mut c = Client::connect(&d);
+    c.wait_for("valve enabled", |s| s.state == ENABLED && s.flags & FLAG_VALVE_ENABLE != 0);
+    let status = |d: &Daemon| {
+        let (code, out, err) = d.ctl(&["status", "--json"]);
+        assert_eq!(code, 0, "{err}");
+        serde_json::from_str::<serde_json::Value>(&out).unwrap()
+    };
+    let rejected = |v: &serde_json::Value| v["status"]["commands_rejected"].as_u64().unwrap();
+    let r0 = rejected(&status(&d));
+    // Two validation rejects (unknown key, not TOML) and one the loop refuses (nothing to reset).
+    for text in ["kk = 1.0", "k1 = "] {
+        let r = c.send(
+            CommandRequest::new(CommandKind::SetGains, SOURCE_OPERATOR)
+                .with_arg(0)
+                .with_text(text)
+                .unwrap(),
+        );
+        assert_eq!(r.command_result(), Some(CommandResult::Rejected), "{text}");
+        assert_eq!(r.state, ENABLED, "the loop's state, not a default");
+    }
+    assert_eq!(c.cmd(CommandKind::ResetFault).command_result(), Some(CommandResult::Rejected));
+    let t0 = Instant::now();
+    while rejected(&status(&d)) < r0 + 3 {
+        assert!(t0.elapsed() < Duration::from_secs(5), "commands_rejected: {}", status(&d));
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert_eq!(rejected(&status(&d)), r0 + 3);
+
+    // Gains for the controller not running are stored; the answer is the loop's, now.
+    assert_eq!(c.cmd(CommandKind::Hold).command_result(), Some(CommandResult::Ok));
+    let seen = c.wait_for("held", |s| s.flags & FLAG_HOLD != 0).cycle;
+    let r = c.send(
+        CommandRequest::new(CommandKind::SetGains, SOURCE_OPERATOR)
+            .with_arg(1)
+            .with_text("kp_per_s = 5.0")
+            .unwrap(),
+    );
+    assert_eq!(r.command_result(), Some(CommandResult::Ok), "{}", r.message());
+    assert!(r.message().contains("gains stored"), "{}", r.message());
+    assert_eq!((r.state, r.controller), (ENABLED, 0));
+    assert_ne!(r.flags & STATUS_HOLD, 0, "the hold flag of the loop: {:#x}", r.flags);
+    assert!(r.cycle >= seen, "cycle {} is older than {seen}, seen before the request", r.cycle);
 }

@@ -21,8 +21,11 @@ use ehsd::telemetry::{CommandKind, CommandRequest, CommandResult, StatusSample};
     version,
     about = "Operator commands to a running ehsd (status, enable, reset, controller, reference, gains, ...)",
     long_about = "Sends one command to ehsd/<instance>/command and prints the daemon's answer. The \
-daemon validates every command; a rejected one changes nothing.\n\nExit codes: 0 done, 1 rejected \
-by the daemon, 2 bad arguments, 3 no daemon or no answer in time."
+daemon validates every command; a rejected one changes nothing. A command carries its deadline \
+(--timeout-ms from now): the daemon applies it by then or never, so exit 3 means it did not \
+act and will not act later (\"timeout\": not applied), or that no answer came at all (then \
+whether it acted in time is unknown: look with `ehs-ctl status`).\n\nExit codes: 0 done, 1 \
+rejected by the daemon, 2 bad arguments, 3 no daemon, not applied by the deadline, or no answer."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -36,8 +39,10 @@ struct Cli {
     /// iceoryx2 root directory (default: telemetry.root_path, EHSD_IPC_ROOT, /tmp/iceoryx2).
     #[arg(long, global = true, value_name = "DIR")]
     root: Option<PathBuf>,
-    /// Longest wait for the answer (ms).
-    #[arg(long, global = true, value_name = "MS", default_value_t = 1000)]
+    /// The command's deadline (ms from now): applied by then or never. The answer is
+    /// awaited until 250 ms after it.
+    #[arg(long, global = true, value_name = "MS", default_value_t = 1000,
+          value_parser = clap::value_parser!(u64).range(1..=3_600_000))]
     timeout_ms: u64,
     /// Print the answer as one JSON object.
     #[arg(long, global = true)]

@@ -4,10 +4,14 @@
 //!
 //! A request is parsed and validated here (TOML text, gains bounds, the sampled loop's
 //! stability for new PPC gains, reference files); the loop applies it between two cycles and
-//! answers with [`Applied`]. A command carries a deadline: if the loop has not taken it by
-//! then it is dropped unapplied, so a `Timeout` answer always means "nothing changed".
+//! answers with [`Applied`]. Every request has a deadline (its own, or `command_timeout_ms`
+//! from its receipt): a request picked up or validated after it is answered `Timeout` without
+//! reaching the loop, and the loop drops an envelope it takes after it, so a command is
+//! applied by its deadline or never, and `Timeout` always means "nothing changed, and nothing
+//! will". Every answer carries the loop's own state of that moment (a refused request and
+//! stored gains ask the loop too: the loop counts the refusal in `commands_rejected`).
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -51,12 +55,15 @@ pub struct Reply {
 pub struct LoopMailbox {
     rx: Consumer<Envelope>,
     tx: Producer<Reply>,
+    taken: Arc<AtomicU64>,
 }
 
 /// Server side of the rings.
 pub struct ServerChannel {
     tx: Producer<Envelope>,
     rx: Consumer<Reply>,
+    /// The sequence number of the last envelope the loop took (its reply follows at once).
+    taken: Arc<AtomicU64>,
 }
 
 impl ServerChannel {
@@ -69,13 +76,22 @@ impl ServerChannel {
     pub fn try_recv(&mut self) -> Option<Reply> {
         self.rx.pop().ok()
     }
+
+    /// Whether the loop has taken the envelope `seq` off the ring.
+    pub fn taken(&self, seq: u64) -> bool {
+        self.taken.load(Ordering::Acquire) >= seq
+    }
 }
 
 /// The two rings between server and loop.
 pub fn mailbox() -> (ServerChannel, LoopMailbox) {
     let (ctx, lrx) = RingBuffer::new(RING);
     let (ltx, crx) = RingBuffer::new(RING);
-    (ServerChannel { tx: ctx, rx: crx }, LoopMailbox { rx: lrx, tx: ltx })
+    let taken = Arc::new(AtomicU64::new(0));
+    (
+        ServerChannel { tx: ctx, rx: crx, taken: taken.clone() },
+        LoopMailbox { rx: lrx, tx: ltx, taken },
+    )
 }
 
 /// Counts of the loop side.
@@ -92,6 +108,7 @@ impl LoopMailbox {
         let Ok(env) = self.rx.pop() else {
             return;
         };
+        self.taken.store(env.seq, Ordering::Release);
         let reply = if now_ns > env.deadline_ns {
             // Too late: the server already answered Timeout. Hand the command back unapplied
             // (it may own a controller or a reference, which must not be freed here).
@@ -257,8 +274,8 @@ fn merge(into: &mut toml::Table, from: toml::Table) {
     }
 }
 
-/// The response for a request the loop did not answer (rejected here, or timed out): the
-/// state from the heartbeat, the controller from the server's view (it alone changes it).
+/// The response for a request the loop did not answer: the state from the heartbeat, the
+/// controller from the server's view (it alone changes it).
 fn response(
     result: CommandResult,
     message: &str,
@@ -285,6 +302,21 @@ fn response_of(a: &Applied) -> CommandResponse {
     r
 }
 
+/// How long past its deadline the server waits for the loop's reply to a command the loop
+/// took (it replies in the same cycle).
+const REPLY_WAIT_NS: u64 = 50_000_000;
+
+/// What became of an envelope handed to the loop.
+enum Outcome {
+    Applied(Applied),
+    /// Not applied: the loop did not take it by its deadline (and drops it when it does).
+    Late,
+    /// The loop has stopped, or its ring is full: not sent.
+    NotSent(&'static str),
+    /// Taken, but no reply came (the loop hung right after taking it): unknown.
+    NoReply,
+}
+
 /// The server: owns the rings' server side and the translator.
 pub struct Server {
     chan: ServerChannel,
@@ -305,87 +337,120 @@ impl Server {
         }
     }
 
+    fn timeout_ns(&self) -> u64 {
+        self.timeout.as_nanos() as u64
+    }
+
+    fn fallback(&self, result: CommandResult, message: &str) -> CommandResponse {
+        response(result, message, &self.heartbeat, self.translator.spec.kind)
+    }
+
+    /// Hands `cmd` to the loop to be applied by `deadline_ns`, and waits for its reply.
+    fn to_loop(&mut self, cmd: LoopCommand, deadline_ns: u64) -> Outcome {
+        if self.heartbeat.view().stopped {
+            return Outcome::NotSent("the loop has stopped");
+        }
+        self.seq += 1;
+        let seq = self.seq;
+        if self.chan.try_send(Envelope { seq, deadline_ns, cmd }).is_err() {
+            return Outcome::NotSent("the loop's command ring is full");
+        }
+        // A little past the deadline, so a command taken just before it is answered truthfully.
+        let give_up = deadline_ns.saturating_add(REPLY_WAIT_NS);
+        loop {
+            match self.chan.try_recv() {
+                Some(Reply { seq: s, applied }) if s == seq => {
+                    // `a.garbage` (the replaced controller/reference) is freed on this thread.
+                    return applied.map_or(Outcome::Late, Outcome::Applied);
+                }
+                Some(_stale) => continue,
+                None => {}
+            }
+            let now = monotonic_now();
+            if now > give_up && !self.chan.taken(seq) {
+                // Still in the ring: the loop drops it when it gets to it (past its deadline).
+                return Outcome::Late;
+            }
+            if now > give_up.saturating_add(self.timeout_ns()) || self.heartbeat.view().stopped {
+                return Outcome::NoReply;
+            }
+            std::thread::sleep(Duration::from_micros(200));
+        }
+    }
+
+    /// The loop's own state now, in an answer the server writes (`refused`: the loop counts
+    /// a rejected command). Falls back to the heartbeat if the loop does not answer.
+    fn answer(&mut self, result: CommandResult, message: &str, refused: bool) -> CommandResponse {
+        let cmd = if refused { LoopCommand::Refused } else { LoopCommand::Status };
+        let deadline = monotonic_now() + self.timeout_ns();
+        match self.to_loop(cmd, deadline) {
+            Outcome::Applied(a) => {
+                let mut r = response_of(&a);
+                r.result = result as u32;
+                r.set_message(message);
+                r
+            }
+            _ => self.fallback(result, message),
+        }
+    }
+
     /// Handles one request end to end: validate, hand to the loop, wait for its answer.
-    pub fn handle(&mut self, req: &CommandRequest) -> CommandResponse {
+    /// `None`: no truthful answer exists (the loop took the command and hung); the client's
+    /// own deadline tells it the outcome is unknown.
+    pub fn handle(&mut self, req: &CommandRequest) -> Option<CommandResponse> {
+        let received = monotonic_now();
+        let deadline =
+            if req.deadline_ns == 0 { received + self.timeout_ns() } else { req.deadline_ns };
+        let late = |now: u64, what: &str| {
+            format!(
+                "not applied: its deadline passed {:.1} ms ago {what}; it never will be",
+                now.saturating_sub(deadline) as f64 / 1e6
+            )
+        };
+        if received > deadline {
+            return Some(self.answer(
+                CommandResult::Timeout,
+                &late(received, "before the command server got to it (busy)"),
+                false,
+            ));
+        }
         let (cmd, new_spec) = match self.translator.translate(req) {
             Ok(x) => x,
-            Err(msg) => {
-                return response(
-                    CommandResult::Rejected,
-                    &msg,
-                    &self.heartbeat,
-                    self.translator.spec.kind,
-                )
-            }
+            Err(msg) => return Some(self.answer(CommandResult::Rejected, &msg, true)),
         };
+        let now = monotonic_now();
+        if now > deadline {
+            let took = format!("(validating it took {:.0} ms)", (now - received) as f64 / 1e6);
+            return Some(self.answer(CommandResult::Timeout, &late(now, &took), false));
+        }
         let Some(cmd) = cmd else {
             // Gains stored for the controller that is not running.
             if let Some(s) = new_spec {
                 self.translator.spec = s;
             }
-            return response(
-                CommandResult::Ok,
-                "gains stored; they act when that controller is selected",
-                &self.heartbeat,
-                self.translator.spec.kind,
-            );
+            let stored = "gains stored; they act when that controller is selected";
+            return Some(self.answer(CommandResult::Ok, stored, false));
         };
-        if self.heartbeat.view().stopped {
-            return response(
-                CommandResult::Timeout,
-                "the loop has stopped",
-                &self.heartbeat,
-                self.translator.spec.kind,
-            );
-        }
-        self.seq += 1;
-        let seq = self.seq;
-        let deadline_ns = monotonic_now() + self.timeout.as_nanos() as u64;
-        if self.chan.try_send(Envelope { seq, deadline_ns, cmd }).is_err() {
-            return response(
-                CommandResult::Timeout,
-                "the loop's command ring is full",
-                &self.heartbeat,
-                self.translator.spec.kind,
-            );
-        }
-        // Wait for this request's reply; a little past the deadline, so a command taken just
-        // before it is still answered truthfully.
-        let give_up = deadline_ns + 50_000_000;
-        loop {
-            match self.chan.try_recv() {
-                Some(Reply { seq: s, applied }) if s == seq => {
-                    return match applied {
-                        Some(a) => {
-                            if a.ok {
-                                if let Some(spec) = new_spec {
-                                    self.translator.spec = spec;
-                                }
-                            }
-                            response_of(&a)
-                            // `a.garbage` (the replaced controller/reference) is freed here.
-                        }
-                        None => response(
-                            CommandResult::Timeout,
-                            "the loop did not take the command in time; nothing changed",
-                            &self.heartbeat,
-                            self.translator.spec.kind,
-                        ),
-                    };
+        // The loop takes it within command_timeout_ms of now, or by the request's deadline.
+        let loop_deadline = deadline.min(now + self.timeout_ns());
+        Some(match self.to_loop(cmd, loop_deadline) {
+            Outcome::Applied(a) => {
+                if a.ok {
+                    if let Some(spec) = new_spec {
+                        self.translator.spec = spec;
+                    }
                 }
-                Some(_stale) => continue,
-                None => {}
+                response_of(&a)
             }
-            if monotonic_now() > give_up {
-                return response(
-                    CommandResult::Timeout,
-                    "the loop did not answer in time (hung?); the command was not applied",
-                    &self.heartbeat,
-                    self.translator.spec.kind,
-                );
+            Outcome::Late => self.fallback(
+                CommandResult::Timeout,
+                "not applied: the loop did not take it by its deadline (busy or hung); it never will be",
+            ),
+            Outcome::NotSent(why) => {
+                self.fallback(CommandResult::Timeout, &format!("not applied: {why}"))
             }
-            std::thread::sleep(Duration::from_micros(200));
-        }
+            Outcome::NoReply => return None,
+        })
     }
 }
 
@@ -401,8 +466,14 @@ pub fn serve(cfg: &DaemonConfig, mut server: Server, stop: &AtomicBool) -> Resul
     while !stop.load(Ordering::Relaxed) && !server.heartbeat.view().stopped {
         match port.receive() {
             Ok(Some(active)) => {
-                let resp = server.handle(&active);
                 let kind = active.command_kind().map_or("unknown", CommandKind::name);
+                let Some(resp) = server.handle(&active) else {
+                    tracing::warn!(
+                        command = kind,
+                        "the loop took the command and did not answer: no response"
+                    );
+                    continue;
+                };
                 match resp.command_result() {
                     Some(CommandResult::Ok) => {
                         tracing::info!(command = kind, source = active.source, "{}", resp.message())

@@ -23,6 +23,17 @@
 mod profile;
 mod waveform;
 
+pub use profile::{MAX_PROFILE_BYTES, MAX_PROFILE_ROWS};
+
+/// Checks a profile CSV text as a `profile` reference's file is checked (header `t,position`,
+/// at least two rows, finite values, increasing times, the size limits); returns its rows.
+pub fn check_profile_csv(
+    data: impl std::io::Read,
+    interpolation: Interpolation,
+) -> Result<usize, ReferenceError> {
+    profile::Profile::read(data, interpolation).map(|p| p.len())
+}
+
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};

@@ -1,11 +1,24 @@
 //! Position profiles from CSV (`t,position` in s, m), interpolated without allocation.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
 use super::waveform::{finite, invalid, Interpolation};
 use super::{Demand, ReferenceError};
+
+fn too_large(path: &Path, what: String) -> ReferenceError {
+    let file =
+        if path.as_os_str().is_empty() { String::new() } else { format!("{} ", path.display()) };
+    invalid(
+        "path",
+        format!(
+            "profile {file}is {what}: at most {} MiB and {MAX_PROFILE_ROWS} rows are read \
+             (resample it, or split the test into several references)",
+            MAX_PROFILE_BYTES >> 20
+        ),
+    )
+}
 
 /// Sampled position profile. For `Cubic`, `m` holds the spline's second derivatives at the knots.
 #[derive(Clone, Debug)]
@@ -21,20 +34,54 @@ struct Row {
     position: f64,
 }
 
+/// Largest profile file read (bytes). It bounds the daemon's memory and the time a
+/// `reference` command spends validating (about 0.1 s per 8 MiB here); a longer test is a
+/// shorter or coarser profile, or several.
+pub const MAX_PROFILE_BYTES: u64 = 16 << 20;
+/// Most profile rows (33 min at 1 kHz).
+pub const MAX_PROFILE_ROWS: usize = 2_000_000;
+
 impl Profile {
-    /// Read the CSV (header `t,position`; `#` starts a comment line; spaces trimmed).
+    /// Read the CSV (header `t,position`; `#` starts a comment line; spaces trimmed), at most
+    /// [`MAX_PROFILE_BYTES`] and [`MAX_PROFILE_ROWS`].
     pub(crate) fn load(path: &Path, interp: Interpolation) -> Result<Self, ReferenceError> {
         let read_err = |source| ReferenceError::ProfileRead { path: path.to_path_buf(), source };
-        let mut rdr = csv::ReaderBuilder::new()
-            .trim(csv::Trim::All)
-            .comment(Some(b'#'))
-            .from_path(path)
-            .map_err(read_err)?;
+        let file = std::fs::File::open(path).map_err(|e| read_err(e.into()))?;
+        let len = file.metadata().map_err(|e| read_err(e.into()))?.len();
+        if len > MAX_PROFILE_BYTES {
+            return Err(too_large(path, format!("{:.1} MiB", len as f64 / 1048576.0)));
+        }
+        // Read no more than the limit even if the file grows meanwhile.
+        let data = std::io::Read::take(file, MAX_PROFILE_BYTES + 1);
+        Self::read(data, interp).map_err(|e| match e {
+            ReferenceError::ProfileRead { source, .. } => read_err(source),
+            e => e,
+        })
+    }
+
+    /// [`Self::load`] of a CSV text from any reader (`ProfileRead` errors name no path).
+    pub(crate) fn read(
+        data: impl std::io::Read,
+        interp: Interpolation,
+    ) -> Result<Self, ReferenceError> {
+        let read_err = |source| ReferenceError::ProfileRead { path: PathBuf::new(), source };
+        let mut rdr =
+            csv::ReaderBuilder::new().trim(csv::Trim::All).comment(Some(b'#')).from_reader(data);
         let (mut t, mut y) = (Vec::new(), Vec::new());
-        for row in rdr.deserialize::<Row>() {
+        let mut rows = rdr.deserialize::<Row>();
+        for row in rows.by_ref() {
             let row = row.map_err(read_err)?;
+            if t.len() == MAX_PROFILE_ROWS {
+                return Err(too_large(Path::new(""), format!("more than {MAX_PROFILE_ROWS} rows")));
+            }
             t.push(row.t);
             y.push(row.position);
+        }
+        if rows.reader().position().byte() > MAX_PROFILE_BYTES {
+            return Err(too_large(
+                Path::new(""),
+                format!("more than {} MiB", MAX_PROFILE_BYTES >> 20),
+            ));
         }
         Self::from_samples(t, y, interp)
     }
@@ -64,6 +111,11 @@ impl Profile {
             Interpolation::Cubic => Some(clamped_spline(&t, &y)),
         };
         Ok(Profile { t, y, m })
+    }
+
+    /// Rows (knots).
+    pub(crate) fn len(&self) -> usize {
+        self.t.len()
     }
 
     pub(crate) fn eval(&self, tau: f64) -> Demand {
@@ -138,6 +190,24 @@ fn clamped_spline(t: &[f64], y: &[f64]) -> Vec<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn files_and_texts_beyond_the_size_limits_are_refused_naming_them() {
+        let dir = tempfile::tempdir().unwrap();
+        let big = dir.path().join("big.csv");
+        let f = std::fs::File::create(&big).unwrap();
+        f.set_len(MAX_PROFILE_BYTES + 1).unwrap(); // sparse: refused before it is read
+        let e = Profile::load(&big, Interpolation::Linear).unwrap_err().to_string();
+        assert!(e.contains("`path`") && e.contains("big.csv is 16.0 MiB"), "{e}");
+        let mut text = String::from("t,position\n");
+        for k in 0..=MAX_PROFILE_ROWS {
+            text.push_str(&format!("{k},0\n"));
+        }
+        let e = Profile::read(text.as_bytes(), Interpolation::Linear).unwrap_err().to_string();
+        assert!(e.contains(&format!("more than {MAX_PROFILE_ROWS} rows")), "{e}");
+        let ok = "t,position\n0,0\n1,0.001\n";
+        assert_eq!(Profile::read(ok.as_bytes(), Interpolation::Cubic).unwrap().len(), 2);
+    }
 
     #[test]
     fn cubic_spline_passes_through_knots_with_zero_end_slopes() {

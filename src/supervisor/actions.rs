@@ -280,7 +280,10 @@ impl Actions {
         } else {
             return;
         };
-        let req = CommandRequest::new(kind, SOURCE_SUPERVISOR);
+        // Applied within the answer's timeout or never: a late hold or interlock cannot
+        // surprise the ladder after it moved on.
+        let req = CommandRequest::new(kind, SOURCE_SUPERVISOR)
+            .with_deadline_ns(now_ns.saturating_add(self.command_timeout_ns));
         match kind {
             CommandKind::Interlock => self.counts.interlock_sent += 1,
             CommandKind::Hold => self.counts.hold_sent += 1,

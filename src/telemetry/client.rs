@@ -16,6 +16,10 @@ use super::{CommandRequest, CommandResponse};
 type RawClient = Client<ipc::Service, CommandRequest, (), CommandResponse, ()>;
 type RawPending = PendingResponse<ipc::Service, CommandRequest, (), CommandResponse, ()>;
 
+/// How long past a request's deadline a client waits for the answer: the daemon's server
+/// waits 50 ms past it for the loop's reply, then answers.
+pub const REPLY_GRACE: Duration = Duration::from_millis(250);
+
 /// Why a command got no response.
 #[derive(Debug, thiserror::Error)]
 pub enum CallError {
@@ -23,7 +27,12 @@ pub enum CallError {
     NoService { service: String },
     #[error("no ehsd serves {service}: the daemon is not running (or has telemetry disabled)")]
     NoServer { service: String },
-    #[error("no response on {service} within {timeout_ms} ms: the daemon is busy or hung")]
+    #[error(
+        "no response on {service} by the command's deadline ({timeout_ms} ms, waited {} ms more): \
+         the daemon is busy or hung; it applies a command by its deadline or never, so it will \
+         not act on this one now, but whether it did in time is unknown (see `ehs-ctl status`)",
+        REPLY_GRACE.as_millis()
+    )]
     Timeout { service: String, timeout_ms: u64 },
     #[error(transparent)]
     Ipc(#[from] IpcError),
@@ -98,14 +107,22 @@ impl CommandClient {
         Ok(PendingCommand { pending })
     }
 
-    /// Sends `req` and waits up to `timeout` for its response (polling every 0.5 ms).
+    /// Sends `req` with its deadline `timeout` from now (unless it has one), and waits for the
+    /// response until [`REPLY_GRACE`] after the deadline (polling every 0.5 ms): the daemon
+    /// answers a command it has not applied by the deadline with `Timeout` ("never will").
     pub fn call(
         &self,
         req: &CommandRequest,
         timeout: Duration,
     ) -> Result<CommandResponse, CallError> {
         let t0 = Instant::now();
-        let pending = self.send(req)?;
+        let mut req = *req;
+        if req.deadline_ns == 0 {
+            req.deadline_ns = crate::rt::monotonic_now() + timeout.as_nanos() as u64;
+        }
+        let wait = Duration::from_nanos(req.deadline_ns.saturating_sub(crate::rt::monotonic_now()))
+            + REPLY_GRACE;
+        let pending = self.send(&req)?;
         loop {
             if let Some(r) = pending.try_receive().map_err(|reason| IpcError::Port {
                 service: self.service.clone(),
@@ -113,7 +130,7 @@ impl CommandClient {
             })? {
                 return Ok(r);
             }
-            if t0.elapsed() >= timeout {
+            if t0.elapsed() >= wait {
                 return Err(CallError::Timeout {
                     service: self.service.clone(),
                     timeout_ms: timeout.as_millis() as u64,

@@ -3,11 +3,16 @@
 //! Requests carry a kind, a few numeric arguments and a short TOML text (a `[reference]` or
 //! gains table), parsed and validated off the real-time thread with the same code as the
 //! config file. Every request gets one [`CommandResponse`]; a rejected command changes nothing.
+//!
+//! A request carries its deadline (CLOCK_MONOTONIC; the daemon and its clients share a host):
+//! the daemon applies the command by then or never, so a client that has given up waiting
+//! knows the command will not act later (v2; v1 had no deadline, and a reference that took
+//! longer to validate than the client waited was applied after the client said "timeout").
 
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Layout version of the command types.
-pub const COMMAND_VERSION: u32 = 1;
+pub const COMMAND_VERSION: u32 = 2;
 /// Bytes of TOML text a request can carry.
 pub const TEXT_LEN: usize = 2048;
 /// Bytes of the response message.
@@ -81,7 +86,7 @@ pub const SOURCE_SUPERVISOR: u32 = 1;
 /// One command.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("ehsd.CommandRequest.v1")]
+#[type_name("ehsd.CommandRequest.v2")]
 pub struct CommandRequest {
     pub version: u32,
     /// [`CommandKind`] code.
@@ -92,6 +97,9 @@ pub struct CommandRequest {
     /// Valid bytes of `text`.
     pub text_len: u32,
     pub _pad: u32,
+    /// CLOCK_MONOTONIC (ns) by which the command must be applied, or it never is; 0: the
+    /// daemon's `telemetry.command_timeout_ms` from when it receives the request.
+    pub deadline_ns: u64,
     pub text: [u8; TEXT_LEN],
 }
 
@@ -104,8 +112,15 @@ impl CommandRequest {
             arg_u32: 0,
             text_len: 0,
             _pad: 0,
+            deadline_ns: 0,
             text: [0; TEXT_LEN],
         }
+    }
+
+    /// Sets the deadline (CLOCK_MONOTONIC ns).
+    pub fn with_deadline_ns(mut self, deadline_ns: u64) -> Self {
+        self.deadline_ns = deadline_ns;
+        self
     }
 
     pub fn with_arg(mut self, arg: u32) -> Self {
@@ -117,7 +132,10 @@ impl CommandRequest {
     pub fn with_text(mut self, text: &str) -> Result<Self, String> {
         let b = text.as_bytes();
         if b.len() > TEXT_LEN {
-            return Err(format!("text is {} bytes, at most {TEXT_LEN} fit", b.len()));
+            return Err(format!(
+                "the table is {} bytes, a request carries at most {TEXT_LEN}",
+                b.len()
+            ));
         }
         self.text[..b.len()].copy_from_slice(b);
         self.text_len = b.len() as u32;
@@ -128,9 +146,12 @@ impl CommandRequest {
         CommandKind::from_u32(self.kind)
     }
 
-    /// The text argument (invalid UTF-8 reads as an error).
+    /// The text argument; a length beyond the buffer or invalid UTF-8 is an error.
     pub fn text(&self) -> Result<&str, String> {
-        let n = (self.text_len as usize).min(TEXT_LEN);
+        let n = self.text_len as usize;
+        if n > TEXT_LEN {
+            return Err(format!("text_len {n} is more than the {TEXT_LEN} bytes a request holds"));
+        }
         std::str::from_utf8(&self.text[..n]).map_err(|e| format!("text is not UTF-8: {e}"))
     }
 }
@@ -143,7 +164,7 @@ pub enum CommandResult {
     Ok = 0,
     /// Invalid or not allowed now; nothing changed. `message` says why.
     Rejected = 1,
-    /// The loop did not take the command in time; nothing changed.
+    /// Not applied by its deadline, and never will be; nothing changed.
     Timeout = 2,
 }
 
@@ -156,7 +177,7 @@ impl CommandResult {
 /// The answer to one request, with the daemon's state after it.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("ehsd.CommandResponse.v1")]
+#[type_name("ehsd.CommandResponse.v2")]
 pub struct CommandResponse {
     /// Cycle the command was applied in (or the latest cycle, if rejected).
     pub cycle: u64,
@@ -237,6 +258,9 @@ mod tests {
         assert!(CommandRequest::new(CommandKind::LoadReference, 0)
             .with_text(&"x".repeat(TEXT_LEN + 1))
             .is_err());
+        let mut r = CommandRequest::new(CommandKind::LoadReference, 0);
+        r.text_len = TEXT_LEN as u32 + 1;
+        assert!(r.text().unwrap_err().contains("text_len 2049"), "not cut silently");
         let m = CommandResponse::new(CommandResult::Rejected, &"é".repeat(200));
         assert!(m.message().len() <= MESSAGE_LEN && m.message().chars().all(|c| c == 'é'));
     }

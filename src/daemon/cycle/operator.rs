@@ -20,6 +20,8 @@ pub const TRANSFER_S: f64 = 0.1;
 #[derive(Debug)]
 pub enum LoopCommand {
     Status,
+    /// A request the command server refused: changes nothing, counts as rejected.
+    Refused,
     Enable,
     Disable,
     ResetFault,
@@ -96,6 +98,7 @@ impl Cycle {
         let mut garbage = Garbage::default();
         let result = match cmd {
             LoopCommand::Status => Ok("ok"),
+            LoopCommand::Refused => Err("refused"),
             LoopCommand::Enable => {
                 if self.state == DaemonState::Fault {
                     Err("a fault is latched: reset-fault first")
