@@ -310,11 +310,11 @@ fn size_limits_refuse_a_long_profile_and_a_long_table_at_once() {
     let mut c = Client::connect(&d);
     c.wait_for("valve enabled", |s| s.state == ENABLED);
     let dir = tempfile::tempdir().unwrap();
-    // 1.3 million rows, about 19 MiB: beyond the 16 MiB a profile may have.
+    // 1.3 million rows, about 19 MiB: beyond the 8 MiB a profile may have.
     let csv = profile(dir.path(), "huge.csv", 1_300_000, 0.004);
     let (code, out, err) = d.ctl(&["reference", "--csv", csv.to_str().unwrap()]);
     assert_eq!(code, 1, "rejected: stdout {out} stderr {err}");
-    assert!(out.contains("huge.csv is 1") && out.contains("at most 16 MiB"), "{out}");
+    assert!(out.contains("huge.csv is 1") && out.contains("at most 8 MiB"), "{out}");
     std::thread::sleep(Duration::from_millis(300));
     assert_eq!(c.latest().yd_m, 0.0, "nothing changed");
     // A [reference] table longer than a request holds is refused by ehs-ctl, exit 2.

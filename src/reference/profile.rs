@@ -35,11 +35,12 @@ struct Row {
 }
 
 /// Largest profile file read (bytes). It bounds the daemon's memory and the time a
-/// `reference` command spends validating (about 0.1 s per 8 MiB here); a longer test is a
-/// shorter or coarser profile, or several.
-pub const MAX_PROFILE_BYTES: u64 = 16 << 20;
-/// Most profile rows (33 min at 1 kHz).
-pub const MAX_PROFILE_ROWS: usize = 2_000_000;
+/// `reference` command spends validating (8 MiB: 0.2-0.45 s end to end on a loaded 2-core
+/// host, within ehs-ctl's default 1 s deadline); a longer test is a coarser profile, or
+/// several.
+pub const MAX_PROFILE_BYTES: u64 = 8 << 20;
+/// Most profile rows (16 min at 1 kHz).
+pub const MAX_PROFILE_ROWS: usize = 1_000_000;
 
 impl Profile {
     /// Read the CSV (header `t,position`; `#` starts a comment line; spaces trimmed), at most
@@ -198,7 +199,7 @@ mod tests {
         let f = std::fs::File::create(&big).unwrap();
         f.set_len(MAX_PROFILE_BYTES + 1).unwrap(); // sparse: refused before it is read
         let e = Profile::load(&big, Interpolation::Linear).unwrap_err().to_string();
-        assert!(e.contains("`path`") && e.contains("big.csv is 16.0 MiB"), "{e}");
+        assert!(e.contains("`path`") && e.contains("big.csv is 8.0 MiB"), "{e}");
         let mut text = String::from("t,position\n");
         for k in 0..=MAX_PROFILE_ROWS {
             text.push_str(&format!("{k},0\n"));
