@@ -130,6 +130,17 @@ impl LoopMailbox {
     }
 }
 
+/// A request, decoded and checked ([`Translator::decode`]).
+#[derive(Debug)]
+pub enum Decoded {
+    /// Ready for the loop.
+    Now(LoopCommand),
+    /// Switch to this controller.
+    Select(ControllerSpec),
+    /// New gains for one controller (the running one, or stored for the other).
+    Gains(ControllerKind, ControllerSpec),
+}
+
 /// Turns requests into loop commands; keeps the server's view of the controller settings
 /// (only the server changes them, so the view is exact).
 pub struct Translator {
@@ -153,23 +164,39 @@ impl Translator {
         &self,
         req: &CommandRequest,
     ) -> Result<(Option<LoopCommand>, Option<ControllerSpec>), String> {
+        Ok(match self.decode(req)? {
+            Decoded::Now(cmd) => (Some(cmd), None),
+            Decoded::Select(spec) => (Some(self.controller(&spec)), Some(spec)),
+            Decoded::Gains(which, spec) => {
+                if which == ControllerKind::Ppc {
+                    self.check_sampled_stability(&spec.ppc)?;
+                }
+                // Gains of the controller not running are stored; they act when it is selected.
+                let cmd = (which == spec.kind).then(|| self.controller(&spec));
+                (cmd, Some(spec))
+            }
+        })
+    }
+
+    /// The request decoded and checked against every bound, except the sampled loop's
+    /// stability of new PPC gains (about 60 ms: [`Self::translate`] adds it).
+    pub fn decode(&self, req: &CommandRequest) -> Result<Decoded, String> {
         let kind =
             req.command_kind().ok_or_else(|| format!("unknown command kind {}", req.kind))?;
         Ok(match kind {
-            CommandKind::Status => (Some(LoopCommand::Status), None),
-            CommandKind::Enable => (Some(LoopCommand::Enable), None),
-            CommandKind::Disable => (Some(LoopCommand::Disable), None),
-            CommandKind::ResetFault => (Some(LoopCommand::ResetFault), None),
-            CommandKind::Hold => (Some(LoopCommand::Hold), None),
-            CommandKind::Release => (Some(LoopCommand::Release), None),
-            CommandKind::Interlock => (Some(LoopCommand::Interlock), None),
+            CommandKind::Status => Decoded::Now(LoopCommand::Status),
+            CommandKind::Enable => Decoded::Now(LoopCommand::Enable),
+            CommandKind::Disable => Decoded::Now(LoopCommand::Disable),
+            CommandKind::ResetFault => Decoded::Now(LoopCommand::ResetFault),
+            CommandKind::Hold => Decoded::Now(LoopCommand::Hold),
+            CommandKind::Release => Decoded::Now(LoopCommand::Release),
+            CommandKind::Interlock => Decoded::Now(LoopCommand::Interlock),
             CommandKind::SelectController => {
                 let want = controller_kind(req.arg_u32)?;
                 if want == self.spec.kind {
                     return Err(format!("controller {} is already running", want.as_str()));
                 }
-                let spec = ControllerSpec { kind: want, ..self.spec.clone() };
-                (Some(self.controller(&spec)), Some(spec))
+                Decoded::Select(ControllerSpec { kind: want, ..self.spec.clone() })
             }
             CommandKind::SetGains => {
                 let which = controller_kind(req.arg_u32)?;
@@ -179,23 +206,20 @@ impl Translator {
                     ControllerKind::Ppc => {
                         spec.ppc = overlay(&self.spec.ppc, table, "controller.ppc")?;
                         spec.ppc.validate().map_err(|e| format!("controller.ppc: {e}"))?;
-                        self.check_sampled_stability(&spec.ppc)?;
                     }
                     ControllerKind::Pi => {
                         spec.pi = overlay(&self.spec.pi, table, "controller.pi")?;
                         spec.pi.validate().map_err(|e| format!("controller.pi: {e}"))?;
                     }
                 }
-                // Gains of the controller not running are stored; they act when it is selected.
-                let cmd = (which == spec.kind).then(|| self.controller(&spec));
-                (cmd, Some(spec))
+                Decoded::Gains(which, spec)
             }
             CommandKind::LoadReference => {
                 let table = table_of(req.text()?, &["reference"])?;
                 let spec = ReferenceSpec::deserialize(toml::Value::Table(table))
                     .map_err(|e| format!("reference: {}", e.to_string().trim_end()))?;
                 let r = Reference::new(&spec).map_err(|e| e.to_string())?;
-                (Some(LoopCommand::Reference(Box::new(r))), None)
+                Decoded::Now(LoopCommand::Reference(Box::new(r)))
             }
         })
     }

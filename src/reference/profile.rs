@@ -47,6 +47,11 @@ impl Profile {
     /// [`MAX_PROFILE_BYTES`] and [`MAX_PROFILE_ROWS`].
     pub(crate) fn load(path: &Path, interp: Interpolation) -> Result<Self, ReferenceError> {
         let read_err = |source| ReferenceError::ProfileRead { path: path.to_path_buf(), source };
+        // Not a FIFO or a device: opening one can block the command thread for good.
+        let meta = std::fs::metadata(path).map_err(|e| read_err(e.into()))?;
+        if !meta.is_file() {
+            return Err(invalid("path", format!("{} is not a regular file", path.display())));
+        }
         let file = std::fs::File::open(path).map_err(|e| read_err(e.into()))?;
         let len = file.metadata().map_err(|e| read_err(e.into()))?.len();
         if len > MAX_PROFILE_BYTES {
@@ -206,6 +211,15 @@ mod tests {
         }
         let e = Profile::read(text.as_bytes(), Interpolation::Linear).unwrap_err().to_string();
         assert!(e.contains(&format!("more than {MAX_PROFILE_ROWS} rows")), "{e}");
+        // A FIFO would block the reader until someone writes to it: refused without opening.
+        let fifo = dir.path().join("fifo.csv");
+        assert!(std::process::Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let _ = tx.send(Profile::load(&fifo, Interpolation::Linear).map(|_| ()));
+        });
+        let e = rx.recv_timeout(std::time::Duration::from_secs(10)).expect("blocked on a FIFO");
+        assert!(e.unwrap_err().to_string().contains("not a regular file"));
         let ok = "t,position\n0,0\n1,0.001\n";
         assert_eq!(Profile::read(ok.as_bytes(), Interpolation::Cubic).unwrap().len(), 2);
     }
