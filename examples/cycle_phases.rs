@@ -18,9 +18,9 @@
 //! own bookkeeping). Timestamps are CLOCK_MONOTONIC (vDSO); `clock` is the cost of one read.
 use std::hint::black_box;
 
+use ehsd::config::AxisConfig;
 use ehsd::daemon::bus::{Bus, SimBus};
 use ehsd::daemon::command::{mailbox, MailboxCounts};
-use ehsd::daemon::config::DaemonConfig;
 use ehsd::daemon::cycle::Cycle;
 use ehsd::daemon::publish::{self, StatusStatics};
 use ehsd::rt::{self, monotonic_now, sleep_until, RtConfig, RtPolicy};
@@ -60,7 +60,7 @@ fn main() {
         std::process::id(),
         dir.path().display()
     );
-    let cfg = DaemonConfig::from_toml(&toml).expect("config");
+    let cfg = AxisConfig::from_toml(&toml).expect("config");
     let period_ns = cfg.loop_.period_ns();
     let dt_s = cfg.loop_.dt_s();
     let mut cycle = Cycle::new(&cfg).expect("cycle");
@@ -132,7 +132,7 @@ fn main() {
                 t[5] = monotonic_now();
                 tx.publish_cycle(&cycle, k, t[0], 0, 0);
                 t[6] = monotonic_now();
-                mb.serve(&mut cycle, t[0], &mut counts);
+                mb.serve(&mut cycle, t[0], k + 1, &mut counts);
                 t[7] = monotonic_now();
                 t[8] = t[7];
                 let mut r = [0u32; PHASES.len()];

@@ -7,12 +7,16 @@
 pub mod analysis;
 pub mod can;
 pub mod canbus;
+pub mod cli;
+pub mod config;
 pub mod control;
 pub mod ctl;
 pub mod daemon;
 pub mod estimator;
+pub mod histogram;
 pub mod load;
 pub mod logger;
+pub mod logging;
 pub mod params;
 pub mod plant;
 pub mod plot;
@@ -20,6 +24,8 @@ pub mod ppc;
 pub mod reference;
 pub mod report;
 pub mod rig;
+// The only module with `unsafe` (each block with a `SAFETY:` comment): the OS calls.
+#[allow(unsafe_code)]
 pub mod rt;
 pub mod scenario;
 pub mod sim;

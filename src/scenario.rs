@@ -2,7 +2,8 @@
 //! as read from a TOML file under `config/scenarios/`, and the paper's Section 4 cases.
 
 use crate::can::{CanProtocol, Codec};
-use crate::control::{AnyController, ControllerKind, Pi, PiGains, PpcDsc, PpcGains};
+use crate::control::spec::Resolved;
+use crate::control::{AnyController, ControllerKind, ControllerSpec};
 use crate::estimator::{Estimator, EstimatorTuning};
 use crate::load::{Load, LoadSpec};
 use crate::params::{PlantParams, Uncertainty};
@@ -11,21 +12,6 @@ use crate::reference::{Reference, ReferenceSpec, Waveform};
 use crate::sim::{self, Bus, Metrics, SensorNoise, Timing, TraceRow};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
-
-/// The controller section: which one runs, and the gains of both.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct ControllerSpec {
-    pub kind: ControllerKind,
-    pub ppc: PpcGains,
-    pub pi: PiGains,
-}
-
-impl Default for ControllerSpec {
-    fn default() -> Self {
-        Self { kind: ControllerKind::Ppc, ppc: PpcGains::default(), pi: PiGains::default() }
-    }
-}
 
 /// Sample period and measurement delay.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -217,12 +203,17 @@ impl Scenario {
         Ok(())
     }
 
-    /// Build the controller this scenario asks for.
+    /// Build the controller this scenario asks for, with its gains as written (see
+    /// [`Scenario::loop_parts`] for `design = "auto"`).
     pub fn build_controller(&self) -> AnyController {
-        match self.controller.kind {
-            ControllerKind::Ppc => AnyController::Ppc(PpcDsc::new(self.controller.ppc, self.model)),
-            ControllerKind::Pi => AnyController::Pi(Pi::new(self.controller.pi, &self.model)),
-        }
+        self.controller.build(&self.model)
+    }
+
+    /// The controller section with its design done (`design = "auto"`) and the estimator's
+    /// tuning for this scenario's timing.
+    pub fn resolved(&self) -> Result<Resolved, String> {
+        let tuning = EstimatorTuning { delay_samples: self.timing.delay_samples, ..self.estimator };
+        self.controller.resolve(&self.model, self.timing.dt_s, &tuning)
     }
 
     /// Run it; `on_row` sees every sample.
@@ -232,9 +223,9 @@ impl Scenario {
         let load = Load::from_spec(&self.load).map_err(ScenarioError::Invalid)?;
         let i = self.initial;
         let mut plant = Plant::new(truth, load, State::new(i.x1_m, i.x2_mps, i.x3_pa));
-        let mut controller = self.build_controller();
-        let tuning = EstimatorTuning { delay_samples: self.timing.delay_samples, ..self.estimator };
-        let mut estimator = Estimator::new(self.model, tuning, self.timing.dt_s);
+        let r = self.resolved().map_err(ScenarioError::Invalid)?;
+        let mut controller = r.spec.build(&self.model);
+        let mut estimator = Estimator::new(self.model, r.estimator, self.timing.dt_s);
         let codec =
             Codec::new(self.can).map_err(|e| ScenarioError::Invalid(format!("can: {e}")))?;
         let mut bus = Bus::new(codec, self.sensors);

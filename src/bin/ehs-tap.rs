@@ -12,7 +12,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use clap::Parser;
-use ehsd::daemon::config::DaemonConfig;
+use ehsd::cli::{self, Failure};
 use ehsd::tap::csv_stream::{is_broken_pipe, CsvStream};
 use ehsd::tap::keys::Keyboard;
 use ehsd::tap::select;
@@ -25,7 +25,10 @@ use ehsd::telemetry::{IpcOptions, ServiceNames, FIELDS};
 const EXAMPLES: &str = "\
 Modes:
   (default)   Terminal view: current values, loop statistics, and scrolling plots of position vs
-              demand, error inside its envelope, and command. Keys: q quit, p pause, +/- window.
+              demand, error inside its envelope, and command. Keys: q quit, p pause, +/- window,
+              e error view: zoomed onto the error alone, the envelope and the share of it the
+              error uses (e/(rho*e_max), e/(rho*e_min) below 0) in the chart's title; e again:
+              back to the error inside its envelope.
                 ehs-tap --config /etc/ehsd/ehsd.toml
   --csv       Stream the --fields of every --every-th sample to stdout (header first).
                 ehs-tap --instance axis1 --csv --fields cycle,yd_m,x1_m,e_m | head -20
@@ -79,7 +82,7 @@ struct Cli {
     #[arg(long, value_name = "N", requires = "csv")]
     count: Option<u64>,
     /// Stop after S seconds from the start, waiting for the daemon included (every mode).
-    #[arg(long, value_name = "S", value_parser = positive_seconds)]
+    #[arg(long, value_name = "S", value_parser = cli::positive_seconds)]
     duration: Option<f64>,
 
     /// Trigger a capture on this field (see --fields for names).
@@ -132,13 +135,6 @@ fn parse_edge(s: &str) -> Result<Edge, String> {
     s.parse()
 }
 
-fn positive_seconds(s: &str) -> Result<f64, String> {
-    match s.parse::<f64>() {
-        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
-        _ => Err(format!("expected a positive number of seconds, got {s:?}")),
-    }
-}
-
 /// A line on stderr. Never panics (as `eprintln!` does when stderr is a terminal that went
 /// away).
 fn note(msg: &str) {
@@ -150,10 +146,10 @@ fn error(msg: &str) {
 }
 
 /// Instance and iceoryx2 options from --config or --instance/--root.
-fn target(cli: &Cli) -> Result<(ServiceNames, IpcOptions), String> {
+fn target(cli: &Cli) -> Result<(ServiceNames, IpcOptions), Failure> {
     let (instance, opts) = match &cli.config {
         Some(path) => {
-            let cfg = DaemonConfig::from_file(path).map_err(|e| e.to_string())?;
+            let (cfg, _) = cli::axis_config(Some(path))?;
             if !cfg.telemetry.enabled {
                 note(&format!(
                     "{}: [telemetry] enabled = false, so that daemon publishes nothing; waiting anyway",
@@ -167,38 +163,31 @@ fn target(cli: &Cli) -> Result<(ServiceNames, IpcOptions), String> {
             let root = cli.root.clone().or(env);
             if let Some(r) = &root {
                 if !r.is_absolute() {
-                    return Err(format!("--root {}: must be an absolute path", r.display()));
+                    let m = format!("--root {}: must be an absolute path", r.display());
+                    return Err(Failure::usage(m));
                 }
             }
             (cli.instance.clone().unwrap_or_else(|| "axis1".into()), IpcOptions { root_path: root })
         }
     };
-    let names = ServiceNames::new(&instance).map_err(|e| e.to_string())?;
+    let names = ServiceNames::new(&instance).map_err(Failure::usage)?;
     Ok((names, opts))
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    cli::exit(run(Cli::parse()))
+}
+
+fn run(cli: Cli) -> Result<ExitCode, Failure> {
     // --duration counts from the start: waiting for the daemon is part of it.
     let deadline = cli.duration.map(|s| Instant::now() + Duration::from_secs_f64(s));
-    let (names, opts) = match target(&cli) {
-        Ok(t) => t,
-        Err(e) => {
-            error(&e);
-            return ExitCode::from(2);
-        }
-    };
+    let (names, opts) = target(&cli)?;
     let view = !cli.csv && cli.trigger.is_none();
     let keys = if view {
-        match ehsd::tap::tui::check_terminal().and_then(|()| {
+        let k = ehsd::tap::tui::check_terminal().and_then(|()| {
             Keyboard::open().map_err(|e| format!("the terminal view's keyboard: {e}"))
-        }) {
-            Ok(k) => Some(k),
-            Err(e) => {
-                error(&e);
-                return ExitCode::from(2);
-            }
-        }
+        });
+        Some(k.map_err(Failure::usage)?)
     } else {
         None
     };
@@ -212,17 +201,10 @@ fn main() -> ExitCode {
         post: cli.post as usize,
         rearm: cli.rearm,
     });
-    if let Some(Err(e)) = trigger.as_ref().map(TriggerSpec::validate) {
-        error(&e.to_string());
-        return ExitCode::from(2);
+    if let Some(spec) = &trigger {
+        spec.validate().map_err(Failure::usage)?;
     }
-    let stop = match stop_flag() {
-        Ok(s) => s,
-        Err(e) => {
-            error(&format!("signal handlers: {e}"));
-            return ExitCode::from(1);
-        }
-    };
+    let stop = stop_flag().map_err(|e| Failure::runtime(format!("signal handlers: {e}")))?;
     let past = || deadline.is_some_and(|d| Instant::now() >= d);
     let give_up =
         || stop.load(Ordering::Relaxed) || past() || keys.as_ref().is_some_and(Keyboard::hung_up);
@@ -231,8 +213,8 @@ fn main() -> ExitCode {
         Ok(None) if past() && !stop.load(Ordering::Relaxed) => {
             let what = format!("no daemon published {} within --duration", names.telemetry);
             return if let Some(spec) = trigger {
-                error(&format!("no capture: {what}; {} never armed", FIELDS[spec.field].name));
-                ExitCode::from(1)
+                let m = format!("no capture: {what}; {} never armed", FIELDS[spec.field].name);
+                Err(Failure::runtime(m))
             } else {
                 if cli.csv {
                     let fields =
@@ -241,14 +223,11 @@ fn main() -> ExitCode {
                     let _ = csv.write_header().and_then(|()| csv.flush());
                 }
                 note(&format!("0 rows: {what}"));
-                ExitCode::SUCCESS
+                Ok(ExitCode::SUCCESS)
             };
         }
-        Ok(None) => return ExitCode::SUCCESS,
-        Err(e) => {
-            error(&e.to_string());
-            return ExitCode::from(1);
-        }
+        Ok(None) => return Ok(ExitCode::SUCCESS),
+        Err(e) => return Err(Failure::runtime(e)),
     };
     let fields = cli.fields.clone().map_or_else(|| (0..FIELDS.len()).collect(), |f| f.0);
     let result = if cli.csv {
@@ -275,12 +254,9 @@ fn main() -> ExitCode {
         ));
     }
     match result {
-        Ok(code) => code,
-        Err(TapError::Io(e)) if is_broken_pipe(&e) => ExitCode::SUCCESS,
-        Err(e) => {
-            error(&e.to_string());
-            ExitCode::from(1)
-        }
+        Ok(code) => Ok(code),
+        Err(TapError::Io(e)) if is_broken_pipe(&e) => Ok(ExitCode::SUCCESS),
+        Err(e) => Err(Failure::runtime(e)),
     }
 }
 

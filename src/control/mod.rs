@@ -5,12 +5,15 @@
 //! no allocation, no clock reads. Its time is the sum of the `dt` it was stepped with, so the
 //! same code runs in the 1 kHz loop, the offline simulator and the tests.
 
+pub mod design;
 pub mod dsc;
 pub mod pi;
 pub mod ppc_dsc;
+pub mod spec;
 
 pub use pi::{Pi, PiGains};
 pub use ppc_dsc::{PpcDsc, PpcGains};
+pub use spec::ControllerSpec;
 
 use serde::{Deserialize, Serialize};
 
@@ -29,6 +32,8 @@ pub struct Measurement {
     pub delta2_mps2: f64,
     /// Estimate of the lumped uncertainty Δ3 of eq. (2), Pa/s (0 if none is available).
     pub delta3_paps: f64,
+    /// Estimate of Δ2's rate of change, m/s³ (0 unless the estimator models it).
+    pub delta2_rate_mps3: f64,
 }
 
 /// The valve command of one sample.
@@ -110,6 +115,8 @@ pub fn saturate(u_raw_v: f64, u_max_v: f64) -> Command {
 }
 
 /// Either controller, without dynamic dispatch (the loop holds one of these).
+// By value on purpose: the loop holds exactly one, and a Box would be a heap object per switch.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug)]
 pub enum AnyController {
     Ppc(PpcDsc),

@@ -18,15 +18,17 @@ use std::time::Duration;
 use rtrb::{Consumer, Producer, RingBuffer};
 use serde::Deserialize;
 
-use super::config::DaemonConfig;
 use super::cycle::{Applied, Cycle, LoopCommand};
 use super::heartbeat::Heartbeat;
 use crate::analysis::gain_margin;
-use crate::control::{AnyController, ControllerKind, Pi, PpcDsc, PpcGains};
+use crate::config::AxisConfig;
+use crate::control::spec::overlay;
+use crate::control::{ControllerKind, ControllerSpec, PpcGains};
 use crate::reference::{Reference, ReferenceSpec};
 use crate::rt::monotonic_now;
-use crate::scenario::ControllerSpec;
-use crate::telemetry::command::{CommandKind, CommandRequest, CommandResponse, CommandResult};
+use crate::telemetry::command::{
+    CommandKind, CommandRequest, CommandResponse, CommandResult, COMMAND_VERSION,
+};
 use crate::telemetry::services::{self, port_err, IpcError, ServiceNames};
 
 /// Least gain margin of the sampled loop that new PPC gains must keep.
@@ -103,8 +105,16 @@ pub struct MailboxCounts {
 
 impl LoopMailbox {
     /// Loop thread, once per cycle: applies at most one waiting command. Wait-free.
+    /// `executed`: cycles run so far, the telemetry `cycle` of the first sample that runs with
+    /// the command (what the response reports, not the pacer's period index).
     #[inline]
-    pub fn serve(&mut self, cycle: &mut Cycle, now_ns: u64, counts: &mut MailboxCounts) {
+    pub fn serve(
+        &mut self,
+        cycle: &mut Cycle,
+        now_ns: u64,
+        executed: u64,
+        counts: &mut MailboxCounts,
+    ) {
         let Ok(env) = self.rx.pop() else {
             return;
         };
@@ -115,7 +125,8 @@ impl LoopMailbox {
             counts.rejected += 1;
             Reply { seq: env.seq, applied: None }
         } else {
-            let a = cycle.apply(env.cmd);
+            let mut a = cycle.apply(env.cmd);
+            a.cycle = executed;
             if a.ok {
                 counts.applied += 1;
             } else {
@@ -144,12 +155,12 @@ pub enum Decoded {
 /// Turns requests into loop commands; keeps the server's view of the controller settings
 /// (only the server changes them, so the view is exact).
 pub struct Translator {
-    cfg: DaemonConfig,
+    cfg: AxisConfig,
     spec: ControllerSpec,
 }
 
 impl Translator {
-    pub fn new(cfg: &DaemonConfig) -> Self {
+    pub fn new(cfg: &AxisConfig) -> Self {
         Self { cfg: cfg.clone(), spec: cfg.controller.clone() }
     }
 
@@ -181,6 +192,13 @@ impl Translator {
     /// The request decoded and checked against every bound, except the sampled loop's
     /// stability of new PPC gains (about 60 ms: [`Self::translate`] adds it).
     pub fn decode(&self, req: &CommandRequest) -> Result<Decoded, String> {
+        if req.version != COMMAND_VERSION {
+            return Err(format!(
+                "request version {} refused: this ehsd reads ehsd.CommandRequest.v{COMMAND_VERSION} \
+                 requests with version = {COMMAND_VERSION} (docs/telemetry.md, \"Commands\")",
+                req.version
+            ));
+        }
         let kind =
             req.command_kind().ok_or_else(|| format!("unknown command kind {}", req.kind))?;
         Ok(match kind {
@@ -219,16 +237,15 @@ impl Translator {
                 let spec = ReferenceSpec::deserialize(toml::Value::Table(table))
                     .map_err(|e| format!("reference: {}", e.to_string().trim_end()))?;
                 let r = Reference::new(&spec).map_err(|e| e.to_string())?;
+                let l = &self.cfg.limits;
+                r.check_within(l.position_min_m, l.position_max_m)?;
                 Decoded::Now(LoopCommand::Reference(Box::new(r)))
             }
         })
     }
 
     fn controller(&self, spec: &ControllerSpec) -> LoopCommand {
-        let c = match spec.kind {
-            ControllerKind::Ppc => AnyController::Ppc(PpcDsc::new(spec.ppc, self.cfg.model)),
-            ControllerKind::Pi => AnyController::Pi(Pi::new(spec.pi, &self.cfg.model)),
-        };
+        let c = spec.build(&self.cfg.model);
         LoopCommand::Controller(Box::new(c))
     }
 
@@ -276,30 +293,8 @@ fn table_of(text: &str, path: &[&str]) -> Result<toml::Table, String> {
     Ok(t)
 }
 
-/// `base` with the keys of `table` replaced; unknown keys are errors naming `section`.
-fn overlay<T>(base: &T, table: toml::Table, section: &str) -> Result<T, String>
-where
-    T: serde::Serialize + serde::de::DeserializeOwned,
-{
-    let mut merged = toml::Table::try_from(base).map_err(|e| format!("{section}: {e}"))?;
-    merge(&mut merged, table);
-    T::deserialize(toml::Value::Table(merged))
-        .map_err(|e| format!("{section}: {}", e.to_string().trim_end()))
-}
-
-fn merge(into: &mut toml::Table, from: toml::Table) {
-    for (k, v) in from {
-        match (into.get_mut(&k), v) {
-            (Some(toml::Value::Table(a)), toml::Value::Table(b)) => merge(a, b),
-            (_, v) => {
-                into.insert(k, v);
-            }
-        }
-    }
-}
-
-/// The response for a request the loop did not answer: the state from the heartbeat, the
-/// controller from the server's view (it alone changes it).
+/// The response for a request the loop did not answer (rejected here, or timed out): the
+/// state from the heartbeat, the controller from the server's view (it alone changes it).
 fn response(
     result: CommandResult,
     message: &str,
@@ -317,7 +312,13 @@ fn response(
 
 fn response_of(a: &Applied) -> CommandResponse {
     let result = if a.ok { CommandResult::Ok } else { CommandResult::Rejected };
-    let mut r = CommandResponse::new(result, a.message);
+    let mut r = match a.refusal {
+        Some((measured, limit)) => CommandResponse::new(
+            result,
+            &format!("{}: measured {measured}, limit {limit}", a.message),
+        ),
+        None => CommandResponse::new(result, a.message),
+    };
     r.cycle = a.cycle;
     r.state = a.state as u8;
     r.fault_bits = a.fault_bits;
@@ -351,7 +352,7 @@ pub struct Server {
 }
 
 impl Server {
-    pub fn new(cfg: &DaemonConfig, chan: ServerChannel, heartbeat: Arc<Heartbeat>) -> Self {
+    pub fn new(cfg: &AxisConfig, chan: ServerChannel, heartbeat: Arc<Heartbeat>) -> Self {
         Self {
             chan,
             translator: Translator::new(cfg),
@@ -370,7 +371,7 @@ impl Server {
     }
 
     /// Hands `cmd` to the loop to be applied by `deadline_ns`, and waits for its reply.
-    fn to_loop(&mut self, cmd: LoopCommand, deadline_ns: u64) -> Outcome {
+    fn send_to_loop(&mut self, cmd: LoopCommand, deadline_ns: u64) -> Outcome {
         if self.heartbeat.view().stopped {
             return Outcome::NotSent("the loop has stopped");
         }
@@ -407,7 +408,7 @@ impl Server {
     fn answer(&mut self, result: CommandResult, message: &str, refused: bool) -> CommandResponse {
         let cmd = if refused { LoopCommand::Refused } else { LoopCommand::Status };
         let deadline = monotonic_now() + self.timeout_ns();
-        match self.to_loop(cmd, deadline) {
+        match self.send_to_loop(cmd, deadline) {
             Outcome::Applied(a) => {
                 let mut r = response_of(&a);
                 r.result = result as u32;
@@ -457,7 +458,7 @@ impl Server {
         };
         // The loop takes it within command_timeout_ms of now, or by the request's deadline.
         let loop_deadline = deadline.min(now + self.timeout_ns());
-        Some(match self.to_loop(cmd, loop_deadline) {
+        Some(match self.send_to_loop(cmd, loop_deadline) {
             Outcome::Applied(a) => {
                 if a.ok {
                     if let Some(spec) = new_spec {
@@ -479,7 +480,7 @@ impl Server {
 }
 
 /// Runs the iceoryx2 command server until `stop` (or the loop stops). Own thread, own node.
-pub fn serve(cfg: &DaemonConfig, mut server: Server, stop: &AtomicBool) -> Result<(), IpcError> {
+pub fn serve(cfg: &AxisConfig, mut server: Server, stop: &AtomicBool) -> Result<(), IpcError> {
     let t = &cfg.telemetry;
     let names = ServiceNames::new(&t.instance)?;
     let node = services::create_node(&format!("ehsd-{}-cmd", t.instance), &t.ipc_options())?;
@@ -529,7 +530,7 @@ mod tests {
     use crate::telemetry::command::SOURCE_OPERATOR;
 
     fn translator() -> Translator {
-        Translator::new(&DaemonConfig::default())
+        Translator::new(&AxisConfig::default())
     }
 
     fn req(kind: CommandKind, arg: u32, text: &str) -> CommandRequest {
@@ -587,6 +588,21 @@ mod tests {
         assert!(cmd.is_none());
         assert_eq!(spec.unwrap().pi.kp_per_s, 5.0);
         assert!(t.translate(&req(CommandKind::SelectController, 7, "")).is_err());
+    }
+
+    #[test]
+    fn a_request_of_another_version_is_refused_with_its_version_named() {
+        let t = translator();
+        // A v1 client (no deadline field) is told both versions.
+        for v in [0, 1, 3, u32::MAX] {
+            let mut r = req(CommandKind::Status, 0, "");
+            r.version = v;
+            let e = t.translate(&r).err().unwrap();
+            assert!(e.starts_with(&format!("request version {v} refused")), "{e}");
+            assert!(e.contains("ehsd.CommandRequest.v2 requests with version = 2"), "{e}");
+            assert!(matches!(t.decode(&r), Err(d) if d == e), "decode refuses it too");
+        }
+        assert!(t.translate(&req(CommandKind::Status, 0, "")).is_ok());
     }
 
     #[test]

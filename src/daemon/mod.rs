@@ -2,7 +2,8 @@
 //! the estimator and controller, and writes the valve setpoint, over SocketCAN or the built-in
 //! simulation bus. See docs/daemon.md.
 //!
-//! - [`config`]: the TOML file.
+//! The per-axis TOML file every process reads is [`crate::config`].
+//!
 //! - [`bus`]: the [`bus::Bus`] trait, the SocketCAN adapter and the simulation bus.
 //! - [`cycle`]: one cycle and the safety state machine, pure (tested without time).
 //! - [`stats`]: allocation-free histograms and tracking-error windows.
@@ -13,11 +14,9 @@
 
 pub mod bus;
 pub mod command;
-pub mod config;
 pub mod cycle;
 pub mod heartbeat;
 pub mod helpers;
-pub mod logging;
 pub mod notify;
 pub mod publish;
 pub mod stats;
@@ -31,12 +30,13 @@ use crate::can::{Codec, FrameKind, Reject};
 use crate::canbus::SendOutcome;
 use crate::rt::{self, monotonic_now, Periodic, RtReport};
 
+use crate::config::{AxisConfig, BusKind, OnFault, Pacing};
+use crate::histogram::{HistSummary, LogHistogram};
 use bus::{Bus, CanBusAdapter, SimBus};
 use command::{LoopMailbox, MailboxCounts};
-use config::{BusKind, DaemonConfig, OnFault, Pacing};
 use cycle::{Cycle, CycleCounters, DaemonState, FaultKind};
 use publish::{PublishCounters, StatusStatics, TelemetryTx};
-use stats::{HistSummary, LogHistogram, TrackingSummary};
+use stats::TrackingSummary;
 
 /// Most frames drained in one cycle; a flood beyond it waits for the next cycle (counted).
 pub const MAX_FRAMES_PER_CYCLE: usize = 64;
@@ -168,10 +168,20 @@ pub enum RunError {
 
 /// Runs the daemon until the duration ends, SIGTERM/SIGINT, or (with `on_fault = "exit"`) a
 /// fault. Installs the signal handlers; blocks the calling thread.
-pub fn run(cfg: &DaemonConfig, opts: &RunOptions) -> Result<Status, RunError> {
+pub fn run(cfg: &AxisConfig, opts: &RunOptions) -> Result<Status, RunError> {
     let stop = rt::install_shutdown_handler()
         .map_err(|e| RunError::Setup(format!("signal handlers: {e}")))?;
     let cycle = Cycle::new(cfg).map_err(RunError::Setup)?;
+    if cfg.safety.start_enabled {
+        tracing::warn!(
+            "safety.start_enabled = true: the valve ENABLES BY ITSELF once the sensors are fresh \
+             and the reference ({:?}) starts moving the cylinder without an operator; use this \
+             on unattended test benches only",
+            cfg.reference.waveform
+        );
+    } else {
+        tracing::info!("the valve stays off until `ehs-ctl enable` (safety.start_enabled = false)");
+    }
     let codec = *cycle.codec();
     let (chan, mailbox) = command::mailbox();
     let server = cfg.telemetry.enabled.then(|| {
@@ -213,7 +223,7 @@ type PublisherHandle = (std::thread::JoinHandle<()>, Box<dyn FnOnce() + Send>);
 /// Opens the iceoryx2 services on a publisher thread of its own (SCHED_OTHER: spawned from
 /// here, not from the RT thread) and returns the loop's end of the rings.
 fn start_publisher(
-    cfg: &DaemonConfig,
+    cfg: &AxisConfig,
 ) -> Result<(Option<TelemetryTx>, Option<PublisherHandle>), RunError> {
     if !cfg.telemetry.enabled {
         return Ok((None, None));
@@ -254,7 +264,7 @@ fn start_publisher(
 }
 
 fn run_bus(
-    cfg: &DaemonConfig,
+    cfg: &AxisConfig,
     opts: &RunOptions,
     cycle: Cycle,
     codec: Codec,
@@ -286,7 +296,7 @@ fn open_can(ifname: &str, codec: &Codec) -> Result<CanBusAdapter, RunError> {
 
 /// Runs the loop on its own thread (RT set-up applies to that thread) and waits for it.
 fn spawn_loop<B: Bus + Send + 'static>(
-    cfg: &DaemonConfig,
+    cfg: &AxisConfig,
     opts: &RunOptions,
     cycle: Cycle,
     bus: B,
@@ -352,15 +362,53 @@ fn after_cycle(
             }
         }
     }
-    mailbox.serve(cycle, woke_ns, &mut stats.commands);
+    mailbox.serve(cycle, woke_ns, stats.cycles, &mut stats.commands);
+}
+
+/// The end of every cycle, the same whatever paced it.
+struct CycleEnd<'a> {
+    ports: Option<TelemetryTx>,
+    mailbox: LoopMailbox,
+    hb: &'a heartbeat::Heartbeat,
+    period_ns: u64,
+    exit_on_fault: bool,
+    /// The previous cycle's work time, published with this cycle's sample.
+    last_work_ns: u64,
+}
+
+impl CycleEnd<'_> {
+    /// Computes the cycle's output and sends it, counts the cycle, beats the heartbeat,
+    /// publishes and serves at most one command ([`after_cycle`]), and times the work since
+    /// `woke_ns`. `true`: the loop must stop on its fault (`safety.on_fault = "exit"`).
+    #[inline]
+    fn finish<B: Bus>(
+        &mut self,
+        bus: &mut B,
+        cycle: &mut Cycle,
+        stats: &mut LoopStats,
+        woke_ns: u64,
+        latency_ns: u64,
+    ) -> bool {
+        let out = cycle.finish();
+        send_output(bus, &out, &mut stats.tx);
+        stats.cycles += 1;
+        self.hb.beat(stats.cycles, out.state, cycle.fault_bits(), cycle.ready_to_run());
+        let (ports, mailbox) = (&mut self.ports, &mut self.mailbox);
+        after_cycle(ports, mailbox, cycle, stats, woke_ns, latency_ns, self.last_work_ns);
+        let work = monotonic_now().saturating_sub(woke_ns);
+        self.last_work_ns = work;
+        stats.work.record(work);
+        stats.long_cycles += u64::from(work > self.period_ns);
+        self.exit_on_fault && out.state == DaemonState::Fault
+    }
 }
 
 fn run_loop<B: Bus>(
-    cfg: &DaemonConfig,
+    cfg: &AxisConfig,
     opts: &RunOptions,
     mut cycle: Cycle,
     mut bus: B,
-    mut mailbox: LoopMailbox,
+    mailbox: LoopMailbox,
     mut ports: Option<TelemetryTx>,
     stop: &'static AtomicBool,
 ) -> Result<Status, RunError> {
@@ -396,7 +444,7 @@ fn run_loop<B: Bus>(
     if let Some(p) = &mut ports {
         p.start(monotonic_now());
     }
-    let mut last_work = 0u64;
+    let mut end = CycleEnd { ports, mailbox, hb, period_ns, exit_on_fault, last_work_ns: 0 };
     hb.set_rt_report(rt_report.clone()); // for the systemd notifier's status (daemon/notify.rs)
     hb.set_running();
     // ---- hot loop: no allocation, no locks, no logging below this line ----
@@ -430,24 +478,7 @@ fn run_loop<B: Bus>(
                 }
                 cycle.begin(tick.cycle);
                 drain(&mut bus, &mut cycle, &mut stats);
-                let out = cycle.finish();
-                send_output(&mut bus, &out, &mut stats.tx);
-                stats.cycles += 1;
-                hb.beat(stats.cycles, out.state, cycle.fault_bits());
-                after_cycle(
-                    &mut ports,
-                    &mut mailbox,
-                    &mut cycle,
-                    &mut stats,
-                    tick.woke_ns,
-                    tick.latency_ns,
-                    last_work,
-                );
-                let work = monotonic_now().saturating_sub(tick.woke_ns);
-                last_work = work;
-                stats.work.record(work);
-                stats.long_cycles += u64::from(work > period_ns);
-                if exit_on_fault && out.state == DaemonState::Fault {
+                if end.finish(&mut bus, &mut cycle, &mut stats, tick.woke_ns, tick.latency_ns) {
                     break ExitReason::Fault;
                 }
             }
@@ -455,7 +486,7 @@ fn run_loop<B: Bus>(
         Pacing::Sensor => {
             let timeout_ns = (cfg.loop_.sensor_timeout_ms * 1e6).round() as u64;
             let start = monotonic_now();
-            let end = opts.duration_s.map(|d| start + (d * 1e9).round() as u64);
+            let end_ns = opts.duration_s.map(|d| start + (d * 1e9).round() as u64);
             // A SYNC producer is periodic (CANopen's communication cycle): with `send_sync`
             // each cycle starts on the rate_hz grid (skip, keep phase), then waits for the
             // sensors. Otherwise a plant that answers at once (ehs-plant --lockstep, a sensor
@@ -477,7 +508,7 @@ fn run_loop<B: Bus>(
                     stats.overruns += u64::from(tick.missed > 0);
                 }
                 let t0 = monotonic_now();
-                if end.is_some_and(|e| t0 >= e) {
+                if end_ns.is_some_and(|e| t0 >= e) {
                     break ExitReason::Duration;
                 }
                 if send_sync {
@@ -504,17 +535,9 @@ fn run_loop<B: Bus>(
                     stats.interval.record(woke.saturating_sub(p));
                 }
                 last_start = Some(woke);
-                let out = cycle.finish();
-                send_output(&mut bus, &out, &mut stats.tx);
-                stats.cycles += 1;
-                hb.beat(stats.cycles, out.state, cycle.fault_bits());
-                after_cycle(&mut ports, &mut mailbox, &mut cycle, &mut stats, woke, 0, last_work);
-                let work = monotonic_now().saturating_sub(woke);
-                last_work = work;
-                stats.work.record(work);
-                stats.long_cycles += u64::from(work > period_ns);
+                let exit = end.finish(&mut bus, &mut cycle, &mut stats, woke, 0);
                 k += 1;
-                if exit_on_fault && out.state == DaemonState::Fault {
+                if exit {
                     break ExitReason::Fault;
                 }
             }
@@ -523,12 +546,17 @@ fn run_loop<B: Bus>(
     // On the way out, whatever the reason: the valve disabled at the safe command.
     let out = cycle.shutdown_output();
     send_output(&mut bus, &out, &mut stats.tx);
+    // One last status sample with the final counts, the ones of the JSON summary, so that a
+    // subscriber (logger, script) ends with them. Its supervisor verdict no longer matters.
+    if let Some(p) = &mut end.ports {
+        let _ = p.every_status(&cycle, &stats, monotonic_now());
+    }
     hb.set_stopped();
     // ---- end of hot loop ----
 
     drop(session);
     // `run` tells the publisher thread to drain and stop once this thread has returned.
-    let telemetry = ports.as_ref().map(TelemetryTx::counters);
+    let telemetry = end.ports.as_ref().map(TelemetryTx::counters);
     let mut status = build_status(reason, &cycle, &stats, &bus, rt_report);
     status.telemetry = telemetry;
     Ok(status)
@@ -642,7 +670,8 @@ mod tests {
     use super::command::{mailbox, Envelope};
     use super::cycle::{Cycle, DaemonState, LoopCommand};
     use super::publish::{self, StatusStatics};
-    use super::{after_cycle, config::DaemonConfig, LoopStats};
+    use super::{after_cycle, LoopStats};
+    use crate::config::AxisConfig;
     use crate::rt::monotonic_now;
     use crate::telemetry::services::{self, ServiceNames};
 
@@ -656,7 +685,8 @@ mod tests {
             std::process::id(),
             dir.path().display()
         );
-        let cfg = DaemonConfig::from_toml(&toml).unwrap();
+        let mut cfg = AxisConfig::from_toml(&toml).unwrap();
+        cfg.safety.start_enabled = true;
         let mut cycle = Cycle::new(&cfg).unwrap();
         let mut bus = SimBus::new(&cfg.sim, *cycle.codec(), 0.0).unwrap();
         let statics = StatusStatics { config_hash: 7, ..StatusStatics::UNKNOWN };
@@ -764,10 +794,11 @@ mod tests {
     /// the timer threads of its CPU in the VM), and the loop still tracks, one period per set.
     #[test]
     fn sensor_pacing_with_sync_never_runs_faster_than_the_rate() {
-        let mut cfg = DaemonConfig::from_toml(
+        let mut cfg = AxisConfig::from_toml(
             "[loop]\npacing = \"sensor\"\nsend_sync = true\n[telemetry]\nenabled = false\n",
         )
         .unwrap();
+        cfg.safety.start_enabled = true;
         cfg.rt = crate::rt::RtConfig {
             fifo_priority: None,
             lock_memory: false,

@@ -1,6 +1,6 @@
 //! The per-cycle telemetry sample: one fixed `#[repr(C)]` layout, shared by every process
-//! (and language) that subscribes. `docs/telemetry.md` lists every field, unit and offset; a
-//! test keeps that table, [`FIELDS`] and the struct in step.
+//! (and language) that subscribes. `docs/telemetry.md` lists every field, unit and offset
+//! (generated from [`FIELDS`] through `super::layout`; a test keeps them in step).
 //!
 //! Layout rules: 8-byte fields first, then 4-, 2- and 1-byte ones, explicit padding, no
 //! implicit holes; the size is a multiple of 8. A change of layout bumps [`SAMPLE_VERSION`]
@@ -90,13 +90,15 @@ pub struct TelemetrySample {
     pub _pad: [u8; 11],
 }
 
-/// Scalar type of a field, as docs and readers (CSV, MCAP JSON) need it.
+/// Scalar type of a payload field, as docs and readers (CSV, MCAP JSON, other languages) need
+/// it. The telemetry sample has no `I32`; the status sample has one.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum FieldType {
     U8,
     U16,
     U32,
     U64,
+    I32,
     F64,
 }
 
@@ -105,7 +107,7 @@ impl FieldType {
         match self {
             Self::U8 => 1,
             Self::U16 => 2,
-            Self::U32 => 4,
+            Self::U32 | Self::I32 => 4,
             Self::U64 | Self::F64 => 8,
         }
     }
@@ -115,6 +117,7 @@ impl FieldType {
             Self::U16 => "u16",
             Self::U32 => "u32",
             Self::U64 => "u64",
+            Self::I32 => "i32",
             Self::F64 => "f64",
         }
     }
@@ -170,7 +173,7 @@ fields! {
     "p_a_pa" => p_a_pa: F64, "Pa", "measured chamber A pressure";
     "p_b_pa" => p_b_pa: F64, "Pa", "measured chamber B pressure";
     "p_l_pa" => p_l_pa: F64, "Pa", "measured load pressure pA - pB";
-    "e_m" => e_m: F64, "m", "tracking error e = x1 - yd, eq. (4)";
+    "e_m" => e_m: F64, "m", "tracking error e = x1_m - yd (estimated x1, not x1_meas_m), eq. (4)";
     "rho" => rho: F64, "-", "performance function rho(t)";
     "e_lo_m" => e_lo_m: F64, "m", "lower envelope rho*e_min";
     "e_hi_m" => e_hi_m: F64, "m", "upper envelope rho*e_max";
@@ -200,27 +203,6 @@ fields! {
 /// Index of the field called `name` in [`FIELDS`].
 pub fn field_index(name: &str) -> Option<usize> {
     FIELDS.iter().position(|f| f.name == name)
-}
-
-/// The field table of docs/telemetry.md (a test keeps the two identical).
-pub fn markdown_table() -> String {
-    let mut s =
-        String::from("| Offset | Field | Type | Unit | Meaning |\n|---:|---|---|---|---|\n");
-    for f in FIELDS {
-        s.push_str(&format!(
-            "| {} | `{}` | {} | {} | {} |\n",
-            f.offset,
-            f.name,
-            f.ty.name(),
-            f.unit,
-            f.doc
-        ));
-    }
-    s.push_str(&format!(
-        "| {} | `_pad` | u8[11] | - | zero |\n",
-        core::mem::offset_of!(TelemetrySample, _pad)
-    ));
-    s
 }
 
 #[cfg(test)]

@@ -14,18 +14,24 @@
 //! - Fault: a sensor stale for more than `stale_cycles` cycles, a measured position or chamber
 //!   pressure beyond its limit, a non-finite estimate, a sensor-pacing timeout, or (if so
 //!   configured) a PPC envelope violation. Every cycle from then on sends the safe setpoint
-//!   (mode Safe, enable false, command `safe_command_v`). An operator `reset-fault` (ehs-ctl)
-//!   clears it once the cause is gone; the valve then re-enables through the bumpless start.
+//!   (mode Safe, enable false, command `safe_command_v`). An operator `reset` (ehs-ctl)
+//!   clears it once the cause is gone (daemon and supervisor limits); the valve then stays off
+//!   until `ehs-ctl enable`, which re-enables through the bumpless start.
+//! - Start: with `safety.start_enabled = false` (the default) the valve stays off after a start
+//!   until `ehs-ctl enable`; `true` enables by itself once sensors are fresh (test benches).
 //!
 //! Operator and supervisor commands ([`operator`]) are applied between cycles: disable and
 //! enable, reset, hold/release of the reference, interlock, and bumpless switches of
 //! controller, gains and reference.
 
 mod operator;
+mod timing;
 mod trace;
 
+pub use crate::telemetry::codes::{controller_code, DaemonState, FaultKind};
 pub use operator::{Applied, Garbage, LoopCommand};
-pub use trace::{controller_code, Trace};
+use timing::EstimateTiming;
+pub use trace::Trace;
 
 use serde::Serialize;
 
@@ -33,120 +39,12 @@ use crate::can::{
     next_counter, Codec, ControllerStatus, Decoded, FrameKind, PositionSample, PressureSample,
     RawFrame, RejectCounters, RxValidator, ValveMode, ValveSetpoint,
 };
-use crate::control::{
-    saturate, AnyController, Controller, ControllerKind, Measurement, Pi, PpcDsc,
-};
+use crate::control::{saturate, AnyController, Controller};
 use crate::estimator::{Estimator, SensorSample};
 use crate::reference::{Demand, Reference};
 
-use super::config::{DaemonConfig, EnvelopeAction, LimitsConfig};
 use super::stats::TrackingStats;
-
-/// Most missed periods the estimator is propagated through after a stall.
-pub const MAX_PROPAGATED_PERIODS: u64 = 50;
-
-/// Daemon state; the discriminant is the `CtrlState` code of the ControllerStatus frame.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-#[repr(u8)]
-pub enum DaemonState {
-    Init = 0,
-    WaitingForSensors = 1,
-    Enabled = 2,
-    Fault = 3,
-}
-
-impl DaemonState {
-    /// The state of a `CtrlState` code (unknown codes read as `Fault`, the safe side).
-    pub const fn from_code(c: u8) -> Self {
-        match c {
-            0 => Self::Init,
-            1 => Self::WaitingForSensors,
-            2 => Self::Enabled,
-            _ => Self::Fault,
-        }
-    }
-}
-
-/// Why the daemon latched its fault; bit `1 << kind` in the status frame's `CtrlFaults`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-#[repr(u8)]
-pub enum FaultKind {
-    /// No valid position frame for more than `stale_cycles` cycles while enabled.
-    StalePosition = 0,
-    /// No valid pressure frame for more than `stale_cycles` cycles while enabled.
-    StalePressure = 1,
-    /// Measured position outside `limits.position_min_m..=position_max_m`.
-    PositionLimit = 2,
-    /// Measured p_A or p_B above `limits.pressure_max_pa`.
-    PressureLimit = 3,
-    /// PPC e/rho left its bounds (only with `safety.envelope_violation = "fault"`).
-    Envelope = 4,
-    /// Sensor pacing: no complete sensor set within `loop.sensor_timeout_ms` while enabled.
-    SensorTimeout = 5,
-    /// The state estimate or the demand became NaN/infinite.
-    NonFinite = 6,
-    /// A supervisor (or operator) interlock: safe setpoint until `reset-fault`.
-    Interlock = 7,
-    /// `telemetry.supervisor_timeout_ms` passed without a supervisor heartbeat.
-    SupervisorLost = 8,
-    /// The loop missed more than `safety.max_missed_periods` periods in a row while enabled.
-    Stall = 9,
-}
-
-impl FaultKind {
-    /// Every fault, in bit order.
-    pub const ALL: [FaultKind; 10] = [
-        Self::StalePosition,
-        Self::StalePressure,
-        Self::PositionLimit,
-        Self::PressureLimit,
-        Self::Envelope,
-        Self::SensorTimeout,
-        Self::NonFinite,
-        Self::Interlock,
-        Self::SupervisorLost,
-        Self::Stall,
-    ];
-
-    pub const fn bit(self) -> u16 {
-        1 << self as u8
-    }
-
-    /// The snake_case name, as in the status JSON, the telemetry docs and every tool.
-    pub const fn name(self) -> &'static str {
-        match self {
-            Self::StalePosition => "stale_position",
-            Self::StalePressure => "stale_pressure",
-            Self::PositionLimit => "position_limit",
-            Self::PressureLimit => "pressure_limit",
-            Self::Envelope => "envelope",
-            Self::SensorTimeout => "sensor_timeout",
-            Self::NonFinite => "non_finite",
-            Self::Interlock => "interlock",
-            Self::SupervisorLost => "supervisor_lost",
-            Self::Stall => "stall",
-        }
-    }
-
-    /// The latched fault of a `CtrlFaults` / `fault_bits` set (the lowest; only one latches).
-    pub fn of_bits(bits: u16) -> Option<Self> {
-        Self::ALL.into_iter().find(|k| bits & k.bit() != 0)
-    }
-
-    /// Names of the set bits in bit order; bits without a fault read `bitN`.
-    pub fn names_of_bits(bits: u16) -> Vec<String> {
-        (0..16u8)
-            .filter(|b| bits & (1 << b) != 0)
-            .map(|b| {
-                Self::ALL
-                    .get(usize::from(b))
-                    .map_or_else(|| format!("bit{b}"), |k| k.name().to_owned())
-            })
-            .collect()
-    }
-}
+use crate::config::{AxisConfig, EnvelopeAction, LimitsConfig};
 
 /// Everything the cycle needs from the config (copied; no allocation per cycle).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -161,10 +59,38 @@ pub struct CycleConfig {
     pub envelope: EnvelopeAction,
     /// ControllerStatus every N cycles (0 = never).
     pub status_every_cycles: u32,
+    /// The supervisor's interlock limits, where `reset` must find the measurements back.
+    pub rearm: RearmBands,
+}
+
+/// Where the supervisor's interlocking limits re-arm (`[supervisor]` of the shared config
+/// file, which the daemon reads too): inside the limit by its hysteresis. `reset` is refused
+/// outside, so a reset never re-enables into a supervisor limit that is still tripped (issue 14:
+/// reset at 32.8 mm against `max_m = 0.015` re-enabled, and the supervisor tripped again).
+/// `None`: that limit does not interlock (action off, indicate or hold).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RearmBands {
+    /// (lowest, highest) measured position, m.
+    pub position_m: Option<(f64, f64)>,
+    /// Highest chamber pressure max(p_A, p_B), Pa.
+    pub pressure_max_pa: Option<f64>,
+}
+
+impl RearmBands {
+    pub fn of(s: &crate::supervisor::SupervisorConfig) -> Self {
+        use crate::supervisor::Action;
+        let p = &s.position;
+        let q = &s.pressure;
+        Self {
+            position_m: (p.action == Action::Interlock)
+                .then_some((p.min_m + p.hysteresis_m, p.max_m - p.hysteresis_m)),
+            pressure_max_pa: (q.action == Action::Interlock).then_some(q.max_pa - q.hysteresis_pa),
+        }
+    }
 }
 
 impl CycleConfig {
-    pub fn from_config(c: &DaemonConfig) -> Self {
+    pub fn from_config(c: &AxisConfig) -> Self {
         Self {
             dt_s: c.loop_.dt_s(),
             stale_cycles: c.safety.stale_cycles,
@@ -174,6 +100,7 @@ impl CycleConfig {
             limits: c.limits,
             envelope: c.safety.envelope_violation,
             status_every_cycles: c.loop_.status_every_cycles,
+            rearm: RearmBands::of(&c.supervisor),
         }
     }
 }
@@ -232,14 +159,8 @@ pub struct Cycle {
     counters: CycleCounters,
     tracking: TrackingStats,
     last_setpoint: ValveSetpoint,
-    /// The estimator's last output: its prediction for the sample the next frame will carry.
-    last_estimate: Option<Measurement>,
-    /// Grid period at which `last_estimate` is the state.
-    est_idx: u64,
-    /// Grid period the newest position sample was taken at (while enabled), counted from the
-    /// alive counters of every accepted position frame.
-    pos_sample_idx: Option<u64>,
-    last_pos_counter: Option<u8>,
+    /// Where the estimate and the newest position sample stand on the pacer's grid.
+    timing: EstimateTiming,
     /// `ehs-ctl disable`: stay in WaitingForSensors (valve off) until `enable`.
     operator_disabled: bool,
     /// Frozen demand (supervisor "hold"); the reference is restarted on release.
@@ -248,20 +169,14 @@ pub struct Cycle {
     transfer: Option<operator::Transfer>,
     /// What this cycle computed, for telemetry.
     trace: Trace,
-}
-
-/// Builds the controller a `[controller]` section asks for, on the nominal `model`.
-pub fn build_controller(c: &DaemonConfig) -> AnyController {
-    match c.controller.kind {
-        ControllerKind::Ppc => AnyController::Ppc(PpcDsc::new(c.controller.ppc, c.model)),
-        ControllerKind::Pi => AnyController::Pi(Pi::new(c.controller.pi, &c.model)),
-    }
+    /// The numbers of the latest refused command (taken by `apply`).
+    refusal: Option<(f64, f64)>,
 }
 
 impl Cycle {
     /// Builds codec, validator, estimator, controller and reference from a validated config
     /// (allocates: do it before the loop).
-    pub fn new(c: &DaemonConfig) -> Result<Self, String> {
+    pub fn new(c: &AxisConfig) -> Result<Self, String> {
         let codec = Codec::new(c.can).map_err(|e| format!("can: {e}"))?;
         let reference = Reference::new(&c.reference).map_err(|e| e.to_string())?;
         let cfg = CycleConfig::from_config(c);
@@ -270,7 +185,7 @@ impl Cycle {
             codec,
             rx: RxValidator::new(codec),
             estimator: Estimator::new(c.model, c.estimator, cfg.dt_s),
-            controller: build_controller(c),
+            controller: c.controller.build(&c.model),
             reference,
             state: DaemonState::Init,
             fault: None,
@@ -285,14 +200,12 @@ impl Cycle {
             counters: CycleCounters::default(),
             tracking: TrackingStats::new(c.loop_.rate_hz),
             last_setpoint: ValveSetpoint::fail_safe(0),
-            last_estimate: None,
-            est_idx: 0,
-            pos_sample_idx: None,
-            last_pos_counter: None,
+            timing: EstimateTiming::default(),
             operator_disabled: !c.safety.start_enabled,
             hold: None,
             transfer: None,
             trace: Trace::default(),
+            refusal: None,
         })
     }
 
@@ -309,13 +222,7 @@ impl Cycle {
     pub fn on_frame(&mut self, f: &RawFrame) {
         match self.rx.accept(f) {
             Ok(Decoded::Position(p)) => {
-                // Each sample is one sensor period after the previous accepted one, plus the
-                // ones its counter says were lost.
-                if let (Some(t), Some(c)) = (self.pos_sample_idx, self.last_pos_counter) {
-                    let step = (p.counter.wrapping_sub(c) & 0x0F).max(1);
-                    self.pos_sample_idx = Some(t + u64::from(step));
-                }
-                self.last_pos_counter = Some(p.counter);
+                self.timing.on_position(p.counter);
                 self.pos = Some(Held { sample: p, cycle: self.cycle });
             }
             Ok(Decoded::Pressure(p)) => self.pres = Some(Held { sample: p, cycle: self.cycle }),
@@ -329,6 +236,13 @@ impl Cycle {
     pub fn has_fresh_set(&self) -> bool {
         self.pos.is_some_and(|h| h.cycle == self.cycle)
             && self.pres.is_some_and(|h| h.cycle == self.cycle)
+    }
+
+    /// Sensors fresh in this cycle and no fault: the valve is enabled or can be (systemd's
+    /// READY=1, `daemon::notify`).
+    #[inline]
+    pub fn ready_to_run(&self) -> bool {
+        self.state != DaemonState::Fault && self.has_fresh_set()
     }
 
     /// Sensor pacing: the wait for a complete set timed out. A fault once enabled; while
@@ -394,10 +308,7 @@ impl Cycle {
             let x = self.pos.map_or(0.0, |h| h.sample.position_m);
             self.estimator.reset();
             self.controller.reset();
-            self.last_estimate = None;
-            // The first sample is one period old; the estimator starts there.
-            self.pos_sample_idx = Some(self.cycle.saturating_sub(1));
-            self.est_idx = self.cycle.saturating_sub(1);
+            self.timing.restart(self.cycle);
             self.reference.start(x, t_s);
             self.hold = None;
             self.transfer = None;
@@ -442,47 +353,17 @@ impl Cycle {
             self.latch(FaultKind::Stall);
             return self.safe_setpoint();
         }
-        // Sample timing, in periods on the pacer's grid (docs/daemon.md, "Missed periods"):
-        // the newest position sample was taken at `sample_idx` (counted from its alive counter),
-        // the estimator's last output is the state at `est_idx`. Propagate without correction
-        // up to the sample's time, correct with it (the estimator then predicts one period), and
-        // propagate on to now. Normally both loops run zero times; after a host stall the
-        // first covers free-running sensors (a sample per period was queued), the second a
-        // SYNC-driven plant (no samples while no SYNC went out). The valve held its command
-        // meanwhile, which is what the estimator assumes. Bounded work per loop.
         let now = self.cycle;
         let fresh = (pos.cycle == now, pres.cycle == now);
-        let mut m = self.last_estimate.unwrap_or_default();
-        if fresh.0 || self.last_estimate.is_none() {
-            let sample_idx = self.pos_sample_idx.unwrap_or(now.saturating_sub(1));
-            let before = sample_idx.saturating_sub(self.est_idx).min(MAX_PROPAGATED_PERIODS);
-            for _ in 0..before {
-                self.propagate();
-            }
-            let mut sample = SensorSample {
-                position_m: pos.sample.position_m,
-                p_a_pa: pres.sample.p_a_pa,
-                p_b_pa: pres.sample.p_b_pa,
-            };
-            if let Some(prev) = self.last_estimate.filter(|_| !fresh.1) {
-                // Pressure frame missing: its channel gets the prediction (zero innovation).
-                sample.p_a_pa = prev.x3_pa;
-                sample.p_b_pa = 0.0;
-            }
-            m = self.estimator.estimate(&sample);
-            self.last_estimate = Some(m);
-            self.est_idx = sample_idx.max(self.est_idx) + 1;
-        }
+        let sample = SensorSample {
+            position_m: pos.sample.position_m,
+            p_a_pa: pres.sample.p_a_pa,
+            p_b_pa: pres.sample.p_b_pa,
+        };
+        let m = self.timing.estimate(&mut self.estimator, now, sample, fresh);
         if !(fresh.0 && fresh.1) {
             self.counters.held_sample_cycles += 1;
         }
-        // No position frame this cycle (age 1..=N), or a SYNC-paced sample older than one
-        // period: predict only. Feeding a held sample again would pull the estimate back.
-        let after = now.saturating_sub(self.est_idx).min(MAX_PROPAGATED_PERIODS);
-        for _ in 0..after {
-            m = self.propagate();
-        }
-        self.est_idx = self.est_idx.max(now);
         let d = self.hold.unwrap_or_else(|| self.reference.sample(t_s));
         if !(m.x1_m.is_finite()
             && m.x2_mps.is_finite()
@@ -508,6 +389,8 @@ impl Cycle {
         };
         // The estimator is told the command the valve will really get (after quantisation).
         self.estimator.applied(self.codec.quantise_valve(&sp).command_v);
+        // A clamp in the codec (beyond ±100 %) is saturation too, not only a codec count.
+        let sat_saturated = sat.saturated || self.codec.encode_valve(&sp).clamped;
         let sig = *self.controller.signals();
         self.trace.record_control(
             &d,
@@ -515,10 +398,10 @@ impl Cycle {
             &sig,
             cmd.u_raw_v,
             sat.u_v,
-            cmd.saturated || sat.saturated,
+            cmd.saturated || sat_saturated,
         );
         self.counters.enabled_cycles += 1;
-        self.counters.saturated_cycles += u64::from(cmd.saturated || sat.saturated);
+        self.counters.saturated_cycles += u64::from(cmd.saturated || sat_saturated);
         self.tracking.record(sig.e_m);
         if sig.envelope_violation {
             self.counters.envelope_violations += 1;
@@ -528,19 +411,6 @@ impl Cycle {
             }
         }
         sp
-    }
-
-    /// One period of estimator prediction without correction (zero innovation: the
-    /// measurement fed is the estimator's own prediction). Returns the new estimate.
-    fn propagate(&mut self) -> Measurement {
-        let Some(prev) = self.last_estimate else {
-            return Measurement::default();
-        };
-        let predicted = SensorSample { position_m: prev.x1_m, p_a_pa: prev.x3_pa, p_b_pa: 0.0 };
-        let m = self.estimator.estimate(&predicted);
-        self.last_estimate = Some(m);
-        self.est_idx += 1;
-        m
     }
 
     fn safe_setpoint(&self) -> ValveSetpoint {
@@ -680,8 +550,17 @@ mod tests {
         }
     }
 
+    /// A cycle that enables by itself (`safety.start_enabled = true`, a test bench): these
+    /// tests are about the loop; the operator's enable has its own tests.
     fn cycle(toml: &str) -> Cycle {
-        Cycle::new(&DaemonConfig::from_toml(toml).unwrap()).unwrap()
+        let mut c = AxisConfig::from_toml(toml).unwrap();
+        c.safety.start_enabled = true;
+        Cycle::new(&c).unwrap()
+    }
+
+    /// A cycle as installed: the valve stays off until an `Enable`.
+    fn cycle_disabled(toml: &str) -> Cycle {
+        Cycle::new(&AxisConfig::from_toml(toml).unwrap()).unwrap()
     }
 
     /// Runs cycle `k` with the given frames.
@@ -716,6 +595,106 @@ mod tests {
         let v = decode_valve(&c, &out.valve);
         assert!(v.enable && v.mode == ValveMode::ClosedLoop);
         assert_eq!(c.enabled_cycle(), Some(2));
+    }
+
+    #[test]
+    fn installed_default_stays_off_with_fresh_sensors_until_enable() {
+        let mut c = cycle_disabled("");
+        let mut s = Sensors::new();
+        for k in 0..50 {
+            let out = run(&mut c, k, &[s.position(0.02), s.pressure(5e6, 5e6)]);
+            assert_eq!(out.state, DaemonState::WaitingForSensors, "cycle {k}");
+            assert!(!decode_valve(&c, &out.valve).enable);
+            assert!(c.ready_to_run(), "ready to enable (systemd READY=1), cycle {k}");
+        }
+        assert!(c.apply(LoopCommand::Enable).ok);
+        let out = run(&mut c, 50, &[s.position(0.02), s.pressure(5e6, 5e6)]);
+        assert_eq!(out.state, DaemonState::Enabled);
+        assert!(decode_valve(&c, &out.valve).enable);
+    }
+
+    #[test]
+    fn reset_clears_the_fault_but_does_not_enable() {
+        let mut c = cycle("");
+        let mut s = Sensors::new();
+        run(&mut c, 0, &[s.position(0.02), s.pressure(5e6, 5e6)]);
+        assert!(c.apply(LoopCommand::Interlock).ok);
+        assert!(!c.apply(LoopCommand::Enable).ok, "enable refused while latched");
+        let a = c.apply(LoopCommand::ResetFault);
+        assert!(a.ok, "{}", a.message);
+        assert!(a.message.contains("ehs-ctl enable"), "{}", a.message);
+        for k in 1..30 {
+            let out = run(&mut c, k, &[s.position(0.02), s.pressure(5e6, 5e6)]);
+            assert_eq!(out.state, DaemonState::WaitingForSensors, "cycle {k}: no re-enable");
+            assert!(!decode_valve(&c, &out.valve).enable);
+        }
+        assert!(c.apply(LoopCommand::Enable).ok);
+        assert_eq!(
+            run(&mut c, 30, &[s.position(0.02), s.pressure(5e6, 5e6)]).state,
+            DaemonState::Enabled
+        );
+    }
+
+    #[test]
+    fn reset_is_refused_while_a_daemon_or_supervisor_limit_is_violated() {
+        // Issue 14: interlocked at 32.3 mm against supervisor max_m = 0.015, reset at 32.8 mm.
+        let mut c = cycle(
+            "[supervisor.position]\nmax_m = 0.015\nhysteresis_m = 0.002\n\
+             [supervisor.pressure]\nmax_pa = 10e6\nhysteresis_pa = 1e6\n",
+        );
+        let mut s = Sensors::new();
+        run(&mut c, 0, &[s.position(0.0323), s.pressure(5e6, 5e6)]);
+        assert!(c.apply(LoopCommand::Interlock).ok);
+        run(&mut c, 1, &[s.position(0.0328), s.pressure(5e6, 5e6)]);
+        let a = c.apply(LoopCommand::ResetFault);
+        assert!(!a.ok);
+        assert!(a.message.contains("supervisor.position.max_m"), "{}", a.message);
+        let (x, at) = a.refusal.unwrap();
+        assert!((x - 0.0328).abs() < 1e-6 && (at - 0.013).abs() < 1e-12, "{x} {at}");
+        // Inside max_m but not yet re-armed (the hysteresis band): still refused.
+        run(&mut c, 2, &[s.position(0.014), s.pressure(5e6, 5e6)]);
+        assert!(!c.apply(LoopCommand::ResetFault).ok);
+        // Position fine, pressure above the supervisor's re-arm level.
+        run(&mut c, 3, &[s.position(0.01), s.pressure(9.5e6, 1e6)]);
+        let a = c.apply(LoopCommand::ResetFault);
+        assert!(!a.ok && a.message.contains("supervisor.pressure.max_pa"), "{}", a.message);
+        assert_eq!(a.refusal, Some((9.5e6, 9e6)));
+        run(&mut c, 4, &[s.position(0.01), s.pressure(5e6, 5e6)]);
+        let a = c.apply(LoopCommand::ResetFault);
+        assert!(a.ok, "{}", a.message);
+        assert_eq!(a.refusal, None);
+    }
+
+    #[test]
+    fn a_supervisor_limit_that_does_not_interlock_does_not_block_reset() {
+        let mut c = cycle("[supervisor.position]\nmax_m = 0.015\naction = \"hold\"\n");
+        let mut s = Sensors::new();
+        run(&mut c, 0, &[s.position(0.03), s.pressure(5e6, 5e6)]);
+        assert!(c.apply(LoopCommand::Interlock).ok);
+        assert!(c.apply(LoopCommand::ResetFault).ok);
+    }
+
+    #[test]
+    fn a_codec_clamp_counts_as_saturation() {
+        // Issue 14: full scale 10 V beside command_max_v 1612 V (validation now refuses it; the
+        // cycle still counts a clamp as saturation, as the docs tell operators to watch).
+        let mut cfg = AxisConfig::from_toml(
+            "[reference]\nkind = \"constant\"\nposition_m = 0.024\nblend_s = 0\n",
+        )
+        .unwrap();
+        cfg.can.valve_full_scale_v = 10.0;
+        cfg.safety.start_enabled = true;
+        let mut c = Cycle::new(&cfg).unwrap();
+        let mut s = Sensors { codec: *c.codec(), pc: 0, qc: 0 };
+        let mut u = 0.0f64;
+        for k in 0..20 {
+            let out = run(&mut c, k, &[s.position(0.02), s.pressure(5e6, 5e6)]);
+            u = u.max(out.setpoint.command_v.abs());
+        }
+        let n = c.counters();
+        assert!(u > 10.0 && u < cfg.command_max_v(), "controller not saturated: {u} V");
+        assert!(n.valve_encode_clamped > 0, "{n:?}");
+        assert!(n.saturated_cycles >= n.valve_encode_clamped, "{n:?}");
     }
 
     #[test]
@@ -811,7 +790,8 @@ mod tests {
 
     #[test]
     fn limits_trip_in_any_state() {
-        let mut c = cycle("[limits]\nposition_max_m = 0.05\n");
+        let mut c =
+            cycle("[reference]\nkind = \"hold_present\"\n[limits]\nposition_max_m = 0.05\n");
         let mut s = Sensors::new();
         run(&mut c, 0, &[s.position(0.02), s.pressure(5e6, 5e6)]);
         assert_eq!(
@@ -849,7 +829,7 @@ mod tests {
     #[test]
     fn envelope_violation_can_fault() {
         // A demand far from the measured position with no blend: e/rho is out of bounds at once.
-        let toml = "[reference]\nkind = \"constant\"\nposition_m = 0.12\nblend_s = 0.0\n[safety]\nenvelope_violation = \"fault\"\n";
+        let toml = "[reference]\nkind = \"constant\"\nposition_m = 0.12\nblend_s = 0.0\n[limits]\nposition_max_m = 0.15\n[safety]\nenvelope_violation = \"fault\"\n";
         let mut c = cycle(toml);
         let mut s = Sensors::new();
         let out = run(&mut c, 0, &[s.position(0.0), s.pressure(5e6, 5e6)]);
