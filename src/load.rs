@@ -57,8 +57,20 @@ impl Load {
                 Load::Step { force_n: *force_n, at_s: *at_s }
             }
             LoadSpec::File { path } => {
-                let text = std::fs::read_to_string(path)
-                    .map_err(|e| format!("load.path {}: {e}", path.display()))?;
+                // A regular file of a bounded size: /dev/zero or a FIFO would never end.
+                let bad = |why: String| format!("load.path {}: {why}", path.display());
+                let meta = std::fs::metadata(path).map_err(|e| bad(e.to_string()))?;
+                if !meta.is_file() {
+                    return Err(bad("not a regular file".into()));
+                }
+                if meta.len() > crate::reference::MAX_PROFILE_BYTES {
+                    return Err(bad(format!(
+                        "{} bytes; a load table may have at most {} MiB",
+                        meta.len(),
+                        crate::reference::MAX_PROFILE_BYTES >> 20
+                    )));
+                }
+                let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
                 Self::parse_table(&text)
                     .map_err(|e| format!("load.path {}: {e}", path.display()))?
             }
@@ -260,6 +272,19 @@ impl LoadSegment<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_load_path_must_be_a_regular_file_of_bounded_size() {
+        for (path, why) in [("/dev/zero", "not a regular file"), ("/", "not a regular file")] {
+            let e = Load::from_spec(&LoadSpec::File { path: path.into() }).unwrap_err();
+            assert!(e.starts_with("load.path") && e.contains(why), "{path}: {e}");
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let big = dir.path().join("big.csv");
+        std::fs::File::create(&big).unwrap().set_len(64 << 20).unwrap();
+        let e = Load::from_spec(&LoadSpec::File { path: big }).unwrap_err();
+        assert!(e.contains("at most 8 MiB"), "{e}");
+    }
 
     #[test]
     fn paper_load_peaks_at_quarter_period() {

@@ -4,7 +4,6 @@
 
 use std::path::Path;
 
-use mcap::read::Options;
 use serde_json::Value;
 
 use super::events::EVENT_SCHEMA_NAME;
@@ -44,19 +43,38 @@ pub fn read_bytes(buf: &[u8]) -> Result<LogContents, String> {
     read_inner(buf).map(|(l, _)| l)
 }
 
+/// Largest record, and largest uncompressed chunk, accepted. ehs-logger's chunks hold at
+/// most one flush interval or the writer's 768 KiB chunk size; a damaged length can claim
+/// anything, and the mcap crate's `MessageStream` (no limit) reserves what it claims: a fuzzed
+/// file asked for 8 EB and aborted the process.
+const MAX_RECORD_BYTES: usize = 64 << 20;
+
 /// Also returns the error reading stopped at, if any.
 fn read_inner(buf: &[u8]) -> Result<(LogContents, Option<mcap::McapError>), String> {
+    use mcap::sans_io::{LinearReaderOptions, MessageReadEvent, MessageReader};
     let mut out = LogContents::default();
     let mut stopped = None;
     if let Ok(Some(s)) = mcap::Summary::read(buf) {
         out.indexed = s.stats.is_some() && !s.chunk_indexes.is_empty();
         out.summary_messages = s.stats.map(|st| st.message_count);
     }
-    let opts = Options::IgnoreEndMagic | Options::ValidateChunkCrcs;
-    let stream = mcap::MessageStream::new_with_options(buf, opts).map_err(|e| e.to_string())?;
-    for m in stream {
-        let m = match m {
-            Ok(m) => m,
+    let mut reader = MessageReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_skip_end_magic(true)
+            .with_validate_chunk_crcs(true)
+            .with_record_length_limit(MAX_RECORD_BYTES),
+    );
+    let mut at = 0;
+    while let Some(event) = reader.next_event() {
+        let m = match event {
+            Ok(MessageReadEvent::ReadRequest(n)) => {
+                let n = n.min(buf.len() - at);
+                reader.insert(n).copy_from_slice(&buf[at..at + n]);
+                reader.notify_read(n);
+                at += n;
+                continue;
+            }
+            Ok(MessageReadEvent::Message(m)) => m,
             Err(e) => {
                 out.truncated = Some(e.to_string());
                 stopped = Some(e);
@@ -384,6 +402,22 @@ mod tests {
                 assert!(e.contains("truncated") || e.contains("damaged"), "{n} bytes: {e}");
             }
         }
+    }
+
+    #[test]
+    fn a_chunk_claiming_a_huge_size_is_refused_not_allocated() {
+        // Found by fuzz/fuzz_targets/mcap_reader.rs: the mcap crate reserved the claimed size.
+        let mut bad = log(30);
+        let mut pos = mcap::MAGIC.len();
+        while bad[pos] != op::CHUNK {
+            pos += 9 + le_u64(&bad, pos + 1).unwrap() as usize;
+        }
+        bad[pos + 9 + 16..pos + 9 + 24].copy_from_slice(&0x7575_7575_7575_7575u64.to_le_bytes());
+        assert!(validate(&bad, false).unwrap_err().contains("CRC"));
+        let cut = &bad[..pos + 200]; // inside the chunk: a killed logger's file, --partial
+        assert!(validate(cut, true).is_err());
+        let t = read_bytes(&bad).unwrap().truncated;
+        assert!(t.is_some(), "reading stops at the damaged chunk, with the reason");
     }
 
     #[test]

@@ -21,7 +21,8 @@ pub struct TelemetryConfig {
     pub root_path: Option<PathBuf>,
     /// Rate of the status service (Hz); the loop publishes it every `rate_hz/status_hz` cycles.
     pub status_hz: f64,
-    /// Longest wait of the command server for the loop to take a command (ms).
+    /// The loop takes a command within this or never (ms); also the deadline of a request
+    /// that carries none, from its receipt.
     pub command_timeout_ms: f64,
     /// Interlock when no supervisor heartbeat arrived for this long (ms); `None`: the daemon
     /// runs without a supervisor. The clock starts when the loop starts.
