@@ -163,12 +163,7 @@ fn operator_commands_act_in_the_loop_and_bad_ones_change_nothing() {
         ("kk = 1.0", "kk"),
         ("k1 = ", "TOML"),
     ] {
-        let r = c.send(
-            CommandRequest::new(CommandKind::SetGains, SOURCE_OPERATOR)
-                .with_arg(0)
-                .with_text(text)
-                .unwrap(),
-        );
+        let r = c.send(set_gains(0, text));
         assert_eq!(r.command_result(), Some(CommandResult::Rejected), "{text}");
         assert!(r.message().contains(expect), "{text}: {}", r.message());
     }
@@ -264,6 +259,14 @@ impl Daemon {
     }
 }
 
+/// A set-gains request for controller `arg` (0 PPC, 1 PI).
+fn set_gains(arg: u32, text: &str) -> CommandRequest {
+    CommandRequest::new(CommandKind::SetGains, SOURCE_OPERATOR)
+        .with_arg(arg)
+        .with_text(text)
+        .unwrap()
+}
+
 /// A CSV profile of `rows` rows 1 ms apart, all at `position_m`.
 fn profile(dir: &std::path::Path, name: &str, rows: usize, position_m: f64) -> PathBuf {
     let mut text = String::with_capacity(rows * 20 + 16);
@@ -354,12 +357,7 @@ fn rejects_are_counted_and_every_answer_carries_the_loops_state() {
     let r0 = rejected(&status(&d));
     // Two validation rejects (unknown key, not TOML) and one the loop refuses (nothing to reset).
     for text in ["kk = 1.0", "k1 = "] {
-        let r = c.send(
-            CommandRequest::new(CommandKind::SetGains, SOURCE_OPERATOR)
-                .with_arg(0)
-                .with_text(text)
-                .unwrap(),
-        );
+        let r = c.send(set_gains(0, text));
         assert_eq!(r.command_result(), Some(CommandResult::Rejected), "{text}");
         assert_eq!(r.state, ENABLED, "the loop's state, not a default");
     }
@@ -374,12 +372,7 @@ fn rejects_are_counted_and_every_answer_carries_the_loops_state() {
     // Gains for the controller not running are stored; the answer is the loop's, now.
     assert_eq!(c.cmd(CommandKind::Hold).command_result(), Some(CommandResult::Ok));
     let seen = c.wait_for("held", |s| s.flags & FLAG_HOLD != 0).cycle;
-    let r = c.send(
-        CommandRequest::new(CommandKind::SetGains, SOURCE_OPERATOR)
-            .with_arg(1)
-            .with_text("kp_per_s = 5.0")
-            .unwrap(),
-    );
+    let r = c.send(set_gains(1, "kp_per_s = 5.0"));
     assert_eq!(r.command_result(), Some(CommandResult::Ok), "{}", r.message());
     assert!(r.message().contains("gains stored"), "{}", r.message());
     assert_eq!((r.state, r.controller), (ENABLED, 0));
