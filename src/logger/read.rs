@@ -58,6 +58,11 @@ fn read_inner(buf: &[u8]) -> Result<(LogContents, Option<mcap::McapError>), Stri
         out.indexed = s.stats.is_some() && !s.chunk_indexes.is_empty();
         out.summary_messages = s.stats.map(|st| st.message_count);
     }
+    // An uncompressed chunk whose records overrun it is cut off before the crate reads it.
+    let (buf, overrun) = match overrunning_chunk(buf) {
+        Some((at, e)) => (&buf[..at], Some((at, e))),
+        None => (buf, None),
+    };
     let mut reader = MessageReader::new_with_options(
         LinearReaderOptions::default()
             .with_skip_end_magic(true)
@@ -94,7 +99,58 @@ fn read_inner(buf: &[u8]) -> Result<(LogContents, Option<mcap::McapError>), Stri
             }
         }
     }
+    if let Some((at, why)) = overrun {
+        out.truncated = Some(format!("the chunk at byte {at} is damaged: {why}"));
+        stopped = Some(mcap::McapError::UnexpectedEoc);
+    }
     Ok((out, stopped))
+}
+
+/// The first chunk stored without compression in which a record claims more bytes than the
+/// chunk has left, with its offset. The mcap crate subtracts such a record's length from the
+/// chunk's remaining bytes unchecked: a fuzzed file overflowed it (a panic with overflow checks,
+/// a reader running on past the chunk without). Compressed chunks are bounded by their
+/// decompressor; a file that ends inside a chunk is left to the reader (a killed logger's).
+fn overrunning_chunk(buf: &[u8]) -> Option<(usize, String)> {
+    let mut pos = mcap::MAGIC.len();
+    loop {
+        let opcode = *buf.get(pos)?;
+        let body = pos.checked_add(9)?;
+        let next = body.checked_add(usize::try_from(le_u64(buf, pos + 1)?).ok()?)?;
+        if opcode == op::CHUNK {
+            let chunk = &buf[body.min(buf.len())..next.min(buf.len())];
+            // start, end time (u64), uncompressed size (u64), CRC (u32), compression (string).
+            if le_u32(chunk, 28) == Some(0) {
+                let mut left = le_u64(chunk, 32)?;
+                let mut at = 40usize;
+                while left > 0 {
+                    let need = le_u64(chunk, at.saturating_add(1)).and_then(|n| n.checked_add(9));
+                    match need {
+                        Some(n) if n <= left => {
+                            left -= n;
+                            at = at.checked_add(usize::try_from(n).ok()?)?;
+                        }
+                        // Cut short: the file ends here, the reader says so.
+                        None if chunk.len() < at.saturating_add(9) => break,
+                        _ => {
+                            let need = need.map_or("more than 2^64".into(), |n| n.to_string());
+                            return Some((
+                                pos,
+                                format!(
+                                    "a record of {need} bytes at byte {at} of the chunk, which has \
+                                     {left} bytes of records left"
+                                ),
+                            ));
+                        }
+                    }
+                }
+            }
+        }
+        if next >= buf.len() {
+            return None;
+        }
+        pos = next;
+    }
 }
 
 /// Record opcodes of the MCAP container (spec, "Records").
@@ -418,6 +474,50 @@ mod tests {
         assert!(validate(cut, true).is_err());
         let t = read_bytes(&bad).unwrap().truncated;
         assert!(t.is_some(), "reading stops at the damaged chunk, with the reason");
+    }
+
+    #[test]
+    fn a_record_overrunning_an_uncompressed_chunk_is_damage_not_a_panic() {
+        // Found by fuzz/fuzz_targets/mcap_reader.rs: the mcap crate's reader overflowed.
+        let record = |opcode: u8, body: &[u8]| {
+            let mut r = vec![opcode];
+            r.extend_from_slice(&(body.len() as u64).to_le_bytes());
+            r.extend_from_slice(body);
+            r
+        };
+        // Inside the chunk: a message record claiming 100 bytes, of which 11 are there.
+        let mut inner = vec![0x05];
+        inner.extend_from_slice(&100u64.to_le_bytes());
+        inner.extend_from_slice(&[0; 11]);
+        let mut chunk = Vec::new();
+        for v in [0u64, 0, inner.len() as u64] {
+            chunk.extend_from_slice(&v.to_le_bytes());
+        }
+        chunk.extend_from_slice(&[0; 8]); // CRC 0 (none), compression "" (uncompressed)
+        chunk.extend_from_slice(&(inner.len() as u64).to_le_bytes());
+        chunk.extend_from_slice(&inner);
+        let mut file = mcap::MAGIC.to_vec();
+        file.extend(record(op::HEADER, &[0; 8]));
+        let at = file.len();
+        file.extend(record(op::CHUNK, &chunk));
+        // Unclosed (a killed logger's file) so that --partial reads into the chunk.
+        let t = read_bytes(&file).unwrap().truncated.unwrap();
+        assert_eq!(
+            t,
+            format!(
+                "the chunk at byte {at} is damaged: a record of 109 bytes at byte 40 of the \
+                 chunk, which has 20 bytes of records left"
+            )
+        );
+        let e = validate(&file, true).unwrap_err();
+        assert_eq!(e, "damaged before its end: Chunk ended in the middle of a record");
+        // A chunk whose records fit is not touched.
+        let mut fits = chunk.clone();
+        fits[chunk.len() - inner.len() + 1..][..8].copy_from_slice(&11u64.to_le_bytes());
+        let mut good = mcap::MAGIC.to_vec();
+        good.extend(record(op::HEADER, &[0; 8]));
+        good.extend(record(op::CHUNK, &fits));
+        assert!(overrunning_chunk(&good).is_none());
     }
 
     #[test]
