@@ -51,7 +51,8 @@ const MAX_RECORD_BYTES: usize = 64 << 20;
 
 /// Also returns the error reading stopped at, if any.
 fn read_inner(buf: &[u8]) -> Result<(LogContents, Option<mcap::McapError>), String> {
-    use mcap::sans_io::{LinearReaderOptions, MessageReadEvent, MessageReader};
+    use mcap::records::Record;
+    use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
     let mut out = LogContents::default();
     let mut stopped = None;
     if let Ok(Some(s)) = mcap::Summary::read(buf) {
@@ -63,35 +64,68 @@ fn read_inner(buf: &[u8]) -> Result<(LogContents, Option<mcap::McapError>), Stri
         Some((at, e)) => (&buf[..at], Some((at, e))),
         None => (buf, None),
     };
-    let mut reader = MessageReader::new_with_options(
+    // The linear reader's records, of which only schemas, channels and messages are parsed:
+    // the mcap crate's MessageReader parses every record, and its attachment parser slices
+    // out of range on a short attachment record (a panic, found by the fuzzer).
+    let mut reader = LinearReader::new_with_options(
         LinearReaderOptions::default()
             .with_skip_end_magic(true)
+            .with_emit_chunks(false)
             .with_validate_chunk_crcs(true)
             .with_record_length_limit(MAX_RECORD_BYTES),
     );
+    let mut schemas = std::collections::HashSet::new();
+    let mut topics = std::collections::HashMap::new();
     let mut at = 0;
     while let Some(event) = reader.next_event() {
-        let m = match event {
-            Ok(MessageReadEvent::ReadRequest(n)) => {
+        let record = match event {
+            Ok(LinearReadEvent::ReadRequest(n)) => {
                 let n = n.min(buf.len() - at);
                 reader.insert(n).copy_from_slice(&buf[at..at + n]);
                 reader.notify_read(n);
                 at += n;
                 continue;
             }
-            Ok(MessageReadEvent::Message(m)) => m,
+            // The end of the data section (the summary repeats schemas and channels).
+            Ok(LinearReadEvent::Record { opcode: op::DATA_END, .. }) => break,
+            Ok(LinearReadEvent::Record { opcode, data }) => match opcode {
+                op::SCHEMA | op::CHANNEL | op::MESSAGE => mcap::parse_record(opcode, data),
+                _ => continue,
+            },
+            Err(e) => Err(e),
+        };
+        let m = match record {
+            Ok(Record::Schema { header, .. }) => {
+                schemas.insert(header.id);
+                continue;
+            }
+            Ok(Record::Channel(c)) if c.schema_id != 0 && !schemas.contains(&c.schema_id) => {
+                Err(mcap::McapError::UnknownSchema(c.topic, c.schema_id))
+            }
+            Ok(Record::Channel(c)) => {
+                topics.insert(c.id, c.topic);
+                continue;
+            }
+            Ok(Record::Message { header, data }) => match topics.get(&header.channel_id) {
+                Some(topic) => Ok((topic.as_str(), header.sequence, header.log_time, data)),
+                None => Err(mcap::McapError::UnknownChannel(header.sequence, header.channel_id)),
+            },
+            Ok(_) => continue,
+            Err(e) => Err(e),
+        };
+        let (topic, sequence, log_time, data) = match m {
+            Ok(m) => m,
             Err(e) => {
                 out.truncated = Some(e.to_string());
                 stopped = Some(e);
                 break;
             }
         };
-        let topic = m.channel.topic.as_str();
-        let bad = |e: String| format!("{topic} message {}: {e}", m.sequence);
+        let bad = |e: String| format!("{topic} message {}: {e}", sequence);
         if topic.ends_with("/telemetry") {
-            out.telemetry.push((m.log_time, decode_sample(&m.data).map_err(bad)?));
+            out.telemetry.push((log_time, decode_sample(&data).map_err(bad)?));
         } else {
-            let v: Value = serde_json::from_slice(&m.data).map_err(|e| bad(e.to_string()))?;
+            let v: Value = serde_json::from_slice(&data).map_err(|e| bad(e.to_string()))?;
             if topic.ends_with("/logger_events") {
                 out.events.push(v);
             } else {
@@ -157,6 +191,9 @@ fn overrunning_chunk(buf: &[u8]) -> Option<(usize, String)> {
 mod op {
     pub const HEADER: u8 = 0x01;
     pub const FOOTER: u8 = 0x02;
+    pub const SCHEMA: u8 = 0x03;
+    pub const CHANNEL: u8 = 0x04;
+    pub const MESSAGE: u8 = 0x05;
     pub const CHUNK: u8 = 0x06;
     pub const DATA_END: u8 = 0x0F;
 }
@@ -518,6 +555,22 @@ mod tests {
         good.extend(record(op::HEADER, &[0; 8]));
         good.extend(record(op::CHUNK, &fits));
         assert!(overrunning_chunk(&good).is_none());
+    }
+
+    #[test]
+    fn a_short_attachment_record_is_not_parsed() {
+        // Found by fuzz/fuzz_targets/mcap_reader.rs: the mcap crate's attachment parser slices
+        // `body[32..28]` for a 32-byte attachment (times, two empty strings, data length).
+        let mut file = mcap::MAGIC.to_vec();
+        for (opcode, body) in [(op::HEADER, vec![0; 8]), (0x09, vec![0; 32])] {
+            file.push(opcode);
+            file.extend_from_slice(&(body.len() as u64).to_le_bytes());
+            file.extend_from_slice(&body);
+        }
+        let l = read_bytes(&file).unwrap();
+        assert!(l.telemetry.is_empty() && l.events.is_empty());
+        assert_eq!(validate(&file, true).unwrap_err(), "no logger events: not an ehs-logger log");
+        assert!(validate(&file, false).is_err());
     }
 
     #[test]
