@@ -73,13 +73,18 @@ fn qos_markdown() -> String {
     let mut s = String::from(
         "| Publish-subscribe | Payload | Safe overflow | Subscriber buffer | History | Borrowed per subscriber | Subscribers | Publishers | Nodes |\n|---|---|---|---:|---:|---:|---:|---:|---:|\n",
     );
-    s += &qos_row("telemetry", "ehsd.TelemetrySample.v2", &TELEMETRY_QOS);
-    s += &qos_row("status", "ehsd.StatusSample.v1", &STATUS_QOS);
-    s += &qos_row("supervisor", "ehsd.SupervisorHeartbeat.v1", &HEARTBEAT_QOS);
+    // The type names as the structs carry them (a version bump reaches this table too).
+    let all = layouts();
+    let type_name = |rust: &str| all.iter().find(|l| l.rust == rust).unwrap().type_name;
+    s += &qos_row("telemetry", type_name("TelemetrySample"), &TELEMETRY_QOS);
+    s += &qos_row("status", type_name("StatusSample"), &STATUS_QOS);
+    s += &qos_row("supervisor", type_name("SupervisorHeartbeat"), &HEARTBEAT_QOS);
     let c = &COMMAND_QOS;
     let _ = write!(
         s,
-        "\n| Request-response | Request → response | Servers | Clients | Active requests per client | Loaned requests | Response buffer | Borrowed responses | Safe overflow (requests, responses) | Nodes |\n|---|---|---:|---:|---:|---:|---:|---:|---|---:|\n| `ehsd/<i>/command` | `ehsd.CommandRequest.v1` → `ehsd.CommandResponse.v1` | {} | {} | {} | {} | {} | {} | {}, {} | {} |\n",
+        "\n| Request-response | Request → response | Servers | Clients | Active requests per client | Loaned requests | Response buffer | Borrowed responses | Safe overflow (requests, responses) | Nodes |\n|---|---|---:|---:|---:|---:|---:|---:|---|---:|\n| `ehsd/<i>/command` | `{}` → `{}` | {} | {} | {} | {} | {} | {} | {}, {} | {} |\n",
+        type_name("CommandRequest"),
+        type_name("CommandResponse"),
         c.max_servers,
         c.max_clients,
         c.max_active_requests_per_client,

@@ -4,10 +4,14 @@
 //!
 //! A request is parsed and validated here (TOML text, gains bounds, the sampled loop's
 //! stability for new PPC gains, reference files); the loop applies it between two cycles and
-//! answers with [`Applied`]. A command carries a deadline: if the loop has not taken it by
-//! then it is dropped unapplied, so a `Timeout` answer always means "nothing changed".
+//! answers with [`Applied`]. Every request has a deadline (its own, or `command_timeout_ms`
+//! from its receipt): a request picked up or validated after it is answered `Timeout` without
+//! reaching the loop, and the loop drops an envelope it takes after it, so a command is
+//! applied by its deadline or never, and `Timeout` always means "nothing changed, and nothing
+//! will". Every answer carries the loop's own state of that moment (a refused request and
+//! stored gains ask the loop too: the loop counts the refusal in `commands_rejected`).
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -53,12 +57,15 @@ pub struct Reply {
 pub struct LoopMailbox {
     rx: Consumer<Envelope>,
     tx: Producer<Reply>,
+    taken: Arc<AtomicU64>,
 }
 
 /// Server side of the rings.
 pub struct ServerChannel {
     tx: Producer<Envelope>,
     rx: Consumer<Reply>,
+    /// The sequence number of the last envelope the loop took (its reply follows at once).
+    taken: Arc<AtomicU64>,
 }
 
 impl ServerChannel {
@@ -71,13 +78,22 @@ impl ServerChannel {
     pub fn try_recv(&mut self) -> Option<Reply> {
         self.rx.pop().ok()
     }
+
+    /// Whether the loop has taken the envelope `seq` off the ring.
+    pub fn taken(&self, seq: u64) -> bool {
+        self.taken.load(Ordering::Acquire) >= seq
+    }
 }
 
 /// The two rings between server and loop.
 pub fn mailbox() -> (ServerChannel, LoopMailbox) {
     let (ctx, lrx) = RingBuffer::new(RING);
     let (ltx, crx) = RingBuffer::new(RING);
-    (ServerChannel { tx: ctx, rx: crx }, LoopMailbox { rx: lrx, tx: ltx })
+    let taken = Arc::new(AtomicU64::new(0));
+    (
+        ServerChannel { tx: ctx, rx: crx, taken: taken.clone() },
+        LoopMailbox { rx: lrx, tx: ltx, taken },
+    )
 }
 
 /// Counts of the loop side.
@@ -102,6 +118,7 @@ impl LoopMailbox {
         let Ok(env) = self.rx.pop() else {
             return;
         };
+        self.taken.store(env.seq, Ordering::Release);
         let reply = if now_ns > env.deadline_ns {
             // Too late: the server already answered Timeout. Hand the command back unapplied
             // (it may own a controller or a reference, which must not be freed here).
@@ -122,6 +139,17 @@ impl LoopMailbox {
             std::mem::forget(r);
         }
     }
+}
+
+/// A request, decoded and checked ([`Translator::decode`]).
+#[derive(Debug)]
+pub enum Decoded {
+    /// Ready for the loop.
+    Now(LoopCommand),
+    /// Switch to this controller.
+    Select(ControllerSpec),
+    /// New gains for one controller (the running one, or stored for the other).
+    Gains(ControllerKind, ControllerSpec),
 }
 
 /// Turns requests into loop commands; keeps the server's view of the controller settings
@@ -147,6 +175,23 @@ impl Translator {
         &self,
         req: &CommandRequest,
     ) -> Result<(Option<LoopCommand>, Option<ControllerSpec>), String> {
+        Ok(match self.decode(req)? {
+            Decoded::Now(cmd) => (Some(cmd), None),
+            Decoded::Select(spec) => (Some(self.controller(&spec)), Some(spec)),
+            Decoded::Gains(which, spec) => {
+                if which == ControllerKind::Ppc {
+                    self.check_sampled_stability(&spec.ppc)?;
+                }
+                // Gains of the controller not running are stored; they act when it is selected.
+                let cmd = (which == spec.kind).then(|| self.controller(&spec));
+                (cmd, Some(spec))
+            }
+        })
+    }
+
+    /// The request decoded and checked against every bound, except the sampled loop's
+    /// stability of new PPC gains (about 60 ms: [`Self::translate`] adds it).
+    pub fn decode(&self, req: &CommandRequest) -> Result<Decoded, String> {
         if req.version != COMMAND_VERSION {
             return Err(format!(
                 "request version {} refused: this ehsd reads ehsd.CommandRequest.v{COMMAND_VERSION} \
@@ -157,20 +202,19 @@ impl Translator {
         let kind =
             req.command_kind().ok_or_else(|| format!("unknown command kind {}", req.kind))?;
         Ok(match kind {
-            CommandKind::Status => (Some(LoopCommand::Status), None),
-            CommandKind::Enable => (Some(LoopCommand::Enable), None),
-            CommandKind::Disable => (Some(LoopCommand::Disable), None),
-            CommandKind::ResetFault => (Some(LoopCommand::ResetFault), None),
-            CommandKind::Hold => (Some(LoopCommand::Hold), None),
-            CommandKind::Release => (Some(LoopCommand::Release), None),
-            CommandKind::Interlock => (Some(LoopCommand::Interlock), None),
+            CommandKind::Status => Decoded::Now(LoopCommand::Status),
+            CommandKind::Enable => Decoded::Now(LoopCommand::Enable),
+            CommandKind::Disable => Decoded::Now(LoopCommand::Disable),
+            CommandKind::ResetFault => Decoded::Now(LoopCommand::ResetFault),
+            CommandKind::Hold => Decoded::Now(LoopCommand::Hold),
+            CommandKind::Release => Decoded::Now(LoopCommand::Release),
+            CommandKind::Interlock => Decoded::Now(LoopCommand::Interlock),
             CommandKind::SelectController => {
                 let want = controller_kind(req.arg_u32)?;
                 if want == self.spec.kind {
                     return Err(format!("controller {} is already running", want.as_str()));
                 }
-                let spec = ControllerSpec { kind: want, ..self.spec.clone() };
-                (Some(self.controller(&spec)), Some(spec))
+                Decoded::Select(ControllerSpec { kind: want, ..self.spec.clone() })
             }
             CommandKind::SetGains => {
                 let which = controller_kind(req.arg_u32)?;
@@ -180,16 +224,13 @@ impl Translator {
                     ControllerKind::Ppc => {
                         spec.ppc = overlay(&self.spec.ppc, table, "controller.ppc")?;
                         spec.ppc.validate().map_err(|e| format!("controller.ppc: {e}"))?;
-                        self.check_sampled_stability(&spec.ppc)?;
                     }
                     ControllerKind::Pi => {
                         spec.pi = overlay(&self.spec.pi, table, "controller.pi")?;
                         spec.pi.validate().map_err(|e| format!("controller.pi: {e}"))?;
                     }
                 }
-                // Gains of the controller not running are stored; they act when it is selected.
-                let cmd = (which == spec.kind).then(|| self.controller(&spec));
-                (cmd, Some(spec))
+                Decoded::Gains(which, spec)
             }
             CommandKind::LoadReference => {
                 let table = table_of(req.text()?, &["reference"])?;
@@ -198,7 +239,7 @@ impl Translator {
                 let r = Reference::new(&spec).map_err(|e| e.to_string())?;
                 let l = &self.cfg.limits;
                 r.check_within(l.position_min_m, l.position_max_m)?;
-                (Some(LoopCommand::Reference(Box::new(r))), None)
+                Decoded::Now(LoopCommand::Reference(Box::new(r)))
             }
         })
     }
@@ -286,6 +327,21 @@ fn response_of(a: &Applied) -> CommandResponse {
     r
 }
 
+/// How long past its deadline the server waits for the loop's reply to a command the loop
+/// took (it replies in the same cycle).
+const REPLY_WAIT_NS: u64 = 50_000_000;
+
+/// What became of an envelope handed to the loop.
+enum Outcome {
+    Applied(Applied),
+    /// Not applied: the loop did not take it by its deadline (and drops it when it does).
+    Late,
+    /// The loop has stopped, or its ring is full: not sent.
+    NotSent(&'static str),
+    /// Taken, but no reply came (the loop hung right after taking it): unknown.
+    NoReply,
+}
+
 /// The server: owns the rings' server side and the translator.
 pub struct Server {
     chan: ServerChannel,
@@ -306,87 +362,120 @@ impl Server {
         }
     }
 
+    fn timeout_ns(&self) -> u64 {
+        self.timeout.as_nanos() as u64
+    }
+
+    fn fallback(&self, result: CommandResult, message: &str) -> CommandResponse {
+        response(result, message, &self.heartbeat, self.translator.spec.kind)
+    }
+
+    /// Hands `cmd` to the loop to be applied by `deadline_ns`, and waits for its reply.
+    fn send_to_loop(&mut self, cmd: LoopCommand, deadline_ns: u64) -> Outcome {
+        if self.heartbeat.view().stopped {
+            return Outcome::NotSent("the loop has stopped");
+        }
+        self.seq += 1;
+        let seq = self.seq;
+        if self.chan.try_send(Envelope { seq, deadline_ns, cmd }).is_err() {
+            return Outcome::NotSent("the loop's command ring is full");
+        }
+        // A little past the deadline, so a command taken just before it is answered truthfully.
+        let give_up = deadline_ns.saturating_add(REPLY_WAIT_NS);
+        loop {
+            match self.chan.try_recv() {
+                Some(Reply { seq: s, applied }) if s == seq => {
+                    // `a.garbage` (the replaced controller/reference) is freed on this thread.
+                    return applied.map_or(Outcome::Late, Outcome::Applied);
+                }
+                Some(_stale) => continue,
+                None => {}
+            }
+            let now = monotonic_now();
+            if now > give_up && !self.chan.taken(seq) {
+                // Still in the ring: the loop drops it when it gets to it (past its deadline).
+                return Outcome::Late;
+            }
+            if now > give_up.saturating_add(self.timeout_ns()) || self.heartbeat.view().stopped {
+                return Outcome::NoReply;
+            }
+            std::thread::sleep(Duration::from_micros(200));
+        }
+    }
+
+    /// The loop's own state now, in an answer the server writes (`refused`: the loop counts
+    /// a rejected command). Falls back to the heartbeat if the loop does not answer.
+    fn answer(&mut self, result: CommandResult, message: &str, refused: bool) -> CommandResponse {
+        let cmd = if refused { LoopCommand::Refused } else { LoopCommand::Status };
+        let deadline = monotonic_now() + self.timeout_ns();
+        match self.send_to_loop(cmd, deadline) {
+            Outcome::Applied(a) => {
+                let mut r = response_of(&a);
+                r.result = result as u32;
+                r.set_message(message);
+                r
+            }
+            _ => self.fallback(result, message),
+        }
+    }
+
     /// Handles one request end to end: validate, hand to the loop, wait for its answer.
-    pub fn handle(&mut self, req: &CommandRequest) -> CommandResponse {
+    /// `None`: no truthful answer exists (the loop took the command and hung); the client's
+    /// own deadline tells it the outcome is unknown.
+    pub fn handle(&mut self, req: &CommandRequest) -> Option<CommandResponse> {
+        let received = monotonic_now();
+        let deadline =
+            if req.deadline_ns == 0 { received + self.timeout_ns() } else { req.deadline_ns };
+        let late = |now: u64, what: &str| {
+            format!(
+                "not applied: its deadline passed {:.1} ms ago {what}; it never will be",
+                now.saturating_sub(deadline) as f64 / 1e6
+            )
+        };
+        if received > deadline {
+            return Some(self.answer(
+                CommandResult::Timeout,
+                &late(received, "before the command server got to it (busy)"),
+                false,
+            ));
+        }
         let (cmd, new_spec) = match self.translator.translate(req) {
             Ok(x) => x,
-            Err(msg) => {
-                return response(
-                    CommandResult::Rejected,
-                    &msg,
-                    &self.heartbeat,
-                    self.translator.spec.kind,
-                )
-            }
+            Err(msg) => return Some(self.answer(CommandResult::Rejected, &msg, true)),
         };
+        let now = monotonic_now();
+        if now > deadline {
+            let took = format!("(validating it took {:.0} ms)", (now - received) as f64 / 1e6);
+            return Some(self.answer(CommandResult::Timeout, &late(now, &took), false));
+        }
         let Some(cmd) = cmd else {
             // Gains stored for the controller that is not running.
             if let Some(s) = new_spec {
                 self.translator.spec = s;
             }
-            return response(
-                CommandResult::Ok,
-                "gains stored; they act when that controller is selected",
-                &self.heartbeat,
-                self.translator.spec.kind,
-            );
+            let stored = "gains stored; they act when that controller is selected";
+            return Some(self.answer(CommandResult::Ok, stored, false));
         };
-        if self.heartbeat.view().stopped {
-            return response(
-                CommandResult::Timeout,
-                "the loop has stopped",
-                &self.heartbeat,
-                self.translator.spec.kind,
-            );
-        }
-        self.seq += 1;
-        let seq = self.seq;
-        let deadline_ns = monotonic_now() + self.timeout.as_nanos() as u64;
-        if self.chan.try_send(Envelope { seq, deadline_ns, cmd }).is_err() {
-            return response(
-                CommandResult::Timeout,
-                "the loop's command ring is full",
-                &self.heartbeat,
-                self.translator.spec.kind,
-            );
-        }
-        // Wait for this request's reply; a little past the deadline, so a command taken just
-        // before it is still answered truthfully.
-        let give_up = deadline_ns + 50_000_000;
-        loop {
-            match self.chan.try_recv() {
-                Some(Reply { seq: s, applied }) if s == seq => {
-                    return match applied {
-                        Some(a) => {
-                            if a.ok {
-                                if let Some(spec) = new_spec {
-                                    self.translator.spec = spec;
-                                }
-                            }
-                            response_of(&a)
-                            // `a.garbage` (the replaced controller/reference) is freed here.
-                        }
-                        None => response(
-                            CommandResult::Timeout,
-                            "the loop did not take the command in time; nothing changed",
-                            &self.heartbeat,
-                            self.translator.spec.kind,
-                        ),
-                    };
+        // The loop takes it within command_timeout_ms of now, or by the request's deadline.
+        let loop_deadline = deadline.min(now + self.timeout_ns());
+        Some(match self.send_to_loop(cmd, loop_deadline) {
+            Outcome::Applied(a) => {
+                if a.ok {
+                    if let Some(spec) = new_spec {
+                        self.translator.spec = spec;
+                    }
                 }
-                Some(_stale) => continue,
-                None => {}
+                response_of(&a)
             }
-            if monotonic_now() > give_up {
-                return response(
-                    CommandResult::Timeout,
-                    "the loop did not answer in time (hung?); the command was not applied",
-                    &self.heartbeat,
-                    self.translator.spec.kind,
-                );
+            Outcome::Late => self.fallback(
+                CommandResult::Timeout,
+                "not applied: the loop did not take it by its deadline (busy or hung); it never will be",
+            ),
+            Outcome::NotSent(why) => {
+                self.fallback(CommandResult::Timeout, &format!("not applied: {why}"))
             }
-            std::thread::sleep(Duration::from_micros(200));
-        }
+            Outcome::NoReply => return None,
+        })
     }
 }
 
@@ -402,8 +491,14 @@ pub fn serve(cfg: &AxisConfig, mut server: Server, stop: &AtomicBool) -> Result<
     while !stop.load(Ordering::Relaxed) && !server.heartbeat.view().stopped {
         match port.receive() {
             Ok(Some(active)) => {
-                let resp = server.handle(&active);
                 let kind = active.command_kind().map_or("unknown", CommandKind::name);
+                let Some(resp) = server.handle(&active) else {
+                    tracing::warn!(
+                        command = kind,
+                        "the loop took the command and did not answer: no response"
+                    );
+                    continue;
+                };
                 match resp.command_result() {
                     Some(CommandResult::Ok) => {
                         tracing::info!(command = kind, source = active.source, "{}", resp.message())
@@ -498,12 +593,14 @@ mod tests {
     #[test]
     fn a_request_of_another_version_is_refused_with_its_version_named() {
         let t = translator();
-        for v in [0, 2, u32::MAX] {
+        // A v1 client (no deadline field) is told both versions.
+        for v in [0, 1, 3, u32::MAX] {
             let mut r = req(CommandKind::Status, 0, "");
             r.version = v;
             let e = t.translate(&r).err().unwrap();
             assert!(e.starts_with(&format!("request version {v} refused")), "{e}");
-            assert!(e.contains("ehsd.CommandRequest.v1"), "{e}");
+            assert!(e.contains("ehsd.CommandRequest.v2 requests with version = 2"), "{e}");
+            assert!(matches!(t.decode(&r), Err(d) if d == e), "decode refuses it too");
         }
         assert!(t.translate(&req(CommandKind::Status, 0, "")).is_ok());
     }

@@ -4,7 +4,6 @@
 
 use std::path::Path;
 
-use mcap::read::Options;
 use serde_json::Value;
 
 use super::events::EVENT_SCHEMA_NAME;
@@ -44,18 +43,77 @@ pub fn read_bytes(buf: &[u8]) -> Result<LogContents, String> {
     read_inner(buf).map(|(l, _)| l)
 }
 
+/// Largest record, and largest uncompressed chunk, accepted. ehs-logger's chunks hold at
+/// most one flush interval or the writer's 768 KiB chunk size; a damaged length can claim
+/// anything, and the mcap crate's `MessageStream` (no limit) reserves what it claims: a fuzzed
+/// file asked for 8 EB and aborted the process.
+const MAX_RECORD_BYTES: usize = 64 << 20;
+
 /// Also returns the error reading stopped at, if any.
 fn read_inner(buf: &[u8]) -> Result<(LogContents, Option<mcap::McapError>), String> {
+    use mcap::records::Record;
+    use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
     let mut out = LogContents::default();
     let mut stopped = None;
     if let Ok(Some(s)) = mcap::Summary::read(buf) {
         out.indexed = s.stats.is_some() && !s.chunk_indexes.is_empty();
         out.summary_messages = s.stats.map(|st| st.message_count);
     }
-    let opts = Options::IgnoreEndMagic | Options::ValidateChunkCrcs;
-    let stream = mcap::MessageStream::new_with_options(buf, opts).map_err(|e| e.to_string())?;
-    for m in stream {
-        let m = match m {
+    // An uncompressed chunk whose records overrun it is cut off before the crate reads it.
+    let (buf, overrun) = match overrunning_chunk(buf) {
+        Some((at, e)) => (&buf[..at], Some((at, e))),
+        None => (buf, None),
+    };
+    // The linear reader's records, of which only schemas, channels and messages are parsed:
+    // the mcap crate's MessageReader parses every record, and its attachment parser slices
+    // out of range on a short attachment record (a panic, found by the fuzzer).
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_skip_end_magic(true)
+            .with_emit_chunks(false)
+            .with_validate_chunk_crcs(true)
+            .with_record_length_limit(MAX_RECORD_BYTES),
+    );
+    let mut schemas = std::collections::HashSet::new();
+    let mut topics = std::collections::HashMap::new();
+    let mut at = 0;
+    while let Some(event) = reader.next_event() {
+        let record = match event {
+            Ok(LinearReadEvent::ReadRequest(n)) => {
+                let n = n.min(buf.len() - at);
+                reader.insert(n).copy_from_slice(&buf[at..at + n]);
+                reader.notify_read(n);
+                at += n;
+                continue;
+            }
+            // The end of the data section (the summary repeats schemas and channels).
+            Ok(LinearReadEvent::Record { opcode: op::DATA_END, .. }) => break,
+            Ok(LinearReadEvent::Record { opcode, data }) => match opcode {
+                op::SCHEMA | op::CHANNEL | op::MESSAGE => mcap::parse_record(opcode, data),
+                _ => continue,
+            },
+            Err(e) => Err(e),
+        };
+        let m = match record {
+            Ok(Record::Schema { header, .. }) => {
+                schemas.insert(header.id);
+                continue;
+            }
+            Ok(Record::Channel(c)) if c.schema_id != 0 && !schemas.contains(&c.schema_id) => {
+                Err(mcap::McapError::UnknownSchema(c.topic, c.schema_id))
+            }
+            Ok(Record::Channel(c)) => {
+                topics.insert(c.id, c.topic);
+                continue;
+            }
+            Ok(Record::Message { header, data }) => match topics.get(&header.channel_id) {
+                Some(topic) => Ok((topic.as_str(), header.sequence, header.log_time, data)),
+                None => Err(mcap::McapError::UnknownChannel(header.sequence, header.channel_id)),
+            },
+            Ok(_) => continue,
+            Err(e) => Err(e),
+        };
+        let (topic, sequence, log_time, data) = match m {
             Ok(m) => m,
             Err(e) => {
                 out.truncated = Some(e.to_string());
@@ -63,12 +121,11 @@ fn read_inner(buf: &[u8]) -> Result<(LogContents, Option<mcap::McapError>), Stri
                 break;
             }
         };
-        let topic = m.channel.topic.as_str();
-        let bad = |e: String| format!("{topic} message {}: {e}", m.sequence);
+        let bad = |e: String| format!("{topic} message {}: {e}", sequence);
         if topic.ends_with("/telemetry") {
-            out.telemetry.push((m.log_time, decode_sample(&m.data).map_err(bad)?));
+            out.telemetry.push((log_time, decode_sample(&data).map_err(bad)?));
         } else {
-            let v: Value = serde_json::from_slice(&m.data).map_err(|e| bad(e.to_string()))?;
+            let v: Value = serde_json::from_slice(&data).map_err(|e| bad(e.to_string()))?;
             if topic.ends_with("/logger_events") {
                 out.events.push(v);
             } else {
@@ -76,13 +133,67 @@ fn read_inner(buf: &[u8]) -> Result<(LogContents, Option<mcap::McapError>), Stri
             }
         }
     }
+    if let Some((at, why)) = overrun {
+        out.truncated = Some(format!("the chunk at byte {at} is damaged: {why}"));
+        stopped = Some(mcap::McapError::UnexpectedEoc);
+    }
     Ok((out, stopped))
+}
+
+/// The first chunk stored without compression in which a record claims more bytes than the
+/// chunk has left, with its offset. The mcap crate subtracts such a record's length from the
+/// chunk's remaining bytes unchecked: a fuzzed file overflowed it (a panic with overflow checks,
+/// a reader running on past the chunk without). Compressed chunks are bounded by their
+/// decompressor; a file that ends inside a chunk is left to the reader (a killed logger's).
+fn overrunning_chunk(buf: &[u8]) -> Option<(usize, String)> {
+    let mut pos = mcap::MAGIC.len();
+    loop {
+        let opcode = *buf.get(pos)?;
+        let body = pos.checked_add(9)?;
+        let next = body.checked_add(usize::try_from(le_u64(buf, pos + 1)?).ok()?)?;
+        if opcode == op::CHUNK {
+            let chunk = &buf[body.min(buf.len())..next.min(buf.len())];
+            // start, end time (u64), uncompressed size (u64), CRC (u32), compression (string).
+            if le_u32(chunk, 28) == Some(0) {
+                let mut left = le_u64(chunk, 32)?;
+                let mut at = 40usize;
+                while left > 0 {
+                    let need = le_u64(chunk, at.saturating_add(1)).and_then(|n| n.checked_add(9));
+                    match need {
+                        Some(n) if n <= left => {
+                            left -= n;
+                            at = at.checked_add(usize::try_from(n).ok()?)?;
+                        }
+                        // Cut short: the file ends here, the reader says so.
+                        None if chunk.len() < at.saturating_add(9) => break,
+                        _ => {
+                            let need = need.map_or("more than 2^64".into(), |n| n.to_string());
+                            return Some((
+                                pos,
+                                format!(
+                                    "a record of {need} bytes at byte {at} of the chunk, which has \
+                                     {left} bytes of records left"
+                                ),
+                            ));
+                        }
+                    }
+                }
+            }
+        }
+        if next >= buf.len() {
+            return None;
+        }
+        pos = next;
+    }
 }
 
 /// Record opcodes of the MCAP container (spec, "Records").
 mod op {
     pub const HEADER: u8 = 0x01;
     pub const FOOTER: u8 = 0x02;
+    pub const SCHEMA: u8 = 0x03;
+    pub const CHANNEL: u8 = 0x04;
+    pub const MESSAGE: u8 = 0x05;
     pub const CHUNK: u8 = 0x06;
     pub const DATA_END: u8 = 0x0F;
 }
@@ -384,6 +495,82 @@ mod tests {
                 assert!(e.contains("truncated") || e.contains("damaged"), "{n} bytes: {e}");
             }
         }
+    }
+
+    #[test]
+    fn a_chunk_claiming_a_huge_size_is_refused_not_allocated() {
+        // Found by fuzz/fuzz_targets/mcap_reader.rs: the mcap crate reserved the claimed size.
+        let mut bad = log(30);
+        let mut pos = mcap::MAGIC.len();
+        while bad[pos] != op::CHUNK {
+            pos += 9 + le_u64(&bad, pos + 1).unwrap() as usize;
+        }
+        bad[pos + 9 + 16..pos + 9 + 24].copy_from_slice(&0x7575_7575_7575_7575u64.to_le_bytes());
+        assert!(validate(&bad, false).unwrap_err().contains("CRC"));
+        let cut = &bad[..pos + 200]; // inside the chunk: a killed logger's file, --partial
+        assert!(validate(cut, true).is_err());
+        let t = read_bytes(&bad).unwrap().truncated;
+        assert!(t.is_some(), "reading stops at the damaged chunk, with the reason");
+    }
+
+    #[test]
+    fn a_record_overrunning_an_uncompressed_chunk_is_damage_not_a_panic() {
+        // Found by fuzz/fuzz_targets/mcap_reader.rs: the mcap crate's reader overflowed.
+        let record = |opcode: u8, body: &[u8]| {
+            let mut r = vec![opcode];
+            r.extend_from_slice(&(body.len() as u64).to_le_bytes());
+            r.extend_from_slice(body);
+            r
+        };
+        // Inside the chunk: a message record claiming 100 bytes, of which 11 are there.
+        let mut inner = vec![0x05];
+        inner.extend_from_slice(&100u64.to_le_bytes());
+        inner.extend_from_slice(&[0; 11]);
+        let mut chunk = Vec::new();
+        for v in [0u64, 0, inner.len() as u64] {
+            chunk.extend_from_slice(&v.to_le_bytes());
+        }
+        chunk.extend_from_slice(&[0; 8]); // CRC 0 (none), compression "" (uncompressed)
+        chunk.extend_from_slice(&(inner.len() as u64).to_le_bytes());
+        chunk.extend_from_slice(&inner);
+        let mut file = mcap::MAGIC.to_vec();
+        file.extend(record(op::HEADER, &[0; 8]));
+        let at = file.len();
+        file.extend(record(op::CHUNK, &chunk));
+        // Unclosed (a killed logger's file) so that --partial reads into the chunk.
+        let t = read_bytes(&file).unwrap().truncated.unwrap();
+        assert_eq!(
+            t,
+            format!(
+                "the chunk at byte {at} is damaged: a record of 109 bytes at byte 40 of the \
+                 chunk, which has 20 bytes of records left"
+            )
+        );
+        let e = validate(&file, true).unwrap_err();
+        assert_eq!(e, "damaged before its end: Chunk ended in the middle of a record");
+        // A chunk whose records fit is not touched.
+        let mut fits = chunk.clone();
+        fits[chunk.len() - inner.len() + 1..][..8].copy_from_slice(&11u64.to_le_bytes());
+        let mut good = mcap::MAGIC.to_vec();
+        good.extend(record(op::HEADER, &[0; 8]));
+        good.extend(record(op::CHUNK, &fits));
+        assert!(overrunning_chunk(&good).is_none());
+    }
+
+    #[test]
+    fn a_short_attachment_record_is_not_parsed() {
+        // Found by fuzz/fuzz_targets/mcap_reader.rs: the mcap crate's attachment parser slices
+        // `body[32..28]` for a 32-byte attachment (times, two empty strings, data length).
+        let mut file = mcap::MAGIC.to_vec();
+        for (opcode, body) in [(op::HEADER, vec![0; 8]), (0x09, vec![0; 32])] {
+            file.push(opcode);
+            file.extend_from_slice(&(body.len() as u64).to_le_bytes());
+            file.extend_from_slice(&body);
+        }
+        let l = read_bytes(&file).unwrap();
+        assert!(l.telemetry.is_empty() && l.events.is_empty());
+        assert_eq!(validate(&file, true).unwrap_err(), "no logger events: not an ehs-logger log");
+        assert!(validate(&file, false).is_err());
     }
 
     #[test]

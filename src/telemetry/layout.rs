@@ -324,10 +324,10 @@ fn supervisor_heartbeat() -> Layout {
 }
 
 fn command_request() -> Layout {
-    use FieldType::{U32, U8};
+    use FieldType::{U32, U64, U8};
     Layout {
         rust: "CommandRequest",
-        type_name: "ehsd.CommandRequest.v1",
+        type_name: "ehsd.CommandRequest.v2",
         size: size_of::<CommandRequest>(),
         align: align_of::<CommandRequest>(),
         members: vec![
@@ -336,7 +336,7 @@ fn command_request() -> Layout {
                 version,
                 U32,
                 "-",
-                "layout version: must be 1, any other value is refused"
+                "layout version: must be 2, any other value is refused"
             ),
             field!(CommandRequest, kind, U32, "-", "command kind code"),
             field!(CommandRequest, source, U32, "-", "0 operator, 1 supervisor"),
@@ -349,6 +349,13 @@ fn command_request() -> Layout {
             ),
             field!(CommandRequest, text_len, U32, "-", "valid bytes of `text`"),
             field!(CommandRequest, _pad, U32, "-", "zero"),
+            field!(
+                CommandRequest,
+                deadline_ns,
+                U64,
+                "ns",
+                "CLOCK_MONOTONIC time by which the command is applied, or it never is; 0: `command_timeout_ms` from receipt"
+            ),
             array(
                 "text",
                 offset_of!(CommandRequest, text),
@@ -366,13 +373,13 @@ fn command_response() -> Layout {
     let pad = offset_of!(CommandResponse, _pad);
     Layout {
         rust: "CommandResponse",
-        type_name: "ehsd.CommandResponse.v1",
+        type_name: "ehsd.CommandResponse.v2",
         size: size_of::<CommandResponse>(),
         align: align_of::<CommandResponse>(),
         members: vec![
             field!(CommandResponse, cycle, U64, "-", "telemetry `cycle` of the first sample that ran with the command (not applied: of the next one)"),
-            field!(CommandResponse, version, U32, "-", "layout version (1)"),
-            field!(CommandResponse, result, U32, "-", "0 ok, 1 rejected, 2 timeout"),
+            field!(CommandResponse, version, U32, "-", "layout version (2)"),
+            field!(CommandResponse, result, U32, "-", "0 ok, 1 rejected, 2 timeout: not applied by its deadline, and never will be"),
             field!(CommandResponse, message_len, U32, "-", "valid bytes of `message`"),
             field!(CommandResponse, fault_bits, U16, "-", "latched fault bits after the command"),
             field!(CommandResponse, state, U8, "-", "daemon state code after the command"),
@@ -548,7 +555,7 @@ mod tests {
                 ("TelemetrySample", 240, 8),
                 ("StatusSample", 864, 8),
                 ("SupervisorHeartbeat", 40, 8),
-                ("CommandRequest", 2072, 4),
+                ("CommandRequest", 2080, 8),
                 ("CommandResponse", 288, 8),
             ]
         );

@@ -150,31 +150,32 @@ class SupervisorHeartbeat(ctypes.Structure):
 
 
 class CommandRequest(ctypes.Structure):
-    """CommandRequest: 2072 bytes, alignment 4; iceoryx2 type name "ehsd.CommandRequest.v1"."""
+    """CommandRequest: 2080 bytes, alignment 8; iceoryx2 type name "ehsd.CommandRequest.v2"."""
 
     _fields_ = [
-        ("version", ctypes.c_uint32),  # 0: layout version: must be 1, any other value is refused
+        ("version", ctypes.c_uint32),  # 0: layout version: must be 2, any other value is refused
         ("kind", ctypes.c_uint32),  # 4: command kind code
         ("source", ctypes.c_uint32),  # 8: 0 operator, 1 supervisor
         ("arg_u32", ctypes.c_uint32),  # 12: argument: controller 0 PPC / 1 PI for select-controller and set-gains
         ("text_len", ctypes.c_uint32),  # 16: valid bytes of `text`
         ("_pad", ctypes.c_uint32),  # 20: zero
-        ("text", ctypes.c_uint8 * 2048),  # 24: UTF-8 TOML text: a [reference] or gains table
+        ("deadline_ns", ctypes.c_uint64),  # 24: CLOCK_MONOTONIC time by which the command is applied, or it never is; 0: `command_timeout_ms` from receipt [ns]
+        ("text", ctypes.c_uint8 * 2048),  # 32: UTF-8 TOML text: a [reference] or gains table
     ]
 
     @staticmethod
     def type_name() -> str:
         """The iceoryx2 type name (iceoryx2.get_type_name calls it)."""
-        return "ehsd.CommandRequest.v1"
+        return "ehsd.CommandRequest.v2"
 
 
 class CommandResponse(ctypes.Structure):
-    """CommandResponse: 288 bytes, alignment 8; iceoryx2 type name "ehsd.CommandResponse.v1"."""
+    """CommandResponse: 288 bytes, alignment 8; iceoryx2 type name "ehsd.CommandResponse.v2"."""
 
     _fields_ = [
         ("cycle", ctypes.c_uint64),  # 0: telemetry `cycle` of the first sample that ran with the command (not applied: of the next one)
-        ("version", ctypes.c_uint32),  # 8: layout version (1)
-        ("result", ctypes.c_uint32),  # 12: 0 ok, 1 rejected, 2 timeout
+        ("version", ctypes.c_uint32),  # 8: layout version (2)
+        ("result", ctypes.c_uint32),  # 12: 0 ok, 1 rejected, 2 timeout: not applied by its deadline, and never will be
         ("message_len", ctypes.c_uint32),  # 16: valid bytes of `message`
         ("fault_bits", ctypes.c_uint16),  # 20: latched fault bits after the command
         ("state", ctypes.c_uint8),  # 22: daemon state code after the command
@@ -187,7 +188,7 @@ class CommandResponse(ctypes.Structure):
     @staticmethod
     def type_name() -> str:
         """The iceoryx2 type name (iceoryx2.get_type_name calls it)."""
-        return "ehsd.CommandResponse.v1"
+        return "ehsd.CommandResponse.v2"
 
 
 #: class name -> (iceoryx2 type name, size, alignment, [(member, offset, size)]), as Rust has them.
@@ -296,16 +297,17 @@ LAYOUTS = {
         ("level", 36, 1),
         ("_pad", 37, 3),
     ]),
-    "CommandRequest": ("ehsd.CommandRequest.v1", 2072, 4, [
+    "CommandRequest": ("ehsd.CommandRequest.v2", 2080, 8, [
         ("version", 0, 4),
         ("kind", 4, 4),
         ("source", 8, 4),
         ("arg_u32", 12, 4),
         ("text_len", 16, 4),
         ("_pad", 20, 4),
-        ("text", 24, 2048),
+        ("deadline_ns", 24, 8),
+        ("text", 32, 2048),
     ]),
-    "CommandResponse": ("ehsd.CommandResponse.v1", 288, 8, [
+    "CommandResponse": ("ehsd.CommandResponse.v2", 288, 8, [
         ("cycle", 0, 8),
         ("version", 8, 4),
         ("result", 12, 4),
@@ -322,7 +324,7 @@ LAYOUTS = {
 SAMPLE_VERSION = 2
 STATUS_VERSION = 1
 HEARTBEAT_VERSION = 1
-COMMAND_VERSION = 1
+COMMAND_VERSION = 2
 TEXT_LEN = 2048
 MESSAGE_LEN = 256
 

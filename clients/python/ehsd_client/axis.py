@@ -10,7 +10,7 @@ from typing import Iterator, List, Optional, Sequence, Union
 from . import _ipc
 from . import _layout as L
 from ._config import resolve
-from .commands import Table, parse
+from .commands import REPLY_GRACE_S, Table, deadline_after, parse
 from .errors import CommandRejected, DaemonNotRunning, LayoutMismatch, NoAnswer, TelemetryGap
 from .payloads import CommandResponse, StatusSample, SupervisorHeartbeat, TelemetrySample
 
@@ -333,7 +333,9 @@ class Axis:
         ``"reset"``, ``"hold"``, ``"release"``, ``"interlock"``, ``"controller pi"``,
         ``"reference"`` with ``reference=`` (dict, TOML text or a file's path), ``"gains ppc"``
         with ``gains=`` (dict, dotted keys allowed). Returns the daemon's answer; with
-        `check`, a refusal raises :class:`CommandRejected`."""
+        `check`, a refusal raises :class:`CommandRejected`. The command's deadline is
+        `timeout_s` from now: the daemon applies it by then or never (result ``"timeout"``:
+        not applied, and never will be)."""
         kind, req = parse(command, args, reference, gains)
         r = self.request(req, timeout_s=timeout_s, name=kind)
         if check and not r.ok:
@@ -341,22 +343,33 @@ class Axis:
         return r
 
     def request(self, req: L.CommandRequest, *, timeout_s: float = 2.0, name: Optional[str] = None) -> CommandResponse:
-        """Sends a raw :class:`CommandRequest` and waits for its response."""
+        """Sends a raw :class:`CommandRequest` and waits for its response. A request without a
+        deadline (``deadline_ns`` 0) gets `timeout_s` from now, as ehs-ctl's ``--timeout-ms``;
+        the answer is awaited until ``REPLY_GRACE_S`` past the deadline."""
         self._need()
         service = self.services["command"]
         name = name or L.COMMAND_KINDS.get(req.kind, f"kind {req.kind}")
+        if req.deadline_ns == 0:
+            req = L.CommandRequest.from_buffer_copy(req)
+            req.deadline_ns = deadline_after(timeout_s)
+        now_ns = time.clock_gettime_ns(time.CLOCK_MONOTONIC)
+        wait_until = time.monotonic() + max(req.deadline_ns - now_ns, 0) / 1e9 + REPLY_GRACE_S
         pending = self._client.send_copy(req)
         try:
             if pending.number_of_server_connections == 0:
                 raise DaemonNotRunning(f"no ehsd serves {service}: the daemon stopped")
-            deadline = time.monotonic() + timeout_s
             while True:
                 r = pending.receive()
                 if r is not None:
                     raw = _ipc.copy_payload(r, L.CommandResponse)
                     break
-                if time.monotonic() > deadline:
-                    raise NoAnswer(f"no response on {service} within {timeout_s} s: the daemon is busy or hung")
+                if time.monotonic() > wait_until:
+                    raise NoAnswer(
+                        f"no response on {service} by the command's deadline (waited {REPLY_GRACE_S} s "
+                        "past it): the daemon is busy or hung; it applies a command by "
+                        "its deadline or never, so it will not act on this one now, but whether it did "
+                        "in time is unknown (see status)"
+                    )
                 time.sleep(0.0005)
         finally:
             pending.delete()

@@ -4,6 +4,7 @@ daemon checks the meaning and answers why it refused."""
 
 import ctypes
 import os
+import time
 from pathlib import Path
 from typing import Any, Mapping, Optional, Tuple, Union
 
@@ -93,14 +94,29 @@ def table_text(table: Table, what: str) -> str:
     return text
 
 
+#: How long past a request's deadline the answer is awaited (as ehs-ctl: the daemon's server
+#: waits 50 ms past it for the loop, then answers).
+REPLY_GRACE_S = 0.25
+
+
+def deadline_after(timeout_s: float) -> int:
+    """The deadline `timeout_s` from now, CLOCK_MONOTONIC ns (the daemon's clock: same host)."""
+    if not timeout_s > 0:
+        raise CommandError(f"timeout_s {timeout_s}: must be positive")
+    return time.clock_gettime_ns(time.CLOCK_MONOTONIC) + int(timeout_s * 1e9)
+
+
 def request(
     kind: str,
     arg: int = 0,
     text: str = "",
     source: str = "operator",
     version: int = L.COMMAND_VERSION,
+    deadline_ns: int = 0,
 ) -> L.CommandRequest:
-    """A raw request; `kind` is a request kind name (``"load-reference"``) or code."""
+    """A raw request; `kind` is a request kind name (``"load-reference"``) or code.
+    `deadline_ns` (CLOCK_MONOTONIC): applied by then or never; 0 leaves it to the sender
+    (:meth:`Axis.request` sets its `timeout_s` from now)."""
     code = KIND.get(kind, kind)
     if not isinstance(code, int):
         raise CommandError(f"command kind {kind!r}: expected one of {', '.join(KIND)}")
@@ -109,7 +125,9 @@ def request(
         raise CommandError(f"text is {len(b)} bytes, at most {L.TEXT_LEN} fit")
     if source not in SOURCE:
         raise CommandError(f"source {source!r}: expected one of {', '.join(SOURCE)}")
-    r = L.CommandRequest(version=version, kind=code, source=SOURCE[source], arg_u32=arg)
+    r = L.CommandRequest(
+        version=version, kind=code, source=SOURCE[source], arg_u32=arg, deadline_ns=deadline_ns
+    )
     r.text_len = len(b)
     ctypes.memmove(r.text, b, len(b))
     return r

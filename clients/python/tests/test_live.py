@@ -140,7 +140,7 @@ def test_a_client_written_from_the_docs_alone_decodes_every_payload(daemon, ax):
     # Command: a status request built from the docs, answered and decoded.
     cmd = node.service_builder(svc("command")).request_response(cls["CommandRequest"], cls["CommandResponse"]).open()
     client = cmd.client_builder().create()
-    req = cls["CommandRequest"](version=1, kind=0)
+    req = cls["CommandRequest"](version=2, kind=0)
     pending = client.send_copy(req)
     deadline = time.monotonic() + 2
     resp = None
@@ -154,7 +154,7 @@ def test_a_client_written_from_the_docs_alone_decodes_every_payload(daemon, ax):
     pending.delete()
     client.delete()
     assert resp is not None
-    assert (resp["version"], resp["result"], bytes(resp["message"][: resp["message_len"]])) == (1, 0, b"ok")
+    assert (resp["version"], resp["result"], bytes(resp["message"][: resp["message_len"]])) == (2, 0, b"ok")
     assert resp["state"] == 2 and resp["cycle"] > 0
     # Heartbeat: published from the docs' layout, the daemon sees a live supervisor.
     hb = node.service_builder(svc("supervisor")).publish_subscribe(cls["SupervisorHeartbeat"]).open()
@@ -211,14 +211,27 @@ def test_a_wrong_payload_layout_is_refused_with_its_service_and_types(daemon):
 
 def test_a_request_of_another_version_is_refused_and_changes_nothing(ax):
     before = ax.command("status")
-    for v in (0, 2):
+    for v in (0, 1, 3):
         r = ax.request(request("hold", version=v))
         assert (r.ok, r.result) == (False, "rejected")
-        assert r.message.startswith(f"request version {v} refused: this ehsd reads ehsd.CommandRequest.v1"), r.message
+        assert r.message.startswith(
+            f"request version {v} refused: this ehsd reads ehsd.CommandRequest.v2 requests with version = 2"
+        ), r.message
     after = ax.command("status")
     assert "hold" not in after.flags and after.state == before.state == "enabled"
     r = ax.request(request(99))
     assert (r.result, r.message) == ("rejected", "unknown command kind 99")
+
+
+def test_a_command_past_its_deadline_is_not_applied(ax):
+    before = ax.command("status")
+    # A deadline already passed: the daemon answers timeout at pickup and never applies it.
+    r = ax.request(request("hold", deadline_ns=time.clock_gettime_ns(time.CLOCK_MONOTONIC) - 1))
+    assert (r.ok, r.result) == (False, "timeout"), r.message
+    assert "not applied" in r.message, r.message
+    time.sleep(0.3)
+    after = ax.command("status")
+    assert "hold" not in after.flags and after.state == before.state == "enabled"
 
 
 def test_no_daemon_is_named(tmp_path):
