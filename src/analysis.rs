@@ -123,10 +123,47 @@ pub fn scale_gains(gains: PpcGains, kappa: f64) -> PpcGains {
 /// Coulomb and Stribeck friction are not smooth at standstill and are left out (they act as a
 /// disturbance, which the estimator's Δ2 absorbs); the viscous b stays.
 pub fn linear_plant(p: &PlantParams) -> (DMatrix<f64>, DVector<f64>, DVector<f64>) {
+    linear_plant_at(p, &OperatingPoint::STANDSTILL)
+}
+
+/// A standstill held against a constant load F_L = A_p p_L: the point a linearisation is
+/// taken about. Away from p_L = 0 the valve's flow gain falls as √(p_s − p_r − |p_L|) and the
+/// open valve adds the flow-pressure coefficient ∂Q/∂p_L to the leakage.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct OperatingPoint {
+    /// Load pressure p_L (Pa).
+    pub p_l_pa: f64,
+}
+
+impl OperatingPoint {
+    pub const STANDSTILL: Self = Self { p_l_pa: 0.0 };
+
+    /// The load pressure at `fraction` of p_s − p_r of `p`.
+    pub fn loaded(p: &PlantParams, fraction: f64) -> Self {
+        Self { p_l_pa: fraction * p.supply_drop_pa() }
+    }
+
+    /// The command (V) that feeds `p`'s leakage C_tl p_L, and the flow per volt there.
+    fn command(&self, p: &PlantParams) -> (f64, f64) {
+        let s = if self.p_l_pa < 0.0 { -1.0 } else { 1.0 };
+        let q_per_v = valve_flow_m3ps(p, s, self.p_l_pa) * s;
+        (p.ctl_m3ps_pa * self.p_l_pa / q_per_v, q_per_v)
+    }
+}
+
+/// [`linear_plant`] about an [`OperatingPoint`].
+pub fn linear_plant_at(
+    p: &PlantParams,
+    op: &OperatingPoint,
+) -> (DMatrix<f64>, DVector<f64>, DVector<f64>) {
     let n = if p.valve_natural_hz.is_some() { 5 } else { 3 };
     let c = 4.0 * p.beta_e_pa / p.vt_m3;
-    // Flow per volt at p_L = 0 (the orifice law of the plant, regularisation included).
-    let q_per_v = valve_flow_m3ps(p, 1.0, 0.0);
+    // Flow per volt (the orifice law of the plant, regularisation included) and its slope in
+    // p_L at the operating point's opening (0 at standstill with no load).
+    let (u0, q_per_v) = op.command(p);
+    let h = 1e-4 * p.supply_drop_pa();
+    let dq_dp =
+        (valve_flow_m3ps(p, u0, op.p_l_pa + h) - valve_flow_m3ps(p, u0, op.p_l_pa - h)) / (2.0 * h);
     let mut a = DMatrix::zeros(n, n);
     let mut b = DVector::zeros(n);
     let mut e = DVector::zeros(n);
@@ -136,7 +173,7 @@ pub fn linear_plant(p: &PlantParams) -> (DMatrix<f64>, DVector<f64>, DVector<f64
     a[(1, 2)] = p.ap_m2 / p.m_kg;
     e[1] = -1.0 / p.m_kg;
     a[(2, 1)] = -c * p.ap_m2;
-    a[(2, 2)] = -c * p.ctl_m3ps_pa;
+    a[(2, 2)] = -c * (p.ctl_m3ps_pa - dq_dp);
     match p.valve_natural_hz {
         Some(f_hz) => {
             // ẍ_v = ω² (K_sv u − x_v) − 2ζω ẋ_v; the flow follows the spool.
@@ -225,7 +262,12 @@ pub struct DiscretePlant {
 impl DiscretePlant {
     /// `truth` sampled every `dt_s`, scaled by the sizes of the nominal `model`.
     pub fn new(truth: &PlantParams, model: &PlantParams, dt_s: f64) -> Self {
-        let (a, b, e) = linear_plant(truth);
+        Self::at(truth, model, dt_s, &OperatingPoint::STANDSTILL)
+    }
+
+    /// [`DiscretePlant::new`] about an operating point.
+    pub fn at(truth: &PlantParams, model: &PlantParams, dt_s: f64, op: &OperatingPoint) -> Self {
+        let (a, b, e) = linear_plant_at(truth, op);
         let (phi, gamma, gamma_f) = discretise(&a, &b, &e, dt_s);
         let z = Sizes::of(model);
         let mut size = vec![z.x_m, z.v_mps, z.p_pa];
@@ -283,7 +325,30 @@ impl LinearLaw {
         rho: f64,
         dt_s: f64,
     ) -> Self {
+        Self::at(estimator, gains, model, tuning, rho, dt_s, &OperatingPoint::STANDSTILL)
+    }
+
+    /// [`LinearLaw::new`] about an operating point: the estimator holding p_L with Δ2 and Δ3
+    /// explaining the load and the leakage (its stationary state), the command feeding the
+    /// model's leakage, the virtual controls at rest at α1 = 0, α2 = p_L.
+    pub fn at(
+        estimator: &Estimator,
+        gains: PpcGains,
+        model: &PlantParams,
+        tuning: &EstimatorTuning,
+        rho: f64,
+        dt_s: f64,
+        op: &OperatingPoint,
+    ) -> Self {
         let controller = PpcDsc::new(frozen(gains, rho), *model);
+        let m = model;
+        let p0 = op.p_l_pa;
+        let (u0, _) = op.command(m);
+        let c = 4.0 * m.beta_e_pa / m.vt_m3;
+        let d2 = -m.ap_m2 * p0 / m.m_kg;
+        let d3 = -c * (valve_flow_m3ps(m, u0, p0) - m.ctl_m3ps_pa * p0);
+        let mut base = [0.0; LAW_IN];
+        (base[1], base[4], base[5], base[6], base[8], base[10]) = (p0, p0, d2, d3, u0, p0);
         let size = Sizes::of(model).law_inputs();
         let mut out_size = [0.0; LAW_OUT];
         out_size[0] = Sizes::of(model).u_v;
@@ -315,11 +380,11 @@ impl LinearLaw {
         // whose derivative has a kink at standstill, so the difference has an error of the
         // order of step/(2 (p_s − p_r)) — 4·10⁻⁴ of the DC gain at the full size, 4·10⁻⁸ here.
         let diff = |dx: &[f64; LAW_IN], d: Inputs, per: f64| -> [f64; LAW_OUT] {
-            let mut plus = [0.0; LAW_IN];
-            let mut minus = [0.0; LAW_IN];
+            let mut plus = base;
+            let mut minus = base;
             for i in 0..LAW_IN {
-                plus[i] = dx[i] * size[i] * FD_STEP;
-                minus[i] = -plus[i];
+                plus[i] += dx[i] * size[i] * FD_STEP;
+                minus[i] -= dx[i] * size[i] * FD_STEP;
             }
             let neg = Inputs { yd_m: -d.yd_m, yd_dot_mps: -d.yd_dot_mps };
             let (fp, fm) = (step(&plus, d), step(&minus, neg));

@@ -33,6 +33,14 @@ impl DscFilter {
         self.alpha = None;
     }
 
+    /// Keep α within ±limit (anti-windup: the surface of a clamped virtual control).
+    #[inline]
+    pub fn clamp_state(&mut self, limit: f64) {
+        if let Some(a) = self.alpha.as_mut() {
+            *a = a.clamp(-limit, limit);
+        }
+    }
+
     /// The filter output α, if set (for a linearisation of the loop, src/analysis.rs).
     pub fn state(&self) -> Option<f64> {
         self.alpha

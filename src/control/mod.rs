@@ -75,6 +75,9 @@ pub struct Signals {
     pub r_per_m: f64,
     /// e/rho left the bounds this sample (clamped, counted).
     pub envelope_violation: bool,
+    /// The PPC law latched a runaway (it kept asking for the rail away from the demand) and
+    /// commands the centred valve until reset: a fault for the loop around it.
+    pub runaway: bool,
 }
 
 /// The one interface the loop, the simulator and the tests use.

@@ -25,6 +25,11 @@ pub struct PpcGains {
     /// How far ahead (s) the cancelled Δ2 is predicted from its estimated rate, Δ̂2 + lead·Δ̂̇2:
     /// the lag of the pressure loop and the filters it must pass (0 = Δ̂2 as estimated).
     pub disturbance_lead_s: f64,
+    /// Floor of the valve pressure drop p_s − p_r − sgn(u) x3 used in ḡ3, as a fraction of
+    /// p_s − p_r: bounds the inversion 1/ḡ3 to 1/√floor of the no-load one as |p_L| → p_s,
+    /// where a little more pressure would ask for ever more opening (docs/control.md,
+    /// "Never away from the demand"). Inactive while |p_L| < (1 − floor)(p_s − p_r).
+    pub valve_drop_floor_fraction: f64,
     /// Limit on the velocity demand β1 (m/s) and on the load-pressure demand β2 as a fraction
     /// of p_s − p_r: large-signal guards, inactive in normal tracking (docs/control.md,
     /// "Virtual-control limits").
@@ -45,6 +50,7 @@ impl PpcGains {
         gamma: 1.0,
         compensation: 0.0,
         disturbance_lead_s: 0.0,
+        valve_drop_floor_fraction: 0.01,
         beta1_max_mps: f64::INFINITY,
         beta2_max_fraction: f64::INFINITY,
         rho: PerformanceFunction::PAPER,
@@ -63,6 +69,7 @@ impl PpcGains {
         gamma: 0.2,
         compensation: 1.0,
         disturbance_lead_s: 0.0,
+        valve_drop_floor_fraction: 0.3,
         beta1_max_mps: 1.0,
         beta2_max_fraction: 0.9,
         rho: PerformanceFunction::PAPER,
@@ -99,6 +106,12 @@ impl PpcGains {
                 self.beta2_max_fraction
             ));
         }
+        if !(self.valve_drop_floor_fraction > 0.0 && self.valve_drop_floor_fraction <= 1.0) {
+            return Err(format!(
+                "gains.valve_drop_floor_fraction must be within (0, 1], got {}",
+                self.valve_drop_floor_fraction
+            ));
+        }
         if !(self.disturbance_lead_s.is_finite() && (0.0..=0.1).contains(&self.disturbance_lead_s))
         {
             return Err(format!(
@@ -123,9 +136,6 @@ impl Default for PpcGains {
     }
 }
 
-/// Lowest valve pressure drop (Pa) used in ḡ3, so that 1/ḡ3 stays finite when |p_L| → p_s.
-const MIN_VALVE_DROP_PA: f64 = 1.0e5;
-
 /// The PPC-DSC controller. `model` holds the *nominal* parameters (the barred quantities).
 #[derive(Clone, Debug)]
 pub struct PpcDsc {
@@ -133,21 +143,51 @@ pub struct PpcDsc {
     pub model: PlantParams,
     filter1: DscFilter,
     filter2: DscFilter,
+    /// Largest acceleration A_p (p_s − p_r)/m (m/s²) and pressure rate 4β_e Q_max/V_t (Pa/s)
+    /// the model's cylinder can give: the bounds of S1/τ1 and S2/τ2.
+    accel_max: f64,
+    p_rate_max: f64,
     /// Controller time since reset (s): the sum of the dt it was stepped with.
     t_s: f64,
+    /// Leaky count of samples where the law asked for the rail away from the demand
+    /// ([`AWAY_WEIGHT`] up per such sample, 1 down per other); latches at [`AWAY_LATCH`].
+    away_count: u32,
+    /// Latched runaway: the command is the centred valve until `reset`.
+    latched: bool,
     sig: Signals,
 }
+
+/// Weight of a sample at the rail away from the demand in the leaky runaway count, and the
+/// count that latches (docs/control.md, "Never away from the demand"): a law that asks for the
+/// wrong rail more than one sample in five for AWAY_LATCH / (AWAY_WEIGHT − 4) samples latches;
+/// a transient of a few samples does not.
+const AWAY_WEIGHT: u32 = 5;
+const AWAY_LATCH: u32 = 250;
 
 impl PpcDsc {
     pub fn new(gains: PpcGains, model: PlantParams) -> Self {
         Self {
             filter1: DscFilter::new(gains.tau1_s),
             filter2: DscFilter::new(gains.tau2_s),
+            accel_max: model.ap_m2 * model.supply_drop_pa() / model.m_kg,
+            p_rate_max: 4.0 * model.beta_e_pa / model.vt_m3
+                * model.velocity_gain_mps_per_v()
+                * model.u_max_v()
+                * model.ap_m2,
             gains,
             model,
             t_s: 0.0,
+            away_count: 0,
+            latched: false,
             sig: Signals::default(),
         }
+    }
+
+    /// The law latched a runaway: it asked for the rail away from the demand again and again.
+    /// It now commands the centred valve until [`Controller::reset`]; the loop around it treats
+    /// this as a fault (safe setpoint).
+    pub fn runaway_latched(&self) -> bool {
+        self.latched
     }
 
     /// The dynamic-surface outputs (α1, α2) of eq. (12), for the linearisation of the sampled
@@ -181,7 +221,8 @@ impl PpcDsc {
     /// ḡ3(x3, u) = 4β̄e C̄_d w K_sv √(p_s − p_r − sgn(u) x3) / (V_t √ρ̄) (eq. 3), drop floored.
     fn g3(&self, x3_pa: f64, sign_u: f64) -> f64 {
         let p = &self.model;
-        let drop = (p.supply_drop_pa() - sign_u * x3_pa).max(MIN_VALVE_DROP_PA);
+        let floor = self.gains.valve_drop_floor_fraction * p.supply_drop_pa();
+        let drop = (p.supply_drop_pa() - sign_u * x3_pa).max(floor);
         4.0 * p.beta_e_pa * p.cd * p.w_m * p.ksv_mpv * drop.sqrt()
             / (p.vt_m3 * p.oil_density_kgpm3.sqrt())
     }
@@ -201,25 +242,42 @@ impl Controller for PpcDsc {
             .clamp(-g.beta1_max_mps, g.beta1_max_mps);
         let alpha1 = self.filter1.output(beta1);
         let s1 = alpha1 - beta1;
+        // S1/τ1 is the filter's estimate of β̇1: bounded by the acceleration the cylinder can
+        // give (anti-windup for the surface: a clamp that engages is a step in β1).
+        let s1_rate = (s1 / g.tau1_s).clamp(-self.accel_max, self.accel_max);
         let z2 = m.x2_mps - alpha1; // eq. (11)
 
         let g2 = self.g2();
         let delta2 = g.compensation * (m.delta2_mps2 + g.disturbance_lead_s * m.delta2_rate_mps3);
         let p_max = g.beta2_max_fraction * self.model.supply_drop_pa();
-        let beta2 = (-(g.k2 * z2 + g.gamma * r * z1 + self.f2(m) + delta2 + s1 / g.tau1_s) / g2)
+        let beta2 = (-(g.k2 * z2 + g.gamma * r * z1 + self.f2(m) + delta2 + s1_rate) / g2)
             .clamp(-p_max, p_max);
         let alpha2 = self.filter2.output(beta2);
         let s2 = alpha2 - beta2;
+        // Likewise S2/τ2 ≈ β̇2, bounded by the pressure rate the open valve can give.
+        let s2_rate = (s2 / g.tau2_s).clamp(-self.p_rate_max, self.p_rate_max);
         let z3 = m.x3_pa - alpha2; // eq. (11)
 
         // u = −(k3 z3 + f̄3 + Δ̂3 + ḡ2 z2 + S2/τ2)/ḡ3; ḡ3 > 0 depends on sgn(u) = sgn(numerator).
         let delta3 = g.compensation * m.delta3_paps;
-        let v = -(g.k3 * z3 + self.f3(m) + delta3 + g2 * z2 + s2 / g.tau2_s);
+        let v = -(g.k3 * z3 + self.f3(m) + delta3 + g2 * z2 + s2_rate);
         let u_raw = v / self.g3(m.x3_pa, v.signum());
-        let cmd = saturate(u_raw, self.model.u_max_v());
+        let mut cmd = saturate(u_raw, self.model.u_max_v());
+        // Never the rail away from the demand: such a sample gets the centred valve, and a law
+        // that keeps asking for it latches (docs/control.md, "Never away from the demand").
+        let away = cmd.saturated && cmd.u_v * e > 0.0;
+        self.away_count =
+            if away { self.away_count + AWAY_WEIGHT } else { self.away_count.saturating_sub(1) };
+        self.latched |= self.away_count >= AWAY_LATCH;
+        if away || self.latched {
+            cmd.u_v = 0.0;
+        }
 
+        // The surfaces never hold a demand beyond the virtual-control limits (anti-windup).
         self.filter1.advance(beta1, dt_s);
         self.filter2.advance(beta2, dt_s);
+        self.filter1.clamp_state(g.beta1_max_mps);
+        self.filter2.clamp_state(p_max);
         self.t_s = t + dt_s;
         self.sig = Signals {
             t_s: t,
@@ -238,6 +296,7 @@ impl Controller for PpcDsc {
             beta2,
             r_per_m: r,
             envelope_violation: tr.violated,
+            runaway: self.latched,
         };
         cmd
     }
@@ -250,6 +309,85 @@ impl Controller for PpcDsc {
         self.filter1.reset();
         self.filter2.reset();
         self.t_s = 0.0;
+        self.away_count = 0;
+        self.latched = false;
         self.sig = Signals::default();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// 50 mm above a demand at 0, moving toward it with p_L at 90 % of the supply: the law
+    /// wants to open upwards, away from the demand, and a valve of ±3 V is at its rail.
+    const BRAKING: Measurement = Measurement {
+        x1_m: 0.05,
+        x2_mps: -0.2,
+        x3_pa: 9e6,
+        delta2_mps2: 0.0,
+        delta3_paps: 0.0,
+        delta2_rate_mps3: 0.0,
+    };
+
+    /// The paper's cylinder with a valve of ±3 V (x_vmax = 14.7 µm).
+    fn small_valve() -> PlantParams {
+        PlantParams { xv_max_m: 3.0 * PlantParams::nominal().ksv_mpv, ..PlantParams::nominal() }
+    }
+
+    #[test]
+    fn the_rail_away_from_the_demand_becomes_the_centred_valve_and_then_latches() {
+        let mut c = PpcDsc::new(PpcGains::default(), small_valve());
+        let d = Demand::default();
+        let mut latched_at = None;
+        for k in 0..AWAY_LATCH {
+            let cmd = c.step(&BRAKING, &d, 1e-3);
+            assert!(
+                cmd.saturated && cmd.u_raw_v > 0.0,
+                "the law did not ask for the rail: {cmd:?}"
+            );
+            assert_eq!(cmd.u_v, 0.0, "sample {k}: {cmd:?}");
+            if c.runaway_latched() && latched_at.is_none() {
+                latched_at = Some(k);
+            }
+        }
+        assert_eq!(latched_at, Some(AWAY_LATCH / AWAY_WEIGHT - 1));
+        assert!(c.signals().runaway);
+        // Latched: centred even where the law would now point toward the demand.
+        let toward = Measurement { x3_pa: 0.0, ..BRAKING };
+        let cmd = c.step(&toward, &d, 1e-3);
+        assert!(cmd.u_raw_v < 0.0 && cmd.u_v == 0.0, "{cmd:?}");
+        c.reset();
+        assert!(!c.runaway_latched());
+        assert!(c.step(&toward, &d, 1e-3).u_v < 0.0);
+    }
+
+    #[test]
+    fn a_few_samples_at_the_wrong_rail_do_not_latch() {
+        let mut c = PpcDsc::new(PpcGains::default(), small_valve());
+        let d = Demand::default();
+        let toward = Measurement { x3_pa: 0.0, ..BRAKING };
+        for _ in 0..20 {
+            for _ in 0..5 {
+                c.step(&BRAKING, &d, 1e-3);
+            }
+            for _ in 0..30 {
+                c.step(&toward, &d, 1e-3);
+            }
+        }
+        assert!(!c.runaway_latched());
+    }
+
+    #[test]
+    fn the_surfaces_never_hold_more_than_the_virtual_control_limits() {
+        let model = PlantParams::nominal();
+        let g = PpcGains::default();
+        let mut c = PpcDsc::new(g, model);
+        for _ in 0..10 {
+            c.step(&BRAKING, &Demand::default(), 1e-3);
+            let (a1, a2) = c.surfaces();
+            assert!(a1.unwrap().abs() <= g.beta1_max_mps);
+            assert!(a2.unwrap().abs() <= g.beta2_max_fraction * model.supply_drop_pa());
+        }
     }
 }

@@ -110,6 +110,10 @@ pub fn integrate<const N: usize, S: System<N>>(
         let explicit = stable_explicit >= EXPLICIT_MIN_STEP_S;
         let cap = if explicit { h.min(stable_explicit) } else { h };
         let remaining = t1 - t;
+        // A step already shortened to a kink is not shortened again: when the switch is curved,
+        // the linear estimate of the crossing can fall short every time, and the step would
+        // shrink by a thousandth per try for ever (seen with a lagging valve, 2026-12-17).
+        let at_kink = to_kink.is_some();
         let cap = to_kink.take().map_or(cap, |k| k.min(cap));
         let last = cap >= 0.99 * remaining;
         let step = if last { remaining } else { cap };
@@ -124,7 +128,7 @@ pub fn integrate<const N: usize, S: System<N>>(
         };
         if let Some((y1, err)) = tried {
             let (s0, s1) = (sys.switch(y), sys.switch(&y1));
-            if err <= 1.0 && s0 * s1 < 0.0 && step > 1e3 * MIN_STEP_S {
+            if err <= 1.0 && s0 * s1 < 0.0 && step > 1e3 * MIN_STEP_S && !at_kink {
                 // End this step just past the crossing (linear in the switch value): one more
                 // step, and the kink lies on a step boundary.
                 let theta = s0 / (s0 - s1);
