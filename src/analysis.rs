@@ -58,7 +58,10 @@ pub fn spectral_radius(
         plant.step(u, dt_s);
         // Position and velocity scaled to comparable size (1 ms of motion).
         let size = plant.x[0].abs() + plant.x[1].abs() * dt_s;
-        if !size.is_finite() {
+        // A million times the perturbation is growth: beyond it the law's large-signal guards
+        // (bounded surface rates, the rail guard) would hold a growing mode to a limit cycle,
+        // which a window-to-window ratio would read as stable.
+        if !(size < 1e-3) {
             return f64::INFINITY;
         }
         if k >= 3000 {

@@ -320,3 +320,54 @@ fn every_shipped_scenario_parses_and_validates() {
     }
     assert!(n >= 10, "expected the 8 paper cases, standstill and sine-sweep, found {n}");
 }
+
+#[test]
+fn design_prints_gains_the_daemon_reads_with_the_margins_analysis_computes() {
+    use ehsd::analysis::{linear_gain_margin, LoopSetup};
+    use ehsd::config::AxisConfig;
+    use ehsd::control::design::DesignMode;
+    use ehsd::params::PlantParams;
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("heavy.toml");
+    // A daemon config's [model] with three times the paper's moving mass.
+    std::fs::write(&file, "[model]\nm_kg = 5.217\n").unwrap();
+    let model = PlantParams { m_kg: 5.217, ..PlantParams::nominal() };
+    for rate in ["1000", "2000", "4000"] {
+        let o = ehs_sim(&["design", "--model", file.to_str().unwrap(), "--rate-hz", rate]);
+        assert!(o.status.success(), "{rate} Hz: {}", stderr(&o));
+        let text = stdout(&o);
+        let c = AxisConfig::from_toml(&text).unwrap_or_else(|e| panic!("{rate} Hz: {e}\n{text}"));
+        assert_eq!(c.loop_.rate_hz, rate.parse::<f64>().unwrap());
+        assert_eq!(c.controller.design, DesignMode::Fixed);
+        assert_eq!(c.controller.kind, ControllerKind::Ppc);
+        // The report is the commented [design] table.
+        let report: String = text
+            .lines()
+            .skip_while(|l| *l != "# [design]")
+            .map(|l| l.strip_prefix("# ").or(l.strip_prefix('#')).unwrap_or(l))
+            .collect::<Vec<_>>()
+            .join("\n");
+        let t: toml::Table = toml::from_str(&report).unwrap();
+        let d = t["design"].as_table().unwrap();
+        let printed = d["gain_margin_nominal"].as_float().unwrap();
+        assert!(d["spectral_radius_max"].as_float().unwrap() < 1.0);
+        assert!(d["position_bandwidth_hz"].as_float().unwrap() > 1.0);
+        // Measured again from the printed numbers by src/analysis.rs, at every rho the design
+        // checks: the printed margin is the smallest of them (to the bisection's resolution).
+        let g = c.controller.ppc;
+        let setup =
+            LoopSetup { gains: g, tuning: c.estimator, truth: model, model, dt_s: c.loop_.dt_s() };
+        let r = g.rho;
+        let measured = [r.rho_inf, (r.rho_inf * r.rho0).sqrt(), r.rho0]
+            .map(|rho| linear_gain_margin(&setup, rho))
+            .into_iter()
+            .fold(f64::INFINITY, f64::min);
+        assert!(printed >= 2.0, "{rate} Hz: margin {printed}");
+        assert!((measured / printed - 1.0).abs() < 0.01, "{rate} Hz: {printed} vs {measured}");
+    }
+    // A bad model key is named.
+    std::fs::write(&file, "[model]\nm_kgg = 5.0\n").unwrap();
+    let o = ehs_sim(&["design", "--model", file.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("m_kgg"), "{}", stderr(&o));
+}

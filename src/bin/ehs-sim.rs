@@ -5,6 +5,8 @@
 
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand, ValueEnum};
+use ehsd::estimator::EstimatorTuning;
+use ehsd::params::PlantParams;
 use ehsd::plot::{self, PlotInfo};
 use ehsd::report::{self, CaseOutcome, GainSet, PaperCase, Record};
 use ehsd::scenario::Scenario;
@@ -30,6 +32,21 @@ enum Command {
     Paper(PaperArgs),
     /// Run one scenario file (TOML, see config/scenarios/) and print its metrics.
     Run(RunArgs),
+    /// Design the PPC gains for a cylinder (`design = "auto"`) and print them, with the
+    /// margins and bandwidths they achieve, as TOML the daemon's config reads.
+    Design(DesignArgs),
+}
+
+#[derive(Args, Debug)]
+struct DesignArgs {
+    /// The cylinder: a TOML file with a `[model]` table (a daemon config or a scenario) or
+    /// the model's keys at the top level. Its `[estimator]` table, if any, gives the
+    /// measurement delay and sensor noise the design assumes.
+    #[arg(long, value_name = "FILE")]
+    model: PathBuf,
+    /// Loop rate (Hz) the gains are designed for (the daemon's `loop.rate_hz`).
+    #[arg(long, value_name = "R", default_value_t = 1000.0, value_parser = rate_hz)]
+    rate_hz: f64,
 }
 
 #[derive(Args, Debug)]
@@ -103,6 +120,15 @@ fn simulated_seconds(s: &str) -> Result<f64, String> {
     }
 }
 
+/// A loop rate: 100 Hz to 20 kHz.
+fn rate_hz(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if (100.0..=20_000.0).contains(&v) => Ok(v),
+        Ok(v) => Err(format!("must be within 100..20000 Hz, got {v}")),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
 /// A failure with its exit code: 2 for bad input (scenario file), 1 otherwise.
 struct Failure {
     code: u8,
@@ -120,6 +146,7 @@ fn main() -> ExitCode {
     let r = match cli.command {
         Command::Paper(a) => paper(a),
         Command::Run(a) => run(a),
+        Command::Design(a) => design(a),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,
@@ -251,5 +278,37 @@ fn run(a: RunArgs) -> Result<(), Failure> {
     } else {
         print!("{text}");
     }
+    Ok(())
+}
+
+/// The model (and estimator base) of a `--model` file, errors naming the file and key.
+fn read_model(path: &Path) -> Result<(PlantParams, EstimatorTuning), Failure> {
+    let bad = |e: String| Failure { code: 2, error: anyhow::anyhow!("{}: {e}", path.display()) };
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read {}", path.display()))
+        .map_err(|error| Failure { code: 2, error })?;
+    let mut table: toml::Table = toml::from_str(&text).map_err(|e| bad(e.to_string()))?;
+    let estimator = match table.remove("estimator") {
+        Some(v) => v.try_into().map_err(|e: toml::de::Error| bad(format!("estimator: {e}")))?,
+        None => EstimatorTuning::default(),
+    };
+    let model_table = match table.remove("model") {
+        Some(toml::Value::Table(t)) => t,
+        Some(_) => return Err(bad("model must be a table".into())),
+        // The model's keys at the top level; other tables (a config's) are not the model's.
+        None => table.into_iter().filter(|(_, v)| !v.is_table()).collect(),
+    };
+    let model: PlantParams = toml::Value::Table(model_table)
+        .try_into()
+        .map_err(|e: toml::de::Error| bad(format!("model: {}", e.to_string().trim_end())))?;
+    model.validate().map_err(|e| bad(format!("model.{e}")))?;
+    Ok((model, estimator))
+}
+
+fn design(a: DesignArgs) -> Result<(), Failure> {
+    let (model, estimator) = read_model(&a.model)?;
+    let d = ehsd::control::design::design(&model, 1.0 / a.rate_hz, &estimator)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", a.model.display()))?;
+    print!("{}", d.to_toml().map_err(anyhow::Error::msg)?);
     Ok(())
 }

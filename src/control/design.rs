@@ -77,6 +77,58 @@ pub struct Design {
     pub report: DesignReport,
 }
 
+impl Design {
+    /// The design as TOML the daemon's config reads: `[loop] rate_hz`, `[controller]` with
+    /// `design = "fixed"` and the designed `[controller.ppc]`, and `[estimator]`, so that the
+    /// numbers run as printed; then what they achieve as `# ` comment lines which, with the
+    /// `# ` removed, are the TOML table `[design]` (a [`DesignReport`]).
+    pub fn to_toml(&self) -> Result<String, String> {
+        #[derive(Serialize)]
+        struct Loop {
+            rate_hz: f64,
+        }
+        #[derive(Serialize)]
+        struct Controller<'a> {
+            kind: &'static str,
+            design: DesignMode,
+            ppc: &'a PpcGains,
+        }
+        #[derive(Serialize)]
+        struct Config<'a> {
+            #[serde(rename = "loop")]
+            loop_: Loop,
+            controller: Controller<'a>,
+            estimator: &'a EstimatorTuning,
+        }
+        #[derive(Serialize)]
+        struct Report<'a> {
+            design: &'a DesignReport,
+        }
+        let config = Config {
+            loop_: Loop { rate_hz: self.report.rate_hz },
+            controller: Controller { kind: "ppc", design: DesignMode::Fixed, ppc: &self.gains },
+            estimator: &self.estimator,
+        };
+        let body = toml::to_string(&config).map_err(|e| e.to_string())?;
+        let report =
+            toml::to_string(&Report { design: &self.report }).map_err(|e| e.to_string())?;
+        let mut out = String::from(
+            "# Designed by `ehs-sim design` (src/control/design.rs): gains proven on the\n\
+             # linearised sampled loop over the model's uncertainty box (src/analysis.rs).\n\n",
+        );
+        out.push_str(&body);
+        out.push_str(
+            "\n# What the design achieves (margins: gain factors on k1..k3 to instability).\n",
+        );
+        for line in report.lines() {
+            out.push_str(if line.is_empty() { "#" } else { "# " });
+            out.push_str(line);
+            out.push('\n');
+        }
+        Ok(out)
+    }
+}
+
 /// The search's coordinates: every designed number follows from these.
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct Knobs {

@@ -462,7 +462,7 @@ mod tests {
         let text =
             format!("k1 = {}\nk2 = {}\nk3 = {}\ngamma = 1.0\ncompensation = 0.0", p.k1, p.k2, p.k3);
         let e = t.translate(&req(CommandKind::SetGains, 0, &text)).unwrap_err();
-        assert!(e.contains("gain margin of 1.2"), "{e}");
+        assert!(e.contains("gain margin of 0.10"), "{e}");
         // The default gains, sent back unchanged, pass.
         assert!(t.translate(&req(CommandKind::SetGains, 0, "k1 = 100.0")).is_ok());
     }
