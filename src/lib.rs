@@ -5,6 +5,7 @@
 //! [`can`]. The real-time OS layer: [`rt`]; the SocketCAN adapter: [`canbus`].
 
 pub mod analysis;
+pub mod campaign;
 pub mod can;
 pub mod canbus;
 pub mod cli;

@@ -35,6 +35,34 @@ enum Command {
     /// Design the PPC gains for a cylinder (`design = "auto"`) and print them, with the
     /// margins and bandwidths they achieve, as TOML the daemon's config reads.
     Design(DesignArgs),
+    /// Robustness campaign: draw cylinders from the issue-9 envelope, design gains for each,
+    /// run both paper demands with the paper's uncertainty on top, print the distribution.
+    Campaign(CampaignArgs),
+}
+
+#[derive(Args, Debug)]
+struct CampaignArgs {
+    /// Number of cylinders drawn (two runs each).
+    #[arg(long, value_name = "N", default_value_t = 200, value_parser = clap::value_parser!(u32).range(1..=100_000))]
+    plants: u32,
+    /// Seed of the draw: the same seed draws the same cylinders.
+    #[arg(long, value_name = "S", default_value_t = 1)]
+    seed: u64,
+    /// Simulated time of each run (s); the steady error is the max |e| over the last 5 s.
+    #[arg(long, value_name = "S", default_value_t = 20.0, value_parser = simulated_seconds)]
+    duration: f64,
+    /// Print one JSON object {summary, runs} instead of the text report.
+    #[arg(long)]
+    json: bool,
+    /// How many worst runs to name (and write with --write-worst).
+    #[arg(long, value_name = "N", default_value_t = 5)]
+    worst: usize,
+    /// Write the worst runs as scenario files into DIR (rerun with `ehs-sim run --scenario`).
+    #[arg(long, value_name = "DIR")]
+    write_worst: Option<PathBuf>,
+    /// Worker threads (default: the number of CPUs).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
+    threads: Option<u16>,
 }
 
 #[derive(Args, Debug)]
@@ -147,6 +175,7 @@ fn main() -> ExitCode {
         Command::Paper(a) => paper(a),
         Command::Run(a) => run(a),
         Command::Design(a) => design(a),
+        Command::Campaign(a) => campaign(a),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,
@@ -310,5 +339,36 @@ fn design(a: DesignArgs) -> Result<(), Failure> {
     let d = ehsd::control::design::design(&model, 1.0 / a.rate_hz, &estimator)
         .map_err(|e| anyhow::anyhow!("{}: {e}", a.model.display()))?;
     print!("{}", d.to_toml().map_err(anyhow::Error::msg)?);
+    Ok(())
+}
+
+fn campaign(a: CampaignArgs) -> Result<(), Failure> {
+    let threads = a
+        .threads
+        .map(usize::from)
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()));
+    let runs = ehsd::campaign::run(a.plants as usize, a.seed, a.duration, threads);
+    if let Some(dir) = &a.write_worst {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        for r in ehsd::campaign::worst(&runs, a.worst) {
+            let demand = if r.demand == "low" {
+                ehsd::scenario::PaperDemand::Low
+            } else {
+                ehsd::scenario::PaperDemand::High
+            };
+            let s = r.cylinder.scenario(demand, a.duration);
+            let path = dir.join(format!("{}.toml", s.name));
+            let text = ehsd::campaign::scenario_toml(&s).map_err(anyhow::Error::msg)?;
+            std::fs::write(&path, text)
+                .with_context(|| format!("cannot write {}", path.display()))?;
+        }
+    }
+    let mut out = std::io::stdout().lock();
+    if a.json {
+        let v = serde_json::json!({ "summary": ehsd::campaign::Summary::of(&runs), "runs": runs });
+        writeln!(out, "{v}")?;
+    } else {
+        write!(out, "{}", ehsd::campaign::text(&runs, a.worst))?;
+    }
     Ok(())
 }
