@@ -61,7 +61,7 @@ pub fn spectral_radius(
         // A million times the perturbation is growth: beyond it the law's large-signal guards
         // (bounded surface rates, the rail guard) would hold a growing mode to a limit cycle,
         // which a window-to-window ratio would read as stable.
-        if !(size < 1e-3) {
+        if !size.is_finite() || size >= 1e-3 {
             return f64::INFINITY;
         }
         if k >= 3000 {

@@ -331,7 +331,7 @@ mod tests {
         let t = EstimatorTuning { delta2_rate_process_mps3: 100.0, ..Default::default() };
         let (d, i) = (doubling_gain(&phi, &t).unwrap(), iterated_gain(&phi, &t));
         assert!((d - i).norm() <= 1e-9 * i.norm(), "doubling {d} iteration {i}");
-        assert_eq!(d.row(5).norm() > 0.0, true, "the rate state is corrected");
+        assert!(d.row(5).norm() > 0.0, "the rate state is corrected");
         // Without the rate noise its gain row is exactly zero.
         let k = iterated_gain(&phi, &EstimatorTuning::default());
         assert_eq!(k.row(5).norm(), 0.0);
