@@ -618,6 +618,19 @@ mod tests {
     use crate::params::Uncertainty;
 
     #[test]
+    fn a_loaded_operating_point_has_less_flow_gain_and_the_orifice_s_pressure_feedback() {
+        let p = PlantParams::nominal();
+        let (a0, b0, _) = linear_plant(&p);
+        let (a, b, _) = linear_plant_at(&p, &OperatingPoint::loaded(&p, 0.5));
+        // Flow per volt falls as √(p_s − p_r − p_L): √0.5 at half the supply.
+        assert!((b[2] / b0[2] - 0.5f64.sqrt()).abs() < 1e-3, "{} vs {}", b[2], b0[2]);
+        // The open valve's ∂Q/∂p_L < 0 adds to the leakage's damping of p_L.
+        assert!(a[(2, 2)] < a0[(2, 2)], "{} vs {}", a[(2, 2)], a0[(2, 2)]);
+        // At standstill without load it is the plain linearisation.
+        assert_eq!(linear_plant_at(&p, &OperatingPoint::STANDSTILL), (a0, b0, linear_plant(&p).2));
+    }
+
+    #[test]
     fn paper_gains_lose_stability_as_rho_shrinks_at_1khz() {
         // r ≈ 20/rho grows as rho(t) → rho_inf: stable at rho(0), unstable at rho_inf.
         let n = PlantParams::nominal();

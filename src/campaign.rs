@@ -305,8 +305,8 @@ mod tests {
         assert_eq!(s.divergences, 1);
         assert!((s.p50_steady_error_m - 51e-6).abs() < 1e-12, "{s:?}");
         assert!((s.p95_steady_error_m - 95e-6).abs() < 1e-12, "{s:?}");
-        assert_eq!(s.max_steady_error_m, 100e-6);
+        assert!((s.max_steady_error_m - 100e-6).abs() < 1e-12, "{s:?}");
         let w = worst(&runs, 2);
-        assert!(w[0].diverged && w[1].steady_max_error_m == Some(100e-6));
+        assert!(w[0].diverged && w[1].steady_max_error_m == runs[99].steady_max_error_m);
     }
 }

@@ -284,6 +284,10 @@ fn shipped_paper_files_are_the_built_in_cases() {
                 let path = scenarios_dir().join(format!("{}.toml", case.name()));
                 let file = Scenario::from_file(&path).unwrap_or_else(|e| panic!("{e}"));
                 let builtin = case.scenario(GainSet::Sampled, 20.0);
+                // The keys a file writes are recorded (they override a design); the gains
+                // they give are compared with the rest.
+                let mut file = file;
+                file.controller.ppc_keys = Default::default();
                 assert_eq!(
                     file,
                     Scenario::paper(case.controller, case.demand, case.plant),

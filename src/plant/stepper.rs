@@ -72,6 +72,9 @@ impl StepMemory {
     }
 }
 
+/// Shortenings of one step to a kink before it is taken as it is.
+const KINK_TRIES: u32 = 8;
+
 /// The step-size factor 0.9·err^(−1/4) within [0.2, 5]. A quarter is the Rosenbrock step's
 /// exponent (local order 4) and a conservative one for the explicit step's 5: the exponent only
 /// sets how fast the step adapts, not the accuracy, and `powf` would cost as much as a step.
@@ -103,6 +106,7 @@ pub fn integrate<const N: usize, S: System<N>>(
     let mut first = true;
     // A step shortened to end at a kink: it says nothing about the step the dynamics allow.
     let mut to_kink: Option<f64> = None;
+    let mut kink_tries = 0u32;
     let (mut f, mut jac, mut jac1) = ([0.0; N], [[0.0; N]; N], [[0.0; N]; N]);
     sys.eval(t, y, &mut f, Some(&mut jac));
     while t1 - t > 1e-15 * t1.abs().max(1.0) {
@@ -110,10 +114,6 @@ pub fn integrate<const N: usize, S: System<N>>(
         let explicit = stable_explicit >= EXPLICIT_MIN_STEP_S;
         let cap = if explicit { h.min(stable_explicit) } else { h };
         let remaining = t1 - t;
-        // A step already shortened to a kink is not shortened again: when the switch is curved,
-        // the linear estimate of the crossing can fall short every time, and the step would
-        // shrink by a thousandth per try for ever (seen with a lagging valve, 2026-12-17).
-        let at_kink = to_kink.is_some();
         let cap = to_kink.take().map_or(cap, |k| k.min(cap));
         let last = cap >= 0.99 * remaining;
         let step = if last { remaining } else { cap };
@@ -128,7 +128,11 @@ pub fn integrate<const N: usize, S: System<N>>(
         };
         if let Some((y1, err)) = tried {
             let (s0, s1) = (sys.switch(y), sys.switch(&y1));
-            if err <= 1.0 && s0 * s1 < 0.0 && step > 1e3 * MIN_STEP_S && !at_kink {
+            // At most KINK_TRIES shortenings per crossing: when the switch is curved, the linear
+            // estimate of the crossing can fall short every time, and the step would shrink by
+            // a thousandth per try for ever (seen with a lagging valve, 2026-12-17).
+            if err <= 1.0 && s0 * s1 < 0.0 && step > 1e3 * MIN_STEP_S && kink_tries < KINK_TRIES {
+                kink_tries += 1;
                 // End this step just past the crossing (linear in the switch value): one more
                 // step, and the kink lies on a step boundary.
                 let theta = s0 / (s0 - s1);
@@ -150,6 +154,7 @@ pub fn integrate<const N: usize, S: System<N>>(
                     stats.forced += 1;
                 }
                 *y = y1;
+                kink_tries = 0;
                 let moved = sys.project(y);
                 t = if last { t1 } else { t + step };
                 let proposed = (step * controller_factor(err)).clamp(MIN_STEP_S, max_s);
