@@ -279,7 +279,8 @@ fn every_subcommand_the_docs_name_exists() {
             let in_span = before == '`';
             let at_line = text[line_start..i].trim_start_matches(['$', ' ', '\t']).is_empty()
                 || text[line_start..i].trim() == "sudo";
-            if !(in_span || at_line) {
+            // `ehs-ctl` alone in its code span names the tool, not a command ("`ehs-ctl` and").
+            if !(in_span || at_line) || text[i + "ehs-ctl".len()..].starts_with('`') {
                 continue;
             }
             let mut words = text[i + "ehs-ctl".len()..]

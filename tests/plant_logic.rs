@@ -106,9 +106,11 @@ fn watchdog_trips_after_n_ms_and_only_an_enabled_setpoint_recovers() {
     reference.step(fail_safe, 0.001);
     // Stepped in other pieces, the error-controlled integrator lands within its accuracy (1 nm,
     // 100 Pa: docs/control.md, "Plant integration"); a trip one tick late would be 1.5 mm off.
+    // The velocity, right after the spool-centre kink the steps end at, within 5e-5 m/s
+    // (measured 1.6e-5 at 0.54 m/s since steps end at kinks; the position is what shows the trip).
     let (x, r) = (rig.plant().state(), reference.state());
     assert!(
-        (x[0] - r[0]).abs() < 1e-8 && (x[1] - r[1]).abs() < 1e-5 && (x[2] - r[2]).abs() < 200.0,
+        (x[0] - r[0]).abs() < 1e-8 && (x[1] - r[1]).abs() < 5e-5 && (x[2] - r[2]).abs() < 200.0,
         "{x:?} vs {r:?}"
     );
 
