@@ -287,6 +287,9 @@ fn a_command_not_applied_by_its_deadline_is_never_applied() {
     let d = start("late", AT_ZERO, "", 30.0);
     let mut c = Client::connect(&d);
     c.wait_for("valve enabled", |s| s.state == ENABLED && s.flags & FLAG_VALVE_ENABLE != 0);
+    // The 0.1 s blend from the start position (20 mm) to 0 is over: from here on yd is 0 unless
+    // the late reference acts (the check below saw the blend's tail, yd 1.3 mm at cycle 79).
+    c.wait_for("blend done", |s| s.yd_m == 0.0);
     let dir = tempfile::tempdir().unwrap();
     // 300 000 rows: tens of ms to read and check, far past a 1 ms deadline.
     let csv = profile(dir.path(), "long.csv", 300_000, 0.004);
