@@ -30,12 +30,43 @@ pub struct Record {
     pub p_l_pa: Vec<f64>,
     /// Valve command applied in each sample (model V, after saturation).
     pub u_v: Vec<f64>,
+    /// Where a new stretch starts (the samples before it are not the previous period: a
+    /// stall of the host, a disable). Derivatives and filters never reach across one.
+    pub breaks: Vec<usize>,
 }
 
 impl Record {
-    /// The longest run of enabled samples in consecutive periods of a log (ehs-logger's MCAP, decoded),
-    /// with the measured position, load pressure and applied command. `None` if no sample
-    /// was enabled.
+    /// The stretches `[start, end)` between `breaks`.
+    fn segments(&self) -> Vec<std::ops::Range<usize>> {
+        let mut edges: Vec<usize> =
+            self.breaks.iter().copied().filter(|&b| b > 0 && b < self.x_m.len()).collect();
+        edges.sort_unstable();
+        edges.dedup();
+        let mut out = Vec::new();
+        let mut start = 0;
+        for e in edges.into_iter().chain(std::iter::once(self.x_m.len())) {
+            out.push(start..e);
+            start = e;
+        }
+        out
+    }
+}
+
+/// One stretch, filtered and differentiated, with the rows the fit uses (filter ends trimmed).
+struct Segment {
+    range: std::ops::Range<usize>,
+    x: Vec<f64>,
+    p: Vec<f64>,
+    v: Vec<f64>,
+    a: Vec<f64>,
+    pdot: Vec<f64>,
+    rows: std::ops::Range<usize>,
+}
+
+impl Record {
+    /// The enabled samples of a log (ehs-logger's MCAP, decoded): measured position, load
+    /// pressure and applied command, with a break wherever the periods are not consecutive.
+    /// `None` if no sample was enabled.
     pub fn from_log(samples: &[crate::logger::json::Decoded], dt_s: f64) -> Option<Self> {
         use crate::telemetry::codes::DaemonState;
         use crate::telemetry::sample::field_index;
@@ -44,31 +75,19 @@ impl Record {
         // Consecutive periods, not cycles: a stall of the host skips periods (the plant moved
         // on with the held command) but not cycle numbers.
         let enabled = f64::from(DaemonState::Enabled as u8);
-        let (mut best, mut start) = ((0, 0), None::<usize>);
-        for i in 0..=samples.len() {
-            let on = samples.get(i).is_some_and(|s| s.values[st] == enabled)
-                && start.is_none_or(|s0| {
-                    samples[i].values[period] == samples[s0].values[period] + (i - s0) as f64
-                });
-            match (on, start) {
-                (true, None) => start = Some(i),
-                (false, Some(s0)) => {
-                    if i - s0 > best.1 - best.0 {
-                        best = (s0, i);
-                    }
-                    // A gap ends a run; the sample after it may start the next one.
-                    start = samples.get(i).filter(|s| s.values[st] == enabled).map(|_| i);
-                }
-                _ => {}
+        let mut r = Record { dt_s, ..Record::default() };
+        let mut last_period: Option<f64> = None;
+        for smp in samples.iter().filter(|smp| smp.values[st] == enabled) {
+            let pd = smp.values[period];
+            if last_period.is_some_and(|l| pd != l + 1.0) && !r.x_m.is_empty() {
+                r.breaks.push(r.x_m.len());
             }
+            last_period = Some(pd);
+            r.x_m.push(smp.values[x]);
+            r.p_l_pa.push(smp.values[p]);
+            r.u_v.push(smp.values[u]);
         }
-        let run = &samples[best.0..best.1];
-        (!run.is_empty()).then(|| Record {
-            dt_s,
-            x_m: run.iter().map(|s| s.values[x]).collect(),
-            p_l_pa: run.iter().map(|s| s.values[p]).collect(),
-            u_v: run.iter().map(|s| s.values[u]).collect(),
-        })
+        (!r.x_m.is_empty()).then_some(r)
     }
 }
 
@@ -202,39 +221,67 @@ pub fn identify(
 
     let dt = r.dt_s;
     let lp = |v: &[f64]| filtfilt(v, opts.cutoff_hz, dt);
-    let x = lp(&r.x_m);
-    let p = lp(&r.p_l_pa);
-    let v = derivative(&x, dt);
-    let a = derivative(&v, dt);
-    let pdot = derivative(&p, dt);
     let trim = ((opts.trim_s / dt).round() as usize).max(3);
-    if n <= 2 * trim + 100 {
-        return Err(IdentError::TooShort(n as f64 * dt));
+    let segs: Vec<Segment> = r
+        .segments()
+        .into_iter()
+        .filter(|g| g.len() > 2 * trim + 100)
+        .map(|g| {
+            let x = lp(&r.x_m[g.clone()]);
+            let p = lp(&r.p_l_pa[g.clone()]);
+            let v = derivative(&x, dt);
+            let a = derivative(&v, dt);
+            let pdot = derivative(&p, dt);
+            let rows = trim..g.len() - trim;
+            Segment { range: g, x, p, v, a, pdot, rows }
+        })
+        .collect();
+    let used: usize = segs.iter().map(|g| g.rows.len()).sum();
+    if (used as f64) * dt < 1.0 {
+        return Err(IdentError::TooShort(used as f64 * dt));
     }
-    let rows = trim..n - trim;
+    // Every row of every stretch, through `f(segment, index in it)`.
+    let stack = |f: &dyn Fn(&Segment, usize) -> f64| -> Vec<f64> {
+        segs.iter()
+            .flat_map(|g| g.rows.clone().map(move |k| (g, k)))
+            .map(|(g, k)| f(g, k))
+            .collect()
+    };
 
     // Load flow: the valve model (lag, delay) with the smallest residual.
     let drop = base.supply_drop_pa();
-    let target: Vec<f64> = rows.clone().map(|k| base.ap_m2 * v[k]).collect();
+    let target = stack(&|g, k| base.ap_m2 * g.v[k]);
+    let minus_p = stack(&|g, k| -g.p[k]);
+    let minus_pdot = stack(&|g, k| -g.pdot[k]);
     let mut best: Option<(f64, Fit, Option<f64>, f64, usize)> = None;
     for &f_hz in &VALVE_GRID_HZ {
         let zetas: &[f64] = if f_hz.is_some() { &DAMPING_GRID } else { &[0.7] };
         for &zeta in zetas {
-            let spool = valve_response(&r.u_v, f_hz, zeta, dt);
+            let spools: Vec<Vec<f64>> = segs
+                .iter()
+                .map(|g| valve_response(&r.u_v[g.range.clone()], f_hz, zeta, dt))
+                .collect();
             for d in 0..=MAX_DELAY {
-                let phi: Vec<f64> = (0..n)
-                    .map(|k| {
-                        let u = spool[k.saturating_sub(d)];
-                        u * (drop - u.signum() * r.p_l_pa[k]).max(0.0).sqrt()
+                let phis: Vec<Vec<f64>> = segs
+                    .iter()
+                    .zip(&spools)
+                    .map(|(g, spool)| {
+                        let raw_p = &r.p_l_pa[g.range.clone()];
+                        let phi: Vec<f64> = (0..spool.len())
+                            .map(|k| {
+                                let u = spool[k.saturating_sub(d)];
+                                u * (drop - u.signum() * raw_p[k]).max(0.0).sqrt()
+                            })
+                            .collect();
+                        lp(&phi)
                     })
                     .collect();
-                let phi = lp(&phi);
-                let cols = [
-                    rows.clone().map(|k| phi[k]).collect::<Vec<_>>(),
-                    rows.clone().map(|k| -p[k]).collect(),
-                    rows.clone().map(|k| -pdot[k]).collect(),
-                ];
-                let fit = least_squares(&cols, &target);
+                let phi_col: Vec<f64> = segs
+                    .iter()
+                    .zip(&phis)
+                    .flat_map(|(g, phi)| g.rows.clone().map(move |k| phi[k]))
+                    .collect();
+                let fit = least_squares(&[phi_col, minus_p.clone(), minus_pdot.clone()], &target);
                 if best.as_ref().is_none_or(|b| fit.rss < b.0) {
                     best = Some((fit.rss, fit, f_hz, zeta, d));
                 }
@@ -245,15 +292,14 @@ pub fn identify(
 
     // Force balance.
     let vs = opts.stiction_velocity_mps;
-    let fc_reg: Vec<f64> = v.iter().map(|&w| (w / vs).tanh()).collect();
     let cols = [
-        rows.clone().map(|k| a[k]).collect::<Vec<_>>(),
-        rows.clone().map(|k| v[k]).collect(),
-        rows.clone().map(|k| x[k]).collect(),
-        rows.clone().map(|k| fc_reg[k]).collect(),
-        rows.clone().map(|_| 1.0).collect(),
+        stack(&|g, k| g.a[k]),
+        stack(&|g, k| g.v[k]),
+        stack(&|g, k| g.x[k]),
+        stack(&|g, k| (g.v[k] / vs).tanh()),
+        stack(&|_, _| 1.0),
     ];
-    let target: Vec<f64> = rows.clone().map(|k| base.ap_m2 * p[k]).collect();
+    let target = stack(&|g, k| base.ap_m2 * g.p[k]);
     let force = least_squares(&cols, &target);
 
     for (what, fit) in [("flow", &flow), ("force", &force)] {
@@ -434,8 +480,13 @@ mod tests {
     fn a_bad_run_is_refused_with_its_reason() {
         let base = PlantParams::nominal();
         let n = 5000;
-        let still =
-            Record { dt_s: 1e-3, x_m: vec![0.01; n], p_l_pa: vec![0.0; n], u_v: vec![0.0; n] };
+        let still = Record {
+            dt_s: 1e-3,
+            x_m: vec![0.01; n],
+            p_l_pa: vec![0.0; n],
+            u_v: vec![0.0; n],
+            breaks: Vec::new(),
+        };
         assert!(matches!(
             identify(&still, &base, &IdentOptions::default()),
             Err(IdentError::TooLittleMotion(_))
@@ -444,8 +495,13 @@ mod tests {
         let saturated = Record { u_v: vec![rail; n], ..still.clone() };
         let e = identify(&saturated, &base, &IdentOptions::default()).unwrap_err();
         assert!(matches!(e, IdentError::Saturated(p) if p > 99.0), "{e}");
-        let short =
-            Record { x_m: vec![0.0; 100], p_l_pa: vec![0.0; 100], u_v: vec![0.0; 100], dt_s: 1e-3 };
+        let short = Record {
+            x_m: vec![0.0; 100],
+            p_l_pa: vec![0.0; 100],
+            u_v: vec![0.0; 100],
+            dt_s: 1e-3,
+            breaks: Vec::new(),
+        };
         assert!(matches!(
             identify(&short, &base, &IdentOptions::default()),
             Err(IdentError::TooShort(_))

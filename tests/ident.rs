@@ -129,3 +129,27 @@ fn a_run_without_excitation_is_refused() {
     let e = identify(&r, &s.model, &IdentOptions::default()).unwrap_err();
     assert!(matches!(e, IdentError::TooLittleMotion(_) | IdentError::Unidentifiable { .. }), "{e}");
 }
+
+/// Missed periods (a stalled host) cut the log into stretches: with the samples of two stalls
+/// removed and breaks where they were, the fit is as good; without the breaks, the derivatives
+/// across the holes would be wrong.
+#[test]
+fn a_run_cut_by_missed_periods_is_identified_from_its_stretches() {
+    let s = experiment("valve_natural_hz = 100.0\nvalve_damping = 0.7", 2.0);
+    let full = record(&s, 2e-7, 2e3);
+    let mut r = Record { dt_s: full.dt_s, ..Record::default() };
+    for (k, ((x, p), u)) in full.x_m.iter().zip(&full.p_l_pa).zip(&full.u_v).enumerate() {
+        if (3000..3040).contains(&k) || (7000..7025).contains(&k) {
+            continue;
+        }
+        if k == 3040 || k == 7025 {
+            r.breaks.push(r.x_m.len());
+        }
+        r.x_m.push(*x);
+        r.p_l_pa.push(*p);
+        r.u_v.push(*u);
+    }
+    let id = identify(&r, &s.model, &IdentOptions::default()).unwrap();
+    check(&id, &truth_of(&s), &s.model);
+    within("valve natural frequency", id.valve_natural_hz.unwrap_or(f64::INFINITY), 100.0, 0.25);
+}

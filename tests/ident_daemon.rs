@@ -95,9 +95,9 @@ fn a_daemon_run_logged_by_ehs_logger_identifies_the_hidden_cylinder() {
     let truth = 0.7 * p.w_m * p.ksv_mpv / p.oil_density_kgpm3.sqrt();
     let kq = r["flow_gain"]["value"].as_f64().unwrap();
     assert!((kq / truth - 1.0).abs() <= 0.1, "flow gain {kq:e}, truth {truth:e}: {r}");
-    // The longest stretch without a missed period: a loaded host's stalls split the 12 s run
-    // (5.5 s of it under load 8, 2026-12-17); 3 s is plenty for the fit.
-    assert!(r["samples"].as_u64().unwrap() >= 3000, "{r}");
+    // Every enabled sample, in stretches between missed periods (a loaded host's stalls split
+    // the 12 s run: its longest stretch was 2 s under load 8, 2026-12-17).
+    assert!(r["samples"].as_u64().unwrap() >= 8000, "{r}");
     // The written [model] is a valid model section the daemon reads, with the fitted mass.
     let text = std::fs::read_to_string(&model).unwrap();
     let c = ehsd::config::AxisConfig::from_toml(&format!(

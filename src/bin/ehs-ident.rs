@@ -19,8 +19,8 @@ use ehsd::params::PlantParams;
     args_conflicts_with_subcommands = true,
     subcommand_negates_reqs = true,
     about = "Fits the cylinder's physical parameters to a logged closed-loop run",
-    long_about = "Reads an ehs-logger MCAP file, takes its longest run of enabled samples \
-(measured position, load pressure, applied valve command) and fits eq. (1) of the paper to it: \
+    long_about = "Reads an ehs-logger MCAP file, takes its enabled samples (measured position, \
+load pressure, applied valve command; split where periods were missed) and fits eq. (1) of the paper to it: \
 flow gain (written as model.cd), leakage C_tl, moving mass, viscous friction, spring rate, Coulomb \
 friction, and the servo valve's natural frequency and damping. Piston area, volume, supply and \
 return pressure and the valve's stroke come from the config's [model] (datasheet values); the \
