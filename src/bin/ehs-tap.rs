@@ -29,7 +29,7 @@ Modes:
               e error view: zoomed onto the error alone, the envelope and the share of it the
               error uses (e/(rho*e_max), e/(rho*e_min) below 0) in the chart's title; e again:
               back to the error inside its envelope.
-                ehs-tap --config /etc/ehsd/ehsd.toml
+                ehs-tap --config /etc/ehsd/axis1.toml
   --csv       Stream the --fields of every --every-th sample to stdout (header first).
                 ehs-tap --instance axis1 --csv --fields cycle,yd_m,x1_m,e_m | head -20
                 ehs-tap --config ehsd.toml --csv --fields cycle,u_v --every 10 --duration 60 > u.csv

@@ -647,14 +647,15 @@ pub fn log_summary(s: &Status) {
     if !rejected.is_empty() {
         tracing::info!("rx rejects: {}", rejected.join(", "));
     }
+    // The names of docs/daemon.md and the status JSON (`stale_position`), not Rust's.
     match s.fault {
         Some(f) => tracing::warn!(
-            "state {:?}: fault {:?} latched in cycle {:?}",
-            s.state,
-            f,
-            s.fault_cycle
+            "state {}: fault {} latched in cycle {}",
+            s.state.name(),
+            f.name(),
+            s.fault_cycle.map_or("?".to_owned(), |c| c.to_string())
         ),
-        None => tracing::info!("state {:?}, no fault", s.state),
+        None => tracing::info!("state {}, no fault", s.state.name()),
     }
     tracing::info!(
         "rt: {:?} prio {}, mlockall {}, cpu_dma_latency {}",
