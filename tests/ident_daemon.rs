@@ -12,9 +12,9 @@ use serde_json::Value;
 const EHSD: &str = env!("CARGO_BIN_EXE_ehsd");
 const IDENT: &str = env!("CARGO_BIN_EXE_ehs-ident");
 
-/// PI at low gain around mid-stroke, a multisine of 1–25 Hz; the truth (6 kg, C_d 0.7) is
-/// hidden from the controller's [model] (the paper's 1.739 kg, C_d 0.62).
-const DAEMON: &str = r#"
+/// The truth (6 kg, C_d 0.7) is hidden from the controller's [model] (the paper's 1.739 kg,
+/// C_d 0.62); the experiment's controller and reference are `ehs-ident experiment`'s.
+const BENCH: &str = r#"
 [bus]
 kind = "sim"
 [rt]
@@ -22,37 +22,6 @@ policy = "best_effort"
 [safety]
 start_enabled = true
 max_missed_periods = 0
-[controller]
-kind = "pi"
-[controller.pi]
-kp_per_s = 60.0
-ki_per_s2 = 5.0
-[reference]
-kind = "multisine"
-blend_s = 0.5
-[[reference.components]]
-amplitude_m = 0.002
-frequency_hz = 1.0
-[[reference.components]]
-amplitude_m = 0.0016
-frequency_hz = 2.3
-phase_rad = 1.3
-[[reference.components]]
-amplitude_m = 0.0012
-frequency_hz = 4.7
-phase_rad = 2.6
-[[reference.components]]
-amplitude_m = 0.0009
-frequency_hz = 9.1
-phase_rad = 3.9
-[[reference.components]]
-amplitude_m = 0.0007
-frequency_hz = 15.0
-phase_rad = 5.2
-[[reference.components]]
-amplitude_m = 0.0005
-frequency_hz = 25.0
-phase_rad = 6.5
 [sim]
 initial_position_m = 0.0
 [sim.plant]
@@ -62,7 +31,8 @@ cd = 0.7
 
 #[test]
 fn a_daemon_run_logged_by_ehs_logger_identifies_the_hidden_cylinder() {
-    let setup = Setup::with_daemon("ident", "flush_ms = 200", DAEMON);
+    let daemon = ehsd::commission::experiment_config(BENCH).unwrap();
+    let setup = Setup::with_daemon("ident", "flush_ms = 200", &daemon);
     let logger = setup.start_logger(&[], 0, "mcap");
     let o = Command::new(EHSD)
         .arg("--config")
