@@ -92,14 +92,20 @@ pub fn gain_margin(
         ..gains
     };
     let stable = |kappa: f64| spectral_radius(scaled(kappa), truth, model, rho, dt_s) < 0.9999;
-    let (mut lo, mut hi) = (0.05f64, 20.0f64);
+    let (lo, hi) = (0.05f64, 20.0f64);
     if !stable(lo) {
         return 0.0;
     }
     if stable(hi) {
         return hi;
     }
-    for _ in 0..12 {
+    largest_stable(lo, hi, 12, stable)
+}
+
+/// The largest κ in `lo..hi` with `stable(κ)`, by `steps` geometric bisections, given that
+/// `lo` is stable and `hi` is not (the margins' search: gains scale multiplicatively).
+pub fn largest_stable(mut lo: f64, mut hi: f64, steps: u32, stable: impl Fn(f64) -> bool) -> f64 {
+    for _ in 0..steps {
         let mid = (lo * hi).sqrt();
         if stable(mid) {
             lo = mid
@@ -594,22 +600,14 @@ pub fn linear_gain_margin(setup: &LoopSetup, rho: f64) -> f64 {
         let law = LinearLaw::new(&estimator, g, &setup.model, &setup.tuning, rho, setup.dt_s);
         LinearLoop::assemble(&plant, &law, &setup.model).spectral_radius() < 1.0
     };
-    let (mut lo, mut hi) = (1.0f64, 20.0f64);
+    let (lo, hi) = (1.0f64, 20.0f64);
     if !stable(lo) {
         return 0.0;
     }
     if stable(hi) {
         return hi;
     }
-    for _ in 0..14 {
-        let mid = (lo * hi).sqrt();
-        if stable(mid) {
-            lo = mid
-        } else {
-            hi = mid
-        }
-    }
-    lo
+    largest_stable(lo, hi, 14, stable)
 }
 
 #[cfg(test)]

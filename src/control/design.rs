@@ -293,19 +293,11 @@ impl Problem {
     /// Largest κ in 1..20 keeping `corner` stable at `rho` (bisection).
     fn margin(&self, est: &Estimator, k: &Knobs, corner: usize, rho: f64) -> f64 {
         let stable = |kappa: f64| self.radius(corner, &self.law(est, k, rho, kappa)) < 1.0;
-        let (mut lo, mut hi) = (1.0f64, 20.0f64);
+        let (lo, hi) = (1.0f64, 20.0f64);
         if stable(hi) {
             return hi;
         }
-        for _ in 0..12 {
-            let mid = (lo * hi).sqrt();
-            if stable(mid) {
-                lo = mid
-            } else {
-                hi = mid
-            }
-        }
-        lo
+        crate::analysis::largest_stable(lo, hi, 12, stable)
     }
 }
 
