@@ -12,11 +12,11 @@
 //! The loop thread allocates nothing, takes no locks and logs nothing between its first and
 //! last cycle; everything it learns goes into counters read after the loop.
 
+pub mod affinity;
 pub mod bus;
 pub mod command;
 pub mod cycle;
 pub mod heartbeat;
-pub mod helpers;
 pub mod notify;
 pub mod publish;
 pub mod stats;
@@ -188,7 +188,7 @@ pub fn run(cfg: &AxisConfig, opts: &RunOptions) -> Result<Status, RunError> {
         let server = command::Server::new(cfg, chan, opts.heartbeat.clone());
         let c = cfg.clone();
         std::thread::Builder::new().name("ehsd-cmd".into()).spawn(move || {
-            helpers::pin_helper_thread(&c.rt, "ehsd-cmd");
+            affinity::pin_helper_thread(&c.rt, "ehsd-cmd");
             if let Err(e) = command::serve(&c, server, stop) {
                 tracing::error!("command server: {e}");
             }
@@ -235,7 +235,7 @@ fn start_publisher(
     let h = std::thread::Builder::new()
         .name("ehsd-pub".into())
         .spawn(move || {
-            helpers::pin_helper_thread(&rtcfg, "ehsd-pub");
+            affinity::pin_helper_thread(&rtcfg, "ehsd-pub");
             match publish::Publisher::open(&tcfg) {
                 Ok(p) => {
                     let _ = ready_tx.send(Ok(()));

@@ -78,11 +78,6 @@ impl PendingCommand {
     pub fn try_receive(&self) -> Result<Option<CommandResponse>, String> {
         self.pending.receive().map(|r| r.map(|r| *r)).map_err(|e| format!("{e:?}"))
     }
-
-    /// Servers the request reached when it was sent (0: nobody serves the service).
-    pub fn servers(&self) -> usize {
-        self.pending.number_of_server_connections()
-    }
 }
 
 impl CommandClient {
