@@ -36,6 +36,15 @@ impl Failure {
     }
 }
 
+/// `?` on any error (I/O, a library's typed error, an `anyhow` chain) is a failure at run time;
+/// the message is the whole cause chain on one line (`{:#}`). Bad input says so with
+/// [`Failure::usage`] instead.
+impl<E: Into<anyhow::Error>> From<E> for Failure {
+    fn from(e: E) -> Self {
+        Self::runtime(format!("{:#}", e.into()))
+    }
+}
+
 /// The process's exit code for a run's result; prints a failure's message as `error: MESSAGE`.
 pub fn exit(result: Result<ExitCode, Failure>) -> ExitCode {
     match result {

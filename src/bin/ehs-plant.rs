@@ -12,9 +12,10 @@ use std::process::ExitCode;
 use anyhow::{bail, Context};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use ehsd::can::{
-    CanProtocol, Codec, Decoded, FrameKind, RawFrame, Reject, RxValidator, ValveMode, ValveSetpoint,
+    CanProtocol, Codec, Decoded, FrameKind, Reject, RxValidator, ValveMode, ValveSetpoint,
 };
 use ehsd::canbus::CanBus;
+use ehsd::cli::{self, Failure};
 use ehsd::load::{Load, LoadSpec};
 use ehsd::params::{PlantParams, Uncertainty};
 use ehsd::plant::{Plant, State};
@@ -191,25 +192,20 @@ fn main() -> ExitCode {
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
         )
         .init();
-    let cli = Cli::parse();
-    let result = match cli.command {
-        Some(Command::EncodeSetpoint(a)) => encode(&a).map(|_| ExitCode::SUCCESS),
-        Some(Command::CheckDump) => check_dump().map(|_| ExitCode::SUCCESS),
-        None => match build(&cli.run) {
-            Ok((cfg, plant)) => run(&cli.run, cfg, plant),
-            Err(e) => {
-                eprintln!("ehs-plant: {e:#}");
-                return ExitCode::from(2);
-            }
-        },
-    };
-    match result {
-        Ok(code) => code,
-        Err(e) => {
-            eprintln!("ehs-plant: {e:#}");
-            ExitCode::from(1)
+    cli::exit(run(Cli::parse()))
+}
+
+fn run(cli: Cli) -> Result<ExitCode, Failure> {
+    match cli.command {
+        Some(Command::EncodeSetpoint(a)) => encode(&a)?,
+        Some(Command::CheckDump) => check_dump()?,
+        None => {
+            // Errors in the flags or the scenario file are bad input (exit 2).
+            let (cfg, plant) = build(&cli.run).map_err(|e| Failure::usage(format!("{e:#}")))?;
+            return Ok(serve(&cli.run, cfg, plant)?);
         }
     }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn encode(a: &EncodeArgs) -> anyhow::Result<()> {
@@ -328,6 +324,7 @@ fn build(a: &RunArgs) -> anyhow::Result<(RigConfig, Plant)> {
         pacing,
         period_ns: rig::DEFAULT_PERIOD_NS,
         watchdog_ns: (a.watchdog_ms > 0).then(|| a.watchdog_ms * 1_000_000),
+        valve_latency_ns: 0,
         fail_safe_pct: a.fail_safe_pct,
         noise,
         faults: FaultConfig {
@@ -344,19 +341,8 @@ fn build(a: &RunArgs) -> anyhow::Result<(RigConfig, Plant)> {
     Ok((cfg, Plant::new(truth, load, x0)))
 }
 
-/// canbus has its own frame type on some branches (being unified with crate::can::RawFrame);
-/// these keep the binary building either way.
-// TODO(merge): drop once canbus re-exports crate::can::RawFrame everywhere.
-#[allow(clippy::useless_conversion, clippy::clone_on_copy)]
-fn to_bus(f: &RawFrame) -> ehsd::canbus::RawFrame {
-    ehsd::canbus::RawFrame { id: f.id, len: f.len, data: f.data }
-}
-#[allow(clippy::useless_conversion, clippy::clone_on_copy)]
-fn from_bus(f: &ehsd::canbus::RawFrame) -> RawFrame {
-    RawFrame { id: f.id, len: f.len, data: f.data }
-}
-
-fn run(a: &RunArgs, cfg: RigConfig, plant: Plant) -> anyhow::Result<ExitCode> {
+/// Moves frames between the rig and the CAN socket until SIGTERM/SIGINT or `--duration`.
+fn serve(a: &RunArgs, cfg: RigConfig, plant: Plant) -> anyhow::Result<ExitCode> {
     let stop = rt::install_shutdown_handler().context("signal handlers")?;
     let mut bus = CanBus::open(&a.can)?;
     let proto = cfg.protocol;
@@ -388,7 +374,7 @@ fn run(a: &RunArgs, cfg: RigConfig, plant: Plant) -> anyhow::Result<ExitCode> {
             break;
         }
         while let Some(f) = rig.pop_due(now) {
-            if !matches!(bus.send_raw(&to_bus(&f)), Ok(ehsd::canbus::SendOutcome::Sent)) {
+            if !matches!(bus.send_raw(&f), Ok(ehsd::canbus::SendOutcome::Sent)) {
                 tx_failed += 1;
             }
         }
@@ -416,7 +402,7 @@ fn run(a: &RunArgs, cfg: RigConfig, plant: Plant) -> anyhow::Result<ExitCode> {
             next_tick = tick + period;
         }
         while let Some(f) = bus.recv_raw()? {
-            rig.on_frame(now, &from_bus(&f));
+            rig.on_frame(now, &f);
         }
         if rig.watchdog_trips() != trips_seen {
             // Rare event, once per trip: worth a line even in the loop.

@@ -5,6 +5,7 @@
 
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand, ValueEnum};
+use ehsd::cli::{self, Failure};
 use ehsd::estimator::EstimatorTuning;
 use ehsd::params::PlantParams;
 use ehsd::plot::{self, PlotInfo};
@@ -157,34 +158,18 @@ fn rate_hz(s: &str) -> Result<f64, String> {
     }
 }
 
-/// A failure with its exit code: 2 for bad input (scenario file), 1 otherwise.
-struct Failure {
-    code: u8,
-    error: anyhow::Error,
-}
-
-impl<E: Into<anyhow::Error>> From<E> for Failure {
-    fn from(e: E) -> Self {
-        Failure { code: 1, error: e.into() }
-    }
-}
-
 fn main() -> ExitCode {
-    let cli = Cli::parse();
-    let r = match cli.command {
+    cli::exit(run(Cli::parse()))
+}
+
+fn run(cli: Cli) -> Result<ExitCode, Failure> {
+    match cli.command {
         Command::Paper(a) => paper(a),
-        Command::Run(a) => run(a),
+        Command::Run(a) => run_scenario(a),
         Command::Design(a) => design(a),
         Command::Campaign(a) => campaign(a),
-    };
-    match r {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(f) => {
-            // `{:#}` prints the cause chain on one line, without Debug noise or a backtrace.
-            eprintln!("ehs-sim: error: {:#}", f.error);
-            ExitCode::from(f.code)
-        }
     }
+    .map(|()| ExitCode::SUCCESS)
 }
 
 fn figure_title(case: &PaperCase, gains: GainSet) -> String {
@@ -255,14 +240,15 @@ fn paper(a: PaperArgs) -> Result<(), Failure> {
 }
 
 fn load(path: &Path, duration: Option<f64>) -> Result<Scenario, Failure> {
-    let mut s = Scenario::from_file(path).map_err(|e| Failure { code: 2, error: e.into() })?;
+    let mut s = Scenario::from_file(path)
+        .map_err(|e| Failure::usage(format!("{:#}", anyhow::Error::from(e))))?;
     if let Some(d) = duration {
         s.duration_s = d;
     }
     Ok(s)
 }
 
-fn run(a: RunArgs) -> Result<(), Failure> {
+fn run_scenario(a: RunArgs) -> Result<(), Failure> {
     let scenario = load(&a.scenario, a.duration)?;
     let keep = a.csv.is_some() || a.plot.is_some();
     if a.plot.is_some() {
@@ -270,9 +256,11 @@ fn run(a: RunArgs) -> Result<(), Failure> {
     }
     // Errors found only when the run starts (an unreadable profile or load file) are input
     // errors too.
-    let (metrics, trace) = report::run_scenario(&scenario, keep).map_err(|e| Failure {
-        code: 2,
-        error: anyhow::Error::from(e).context(a.scenario.display().to_string()),
+    let (metrics, trace) = report::run_scenario(&scenario, keep).map_err(|e| {
+        Failure::usage(format!(
+            "{:#}",
+            anyhow::Error::from(e).context(a.scenario.display().to_string())
+        ))
     })?;
     let rows = trace.unwrap_or_default();
     let csv_to_stdout = a.csv.as_deref() == Some(Path::new("-"));
@@ -312,10 +300,9 @@ fn run(a: RunArgs) -> Result<(), Failure> {
 
 /// The model (and estimator base) of a `--model` file, errors naming the file and key.
 fn read_model(path: &Path) -> Result<(PlantParams, EstimatorTuning), Failure> {
-    let bad = |e: String| Failure { code: 2, error: anyhow::anyhow!("{}: {e}", path.display()) };
+    let bad = |e: String| Failure::usage(format!("{}: {e}", path.display()));
     let text = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read {}", path.display()))
-        .map_err(|error| Failure { code: 2, error })?;
+        .map_err(|e| Failure::usage(format!("cannot read {}: {e}", path.display())))?;
     let mut table: toml::Table = toml::from_str(&text).map_err(|e| bad(e.to_string()))?;
     let estimator = match table.remove("estimator") {
         Some(v) => v.try_into().map_err(|e: toml::de::Error| bad(format!("estimator: {e}")))?,
