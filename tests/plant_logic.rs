@@ -608,3 +608,50 @@ fn hpu_off_drops_the_supply_pressure_to_tank_for_its_window() {
     let bad = FaultConfig { hpu_off_s: Some((1.0, Some(0.5))), ..Default::default() };
     assert!(Rig::new(RigConfig { faults: bad, ..cfg(Pacing::FreeRunning) }, plant(), T0).is_err());
 }
+
+/// The valve latency of the driven rig (the daemon's sim bus): a setpoint acts `L` after it
+/// arrives, exactly as the same setpoint arriving `L` later with no latency.
+#[test]
+fn valve_latency_delays_a_setpoint_by_exactly_its_value() {
+    const L: u64 = 300_000;
+    let driven = |latency_ns| RigConfig {
+        pacing: Pacing::Driven,
+        watchdog_ns: None,
+        valve_latency_ns: latency_ns,
+        ..RigConfig::default()
+    };
+    let mut late = Rig::new(driven(L), plant(), 0).unwrap();
+    let mut now = Rig::new(driven(0), plant(), 0).unwrap();
+    for k in 0..20u64 {
+        let t = k * MS;
+        let f = enabled(if k % 2 == 0 { 2.0 } else { -1.5 }, k as u8 & 0x0F);
+        late.on_frame(t, &f);
+        now.advance_to(t + L);
+        now.on_frame(t + L, &f);
+        late.advance_to(t + MS);
+        now.advance_to(t + MS);
+        assert_eq!(late.plant().state(), now.plant().state(), "step {k}");
+        assert_eq!(late.applied_command_v(), now.applied_command_v());
+    }
+    assert!(late.plant().position_m() != 0.02, "the commands moved the plant");
+    // Without the latency the trajectories differ: the test can tell.
+    let mut none = Rig::new(driven(0), plant(), 0).unwrap();
+    none.on_frame(0, &enabled(2.0, 0));
+    none.advance_to(MS);
+    let mut one = Rig::new(driven(L), plant(), 0).unwrap();
+    one.on_frame(0, &enabled(2.0, 0));
+    one.advance_to(MS);
+    assert_ne!(none.plant().state(), one.plant().state());
+}
+
+/// Driven pacing publishes only when asked, never on a tick.
+#[test]
+fn driven_rig_samples_only_when_asked() {
+    let c = RigConfig { pacing: Pacing::Driven, watchdog_ns: None, ..RigConfig::default() };
+    let mut rig = Rig::new(c, plant(), 0).unwrap();
+    rig.on_tick(MS);
+    assert!(drain(&mut rig, MS).is_empty());
+    rig.sample(MS);
+    assert_eq!(pairs(&drain(&mut rig, MS)).len(), 1);
+    assert_eq!(rig.samples_published(), 1);
+}

@@ -5,13 +5,13 @@
 
 use serde::Serialize;
 
-use crate::can::{
-    Codec, Decoded, PositionSample, PressureSample, RawFrame, Reject, RxValidator, ValveSetpoint,
-};
+use crate::can::{Codec, Decoded, RawFrame, Reject, ValveSetpoint};
 use crate::canbus::{CanBus, CanBusError, CanStats, SendOutcome};
 use crate::load::Load;
 use crate::plant::{Plant, State};
+use crate::rig::{CommandSource, FaultConfig, Pacing, Rig, RigConfig};
 use crate::rt::{monotonic_now, sleep_until};
+use crate::sim::SensorNoise;
 
 use crate::config::{SimConfig, SimSensors};
 
@@ -90,9 +90,6 @@ impl Bus for CanBusAdapter {
 /// stall); beyond it the oldest are dropped and the controller sees a counter skip.
 const QUEUE: usize = 64;
 
-/// The amplifier's own fail-safe spool position: centre (0 %, 0 V).
-const FAIL_SAFE_V: f64 = 0.0;
-
 /// The valve setpoint as the simulated amplifier last received it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct ValveRecord {
@@ -143,8 +140,8 @@ pub struct SimRecord {
     pub plant_load_pressure_pa: f64,
 }
 
-/// The built-in simulation bus: a [`Plant`] run in process, sampled into encoded
-/// `SensorPosition`/`SensorPressure` frames and driven by decoded `ValveSetpoint` frames.
+/// The built-in simulation bus: the rig of `ehs-plant` ([`Rig`], the one plant behind the
+/// codec: amplifier, plant, sensors) run in process in [`Pacing::Driven`] on this bus's clock.
 ///
 /// The amplifier applies the one rule of `ValveSetpoint::drive_pct` (docs/can-protocol.md):
 /// only `enable` with mode ClosedLoop drives the spool to the frame's %, anything else puts it
@@ -152,28 +149,22 @@ pub struct SimRecord {
 /// `valve_full_scale_v` (100 %), so the plant's own K_sv (with `[sim.uncertainty]`) turns it into
 /// the spool position and a K_sv error stays a gain error. Without a new frame it holds the last
 /// one (no watchdog: the loop itself drives this bus). p_S can be dropped with `[sim] hpu_off_s`.
+///
+/// What is this bus's own: the clock (plant time advances by [`Bus::advance`], or by the
+/// sensors' own clock with sensor pacing), when the sensors sample (every period, or on SYNC),
+/// the daemon's receive queue (drop-oldest, like a full kernel queue) and the `[sim]
+/// corrupt_every` injection (every N-th position frame).
 pub struct SimBus {
-    plant: Plant,
+    rig: Rig,
     codec: Codec,
-    valve_rx: RxValidator,
-    /// The command the plant integrates (V).
-    applied_v: f64,
-    /// The command before the last valve frame, still applied for `valve_latency_s`.
-    prev_applied_v: f64,
-    valve_latency_s: f64,
-    /// The last valve frame enabled closed-loop (or test) control.
-    follows: bool,
-    pos_counter: u8,
-    pres_counter: u8,
+    /// Plant time (ns since start).
+    t_ns: u64,
     queue: [RawFrame; QUEUE],
     head: usize,
     len: usize,
-    stop_after_s: Option<f64>,
     corrupt_every: Option<u64>,
-    /// HPU off in this plant-time window: p_S reads p_r (`[sim] hpu_off_after_s`).
-    hpu_off_s: Option<(f64, Option<f64>)>,
-    /// Sensor sample period (s): `advance` samples once per period it covers.
-    sensor_period_s: f64,
+    /// Sensor sample period (ns): `advance` samples once per period it covers.
+    sensor_period_ns: u64,
     sensors: SimSensors,
     /// On-SYNC sensors: the sample taken at the last SYNC, readable from the next `advance`.
     pending: Option<[RawFrame; 2]>,
@@ -185,8 +176,12 @@ pub struct SimBus {
 #[derive(Debug, Clone, Copy)]
 struct SelfClock {
     period_ns: u64,
-    dt_s: f64,
     next_ns: u64,
+}
+
+/// Seconds to ns, rounded.
+fn ns(t_s: f64) -> u64 {
+    (t_s * 1e9).round() as u64
 }
 
 impl SimBus {
@@ -196,22 +191,14 @@ impl SimBus {
         let load = Load::from_spec(&sim.load).map_err(|e| format!("sim.{e}"))?;
         let plant = Plant::new(truth, load, State::new(sim.initial_position_m, 0.0, 0.0));
         let mut bus = Self {
-            plant,
+            rig: Self::rig(sim, codec, plant, 1_000_000)?,
             codec,
-            valve_rx: RxValidator::new(codec),
-            applied_v: FAIL_SAFE_V,
-            follows: false,
-            prev_applied_v: FAIL_SAFE_V,
-            valve_latency_s: sim.valve_latency_s,
-            pos_counter: 0,
-            pres_counter: 0,
+            t_ns: 0,
             queue: [RawFrame::default(); QUEUE],
             head: 0,
             len: 0,
-            stop_after_s: sim.stop_sensors_after_s,
             corrupt_every: sim.corrupt_every,
-            hpu_off_s: sim.hpu_off_window(),
-            sensor_period_s: 1e-3,
+            sensor_period_ns: 1_000_000,
             sensors: sim.sensors,
             pending: None,
             self_clock: None,
@@ -236,27 +223,48 @@ impl SimBus {
         Ok(bus)
     }
 
+    /// The rig for `[sim]`: driven, no watchdog, centre fail-safe, no sensor noise (the codec's
+    /// quantisation only).
+    fn rig(sim: &SimConfig, codec: Codec, plant: Plant, period_ns: u64) -> Result<Rig, String> {
+        let cfg = RigConfig {
+            protocol: *codec.protocol(),
+            pacing: Pacing::Driven,
+            period_ns,
+            watchdog_ns: None,
+            valve_latency_ns: ns(sim.valve_latency_s),
+            fail_safe_pct: 0.0,
+            noise: SensorNoise::default(),
+            faults: FaultConfig {
+                drop_sensors_after_s: sim.stop_sensors_after_s,
+                hpu_off_s: sim.hpu_off_window(),
+                ..FaultConfig::default()
+            },
+            lockstep_start_on_sync: false,
+        };
+        Rig::new(cfg, plant, 0).map_err(|e| format!("sim: {e}"))
+    }
+
     /// Sensors sample every `period_s` of plant time (default 1 ms; set it to the loop period).
     pub fn with_sensor_period(mut self, period_s: f64) -> Self {
         assert!(period_s > 0.0 && period_s.is_finite(), "sensor period must be positive");
-        self.sensor_period_s = period_s;
+        self.sensor_period_ns = ns(period_s).max(1);
         self
     }
 
     /// Sensor pacing: the simulated sensors sample every `period_ns` of real time on their own
     /// clock (first sample one period after the first wait); `advance` is then not needed.
     pub fn self_clocked(mut self, period_ns: u64) -> Self {
-        self.self_clock = Some(SelfClock { period_ns, dt_s: period_ns as f64 * 1e-9, next_ns: 0 });
+        self.self_clock = Some(SelfClock { period_ns, next_ns: 0 });
         self
     }
 
     pub fn plant(&self) -> &Plant {
-        &self.plant
+        self.rig.plant()
     }
 
     /// The command the simulated valve applies now (V).
     pub fn applied_command_v(&self) -> f64 {
-        self.applied_v
+        self.rig.applied_command_v()
     }
 
     pub fn record(&self) -> SimRecord {
@@ -264,10 +272,20 @@ impl SimBus {
     }
 
     fn update_record(&mut self) {
-        self.rec.plant_t_s = self.plant.t_s;
-        self.rec.plant_position_m = self.plant.position_m();
-        self.rec.plant_velocity_mps = self.plant.velocity_mps();
-        self.rec.plant_load_pressure_pa = self.plant.load_pressure_pa();
+        let plant = self.rig.plant();
+        self.rec.plant_t_s = plant.t_s;
+        self.rec.plant_position_m = plant.position_m();
+        self.rec.plant_velocity_mps = plant.velocity_mps();
+        self.rec.plant_load_pressure_pa = plant.load_pressure_pa();
+        let (setpoints, syncs, other) = self.rig.frames_accepted();
+        self.rec.valve_frames = setpoints;
+        self.rec.sync_frames = syncs;
+        self.rec.status_frames = other;
+        let r = self.rig.validator().rejects();
+        self.rec.valve_rejects =
+            Reject::ALL.iter().filter(|&&k| k != Reject::UnknownId).map(|&k| r.get(k)).sum();
+        self.rec.last_valve = self.rig.last_setpoint().map(|s| ValveRecord::new(s, &self.codec));
+        self.rec.sensors_stopped = self.rig.fault_counters().dropped_samples > 0;
     }
 
     fn push(&mut self, f: RawFrame) {
@@ -281,45 +299,45 @@ impl SimBus {
         self.len += 1;
     }
 
-    /// Samples the sensors now and queues their frames (unless stopped by fault injection).
-    fn emit_sensors(&mut self) {
-        if let Some(t) = self.stop_after_s {
-            if self.plant.t_s > t {
-                self.rec.sensors_stopped = true;
-                return;
-            }
+    /// Samples the sensors now; returns their frames (none when stopped by fault injection).
+    fn sample(&mut self) -> Option<[RawFrame; 2]> {
+        let before = self.rig.samples_published();
+        self.rig.sample(self.t_ns);
+        let mut out = [RawFrame::default(); 2];
+        let mut n = 0;
+        while let Some(f) = self.rig.pop_due(self.t_ns) {
+            out[n.min(1)] = f;
+            n += 1;
         }
-        let v = self.plant.sensors();
-        let pos = PositionSample {
-            position_m: v.position_m,
-            sensor_fault: false,
-            counter: self.pos_counter,
-        };
-        let hpu_off = crate::rig::hpu_off_at(self.hpu_off_s, self.plant.t_s);
-        let pre = PressureSample {
-            p_a_pa: v.p_a_pa,
-            p_b_pa: v.p_b_pa,
-            p_s_pa: if hpu_off { self.plant.params().pr_pa } else { v.p_s_pa },
-            counter: self.pres_counter,
-        };
-        self.pos_counter = crate::can::next_counter(self.pos_counter);
-        self.pres_counter = crate::can::next_counter(self.pres_counter);
-        let mut pf = self.codec.encode_position(&pos).frame;
+        self.update_record();
+        if self.rig.samples_published() == before || n != 2 {
+            return None;
+        }
         self.rec.sensor_samples += 1;
-        if let Some(n) = self.corrupt_every {
-            if self.rec.sensor_samples % n == 0 {
-                pf.data[0] ^= 0x01;
+        if let Some(every) = self.corrupt_every {
+            if self.rec.sensor_samples % every == 0 {
+                crate::rig::corrupt(&mut out[0]);
                 self.rec.corrupted_frames += 1;
             }
         }
-        self.push(pf);
-        self.push(self.codec.encode_pressure(&pre).frame);
-        self.rec.last_sensor_t_s = self.plant.t_s;
+        self.rec.last_sensor_t_s = self.rig.plant().t_s;
+        Some(out)
     }
 
-    fn step_plant(&mut self, dt_s: f64) {
-        self.plant.step(self.applied_v, dt_s);
-        if self.follows {
+    /// Samples the sensors and queues their frames for the loop.
+    fn emit_sensors(&mut self) {
+        if let Some([a, b]) = self.sample() {
+            self.push(a);
+            self.push(b);
+        }
+    }
+
+    /// `dt_ns` of plant time under the applied command.
+    fn step_plant(&mut self, dt_ns: u64) {
+        let driven = self.rig.command_source() == CommandSource::Setpoint;
+        self.t_ns += dt_ns;
+        self.rig.advance_to(self.t_ns);
+        if driven {
             self.rec.driven_steps += 1;
         }
         self.update_record();
@@ -338,40 +356,13 @@ impl Bus for SimBus {
     }
 
     fn send(&mut self, frame: &RawFrame) -> SendOutcome {
-        match self.valve_rx.accept(frame) {
-            Ok(Decoded::Valve(s)) => {
-                self.rec.valve_frames += 1;
-                self.rec.last_valve = Some(ValveRecord::new(s, &self.codec));
-                let drive = s.drive_pct();
-                self.follows = drive.is_some();
-                self.prev_applied_v = self.applied_v;
-                self.applied_v = drive.map_or(FAIL_SAFE_V, |pct| self.codec.v_from_pct(pct));
-            }
-            Ok(Decoded::Sync) => {
-                self.rec.sync_frames += 1;
-                if self.sensors == SimSensors::OnSync {
-                    // Sample now; the answer is on the bus by the next cycle.
-                    let before = self.len;
-                    self.emit_sensors();
-                    let mut out = [RawFrame::default(); 2];
-                    let mut n = 0;
-                    while self.len > before && n < 2 {
-                        // The two frames just pushed are at the back of the ring.
-                        let i = (self.head + self.len - 1) % QUEUE;
-                        out[1 - n] = self.queue[i];
-                        self.len -= 1;
-                        n += 1;
-                    }
-                    if n == 2 {
-                        self.pending = Some(out);
-                    }
-                }
-            }
-            Ok(Decoded::Status(_)) => self.rec.status_frames += 1,
-            Ok(_) => {}
-            Err(Reject::UnknownId) => {}
-            Err(_) => self.rec.valve_rejects += 1,
+        let sync = matches!(self.codec.decode(frame), Ok(Decoded::Sync));
+        self.rig.on_frame(self.t_ns, frame);
+        if sync && self.sensors == SimSensors::OnSync {
+            // Sample now; the answer is on the bus by the next cycle.
+            self.pending = self.sample().or(self.pending);
         }
+        self.update_record();
         SendOutcome::Sent
     }
 
@@ -396,7 +387,7 @@ impl Bus for SimBus {
             sleep_until(clk.next_ns);
             // Sample, then integrate the period that follows, as in `advance`.
             self.emit_sensors();
-            self.step_plant(clk.dt_s);
+            self.step_plant(clk.period_ns);
             clk.next_ns += clk.period_ns;
             if self.len > 0 {
                 self.self_clock = Some(clk);
@@ -411,8 +402,8 @@ impl Bus for SimBus {
         }
         // The sensors are free-running: after a stall of several periods the loop finds a
         // sample from every period queued, the newest one period old.
-        let n = ((dt_s / self.sensor_period_s).round() as u64).max(1);
-        let h = dt_s / n as f64;
+        let dt_ns = ns(dt_s);
+        let n = (dt_ns as f64 / self.sensor_period_ns as f64).round().max(1.0) as u64;
         if let Some([a, b]) = self.pending.take() {
             self.push(a);
             self.push(b);
@@ -421,18 +412,8 @@ impl Bus for SimBus {
             if self.sensors == SimSensors::FreeRunning {
                 self.emit_sensors();
             }
-            let lat = self.valve_latency_s.min(h);
-            if i == 0 && lat > 0.0 {
-                // The new command reaches the valve `lat` into the period (bus + amplifier).
-                let new = self.applied_v;
-                self.applied_v = self.prev_applied_v;
-                self.plant.step(self.applied_v, lat);
-                self.applied_v = new;
-                self.prev_applied_v = new;
-                self.step_plant(h - lat);
-            } else {
-                self.step_plant(h);
-            }
+            // The sub-periods end on the ns grid of `dt`, whatever its rounding.
+            self.step_plant(dt_ns * (i + 1) / n - dt_ns * i / n);
         }
     }
 
@@ -444,7 +425,7 @@ impl Bus for SimBus {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::can::ValveMode;
+    use crate::can::{RxValidator, ValveMode};
 
     fn bus() -> SimBus {
         SimBus::new(&SimConfig::default(), Codec::default()).unwrap()

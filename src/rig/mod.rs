@@ -3,18 +3,24 @@
 //! call takes `now_ns`), so the host tests drive it with synthetic frames and a fake clock and
 //! the binary only moves frames between it and a socket (docs/ehs-plant.md).
 //!
-//! Three pacings:
+//! It is the one plant behind the codec: `ehs-plant` puts it on a CAN socket, the daemon's sim
+//! bus (`daemon::bus::SimBus`) drives it in process.
+//!
+//! Four pacings:
 //! - [`Pacing::FreeRunning`]: the plant runs in real time and publishes a sensor pair on every
 //!   tick of the 1 kHz grid ([`Rig::on_tick`]).
 //! - [`Pacing::Sync`]: the plant runs in real time and publishes when a SYNC frame arrives.
 //! - [`Pacing::Lockstep`]: simulated time advances exactly one period per valid setpoint, in the
 //!   order of `crate::sim::run` with `delay_samples = 1` (see [`Rig::on_frame`]).
+//! - [`Pacing::Driven`]: the owner says when the sensors sample ([`Rig::sample`]) and how far
+//!   the plant runs ([`Rig::advance_to`]), on its own clock (the daemon's sim bus).
 //!
 //! No allocation after [`Rig::new`]: the outgoing queue is a fixed-capacity ring, rejects are
 //! counted in the `RxValidator`, events are counters.
 
 mod faults;
 
+pub(crate) use faults::corrupt;
 pub use faults::{hpu_off_at, FaultConfig, FaultCounters};
 
 use std::collections::VecDeque;
@@ -44,6 +50,8 @@ pub enum Pacing {
     Sync,
     /// One period of simulated time per valid setpoint; no real time, no watchdog.
     Lockstep,
+    /// Sampling and time are the owner's: [`Rig::sample`], [`Rig::advance_to`].
+    Driven,
 }
 
 /// Why the valve has the command it has.
@@ -72,6 +80,10 @@ pub struct RigConfig {
     /// Trip after this long without a valid setpoint (ns); `None` = no watchdog. Ignored in
     /// lockstep. Armed by the first valid setpoint.
     pub watchdog_ns: Option<u64>,
+    /// A valid setpoint acts on the spool this long after it arrives (bus and amplifier
+    /// latency, ns); 0 = at once. Ignored in lockstep. One setpoint is in flight at a time: a
+    /// newer one makes a pending one act at once (only a latency of a period or more sees this).
+    pub valve_latency_ns: u64,
     /// Spool position the amplifier goes to when not commanded, % of full stroke. The spec
     /// requires centre (0 %, the default); another value only lets a test tell it from a 0 %
     /// command.
@@ -94,6 +106,7 @@ impl Default for RigConfig {
             pacing: Pacing::FreeRunning,
             period_ns: DEFAULT_PERIOD_NS,
             watchdog_ns: Some(DEFAULT_WATCHDOG_NS),
+            valve_latency_ns: 0,
             fail_safe_pct: 0.0,
             noise: SensorNoise::default(),
             faults: FaultConfig::default(),
@@ -178,6 +191,8 @@ pub struct Rig {
     t_ns: u64,
     applied_v: f64,
     source: CommandSource,
+    /// A setpoint that arrived but acts only at this time (`valve_latency_ns`).
+    pending: Option<(u64, f64, CommandSource)>,
     last_setpoint: Option<ValveSetpoint>,
     /// Last valid setpoint (ns); `None` until the first one (watchdog not armed).
     last_valid_ns: Option<u64>,
@@ -232,6 +247,7 @@ impl Rig {
             t_ns: now_ns,
             applied_v: codec.v_from_pct(cfg.fail_safe_pct),
             source: CommandSource::Startup,
+            pending: None,
             last_setpoint: None,
             last_valid_ns: None,
             tripped: false,
@@ -284,6 +300,25 @@ impl Rig {
 
     pub fn validator(&self) -> &RxValidator {
         &self.rx
+    }
+
+    /// The last valid setpoint, as decoded.
+    pub fn last_setpoint(&self) -> Option<ValveSetpoint> {
+        self.last_setpoint
+    }
+
+    /// Valid setpoints, SYNCs and other valid frames received (the status file's counts).
+    pub fn frames_accepted(&self) -> (u64, u64, u64) {
+        (self.n.setpoints, self.n.syncs, self.n.other)
+    }
+
+    /// Position frames published (a sample each; fault-dropped ones not counted).
+    pub fn samples_published(&self) -> u64 {
+        self.n.position_sent
+    }
+
+    pub fn fault_counters(&self) -> FaultCounters {
+        self.fc
     }
 
     /// One received frame at `now_ns` (frames must come in time order).
@@ -341,12 +376,18 @@ impl Rig {
         if self.tripped && sp.enable {
             self.tripped = false;
         }
-        if self.tripped {
-            self.applied_v = self.fail_safe_v();
-            self.source = CommandSource::Watchdog;
-        } else {
+        let (u, source) =
+            if self.tripped { (self.fail_safe_v(), CommandSource::Watchdog) } else { (u, source) };
+        if self.cfg.valve_latency_ns == 0 {
             self.applied_v = u;
             self.source = source;
+        } else {
+            // One setpoint in flight at a time: one still pending acts now, overtaken.
+            if let Some((_, v, s)) = self.pending.take() {
+                self.applied_v = v;
+                self.source = s;
+            }
+            self.pending = Some((now_ns + self.cfg.valve_latency_ns, u, source));
         }
     }
 
@@ -369,7 +410,7 @@ impl Rig {
     /// A tick of the period grid at `tick_ns` (real-time pacings): integrate up to it, run the
     /// watchdog, and in free-running pacing publish a sensor pair. No-op in lockstep.
     pub fn on_tick(&mut self, tick_ns: u64) {
-        if self.cfg.pacing == Pacing::Lockstep {
+        if matches!(self.cfg.pacing, Pacing::Lockstep | Pacing::Driven) {
             return;
         }
         self.advance_to(tick_ns);
@@ -378,9 +419,15 @@ impl Rig {
         }
     }
 
-    /// Integrates eq. (1) from the rig's time to `now_ns` with the applied command, tripping
-    /// the watchdog at its exact moment on the way.
-    fn advance_to(&mut self, now_ns: u64) {
+    /// Driven pacing: samples the sensors now and queues their frames for [`Rig::pop_due`].
+    pub fn sample(&mut self, now_ns: u64) {
+        self.publish(now_ns);
+    }
+
+    /// Integrates the plant from the rig's time to `now_ns` with the applied command, tripping
+    /// the watchdog at its exact moment and applying a pending setpoint at its own on the way.
+    /// No-op in lockstep (a setpoint steps the plant there).
+    pub fn advance_to(&mut self, now_ns: u64) {
         if self.cfg.pacing == Pacing::Lockstep || now_ns <= self.t_ns {
             return;
         }
@@ -392,6 +439,7 @@ impl Rig {
                 self.integrate_to(trip_at);
                 self.tripped = true;
                 self.trips += 1;
+                self.pending = None;
                 self.applied_v = self.fail_safe_v();
                 self.source = CommandSource::Watchdog;
             }
@@ -400,6 +448,18 @@ impl Rig {
     }
 
     fn integrate_to(&mut self, t_ns: u64) {
+        if let Some((at, u, source)) = self.pending {
+            if at <= t_ns {
+                self.step_to(at);
+                self.applied_v = u;
+                self.source = source;
+                self.pending = None;
+            }
+        }
+        self.step_to(t_ns);
+    }
+
+    fn step_to(&mut self, t_ns: u64) {
         if t_ns > self.t_ns {
             self.plant.step(self.applied_v, (t_ns - self.t_ns) as f64 * 1e-9);
             self.t_ns = t_ns;
