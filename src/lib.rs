@@ -2,12 +2,12 @@
 //!
 //! The control core (no I/O): [`params`], [`plant`], [`load`], [`ppc`], [`control`],
 //! [`estimator`], [`reference`], and the offline co-simulation [`sim`]. The CAN protocol:
-//! [`can`]. The real-time OS layer: [`rt`]; the SocketCAN adapter: [`canbus`].
+//! [`can`]. The real-time OS layer: [`rt`]; the SocketCAN adapter: [`can_socket`].
 
 pub mod analysis;
 pub mod campaign;
 pub mod can;
-pub mod canbus;
+pub mod can_socket;
 pub mod cli;
 pub mod commission;
 pub mod config;

@@ -9,7 +9,7 @@ use crate::load::{Load, LoadSpec};
 use crate::params::{PlantParams, Uncertainty};
 use crate::plant::{Plant, State};
 use crate::reference::{Reference, ReferenceSpec, Waveform};
-use crate::sim::{self, Bus, Metrics, SensorNoise, Timing, TraceRow};
+use crate::sim::{self, Metrics, SensorNoise, SignalPath, Timing, TraceRow};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -228,7 +228,7 @@ impl Scenario {
         let mut estimator = Estimator::new(self.model, r.estimator, self.timing.dt_s);
         let codec =
             Codec::new(self.can).map_err(|e| ScenarioError::Invalid(format!("can: {e}")))?;
-        let mut bus = Bus::new(codec, self.sensors);
+        let mut bus = SignalPath::new(codec, self.sensors);
         let mut reference =
             Reference::new(&self.reference).map_err(|e| ScenarioError::Invalid(e.to_string()))?;
         reference.start(i.x1_m, 0.0);

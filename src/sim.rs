@@ -26,9 +26,10 @@ impl Default for SensorNoise {
     }
 }
 
-/// The bus between plant and controller: sensor values and the valve command pass through the
-/// CAN codec, so their quantisation and range limits are the real ones.
-pub struct Bus {
+/// The signal path between plant and controller (not a bus: no frames, no timing): sensor
+/// values (with their noise) and the valve command pass through the CAN codec, so their
+/// quantisation and range limits are the real ones.
+pub struct SignalPath {
     codec: Codec,
     noise: SensorNoise,
     rng: SmallRng,
@@ -37,7 +38,7 @@ pub struct Bus {
     last: SensorSample,
 }
 
-impl Bus {
+impl SignalPath {
     pub fn new(codec: Codec, noise: SensorNoise) -> Self {
         Self {
             codec,
@@ -146,7 +147,7 @@ pub fn run<C: Controller>(
     plant: &mut Plant,
     controller: &mut C,
     estimator: &mut Estimator,
-    bus: &mut Bus,
+    bus: &mut SignalPath,
     timing: Timing,
     duration_s: f64,
     mut demand: impl FnMut(f64) -> Demand,

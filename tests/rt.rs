@@ -1,4 +1,4 @@
-//! Integration tests of ehsd::rt and ehsd::canbus on the real kernel.
+//! Integration tests of ehsd::rt and ehsd::can_socket on the real kernel.
 //!
 //! No timing asserts: only orderings that cannot flake (never early, grid spacing, counts
 //! that a deliberate overrun forces). The host has no CAN; the vcan0 round trip runs only
@@ -9,7 +9,7 @@ use std::path::Path;
 use std::sync::atomic::Ordering;
 use std::thread;
 
-use ehsd::canbus::{CanBus, CanBusError, RawFrame, SendOutcome, CAN_EFF_FLAG};
+use ehsd::can_socket::{CanBus, CanBusError, RawFrame, SendOutcome, CAN_EFF_FLAG};
 use ehsd::rt::{self, Periodic, RtConfig, RtError, RtPolicy, SchedPolicy};
 
 // Counts allocations made inside `assert_no_alloc` (warn mode), in debug and release builds.

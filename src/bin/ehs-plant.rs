@@ -14,7 +14,7 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use ehsd::can::{
     CanProtocol, Codec, Decoded, FrameKind, Reject, RxValidator, ValveMode, ValveSetpoint,
 };
-use ehsd::canbus::CanBus;
+use ehsd::can_socket::CanBus;
 use ehsd::cli::{self, Failure};
 use ehsd::load::{Load, LoadSpec};
 use ehsd::params::{PlantParams, Uncertainty};
@@ -374,7 +374,7 @@ fn serve(a: &RunArgs, cfg: RigConfig, plant: Plant) -> anyhow::Result<ExitCode> 
             break;
         }
         while let Some(f) = rig.pop_due(now) {
-            if !matches!(bus.send_raw(&f), Ok(ehsd::canbus::SendOutcome::Sent)) {
+            if !matches!(bus.send_raw(&f), Ok(ehsd::can_socket::SendOutcome::Sent)) {
                 tx_failed += 1;
             }
         }

@@ -6,7 +6,7 @@
 use serde::Serialize;
 
 use crate::can::{Codec, Decoded, RawFrame, Reject, ValveSetpoint};
-use crate::canbus::{CanBus, CanBusError, CanStats, SendOutcome};
+use crate::can_socket::{CanBus, CanBusError, CanStats, SendOutcome};
 use crate::load::Load;
 use crate::plant::{Plant, State};
 use crate::rig::{CommandSource, FaultConfig, Pacing, Rig, RigConfig};

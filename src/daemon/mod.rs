@@ -27,7 +27,7 @@ use std::sync::Arc;
 use serde::Serialize;
 
 use crate::can::{Codec, FrameKind, Reject};
-use crate::canbus::SendOutcome;
+use crate::can_socket::SendOutcome;
 use crate::rt::{self, monotonic_now, Periodic, RtReport};
 
 use crate::config::{AxisConfig, BusKind, OnFault, Pacing};
@@ -776,7 +776,7 @@ mod tests {
         fn recv(&mut self) -> Option<crate::can::RawFrame> {
             self.sim.recv()
         }
-        fn send(&mut self, f: &crate::can::RawFrame) -> crate::canbus::SendOutcome {
+        fn send(&mut self, f: &crate::can::RawFrame) -> crate::can_socket::SendOutcome {
             let r = self.sim.send(f);
             if f.id == self.sync_id {
                 self.sim.advance(1e-3);

@@ -33,7 +33,7 @@ use crate::can::{
 };
 use crate::estimator::SensorSample;
 use crate::plant::Plant;
-use crate::sim::{Bus, SensorNoise};
+use crate::sim::{SensorNoise, SignalPath};
 
 /// Default sample period: 1 ms (1 kHz).
 pub const DEFAULT_PERIOD_NS: u64 = 1_000_000;
@@ -88,7 +88,7 @@ pub struct RigConfig {
     /// requires centre (0 %, the default); another value only lets a test tell it from a 0 %
     /// command.
     pub fail_safe_pct: f64,
-    /// Gaussian sensor noise and its seed (the same generator as `crate::sim::Bus`).
+    /// Gaussian sensor noise and its seed (the same generator as `crate::sim::SignalPath`).
     pub noise: SensorNoise,
     pub faults: FaultConfig,
     /// Lockstep only: publish y(t0) on the first SYNC frame instead of at start, so the plant can
@@ -186,7 +186,7 @@ pub struct Rig {
     codec: Codec,
     rx: RxValidator,
     plant: Plant,
-    bus: Bus,
+    signals: SignalPath,
     /// Time the plant state refers to (CLOCK_MONOTONIC ns); unused in lockstep.
     t_ns: u64,
     applied_v: f64,
@@ -242,7 +242,7 @@ impl Rig {
         let mut rig = Self {
             codec,
             rx: RxValidator::new(codec),
-            bus: Bus::new(codec, cfg.noise),
+            signals: SignalPath::new(codec, cfg.noise),
             plant,
             t_ns: now_ns,
             applied_v: codec.v_from_pct(cfg.fail_safe_pct),
@@ -483,7 +483,7 @@ impl Rig {
                 frozen
             }
             _ => {
-                let s = (self.bus.read(&values), values.p_s_pa);
+                let s = (self.signals.read(&values), values.p_s_pa);
                 if freeze {
                     self.frozen = Some(s);
                     self.fc.frozen_samples += 1;

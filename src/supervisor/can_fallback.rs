@@ -8,7 +8,7 @@
 //! ([`CounterFollower`]): its first frame is "in order" after the daemon's last one.
 
 use crate::can::{next_counter, CanProtocol, Codec, FrameKind, RawFrame, ValveMode, ValveSetpoint};
-use crate::canbus::{CanBus, CanBusError, SendOutcome};
+use crate::can_socket::{CanBus, CanBusError, SendOutcome};
 
 /// Alive counter of the valve frames on the bus, followed so our frames continue it.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
