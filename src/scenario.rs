@@ -228,7 +228,7 @@ impl Scenario {
         let mut estimator = Estimator::new(self.model, r.estimator, self.timing.dt_s);
         let codec =
             Codec::new(self.can).map_err(|e| ScenarioError::Invalid(format!("can: {e}")))?;
-        let mut bus = SignalPath::new(codec, self.sensors);
+        let mut signals = SignalPath::new(codec, self.sensors);
         let mut reference =
             Reference::new(&self.reference).map_err(|e| ScenarioError::Invalid(e.to_string()))?;
         reference.start(i.x1_m, 0.0);
@@ -237,7 +237,7 @@ impl Scenario {
             &mut plant,
             &mut controller,
             &mut estimator,
-            &mut bus,
+            &mut signals,
             timing,
             self.duration_s,
             |t| reference.sample(t),

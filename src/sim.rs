@@ -147,7 +147,7 @@ pub fn run<C: Controller>(
     plant: &mut Plant,
     controller: &mut C,
     estimator: &mut Estimator,
-    bus: &mut SignalPath,
+    signals: &mut SignalPath,
     timing: Timing,
     duration_s: f64,
     mut demand: impl FnMut(f64) -> Demand,
@@ -155,18 +155,18 @@ pub fn run<C: Controller>(
 ) -> Metrics {
     let n = (duration_s / timing.dt_s).round() as u64;
     let steady_from = duration_s - STEADY_WINDOW_S.min(duration_s);
-    let mut last = bus.read(&plant.sensors());
+    let mut last = signals.read(&plant.sensors());
     let (mut sq, mut steady_max, mut umax, mut sat, mut viol) = (0.0, 0.0f64, 0.0f64, 0u64, 0u64);
     let mut done = 0u64;
     let mut diverged = false;
     for k in 0..n {
         let t = k as f64 * timing.dt_s;
-        let now = bus.read(&plant.sensors());
+        let now = signals.read(&plant.sensors());
         let seen = if timing.delay_samples == 0 { now } else { last };
         let m = estimator.estimate(&seen);
         let d = demand(t);
         let Command { u_v, saturated, .. } = controller.step(&m, &d, timing.dt_s);
-        let u_v = bus.command(u_v);
+        let u_v = signals.command(u_v);
         estimator.applied(u_v);
         let sig = *controller.signals();
         let x = plant.state();
