@@ -16,7 +16,7 @@
 //! every corner of the uncertainty box at every rho; `tests::linear_and_free_response_agree`
 //! keeps the two methods honest with each other.
 
-use crate::control::{Controller, Demand, PpcDsc, PpcGains};
+use crate::control::{Controller, Demand, PiGains, PpcDsc, PpcGains};
 use crate::estimator::{self, Estimator, EstimatorTuning, SensorSample};
 use crate::load::Load;
 use crate::params::{PlantParams, Uncertainty};
@@ -100,6 +100,70 @@ pub fn gain_margin(
         return hi;
     }
     largest_stable(lo, hi, 12, stable)
+}
+
+/// Spectral radius of the sampled PI loop of eq. (30) on `truth` (the controller built on
+/// `model`), linearised about a standstill: the plant exactly discretised (ZOH), the position it
+/// acts on measured one sample late (the daemon's bus delay). It uses the measured position, not
+/// the estimator's (one sample ahead): the PI law does not need the estimator, and the check is
+/// then a little conservative.
+///
+/// Loop state (scaled): [plant (3 or 5), last measured x1, ∫e]; with k_i = 0 the integral is
+/// left out (it would be a decoupled eigenvalue of exactly 1).
+pub fn pi_spectral_radius(
+    gains: PiGains,
+    truth: PlantParams,
+    model: PlantParams,
+    dt_s: f64,
+) -> f64 {
+    let plant = DiscretePlant::new(&truth, &model, dt_s);
+    let z = Sizes::of(&model);
+    let np = plant.phi.nrows();
+    let with_integral = gains.ki_per_s2 != 0.0;
+    let n = np + 1 + usize::from(with_integral);
+    // ũ = c·(k_p e + k_i ∫e) in scaled units, e = −x1 measured (y_d = 0); the integral is
+    // updated before it is used (as `Pi::step`): ∫e_{k+1} = ∫e_k + e_k·dt.
+    let c = z.x_m / (model.velocity_gain_mps_per_v() * z.u_v);
+    let (m, i) = (np, np + 1);
+    let mut j = DMatrix::zeros(n, n);
+    for r in 0..np {
+        for col in 0..np {
+            j[(r, col)] = plant.phi[(r, col)];
+        }
+        j[(r, m)] = -plant.gamma[r] * c * (gains.kp_per_s + gains.ki_per_s2 * dt_s);
+        if with_integral {
+            j[(r, i)] = plant.gamma[r] * c * gains.ki_per_s2;
+        }
+    }
+    j[(m, 0)] = 1.0;
+    if with_integral {
+        j[(i, m)] = -dt_s;
+        j[(i, i)] = 1.0;
+    }
+    if !j.iter().all(|v| v.is_finite()) {
+        return f64::INFINITY;
+    }
+    j.complex_eigenvalues().iter().map(|l| l.norm()).fold(0.0, f64::max)
+}
+
+/// Gain margin of the sampled PI loop: the largest factor κ by which k_p and k_i can both be
+/// multiplied before [`pi_spectral_radius`] reaches 1 (0.05..1000; 0 if even 0.05 is unstable).
+pub fn pi_gain_margin(gains: PiGains, truth: PlantParams, model: PlantParams, dt_s: f64) -> f64 {
+    let scaled = |kappa: f64| PiGains {
+        kp_per_s: gains.kp_per_s * kappa,
+        ki_per_s2: gains.ki_per_s2 * kappa,
+    };
+    // Not 0.9999 as for the PPC loop: the integral's own pole sits at about
+    // 1 − (k_i/k_p)·dt (0.99993 for the paper's gains at 1 kHz), whatever κ.
+    let stable = |kappa: f64| pi_spectral_radius(scaled(kappa), truth, model, dt_s) < 1.0 - 1e-9;
+    let (lo, hi) = (0.05f64, 1000.0f64);
+    if !stable(lo) {
+        return 0.0;
+    }
+    if stable(hi) {
+        return hi;
+    }
+    largest_stable(lo, hi, 20, stable)
 }
 
 /// The largest κ in `lo..hi` with `stable(κ)`, by `steps` geometric bisections, given that

@@ -7,6 +7,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::can::CanProtocol;
+use crate::control::design::DesignMode;
 use crate::control::ControllerSpec;
 use crate::estimator::EstimatorTuning;
 use crate::load::{Load, LoadSpec};
@@ -190,6 +191,11 @@ pub enum SimSensors {
     OnSync,
 }
 
+/// Most stack the loop thread may prefault (`rt.prefault_stack_bytes`); its stack is sized for it.
+pub const MAX_PREFAULT_STACK_BYTES: usize = 64 << 20;
+/// Longest `loop.sensor_timeout_ms`.
+pub const MAX_SENSOR_TIMEOUT_MS: f64 = 10_000.0;
+
 /// `[sim]`: the in-process plant behind the simulation bus, and fault injection for tests.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -340,10 +346,19 @@ impl AxisConfig {
 
     /// `[controller] design = "auto"`: the PPC gains and the estimator's process noises
     /// designed for `[model]` at `loop.rate_hz` (src/control/design.rs); unchanged otherwise.
+    /// Then both controllers' gains are checked against the sampled loop's margin, as
+    /// `ehs-ctl gains --set` checks them: PPC gains written by hand (the design proves its own),
+    /// and the PI gains, which `ehs-ctl controller pi` may switch to at any time.
     fn designed(mut self) -> Result<Self, String> {
-        let r = self.controller.resolve(&self.model, self.loop_.dt_s(), &self.estimator)?;
+        let dt_s = self.loop_.dt_s();
+        let r = self.controller.resolve(&self.model, dt_s, &self.estimator)?;
         self.controller = r.spec;
         self.estimator = r.estimator;
+        let c = &self.controller;
+        if c.design == DesignMode::Fixed || !c.ppc_keys.is_empty() {
+            c.check_ppc_margin(&self.model, dt_s)?;
+        }
+        c.check_pi_margin(&self.model, dt_s)?;
         Ok(self)
     }
 
@@ -368,6 +383,11 @@ impl AxisConfig {
 
     /// Checks values serde cannot; every message starts with the field's dotted path.
     pub fn validate(&self) -> Result<(), String> {
+        // First: other keys are checked against the rate.
+        let l = &self.loop_;
+        if !(l.rate_hz.is_finite() && (1.0..=10_000.0).contains(&l.rate_hz)) {
+            return Err(format!("loop.rate_hz must be within 1..=10000 Hz, got {}", l.rate_hz));
+        }
         self.telemetry.validate(self.loop_.rate_hz)?;
         // The other programs' sections of the shared file: --check-config checks them too.
         self.logger.validate()?;
@@ -381,15 +401,23 @@ impl AxisConfig {
                 return Err(format!("rt.fifo_priority must be within 1..=99, got {p}"));
             }
         }
-        let l = &self.loop_;
-        if !(l.rate_hz.is_finite() && (1.0..=10_000.0).contains(&l.rate_hz)) {
-            return Err(format!("loop.rate_hz must be within 1..=10000 Hz, got {}", l.rate_hz));
+        if self.rt.prefault_stack_bytes > MAX_PREFAULT_STACK_BYTES {
+            return Err(format!(
+                "rt.prefault_stack_bytes = {} is more than {MAX_PREFAULT_STACK_BYTES} (64 MiB); \
+                 the loop needs a few hundred KiB (default 262144)",
+                self.rt.prefault_stack_bytes
+            ));
         }
+        // A wait of at least one period, at most 10 s: beyond, the sensor-paced loop would
+        // sit blind for minutes, and the ns deadline arithmetic would overflow.
+        let period_ms = 1e3 / l.rate_hz;
         if l.pacing == Pacing::Sensor
-            && !(l.sensor_timeout_ms.is_finite() && l.sensor_timeout_ms > 0.0)
+            && !(l.sensor_timeout_ms.is_finite()
+                && (period_ms..=MAX_SENSOR_TIMEOUT_MS).contains(&l.sensor_timeout_ms))
         {
             return Err(format!(
-                "loop.sensor_timeout_ms must be positive, got {}",
+                "loop.sensor_timeout_ms must be within one period ({period_ms} ms) ..= \
+                 {MAX_SENSOR_TIMEOUT_MS} ms, got {}",
                 l.sensor_timeout_ms
             ));
         }
@@ -425,6 +453,7 @@ impl AxisConfig {
                 return Err(format!("limits.command_max_v must be positive, got {u}"));
             }
         }
+        self.check_limits_in_can_range()?;
         // After [limits]: the supervisor's band follows them (follow_limits).
         self.supervisor.validate()?;
         self.check_valve_scale()?;
@@ -502,6 +531,36 @@ impl AxisConfig {
                 "limits.command_max_v = {u} V exceeds can.valve_full_scale_v = {fs} V (100 %): \
                  the codec would clamp what the controller believes it sends"
             ));
+        }
+        Ok(())
+    }
+
+    /// A limit the sensor frames cannot carry can never trip: a reading beyond the CAN range is
+    /// refused as `out_of_range` (and ends as a stale fault), never compared with the limit.
+    fn check_limits_in_can_range(&self) -> Result<(), String> {
+        let (l, c) = (&self.limits, &self.can);
+        for (key, v) in [("position_min_m", l.position_min_m), ("position_max_m", l.position_max_m)]
+        {
+            if v.abs() >= c.position_limit_m {
+                return Err(format!(
+                    "limits.{key} = {v} m is outside the position the sensor frame can carry \
+                     (|x| < can.position_limit_m = {} m): it could never trip",
+                    c.position_limit_m
+                ));
+            }
+        }
+        for (key, v) in [
+            ("pressure_max_pa", Some(l.pressure_max_pa)),
+            ("supply_min_pa", l.supply_min_pa),
+            ("supply_max_pa", l.supply_max_pa),
+        ] {
+            if let Some(v) = v.filter(|&v| v >= c.pressure_limit_pa) {
+                return Err(format!(
+                    "limits.{key} = {v} Pa is beyond the pressure the sensor frame can carry \
+                     (< can.pressure_limit_pa = {} Pa): it could never trip",
+                    c.pressure_limit_pa
+                ));
+            }
         }
         Ok(())
     }

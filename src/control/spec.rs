@@ -113,6 +113,45 @@ impl ControllerSpec {
     }
 }
 
+/// Least gain margin of the sampled loop that the gains of either controller must leave, on the
+/// nominal model at the loop rate (src/analysis.rs; docs/control.md, "Sampled-loop stability").
+/// The paper's PPC gains have 0.10 at 1 kHz and diverge on a rig; the daemon's default has 2.1.
+pub const MIN_GAIN_MARGIN: f64 = 1.5;
+
+impl ControllerSpec {
+    /// The PPC gains leave the sampled loop at rho_inf a gain margin of [`MIN_GAIN_MARGIN`] on
+    /// `model` at the period `dt_s`. About 60 ms: before the loop or on the command thread.
+    pub fn check_ppc_margin(&self, model: &PlantParams, dt_s: f64) -> Result<(), String> {
+        let g = self.ppc;
+        let margin = crate::analysis::gain_margin(g, *model, *model, g.rho.rho_inf, dt_s);
+        if margin >= MIN_GAIN_MARGIN {
+            return Ok(());
+        }
+        Err(format!(
+            "controller.ppc: at {:.0} Hz the sampled loop would have a gain margin of {margin:.2} \
+             at rho_inf = {} (at least {MIN_GAIN_MARGIN} required); lower k1..k3",
+            1.0 / dt_s,
+            g.rho.rho_inf
+        ))
+    }
+
+    /// The PI gains leave the sampled loop a gain margin of [`MIN_GAIN_MARGIN`] on `model` at
+    /// the period `dt_s` (`analysis::pi_gain_margin`; well under a millisecond).
+    pub fn check_pi_margin(&self, model: &PlantParams, dt_s: f64) -> Result<(), String> {
+        let margin = crate::analysis::pi_gain_margin(self.pi, *model, *model, dt_s);
+        if margin >= MIN_GAIN_MARGIN {
+            return Ok(());
+        }
+        Err(format!(
+            "controller.pi: kp_per_s = {} and ki_per_s2 = {} at {:.0} Hz would leave the sampled \
+             loop a gain margin of {margin:.2} (at least {MIN_GAIN_MARGIN} required); lower them",
+            self.pi.kp_per_s,
+            self.pi.ki_per_s2,
+            1.0 / dt_s
+        ))
+    }
+}
+
 /// `base` with the keys of `table` laid over it (nested tables merged key by key); unknown keys
 /// are errors naming `section`.
 pub fn overlay<T>(base: &T, table: toml::Table, section: &str) -> Result<T, String>

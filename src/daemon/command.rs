@@ -20,10 +20,9 @@ use serde::Deserialize;
 
 use super::cycle::{Applied, Cycle, LoopCommand};
 use super::heartbeat::Heartbeat;
-use crate::analysis::gain_margin;
 use crate::config::AxisConfig;
 use crate::control::spec::overlay;
-use crate::control::{ControllerKind, ControllerSpec, PpcGains};
+use crate::control::{ControllerKind, ControllerSpec};
 use crate::reference::{Reference, ReferenceSpec};
 use crate::rt::monotonic_now;
 use crate::telemetry::command::{
@@ -31,8 +30,7 @@ use crate::telemetry::command::{
 };
 use crate::telemetry::services::{self, port_err, IpcError, ServiceNames};
 
-/// Least gain margin of the sampled loop that new PPC gains must keep.
-pub const MIN_GAIN_MARGIN: f64 = 1.5;
+pub use crate::control::spec::MIN_GAIN_MARGIN;
 
 /// Slots of each ring (one command is in flight at a time; the rest is margin).
 const RING: usize = 4;
@@ -179,8 +177,10 @@ impl Translator {
             Decoded::Now(cmd) => (Some(cmd), None),
             Decoded::Select(spec) => (Some(self.controller(&spec)), Some(spec)),
             Decoded::Gains(which, spec) => {
-                if which == ControllerKind::Ppc {
-                    self.check_sampled_stability(&spec.ppc)?;
+                // The same margins as the config file's (AxisConfig::validate).
+                match which {
+                    ControllerKind::Ppc => spec.check_ppc_margin(&self.cfg.model, self.dt_s())?,
+                    ControllerKind::Pi => spec.check_pi_margin(&self.cfg.model, self.dt_s())?,
                 }
                 // Gains of the controller not running are stored; they act when it is selected.
                 let cmd = (which == spec.kind).then(|| self.controller(&spec));
@@ -249,22 +249,8 @@ impl Translator {
         LoopCommand::Controller(Box::new(c))
     }
 
-    /// New PPC gains must leave the sampled loop a gain margin of at least
-    /// [`MIN_GAIN_MARGIN`] at rho_inf on the nominal model (src/analysis.rs; docs/control.md,
-    /// "Sampled-loop stability"). The paper's gains have 0.10 at 1 kHz and diverge on a rig;
-    /// the daemon's default has 2.1. Takes about 60 ms, on this thread.
-    fn check_sampled_stability(&self, g: &PpcGains) -> Result<(), String> {
-        let m = self.cfg.model;
-        let margin = gain_margin(*g, m, m, g.rho.rho_inf, self.cfg.loop_.dt_s());
-        if margin >= MIN_GAIN_MARGIN {
-            Ok(())
-        } else {
-            Err(format!(
-                "controller.ppc: at {} Hz the sampled loop would have a gain margin of {margin:.2} \
-                 at rho_inf = {} (at least {MIN_GAIN_MARGIN} required); lower k1..k3",
-                self.cfg.loop_.rate_hz, g.rho.rho_inf
-            ))
-        }
+    fn dt_s(&self) -> f64 {
+        self.cfg.loop_.dt_s()
     }
 }
 
@@ -527,6 +513,7 @@ pub fn serve(cfg: &AxisConfig, mut server: Server, stop: &AtomicBool) -> Result<
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::control::PpcGains;
     use crate::telemetry::command::SOURCE_OPERATOR;
 
     fn translator() -> Translator {
@@ -560,6 +547,15 @@ mod tests {
         assert!(e.contains("gain margin of 0.10"), "{e}");
         // The default gains, sent back unchanged, pass.
         assert!(t.translate(&req(CommandKind::SetGains, 0, "k1 = 100.0")).is_ok());
+    }
+
+    #[test]
+    fn pi_gains_beyond_the_sampled_loop_margin_are_refused() {
+        // kp = 1e12 was answered "ok", then `controller pi` latched pressure_limit.
+        let t = translator();
+        let e = t.translate(&req(CommandKind::SetGains, 1, "kp_per_s = 1e12")).unwrap_err();
+        assert!(e.contains("controller.pi") && e.contains("gain margin"), "{e}");
+        assert!(t.translate(&req(CommandKind::SetGains, 1, "kp_per_s = 100.0")).is_ok());
     }
 
     #[test]

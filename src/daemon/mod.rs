@@ -306,8 +306,12 @@ fn spawn_loop<B: Bus + Send + 'static>(
 ) -> Result<Status, RunError> {
     let cfg = cfg.clone();
     let opts = opts.clone();
+    // The stack holds what the loop prefaults (rt.prefault_stack_bytes) and 1 MiB more for
+    // the loop itself; a prefault beyond the default 2 MiB stack overflowed it (exit 134).
+    let stack_bytes = (cfg.rt.prefault_stack_bytes + (1 << 20)).max(2 << 20);
     let handle = std::thread::Builder::new()
         .name("ehsd-rt".into())
+        .stack_size(stack_bytes)
         .spawn(move || {
             let r = run_loop(&cfg, &opts, cycle, bus, mailbox, telemetry, stop);
             // Whatever happened, the command server and notifier must see the loop is gone.

@@ -67,6 +67,15 @@ impl TelemetryConfig {
             if !p.is_absolute() {
                 return Err(format!("telemetry.root_path {}: must be absolute", p.display()));
             }
+            // It may not exist yet (systemd's RuntimeDirectory makes it); what exists of it
+            // must be a directory, or iceoryx2 fails later naming no path.
+            if let Some(f) = p.ancestors().find(|a| a.exists()).filter(|a| !a.is_dir()) {
+                return Err(format!(
+                    "telemetry.root_path {}: {} is not a directory",
+                    p.display(),
+                    f.display()
+                ));
+            }
         }
         Ok(())
     }

@@ -196,7 +196,21 @@ pub fn create_node(name: &str, opts: &IpcOptions) -> Result<Node<ipc::Service>, 
         .config(&cfg)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
-        .map_err(|e| IpcError::Node(format!("{e:?}")))?;
+        .map_err(|e| {
+            // iceoryx2 names no path: say which root it was given (telemetry.root_path or
+            // EHSD_IPC_ROOT), the usual cause being one that is not a writable directory.
+            let root = opts.root_path.as_ref().map_or_else(
+                || "iceoryx2's default root".to_string(),
+                |r| {
+                    format!(
+                        "root {} (telemetry.root_path or {})",
+                        r.display(),
+                        super::config::ROOT_ENV
+                    )
+                },
+            );
+            IpcError::Node(format!("{e:?} under {root}"))
+        })?;
     Ok(node)
 }
 
