@@ -236,10 +236,13 @@ impl Cycle {
     pub fn on_frame(&mut self, f: &RawFrame) {
         match self.rx.accept(f) {
             Ok(Decoded::Position(p)) => {
-                self.timing.on_position(p.counter);
+                self.timing.on_position(p.counter, p.position_m);
                 self.pos = Some(Held { sample: p, cycle: self.cycle });
             }
-            Ok(Decoded::Pressure(p)) => self.pres = Some(Held { sample: p, cycle: self.cycle }),
+            Ok(Decoded::Pressure(p)) => {
+                self.timing.on_pressure(p.counter, p.p_a_pa, p.p_b_pa);
+                self.pres = Some(Held { sample: p, cycle: self.cycle });
+            }
             Ok(_) => self.counters.other_frames += 1,
             Err(_) => {}
         }
