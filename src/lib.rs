@@ -25,6 +25,7 @@ pub mod plant;
 pub mod plot;
 pub mod ppc;
 pub mod reference;
+pub mod replay;
 pub mod report;
 pub mod rig;
 // The only module with `unsafe` (each block with a `SAFETY:` comment): the OS calls.

@@ -38,6 +38,19 @@ enum Command {
     /// Robustness campaign: draw cylinders from the issue-9 envelope, design gains for each,
     /// run both paper demands with the paper's uncertainty on top, print the distribution.
     Campaign(CampaignArgs),
+    /// Replay a logged sim-bus run (an ehs-logger MCAP file) through the daemon's own cycle
+    /// and compare every logged valve command bit for bit: "replay: N cycles, identical", or
+    /// the first differing cycle with both values (exit 1).
+    Replay(ReplayArgs),
+}
+
+#[derive(Args, Debug)]
+struct ReplayArgs {
+    /// The ehs-logger MCAP file of the run (from the daemon's first cycle, without gaps).
+    log: PathBuf,
+    /// The config file the daemon ran with (checked against the log's config_hash).
+    #[arg(long, value_name = "FILE")]
+    config: PathBuf,
 }
 
 #[derive(Args, Debug)]
@@ -176,6 +189,7 @@ fn main() -> ExitCode {
         Command::Run(a) => run(a),
         Command::Design(a) => design(a),
         Command::Campaign(a) => campaign(a),
+        Command::Replay(a) => replay(a),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,
@@ -260,6 +274,34 @@ fn load(path: &Path, duration: Option<f64>) -> Result<Scenario, Failure> {
         s.duration_s = d;
     }
     Ok(s)
+}
+
+fn replay(a: ReplayArgs) -> Result<(), Failure> {
+    use ehsd::replay::{config_hashes, logged_cycles, replay, Outcome};
+    let usage = |e: String| Failure { code: 2, error: anyhow::anyhow!(e) };
+    let bytes =
+        std::fs::read(&a.config).map_err(|e| usage(format!("{}: {e}", a.config.display())))?;
+    let cfg = ehsd::config::AxisConfig::from_file(&a.config).map_err(|e| usage(e.to_string()))?;
+    let log = ehsd::logger::read::read_mcap(&a.log).map_err(usage)?;
+    let hash = ehsd::daemon::publish::config_hash(&bytes);
+    let hashes = config_hashes(&log);
+    if !hashes.is_empty() && hashes != [hash] {
+        return Err(usage(format!(
+            "{}: the log ran config_hash {hashes:x?}, {} hashes to {hash:#x}",
+            a.log.display(),
+            a.config.display()
+        )));
+    }
+    let cycles = logged_cycles(&log).map_err(|e| usage(format!("{}: {e}", a.log.display())))?;
+    let outcome = replay(&cfg, &cycles).map_err(|e| usage(format!("{}: {e}", a.log.display())))?;
+    println!("{}", outcome.line());
+    match outcome {
+        Outcome::Identical { .. } => Ok(()),
+        Outcome::Differs { .. } => Err(Failure {
+            code: 1,
+            error: anyhow::anyhow!("{}: the replay differs from the log", a.log.display()),
+        }),
+    }
 }
 
 fn run(a: RunArgs) -> Result<(), Failure> {
