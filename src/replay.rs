@@ -1,32 +1,42 @@
 //! Deterministic replay of a logged sim-bus run (`ehs-sim replay LOG.mcap`, issue 11 item 1).
 //!
 //! On the simulation bus everything the loop receives is a function of the config, the
-//! pacer's periods and the valve commands: the plant runs the elapsed grid periods under the
-//! last command, its free-running sensors queue one sample per period (or answer SYNC), and
-//! the codec, the validator, the estimator and the controller are pure. The telemetry log
-//! holds the periods (`period` of every sample, where a stall shows as a jump) and every
-//! command the loop sent (`u_v`). So the replay rebuilds the sim bus and the very same
-//! [`Cycle`] from the config, runs each logged cycle as the run loop does (advance the plant
-//! by the periods since the previous cycle, optional SYNC, drain at most
-//! [`MAX_FRAMES_PER_CYCLE`] frames, finish, send), and compares every logged command, state
-//! and fault word bit for bit with the one it computes. A stall pattern of a real run thus
-//! becomes an offline input: replayed, bisected and kept as a regression test.
+//! pacer's periods, the operator's commands and the valve commands: the plant runs the elapsed
+//! grid periods under the last valve command, its free-running sensors queue one sample per
+//! period (or answer SYNC), and the codec, the validator, the estimator and the controller are
+//! pure. The log holds the periods (`period` of every telemetry sample, where a stall shows as
+//! a jump), every operator command (below) and every valve command the loop sent (`u_v`). So
+//! the replay rebuilds the sim bus and the very same [`Cycle`] from the config, runs each
+//! logged cycle as the run loop does (advance the plant by the periods since the previous
+//! cycle, optional SYNC, drain at most [`MAX_FRAMES_PER_CYCLE`] frames, finish, send), and
+//! compares every logged valve command, state and fault word bit for bit with the one it
+//! computes. A stall pattern of a real run thus becomes an offline input: replayed, bisected
+//! and kept as a regression test.
 //!
 //! The replay imports `daemon::cycle` and `daemon::bus` (otherwise only `bin/ehsd.rs` does):
 //! it must be the daemon's own per-cycle code, not a copy.
 //!
+//! Operator and supervisor commands: the daemon's command thread republishes every request it
+//! answered `Ok` with the telemetry cycle from which it acts (`CommandRecord`, logged on
+//! `/ehsd/<instance>/commands`); the replay translates each with the daemon's own
+//! [`Translator`] (same validation, same controller and reference built from the config) and
+//! applies it to the cycle between the same two cycles as the loop did.
+//!
 //! Not replayable (refused with the reason): sensor pacing (the sim bus then runs on its own
 //! wall clock), a log that does not start at the first cycle or has lost samples, a config
-//! other than the one that ran (the status samples' `config_hash`). Operator commands are not
-//! in the log yet: a run with commands is replayed up to the first cycle they changed, which
-//! the replay reports as the first difference (docs/ehs-sim.md, "replay").
+//! other than the one that ran (the status samples' `config_hash`), a command the replay's
+//! translator refuses (a reference file that changed or is gone). What depends on another
+//! process's timing is not in the inputs: a `supervisor_lost` fault (heartbeats) shows as a
+//! difference at its cycle (docs/ehs-sim.md, "replay").
 
 use crate::can::Codec;
 use crate::config::{AxisConfig, BusKind, Pacing};
 use crate::daemon::bus::{Bus, SimBus};
+use crate::daemon::command::Translator;
 use crate::daemon::cycle::Cycle;
 use crate::daemon::MAX_FRAMES_PER_CYCLE;
 use crate::logger::read::LogContents;
+use crate::telemetry::command::CommandRecord;
 use crate::telemetry::sample::field_index;
 
 /// What the log says one cycle did.
@@ -112,8 +122,24 @@ pub fn config_hashes(log: &LogContents) -> Vec<u64> {
     v
 }
 
-/// Replays `cycles` with the daemon's own cycle over a fresh sim bus built from `cfg`.
-pub fn replay(cfg: &AxisConfig, cycles: &[LoggedCycle]) -> Result<Outcome, String> {
+/// The commands of a log, in the order the daemon acted on them.
+pub fn logged_commands(log: &LogContents) -> Result<Vec<CommandRecord>, String> {
+    let mut v = log
+        .commands
+        .iter()
+        .map(crate::logger::command_json::decode_command)
+        .collect::<Result<Vec<_>, _>>()?;
+    v.sort_by_key(|c| c.cycle); // stable: the daemon's order within a cycle
+    Ok(v)
+}
+
+/// Replays `cycles` with the daemon's own cycle over a fresh sim bus built from `cfg`, with
+/// `commands` applied before the cycle each names.
+pub fn replay(
+    cfg: &AxisConfig,
+    cycles: &[LoggedCycle],
+    commands: &[CommandRecord],
+) -> Result<Outcome, String> {
     if cfg.bus.kind != BusKind::Sim {
         return Err("only sim-bus runs can be replayed (bus.kind = \"sim\")".into());
     }
@@ -125,8 +151,24 @@ pub fn replay(cfg: &AxisConfig, cycles: &[LoggedCycle]) -> Result<Outcome, Strin
     let dt_s = cfg.loop_.dt_s();
     let mut bus = SimBus::new(&cfg.sim, codec)?.with_sensor_period(dt_s);
     let sync = cycle.sync_frame();
+    let mut translator = Translator::new(cfg);
+    let mut pending = commands.iter().peekable();
     let mut prev: Option<u64> = None;
     for (n, at) in cycles.iter().enumerate() {
+        // The loop applied them after the cycle before (`LoopMailbox::serve`).
+        while let Some(c) = pending.next_if(|c| c.cycle <= at.cycle) {
+            let kind = c.request.command_kind().map_or("unknown", |k| k.name());
+            let (cmd, spec) = translator
+                .translate(&c.request)
+                .map_err(|e| format!("the {kind} command before cycle {}: {e}", c.cycle))?;
+            let ok = match cmd {
+                Some(cmd) => cycle.apply(cmd).ok,
+                None => true, // gains stored for the controller not running
+            };
+            if let (true, Some(s)) = (ok, spec) {
+                translator.adopt(s);
+            }
+        }
         let periods = prev.map_or(1, |p| at.period.saturating_sub(p));
         prev = Some(at.period);
         bus.advance(periods as f64 * dt_s);

@@ -9,7 +9,7 @@ use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use ehsd::config::AxisConfig;
-use ehsd::replay::{logged_cycles, replay, Outcome};
+use ehsd::replay::{logged_commands, logged_cycles, replay, Outcome};
 use ehsd::telemetry::sample::field_index;
 use logger_common::*;
 use nix::sys::signal::{kill, Signal};
@@ -17,13 +17,26 @@ use nix::unistd::Pid;
 
 const EHSD: &str = env!("CARGO_BIN_EXE_ehsd");
 const EHS_SIM: &str = env!("CARGO_BIN_EXE_ehs-sim");
+const EHS_CTL: &str = env!("CARGO_BIN_EXE_ehs-ctl");
+
+/// Operator commands sent during the run, one per stall train (from the 3rd on): stored PI
+/// gains, a switch to PI and back, PPC gains, a new reference, hold and release.
+const COMMANDS: &[&[&str]] = &[
+    &["gains", "pi", "--set", "kp_per_s=120"],
+    &["controller", "pi"],
+    &["controller", "ppc"],
+    &["gains", "ppc", "--set", "k1=90"],
+    &["reference", "--kind", "sine", "--amplitude-m", "0.004", "--frequency-hz", "0.5"],
+    &["hold"],
+    &["release"],
+];
 const DAEMON: &str =
     "[bus]\nkind = \"sim\"\n[rt]\npolicy = \"best_effort\"\n[safety]\nstart_enabled = true\n";
 
 /// Runs ehsd for `secs` with the logger recording, SIGSTOPs the daemon for 2–9 ms in trains
-/// of one to five stalls every 250 ms, and returns the setup (the log is in it) and the
-/// daemon's exit code.
-fn stalled_run(tag: &str, secs: f64) -> (Setup, i32) {
+/// of one to five stalls every 250 ms, with `commands` sent between the trains, and returns
+/// the setup (the log is in it) and the daemon's exit code.
+fn stalled_run(tag: &str, secs: f64, commands: &[&[&str]]) -> (Setup, i32) {
     let setup = Setup::with_daemon(tag, "flush_ms = 200", DAEMON);
     let logger = setup.start_logger(&[], 0, "mcap");
     let mut d = Command::new(EHSD)
@@ -46,6 +59,12 @@ fn stalled_run(tag: &str, secs: f64) -> (Setup, i32) {
             let _ = kill(pid, Signal::SIGCONT);
             std::thread::sleep(Duration::from_micros(1500));
         }
+        if let Some(args) = n.checked_sub(2).and_then(|i| commands.get(i as usize)) {
+            let o = Command::new(EHS_CTL).arg("--config").arg(&setup.config).args(*args).output();
+            let o = o.unwrap();
+            let text = String::from_utf8_lossy(&o.stdout).into_owned();
+            assert_eq!(o.status.code(), Some(0), "ehs-ctl {args:?}: {text}");
+        }
         n += 1;
         std::thread::sleep(Duration::from_millis(250));
     }
@@ -58,7 +77,7 @@ fn stalled_run(tag: &str, secs: f64) -> (Setup, i32) {
 
 #[test]
 fn a_run_with_injected_stalls_replays_identically_and_a_changed_command_is_found() {
-    let (setup, _) = stalled_run("replay", 6.0);
+    let (setup, _) = stalled_run("replay", 6.0, COMMANDS);
     let files = setup.files("mcap");
     assert_eq!(files.len(), 1);
     let log = read(&files[0]);
@@ -69,6 +88,10 @@ fn a_run_with_injected_stalls_replays_identically_and_a_changed_command_is_found
     assert!(jumps.iter().filter(|&&j| j >= 3).count() >= 5, "too few stalls: {missed} missed");
     let enabled = cycles.iter().filter(|c| c.state == 2).count();
     assert!(enabled > 3000, "{enabled} enabled cycles");
+    // Every command is in the log with the cycle it acted from.
+    let commands = logged_commands(&log).unwrap();
+    assert_eq!(commands.len(), COMMANDS.len(), "{:?}", log.commands);
+    assert!(commands.windows(2).all(|w| w[0].cycle < w[1].cycle));
 
     // The CLI: every logged command reproduced.
     let o = Command::new(EHS_SIM)
@@ -88,18 +111,24 @@ fn a_run_with_injected_stalls_replays_identically_and_a_changed_command_is_found
 
     // One command changed in the last bit, in the middle of the run: that cycle is reported.
     let cfg = AxisConfig::from_file(&setup.config).unwrap();
+    // Without the commands the replay parts at the first one.
+    match replay(&cfg, &cycles, &[]).unwrap() {
+        Outcome::Differs { at, .. } => assert!(at.cycle >= commands[0].cycle, "{at:?}"),
+        other => panic!("replayed without its commands as {other:?}"),
+    }
+
     let mut tampered = log;
     let (u, at) = (field_index("u_v").unwrap(), cycles.len() / 2);
     let v = &mut tampered.telemetry[at].1.values[u];
     let logged = f64::from_bits(v.to_bits() ^ 1);
     *v = logged;
     let t = logged_cycles(&tampered).unwrap();
-    match replay(&cfg, &t).unwrap() {
+    match replay(&cfg, &t, &commands).unwrap() {
         Outcome::Differs { at: d, replayed, cycles_identical } => {
             assert_eq!((d.cycle, cycles_identical), (at as u64, at as u64));
             assert_eq!(d.u_v.to_bits(), logged.to_bits());
             assert_eq!(replayed.u_v.to_bits(), cycles[at].u_v.to_bits());
-            let line = replay(&cfg, &t).unwrap().line();
+            let line = replay(&cfg, &t, &commands).unwrap().line();
             assert!(line.starts_with(&format!("replay: cycle {at} ")), "{line}");
         }
         other => panic!("tampered log replayed as {other:?}"),
@@ -108,7 +137,7 @@ fn a_run_with_injected_stalls_replays_identically_and_a_changed_command_is_found
 
 #[test]
 fn replay_refuses_a_config_other_than_the_one_that_ran() {
-    let (setup, _) = stalled_run("replaycfg", 3.0);
+    let (setup, _) = stalled_run("replaycfg", 3.0, &[]);
     let files = setup.files("mcap");
     let other = setup.dir.path().join("other.toml");
     let text = std::fs::read_to_string(&setup.config).unwrap();

@@ -277,7 +277,7 @@ fn load(path: &Path, duration: Option<f64>) -> Result<Scenario, Failure> {
 }
 
 fn replay(a: ReplayArgs) -> Result<(), Failure> {
-    use ehsd::replay::{config_hashes, logged_cycles, replay, Outcome};
+    use ehsd::replay::{config_hashes, logged_commands, logged_cycles, replay, Outcome};
     let usage = |e: String| Failure { code: 2, error: anyhow::anyhow!(e) };
     let bytes =
         std::fs::read(&a.config).map_err(|e| usage(format!("{}: {e}", a.config.display())))?;
@@ -293,7 +293,9 @@ fn replay(a: ReplayArgs) -> Result<(), Failure> {
         )));
     }
     let cycles = logged_cycles(&log).map_err(|e| usage(format!("{}: {e}", a.log.display())))?;
-    let outcome = replay(&cfg, &cycles).map_err(|e| usage(format!("{}: {e}", a.log.display())))?;
+    let commands = logged_commands(&log).map_err(|e| usage(format!("{}: {e}", a.log.display())))?;
+    let outcome =
+        replay(&cfg, &cycles, &commands).map_err(|e| usage(format!("{}: {e}", a.log.display())))?;
     println!("{}", outcome.line());
     match outcome {
         Outcome::Identical { .. } => Ok(()),

@@ -27,7 +27,7 @@ use crate::control::{ControllerKind, ControllerSpec, PpcGains};
 use crate::reference::{Reference, ReferenceSpec};
 use crate::rt::monotonic_now;
 use crate::telemetry::command::{
-    CommandKind, CommandRequest, CommandResponse, CommandResult, COMMAND_VERSION,
+    CommandKind, CommandRecord, CommandRequest, CommandResponse, CommandResult, COMMAND_VERSION,
 };
 use crate::telemetry::services::{self, port_err, IpcError, ServiceNames};
 
@@ -167,6 +167,12 @@ impl Translator {
     /// The controller settings in force (after the accepted commands).
     pub fn spec(&self) -> &ControllerSpec {
         &self.spec
+    }
+
+    /// Adopts the settings of a command the loop applied (or of gains stored for the
+    /// controller not running): what [`Server`] does after the loop's answer; `ehs-sim replay`.
+    pub fn adopt(&mut self, spec: ControllerSpec) {
+        self.spec = spec;
     }
 
     /// Validates `req`. `Ok((cmd, new_spec))`: send `cmd`, and adopt `new_spec` once the loop
@@ -488,6 +494,11 @@ pub fn serve(cfg: &AxisConfig, mut server: Server, stop: &AtomicBool) -> Result<
         .server_builder()
         .create()
         .map_err(|e| port_err(&names.command, e))?;
+    // Every command acted on, for ehs-logger and `ehs-sim replay` (src/replay.rs). Without it
+    // the commands still work; only their record is missing.
+    let log = services::command_log_service(&node, &names)
+        .and_then(|s| s.publisher_builder().create().map_err(|e| port_err(&names.command_log, e)));
+    let log = log.map_err(|e| tracing::warn!("command log not published: {e}")).ok();
     while !stop.load(Ordering::Relaxed) && !server.heartbeat.view().stopped {
         match port.receive() {
             Ok(Some(active)) => {
@@ -501,7 +512,26 @@ pub fn serve(cfg: &AxisConfig, mut server: Server, stop: &AtomicBool) -> Result<
                 };
                 match resp.command_result() {
                     Some(CommandResult::Ok) => {
-                        tracing::info!(command = kind, source = active.source, "{}", resp.message())
+                        tracing::info!(
+                            command = kind,
+                            source = active.source,
+                            "{}",
+                            resp.message()
+                        );
+                        if let Some(log) = log
+                            .as_ref()
+                            .filter(|_| active.command_kind() != Some(CommandKind::Status))
+                        {
+                            let r = CommandRecord {
+                                cycle: resp.cycle,
+                                version: COMMAND_VERSION,
+                                result: resp.result,
+                                request: *active,
+                            };
+                            if let Err(e) = log.send_copy(r) {
+                                tracing::warn!(command = kind, "command log: {e:?}");
+                            }
+                        }
                     }
                     _ => tracing::warn!(
                         command = kind,

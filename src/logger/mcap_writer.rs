@@ -2,7 +2,7 @@
 //!
 //! Channels: `/ehsd/<instance>/telemetry` ([`TelemetrySample`], one per cycle),
 //! `/ehsd/<instance>/status` ([`StatusSample`], 10 Hz) and `/ehsd/<instance>/logger_events`
-//! ([`LoggerEvent`]). `log_time` = `publish_time` = the sample's `time_ns` (CLOCK_MONOTONIC; an event never
+//! ([`LoggerEvent`]), `/ehsd/<instance>/commands` (every [`CommandRecord`] the daemon acted on). `log_time` = `publish_time` = the sample's `time_ns` (CLOCK_MONOTONIC; an event never
 //! earlier than the event before it);
 //! metadata `ehsd.clock` gives the offset to UTC. Chunks are zstd-compressed and finished at
 //! every [`McapLog::flush`] and reach the file at [`McapLog::commit`], so a killed logger leaves
@@ -17,14 +17,16 @@ use std::sync::{Arc, Mutex};
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Compression, WriteOptions, Writer};
 
+use super::command_json::{command_schema, encode_command, COMMAND_SCHEMA_NAME};
 use super::events::{event_schema, LoggerEvent, EVENT_SCHEMA_NAME};
 use super::json::{encode_sample, telemetry_schema, TELEMETRY_SCHEMA_NAME};
 use super::status_json::{encode_status, status_schema, STATUS_SCHEMA_NAME};
+use crate::telemetry::command::CommandRecord;
 use crate::telemetry::{StatusSample, TelemetrySample};
 
 /// Topic names of one instance.
-pub fn topics(instance: &str) -> [String; 3] {
-    ["telemetry", "status", "logger_events"].map(|t| format!("/ehsd/{instance}/{t}"))
+pub fn topics(instance: &str) -> [String; 4] {
+    ["telemetry", "status", "logger_events", "commands"].map(|t| format!("/ehsd/{instance}/{t}"))
 }
 
 /// The writer's sink: bytes for the file are held in memory until [`Staged::commit`], so the
@@ -143,8 +145,10 @@ pub struct McapLog {
     path: PathBuf,
     writer: Writer<Shared>,
     sink: Shared,
-    channels: [u16; 3],
-    seq: [u32; 3],
+    channels: [u16; 4],
+    seq: [u32; 4],
+    /// `time_ns` of the latest telemetry sample: a command's log time (it carries none).
+    last_sample_ns: u64,
     buf: String,
     messages: u64,
     /// Log time of the last event: events go in log-time order (a reader's requirement) even
@@ -174,8 +178,9 @@ impl McapLog {
             (TELEMETRY_SCHEMA_NAME, telemetry_schema()),
             (STATUS_SCHEMA_NAME, status_schema()),
             (EVENT_SCHEMA_NAME, event_schema()),
+            (COMMAND_SCHEMA_NAME, command_schema()),
         ];
-        let mut channels = [0u16; 3];
+        let mut channels = [0u16; 4];
         for (k, ((name, schema), topic)) in schemas.iter().zip(topics(instance)).enumerate() {
             let data = serde_json::to_vec(schema).expect("schema serialises");
             let sid = writer.add_schema(name, "jsonschema", &data).map_err(|e| err(&e))?;
@@ -197,7 +202,8 @@ impl McapLog {
             path: path.to_path_buf(),
             writer,
             channels,
-            seq: [0; 3],
+            seq: [0; 4],
+            last_sample_ns: 0,
             buf: String::with_capacity(2048),
             messages: 0,
             last_event_ns: 0,
@@ -237,6 +243,7 @@ impl McapLog {
     pub fn telemetry(&mut self, s: &TelemetrySample) -> Result<(), String> {
         let mut buf = std::mem::take(&mut self.buf);
         encode_sample(s, &mut buf);
+        self.last_sample_ns = self.last_sample_ns.max(s.time_ns);
         let r = self.write(0, s.time_ns, buf.as_bytes());
         self.buf = buf;
         r
@@ -245,6 +252,13 @@ impl McapLog {
     pub fn status(&mut self, s: &StatusSample) -> Result<(), String> {
         let data = serde_json::to_vec(&encode_status(s)).expect("status serialises");
         self.write(1, s.time_ns, &data)
+    }
+
+    /// A command the daemon acted on; its log time is the latest telemetry sample's (a
+    /// record carries no time of its own).
+    pub fn command(&mut self, c: &CommandRecord) -> Result<(), String> {
+        let data = serde_json::to_vec(&encode_command(c)).expect("command serialises");
+        self.write(3, self.last_sample_ns, &data)
     }
 
     pub fn event(&mut self, e: &LoggerEvent) -> Result<(), String> {

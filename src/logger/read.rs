@@ -17,6 +17,8 @@ pub struct LogContents {
     pub telemetry: Vec<(u64, Decoded)>,
     pub status: Vec<Value>,
     pub events: Vec<Value>,
+    /// Commands the daemon acted on (`/commands`, [`super::command_json`]), in file order.
+    pub commands: Vec<Value>,
     /// The file ends with a summary section holding statistics and a chunk index (a clean close).
     pub indexed: bool,
     /// Message count in the summary's statistics (if indexed).
@@ -128,6 +130,8 @@ fn read_inner(buf: &[u8]) -> Result<(LogContents, Option<mcap::McapError>), Stri
             let v: Value = serde_json::from_slice(&data).map_err(|e| bad(e.to_string()))?;
             if topic.ends_with("/logger_events") {
                 out.events.push(v);
+            } else if topic.ends_with("/commands") {
+                out.commands.push(v);
             } else {
                 out.status.push(v);
             }
@@ -311,7 +315,7 @@ fn check_summary(buf: &[u8], l: &LogContents) -> Result<(), String> {
             return Err(format!("chunk index entry for byte {at} does not point at a chunk"));
         }
     }
-    let read = (l.telemetry.len() + l.status.len() + l.events.len()) as u64;
+    let read = (l.telemetry.len() + l.status.len() + l.events.len() + l.commands.len()) as u64;
     if stats.message_count != read {
         return Err(format!(
             "the statistics count {} messages, the file holds {read}",

@@ -11,6 +11,7 @@ use super::gaps::{GapDetector, Step};
 use super::mcap_writer::{ClockInfo, McapLog};
 use super::resume::{self, Mark, Point};
 use super::rotate::{free_stem, RotatePolicy};
+use crate::telemetry::command::CommandRecord;
 use crate::telemetry::{StatusSample, TelemetrySample};
 
 /// Counts of what was written.
@@ -21,6 +22,8 @@ pub struct RecorderStats {
     /// Of those, from the history handed over at connect.
     pub history_samples: u64,
     pub status_samples: u64,
+    /// Commands the daemon acted on (`/ehsd/<instance>/commands`).
+    pub commands: u64,
     pub gaps: u64,
     pub lost_samples: u64,
     pub restarts: u64,
@@ -240,6 +243,15 @@ impl Recorder {
         self.stats.status_samples += 1;
         match &mut self.files().mcap {
             Some(m) => m.status(s),
+            None => Ok(()),
+        }
+    }
+
+    /// Records one command the daemon acted on (MCAP only).
+    pub fn command(&mut self, c: &CommandRecord) -> Result<(), String> {
+        self.stats.commands += 1;
+        match &mut self.files().mcap {
+            Some(m) => m.command(c),
             None => Ok(()),
         }
     }

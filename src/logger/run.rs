@@ -15,6 +15,7 @@ use super::config::LoggerConfig;
 use super::recorder::{Recorder, RecorderStats};
 use crate::histogram::{HistSummary, LogHistogram};
 use crate::rt::monotonic_now;
+use crate::telemetry::command::CommandRecord;
 use crate::telemetry::services::{self, port_err, IpcOptions, ServiceNames, TELEMETRY_BUFFER};
 use crate::telemetry::{StatusSample, TelemetrySample};
 
@@ -52,6 +53,8 @@ enum Msg {
     Telemetry(TelemetrySample, bool),
     /// Boxed: 10 Hz, and it keeps the queue's slots at the telemetry sample's size.
     Status(Box<StatusSample>),
+    /// A command the daemon acted on (rare).
+    Command(Box<CommandRecord>),
 }
 
 fn writer_thread(
@@ -66,6 +69,7 @@ fn writer_thread(
         match rx.recv_timeout(wait) {
             Ok(Msg::Telemetry(s, history)) => rec.telemetry(&s, history)?,
             Ok(Msg::Status(s)) => rec.status(&s)?,
+            Ok(Msg::Command(c)) => rec.command(&c)?,
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => return Ok((rec, monotonic_now())),
         }
@@ -95,6 +99,11 @@ pub fn run(settings: &RunSettings, stop: &AtomicBool) -> Result<RunSummary, Stri
         .map_err(|e| port_err(&names.telemetry, e).to_string())?;
     let status_sub =
         sta.subscriber_builder().create().map_err(|e| port_err(&names.status, e).to_string())?;
+    let command_sub = services::command_log_service(&node, &names)
+        .map_err(|e| e.to_string())?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| port_err(&names.command_log, e).to_string())?;
 
     let rec = Recorder::open(cfg, &settings.instance, connect_ns)?;
     let (tx, rx) = mpsc::sync_channel::<Msg>(cfg.queue_samples);
@@ -142,6 +151,10 @@ pub fn run(settings: &RunSettings, stop: &AtomicBool) -> Result<RunSummary, Stri
         }
         while let Ok(Some(s)) = status_sub.receive() {
             let _ = tx.try_send(Msg::Status(Box::new(*s)));
+        }
+        while let Ok(Some(c)) = command_sub.receive() {
+            // Blocking: a command must not be lost to a full queue (the replay needs it).
+            let _ = tx.send(Msg::Command(Box::new(*c)));
         }
         if done || timed_out || receive_error.is_some() || writer.is_finished() {
             if timed_out && !done {

@@ -156,6 +156,24 @@ impl CommandRequest {
     }
 }
 
+/// A command the daemon acted on, republished by its command thread on
+/// `ehsd/<instance>/command_log` for ehs-logger (and `ehs-sim replay`): the request as received
+/// and the telemetry cycle from which it acts. Only commands answered `Ok` are recorded (a
+/// rejected or late one changed nothing).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("ehsd.CommandRecord.v1")]
+pub struct CommandRecord {
+    /// Telemetry `cycle` of the first sample that ran with the command (the response's
+    /// `cycle`); for gains stored for the controller not running, of the next sample.
+    pub cycle: u64,
+    /// Layout version, [`COMMAND_VERSION`].
+    pub version: u32,
+    /// [`CommandResult`] code of the answer (always `Ok` today).
+    pub result: u32,
+    pub request: CommandRequest,
+}
+
 /// Outcome codes (`CommandResponse::result`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u32)]

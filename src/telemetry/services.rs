@@ -8,7 +8,7 @@ use std::path::Path;
 
 use iceoryx2::prelude::*;
 
-use super::command::{CommandRequest, CommandResponse};
+use super::command::{CommandRecord, CommandRequest, CommandResponse};
 use super::sample::TelemetrySample;
 use super::status::{StatusSample, SupervisorHeartbeat};
 
@@ -56,6 +56,18 @@ pub const STATUS_QOS: PubSubQos = PubSubQos {
     safe_overflow: true,
     subscriber_max_buffer_size: STATUS_BUFFER,
     history_size: 1,
+    subscriber_max_borrowed_samples: 2,
+    max_subscribers: MAX_SUBSCRIBERS,
+    max_publishers: 1,
+    max_nodes: MAX_NODES,
+};
+
+/// Commands the daemon acted on (`CommandRecord`): a late subscriber (a restarted logger) gets
+/// the last 64 at connect.
+pub const COMMAND_LOG_QOS: PubSubQos = PubSubQos {
+    safe_overflow: true,
+    subscriber_max_buffer_size: STATUS_BUFFER,
+    history_size: STATUS_BUFFER,
     subscriber_max_borrowed_samples: 2,
     max_subscribers: MAX_SUBSCRIBERS,
     max_publishers: 1,
@@ -118,6 +130,8 @@ pub struct ServiceNames {
     pub command: String,
     /// The supervisor's 10 Hz [`SupervisorHeartbeat`] (publish-subscribe).
     pub supervisor: String,
+    /// Every command the daemon acted on, [`CommandRecord`] (publish-subscribe).
+    pub command_log: String,
 }
 
 /// Valid instance names: 1–32 of `[A-Za-z0-9_-]` (they become part of file names).
@@ -143,6 +157,7 @@ impl ServiceNames {
             status: n("status"),
             command: n("command"),
             supervisor: n("supervisor"),
+            command_log: n("command_log"),
         })
     }
 }
@@ -230,6 +245,12 @@ pub type TelemetryService = iceoryx2::service::port_factory::publish_subscribe::
 /// Status pub-sub service type.
 pub type StatusService =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, StatusSample, ()>;
+/// Command log pub-sub service type.
+pub type CommandLogService = iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+    ipc::Service,
+    CommandRecord,
+    (),
+>;
 /// Supervisor heartbeat pub-sub service type.
 pub type HeartbeatService = iceoryx2::service::port_factory::publish_subscribe::PortFactory<
     ipc::Service,
@@ -292,6 +313,16 @@ pub fn heartbeat_service(
     pub_sub::<SupervisorHeartbeat>(node, &names.supervisor, &HEARTBEAT_QOS)?
         .open_or_create()
         .map_err(|e| service_err(&names.supervisor, e))
+}
+
+/// Opens (or creates) the command log service.
+pub fn command_log_service(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+) -> Result<CommandLogService, IpcError> {
+    pub_sub::<CommandRecord>(node, &names.command_log, &COMMAND_LOG_QOS)?
+        .open_or_create()
+        .map_err(|e| service_err(&names.command_log, e))
 }
 
 /// Opens (or creates) the command service: one server (the daemon), a few clients.
