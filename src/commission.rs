@@ -8,7 +8,11 @@ use crate::params::PlantParams;
 
 /// The identification experiment's controller and reference (docs/commissioning.md): PI at low
 /// gain, a multisine of 1–25 Hz and at most 7 mm around the middle of `[limits]` (set by
-/// [`experiment_config`]), reached from the position at enable by a 3 s blend.
+/// [`experiment_config`]), reached from the position at enable by a 3 s blend. On top, four
+/// components of 80–305 Hz, 0.2 mm each in the reference: far above the loop's bandwidth, they
+/// move the piston by tens of µm, but around the hydraulic resonance ω_h (50–400 Hz over the
+/// envelope) where the compressibility flow (V_t/4β_e)·ṗ_L is a sizeable share of the piston
+/// flow, which makes β_e observable (`ident::fit_bulk_modulus`).
 pub const EXPERIMENT: &str = r#"
 [controller]
 kind = "pi"
@@ -41,6 +45,22 @@ phase_rad = 5.2
 amplitude_m = 0.0005
 frequency_hz = 25.0
 phase_rad = 6.5
+[[reference.components]]
+amplitude_m = 0.0002
+frequency_hz = 80.0
+phase_rad = 0.4
+[[reference.components]]
+amplitude_m = 0.0002
+frequency_hz = 125.0
+phase_rad = 1.9
+[[reference.components]]
+amplitude_m = 0.0002
+frequency_hz = 195.0
+phase_rad = 3.4
+[[reference.components]]
+amplitude_m = 0.0002
+frequency_hz = 305.0
+phase_rad = 4.9
 "#;
 
 fn parse(text: &str) -> Result<toml::Table, String> {
@@ -78,6 +98,29 @@ pub fn commissioned_config(text: &str, model: &PlantParams) -> Result<String, St
     let ctl = parse("kind = \"ppc\"\ndesign = \"auto\"\n").expect("TOML");
     with.insert("controller".into(), toml::Value::Table(ctl));
     replace(text, with, "the commissioned config")
+}
+
+/// A cylinder of the campaign's envelope (`campaign::Cylinder`, issue 9) as a commissioning
+/// test rig: the axis config for the daemon's sim bus with the truth — the drawn cylinder
+/// with the paper's uncertainty applied (C_d +10 %, β_e +50 %, ρ −10 %, C_tl +20 %, b and K
+/// +50 %) — written in `[sim.plant]` only, and a `[model]` of what a rig engineer types in:
+/// the datasheet geometry and the gauge's p_s; the paper's values for everything else (the
+/// guesses identification replaces). The drawn 1 Hz load is left out: the identification
+/// run assumes none acts. Returns (config text, truth).
+pub fn campaign_config(c: &crate::campaign::Cylinder) -> Result<(String, PlantParams), String> {
+    let truth = c.model().with_uncertainty(&crate::params::Uncertainty::paper());
+    let base = PlantParams { ps_pa: truth.ps_pa, ..PlantParams::nominal() };
+    let head = "[bus]\nkind = \"sim\"\n[rt]\npolicy = \"best_effort\"\n[safety]\n\
+                max_missed_periods = 0\n[reference]\nkind = \"hold_present\"\n[sim]\n\
+                initial_position_m = 0.0\n";
+    let mut t = parse(head)?;
+    t.insert("model".into(), toml::Value::try_from(base).map_err(|e| e.to_string())?);
+    if let Some(toml::Value::Table(sim)) = t.get_mut("sim") {
+        sim.insert("plant".into(), toml::Value::try_from(truth).map_err(|e| e.to_string())?);
+    }
+    let out = toml::to_string(&t).map_err(|e| e.to_string())?;
+    AxisConfig::from_toml(&out).map_err(|e| format!("cylinder {}: {e}", c.index))?;
+    Ok((out, truth))
 }
 
 #[cfg(test)]

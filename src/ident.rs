@@ -12,8 +12,9 @@
 //! - force balance (second row): `A_p p_L = m ẍ + b ẋ + K x + F_c sgn(ẋ) + F_0`.
 //!
 //! `A_p`, `V_t`, `p_s`, `p_r` come from a base model (datasheet geometry, the supply's gauge);
-//! everything else is fitted, except β_e, which this experiment cannot separate from the flow
-//! law's own error (see [`Identified::beta_e_pa`]): the base model's value is kept. Standard deviations are those of least squares with white
+//! everything else is fitted. β_e comes from a second fit of the load-flow equation in the band
+//! above the cut-off (see [`fit_bulk_modulus`]): below it the compressibility flow is a share
+//! (ω/ω_h)² of the piston flow, too small to separate from the flow law's own error. Standard deviations are those of least squares with white
 //! residuals: optimistic for coloured ones, a lower bound. Pure computation: no I/O.
 
 use nalgebra::{DMatrix, DVector};
@@ -37,6 +38,10 @@ pub struct Record {
 
 impl Record {
     /// The stretches `[start, end)` between `breaks`.
+    pub fn stretches(&self) -> Vec<std::ops::Range<usize>> {
+        self.segments()
+    }
+
     fn segments(&self) -> Vec<std::ops::Range<usize>> {
         let mut edges: Vec<usize> =
             self.breaks.iter().copied().filter(|&b| b > 0 && b < self.x_m.len()).collect();
@@ -98,12 +103,20 @@ pub struct Identified {
     pub model: PlantParams,
     /// Flow gain C_d w K_sv / √ρ (m³/s per V per √Pa) and its standard deviation.
     pub flow_gain: (f64, f64),
-    /// The bulk modulus the load-flow equation suggests, if positive. **Not written into
-    /// `model`** (which keeps the base β_e): under a position loop the compressibility flow
-    /// (V_t/4β_e)·ṗ_L is a fraction (ω/ω_h)² of the piston flow, below 1 % for a loop of a few
-    /// Hz against a 300 Hz cylinder, so any 0.1 % mismatch of the flow law moves it by tens of
-    /// percent (measured on the two-chamber plant: +37 % and +108 %; docs/commissioning.md).
+    /// The bulk modulus from the high band of the load-flow equation ([`fit_bulk_modulus`]),
+    /// written into `model` when [`Identified::beta_observable`] holds; `None` when the fit
+    /// gave no positive value (the base β_e is then kept).
     pub beta_e_pa: Option<(f64, f64)>,
+    /// Whether the run excited the compressibility flow enough for β_e (its share of the
+    /// high-band piston flow at least [`MIN_COMPRESSIBILITY_SHARE`] and β_e's standard deviation
+    /// at most 20 %): if not, `model` keeps the base β_e.
+    pub beta_observable: bool,
+    /// RMS of (V_t/4β_e)·ṗ_L over RMS of A_p·ẋ in the high band (above `cutoff_hz`).
+    pub compressibility_share: f64,
+    /// 1 − R² of the high-band flow equation.
+    pub beta_misfit: f64,
+    /// The high band's whole fit (its own valve lag and delay).
+    pub high_band: BulkModulusFit,
     pub ctl_m3ps_pa: (f64, f64),
     pub m_kg: (f64, f64),
     pub b_nspm: (f64, f64),
@@ -132,11 +145,18 @@ pub struct IdentOptions {
     pub trim_s: f64,
     /// Velocity below which Coulomb friction is taken as smoothly switching (m/s).
     pub stiction_velocity_mps: f64,
+    /// The experiment's excitation frequencies (Hz), where β_e's response is measured.
+    pub excitation_hz: &'static [f64],
 }
 
 impl Default for IdentOptions {
     fn default() -> Self {
-        Self { cutoff_hz: 60.0, trim_s: 0.3, stiction_velocity_mps: 1e-3 }
+        Self {
+            cutoff_hz: 60.0,
+            trim_s: 0.3,
+            stiction_velocity_mps: 1e-3,
+            excitation_hz: &EXPERIMENT_HZ,
+        }
     }
 }
 
@@ -317,10 +337,17 @@ pub fn identify(
             return Err(IdentError::Unidentifiable { what, rel: 100.0 * rel(p) });
         }
     }
-    let beta = (c.0 > 0.0).then(|| {
-        let b = base.vt_m3 / (4.0 * c.0);
-        (b, b * c.1 / c.0)
-    });
+    let _ = c; // the low band's V_t/4β_e: not used, see fit_bulk_modulus
+    let mut partial = *base;
+    partial.cd = kq.0 * base.oil_density_kgpm3.sqrt() / (base.w_m * base.ksv_mpv);
+    partial.ctl_m3ps_pa = ctl.0.max(0.0);
+    partial.m_kg = m.0;
+    partial.b_nspm = force.param(1).0.max(0.0);
+    partial.k_npm = force.param(2).0.max(0.0);
+    let hb = fit_bulk_modulus(r, &partial, kq.0, opts);
+    let beta = hb.beta_e_pa;
+    let beta_observable = beta.is_some_and(|b| rel(b) <= 0.2)
+        && hb.compressibility_share >= MIN_COMPRESSIBILITY_SHARE;
 
     let mut model = *base;
     model.cd = kq.0 * base.oil_density_kgpm3.sqrt() / (base.w_m * base.ksv_mpv);
@@ -331,10 +358,17 @@ pub fn identify(
     model.coulomb_n = force.param(3).0.max(0.0);
     model.valve_natural_hz = valve_hz;
     model.valve_damping = zeta;
+    if beta_observable {
+        model.beta_e_pa = beta.expect("observable").0;
+    }
     Ok(Identified {
         model,
         flow_gain: kq,
         beta_e_pa: beta,
+        beta_observable,
+        compressibility_share: hb.compressibility_share,
+        beta_misfit: hb.misfit,
+        high_band: hb.clone(),
         ctl_m3ps_pa: ctl,
         m_kg: m,
         b_nspm: force.param(1),
@@ -348,6 +382,140 @@ pub fn identify(
         force_misfit: force.misfit,
         saturated_fraction: sat,
     })
+}
+
+/// Least sensitivity of the model's high-band response to β_e for β_e to be taken from a run:
+/// the RMS change of ln H over the excitation above `cutoff_hz` when β_e doubles. Below it,
+/// the leakage C_tl (whose pressure pole C_tl·4β_e/V_t may lie above Nyquist) hides the
+/// compressibility flow.
+pub const MIN_COMPRESSIBILITY_SHARE: f64 = 0.05;
+
+/// The excitation frequencies of `commission::EXPERIMENT` (Hz): where the measured response
+/// is taken for β_e (a test in `commission` checks that the two agree).
+pub const EXPERIMENT_HZ: [f64; 10] = [1.0, 2.3, 4.7, 9.1, 15.0, 25.0, 80.0, 125.0, 195.0, 305.0];
+
+/// What the frequency-domain fit for β_e gave.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BulkModulusFit {
+    /// β_e (Pa) and its spread (half the range of β_e whose misfit is within 10 % of the least).
+    pub beta_e_pa: Option<(f64, f64)>,
+    /// RMS change of ln H at the excitation above the cut-off when β_e doubles.
+    pub compressibility_share: f64,
+    /// RMS of |ln(H_measured / H_model)| at the excitation frequencies (0 = perfect).
+    pub misfit: f64,
+    /// The valve lag, damping and delay fitted with it (`None`: ideal).
+    pub valve_natural_hz: Option<f64>,
+    pub valve_damping: f64,
+    /// Samples from the logged command to the flow (whole and fractional).
+    pub delay_samples: f64,
+}
+
+/// β_e grid (Pa), log-spaced 0.1–10 GPa.
+fn beta_grid() -> impl Iterator<Item = f64> {
+    (0..=80).map(|i| 1e8 * 10f64.powf(i as f64 / 40.0))
+}
+
+/// β_e from the command → position response at the excitation frequencies, an output-error
+/// fit in the frequency domain: the measured cross-spectral response
+/// ([`crate::freqresp::measured_response`]) against the linearised eq. (1)
+/// ([`crate::freqresp::linear_response`]) with everything but β_e, the valve's lag and the
+/// delay fixed at the time-domain fit's values; those are chosen by the least
+/// Σ |ln(H_measured/H_model)|² over grids.
+///
+/// Why not the load-flow equation in the time domain: with the paper's leakage the pressure
+/// pole C_tl·4β_e/V_t (about 6000 rad/s) lies above Nyquist, so the pressure answers each held
+/// command within the sample and sampled pressures cannot tell C_tl·p_L from
+/// (V_t/4β_e)·ṗ_L (tried: −40 % and +110 % on known plants). The position, filtered by the
+/// mass, carries it: above the loop's bandwidth x/u depends on β_e through the term
+/// (V_t/4β_e)·m·s³/A_p, tens of percent at 100–300 Hz (`commission::EXPERIMENT`'s components).
+pub fn fit_bulk_modulus(
+    r: &Record,
+    model: &PlantParams,
+    flow_gain: f64,
+    opts: &IdentOptions,
+) -> BulkModulusFit {
+    let freqs: Vec<f64> =
+        opts.excitation_hz.iter().copied().filter(|f| *f < 0.45 / r.dt_s).collect();
+    let measured = crate::freqresp::measured_response(r, &freqs);
+    // The flow gain at the run's pressures: k_q · mean √(p_s − p_r − sgn(u) p_L).
+    let drop = model.supply_drop_pa();
+    let n = r.u_v.len().max(1) as f64;
+    let root = r
+        .u_v
+        .iter()
+        .zip(&r.p_l_pa)
+        .map(|(u, p)| (drop - u.signum() * p).max(0.0).sqrt())
+        .sum::<f64>()
+        / n;
+    let kqv = flow_gain * root;
+    let cost = |m: &PlantParams, delay: f64| -> f64 {
+        measured
+            .iter()
+            .map(|pt| {
+                let h = crate::freqresp::linear_response(m, kqv, delay, r.dt_s, pt.f_hz);
+                (pt.h / h).ln().norm_sqr()
+            })
+            .sum::<f64>()
+    };
+    let mut best: Option<(f64, PlantParams, f64)> = None;
+    let mut by_beta: Vec<(f64, f64)> = Vec::new();
+    for &f_hz in &VALVE_GRID_HZ {
+        let zetas: &[f64] = if f_hz.is_some() { &DAMPING_GRID } else { &[0.7] };
+        for &zeta in zetas {
+            for d4 in 0..=(4 * MAX_DELAY) {
+                let delay = d4 as f64 / 4.0;
+                for beta in beta_grid() {
+                    let m = PlantParams {
+                        beta_e_pa: beta,
+                        valve_natural_hz: f_hz,
+                        valve_damping: zeta,
+                        ..*model
+                    };
+                    let c = cost(&m, delay);
+                    by_beta.push((beta, c));
+                    if best.as_ref().is_none_or(|b| c < b.0) {
+                        best = Some((c, m, delay));
+                    }
+                }
+            }
+        }
+    }
+    let Some((c, m, delay)) = best.filter(|_| !measured.is_empty()) else {
+        return BulkModulusFit {
+            beta_e_pa: None,
+            compressibility_share: 0.0,
+            misfit: f64::INFINITY,
+            valve_natural_hz: model.valve_natural_hz,
+            valve_damping: model.valve_damping,
+            delay_samples: 0.0,
+        };
+    };
+    // Spread: the β_e whose best cost is within 10 % of the least.
+    let (lo, hi) = by_beta
+        .iter()
+        .filter(|(_, cb)| *cb <= 1.1 * c)
+        .fold((m.beta_e_pa, m.beta_e_pa), |(a, b), &(v, _)| (a.min(v), b.max(v)));
+    // Sensitivity: ln H change above the cut-off when β_e doubles.
+    let high: Vec<f64> = measured.iter().map(|p| p.f_hz).filter(|f| *f > opts.cutoff_hz).collect();
+    let m2 = PlantParams { beta_e_pa: 2.0 * m.beta_e_pa, ..m };
+    let sens = (high
+        .iter()
+        .map(|&f| {
+            let a = crate::freqresp::linear_response(&m, kqv, delay, r.dt_s, f);
+            let b = crate::freqresp::linear_response(&m2, kqv, delay, r.dt_s, f);
+            (b / a).ln().norm_sqr()
+        })
+        .sum::<f64>()
+        / high.len().max(1) as f64)
+        .sqrt();
+    BulkModulusFit {
+        beta_e_pa: Some((m.beta_e_pa, 0.5 * (hi - lo))),
+        compressibility_share: sens,
+        misfit: (c / measured.len() as f64).sqrt(),
+        valve_natural_hz: m.valve_natural_hz,
+        valve_damping: m.valve_damping,
+        delay_samples: delay,
+    }
 }
 
 /// A least-squares fit: parameters, their standard deviations, residual.

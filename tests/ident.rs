@@ -5,22 +5,27 @@ use ehsd::ident::{identify, IdentError, IdentOptions, Identified, Record};
 use ehsd::params::PlantParams;
 use ehsd::scenario::Scenario;
 
-/// The identification experiment: PI at low gain around mid-stroke, a multisine of 1–25 Hz plus
-/// the truth in `[plant]`, the paper's nominal model for the controller.
+/// The identification experiment: `commission::EXPERIMENT`'s PI loop and multisine (1–25 Hz
+/// for the motion, 80–320 Hz for β_e) around mid-stroke, its amplitudes scaled by
+/// `amplitude_mm / 2` (2: the experiment's own), the truth in `[plant]`, the paper's nominal
+/// model for the controller.
 fn experiment(truth: &str, amplitude_mm: f64) -> Scenario {
-    let a = amplitude_mm * 1e-3;
-    let comps: String =
-        [(1.0, 1.0), (2.3, 0.8), (4.7, 0.6), (9.1, 0.45), (15.0, 0.35), (25.0, 0.25)]
-            .iter()
-            .enumerate()
-            .map(|(i, (f, s))| {
-                format!(
-                "[[reference.components]]\namplitude_m = {}\nfrequency_hz = {f}\nphase_rad = {}\n",
-                a * s,
-                i as f64 * 1.3
+    let e: toml::Table = toml::from_str(ehsd::commission::EXPERIMENT).unwrap();
+    let scale = amplitude_mm / 2.0;
+    let comps: String = e["reference"]["components"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| {
+            let get = |k: &str| c.get(k).and_then(|v| v.as_float()).unwrap_or(0.0);
+            format!(
+                "[[reference.components]]\namplitude_m = {:e}\nfrequency_hz = {}\nphase_rad = {}\n",
+                get("amplitude_m") * scale,
+                get("frequency_hz"),
+                get("phase_rad")
             )
-            })
-            .collect();
+        })
+        .collect();
     let text = format!(
         "name = \"ident\"\nduration_s = 12.0\n[plant]\n{truth}\n[controller]\nkind = \"pi\"\n\
          [controller.pi]\nkp_per_s = 60.0\nki_per_s2 = 5.0\n[reference]\nkind = \"multisine\"\n\
@@ -69,18 +74,17 @@ fn flow_gain(p: &PlantParams) -> f64 {
     p.cd * p.w_m * p.ksv_mpv / p.oil_density_kgpm3.sqrt()
 }
 
-/// The issue's targets: mass ±20 %, flow gain ±10 %, valve frequency ±25 % (β_e ±30 % is not
-/// met by this experiment: the base value is kept, and the estimate is only reported).
-fn check(id: &Identified, truth: &PlantParams, base: &PlantParams) {
+/// The issue's targets: mass ±20 %, flow gain ±10 %, valve frequency ±25 %, β_e ±30 %.
+fn check(id: &Identified, truth: &PlantParams) {
+    eprintln!(
+        "beta_e {:?} (share {:.3}, misfit {:.3}) against truth {:.3e}",
+        id.beta_e_pa, id.compressibility_share, id.beta_misfit, truth.beta_e_pa
+    );
     within("moving mass", id.model.m_kg, truth.m_kg, 0.2);
     within("flow gain", flow_gain(&id.model), flow_gain(truth), 0.1);
     within("leakage", id.model.ctl_m3ps_pa, truth.ctl_m3ps_pa, 0.2);
-    assert_eq!(id.model.beta_e_pa, base.beta_e_pa, "β_e is not taken from this experiment");
-    eprintln!(
-        "beta_e estimate {:?} against truth {:.3e} (not used)",
-        id.beta_e_pa.map(|b| b.0),
-        truth.beta_e_pa
-    );
+    assert!(id.beta_observable, "β_e observable: {id:#?}");
+    within("bulk modulus", id.model.beta_e_pa, truth.beta_e_pa, 0.3);
     if let Some(f) = truth.valve_natural_hz {
         within("valve natural frequency", id.valve_natural_hz.unwrap_or(f64::INFINITY), f, 0.25);
     }
@@ -101,7 +105,7 @@ fn the_paper_cylinder_with_a_real_valve_is_identified() {
     let r = record(&s, 0.0, 0.0);
     let id = identify(&r, &s.model, &IdentOptions::default()).unwrap();
     eprintln!("{id:#?}");
-    check(&id, &truth_of(&s), &s.model);
+    check(&id, &truth_of(&s));
 }
 
 #[test]
@@ -110,7 +114,7 @@ fn a_heavier_cylinder_with_sensor_noise_is_identified() {
     let r = record(&s, 2e-7, 2e3);
     let id = identify(&r, &s.model, &IdentOptions::default()).unwrap();
     eprintln!("{id:#?}");
-    check(&id, &truth_of(&s), &s.model);
+    check(&id, &truth_of(&s));
 }
 
 #[test]
@@ -119,7 +123,7 @@ fn a_100_hz_valve_is_identified() {
     let r = record(&s, 2e-7, 2e3);
     let id = identify(&r, &s.model, &IdentOptions::default()).unwrap();
     eprintln!("{id:#?}");
-    check(&id, &truth_of(&s), &s.model);
+    check(&id, &truth_of(&s));
 }
 
 #[test]
@@ -150,6 +154,6 @@ fn a_run_cut_by_missed_periods_is_identified_from_its_stretches() {
         r.u_v.push(*u);
     }
     let id = identify(&r, &s.model, &IdentOptions::default()).unwrap();
-    check(&id, &truth_of(&s), &s.model);
+    check(&id, &truth_of(&s));
     within("valve natural frequency", id.valve_natural_hz.unwrap_or(f64::INFINITY), 100.0, 0.25);
 }

@@ -1,0 +1,127 @@
+//! Frequency and time responses for judging an identification (issue 10, the report's plots):
+//! the measured response of command → position at the experiment's frequencies, the
+//! identified model's linearised response (eq. 1 at mid-stroke, p_L ≈ 0), and the identified
+//! plant driven by the logged command. Pure computation (the simulation allocates its output).
+
+use nalgebra::Complex;
+
+use crate::ident::{Identified, Record};
+use crate::load::Load;
+use crate::params::PlantParams;
+use crate::plant::{Plant, State};
+
+/// One point of a frequency response: position per command (m/V) at `f_hz`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ResponsePoint {
+    pub f_hz: f64,
+    pub h: Complex<f64>,
+}
+
+impl ResponsePoint {
+    pub fn magnitude_db(&self) -> f64 {
+        20.0 * self.h.norm().log10()
+    }
+    /// Phase in degrees, unwrapped by the caller if needed.
+    pub fn phase_deg(&self) -> f64 {
+        self.h.arg().to_degrees()
+    }
+}
+
+/// The measured command → position response at each of `freqs_hz`: the cross spectrum over
+/// the auto spectrum of the command, summed over the record's stretches (each Hann-windowed,
+/// means removed), `Σ X·U* / Σ |U|²`. Under the closed loop this is unbiased only where the
+/// command's excitation dominates the noise fed back: the experiment's own frequencies.
+/// Frequencies no stretch of at least four periods resolves are left out.
+pub fn measured_response(r: &Record, freqs_hz: &[f64]) -> Vec<ResponsePoint> {
+    let stretches = r.stretches();
+    freqs_hz
+        .iter()
+        .filter_map(|&f| {
+            let (mut cross, mut auto) = (Complex::new(0.0, 0.0), 0.0);
+            for g in &stretches {
+                let n = g.len();
+                if (n as f64) * r.dt_s * f < 4.0 {
+                    continue;
+                }
+                let dft = |v: &[f64]| {
+                    let mean = v.iter().sum::<f64>() / n as f64;
+                    v.iter().enumerate().fold(Complex::new(0.0, 0.0), |acc, (k, &s)| {
+                        let w =
+                            0.5 - 0.5 * (std::f64::consts::TAU * k as f64 / (n - 1) as f64).cos();
+                        let ph = -std::f64::consts::TAU * f * k as f64 * r.dt_s;
+                        acc + Complex::from_polar(w * (s - mean), ph)
+                    })
+                };
+                let x = dft(&r.x_m[g.clone()]);
+                let u = dft(&r.u_v[g.clone()]);
+                cross += x * u.conj();
+                auto += u.norm_sqr();
+            }
+            (auto > 0.0).then(|| ResponsePoint { f_hz: f, h: cross / auto })
+        })
+        .collect()
+}
+
+/// The identified model's command → position response at `f_hz`: [`linear_response`] with
+/// the fitted flow gain at p_L = 0 and the β_e fit's delay.
+pub fn model_response(id: &Identified, dt_s: f64, f_hz: f64) -> Complex<f64> {
+    let kqv = id.flow_gain.0 * id.model.supply_drop_pa().sqrt();
+    linear_response(&id.model, kqv, id.high_band.delay_samples, dt_s, f_hz)
+}
+
+/// Eq. (1) linearised at mid-stroke, command → position at `f_hz`:
+/// `x/u = k_qv V(s) Z(s) / (A_p s + (C_tl + s V_t/4β_e)(m s² + b s + K)/A_p)`, with `k_qv`
+/// the flow per volt at the run's pressure drop, V the valve's lag (`p.valve_natural_hz`),
+/// and Z the held command `(1 − e^{−sT})/(sT)` delayed by `delay_samples`·T.
+pub fn linear_response(
+    p: &PlantParams,
+    kqv: f64,
+    delay_samples: f64,
+    dt_s: f64,
+    f_hz: f64,
+) -> Complex<f64> {
+    let s = Complex::new(0.0, std::f64::consts::TAU * f_hz);
+    let one = Complex::new(1.0, 0.0);
+    let valve = match p.valve_natural_hz {
+        Some(fv) => {
+            let w = std::f64::consts::TAU * fv;
+            Complex::new(w * w, 0.0) / (s * s + s * (2.0 * p.valve_damping * w) + w * w)
+        }
+        None => one,
+    };
+    let hold = (one - (-s * dt_s).exp()) / (s * dt_s);
+    let delay = (-s * (delay_samples * dt_s)).exp();
+    let c = p.vt_m3 / (4.0 * p.beta_e_pa);
+    let force = s * s * p.m_kg + s * p.b_nspm + p.k_npm;
+    valve * hold * delay * kqv / (s * p.ap_m2 + (s * c + p.ctl_m3ps_pa) * force / p.ap_m2)
+}
+
+/// (t_s, x_m, p_l_pa).
+pub type TimeRow = (f64, f64, f64);
+
+/// The time-domain check: the identified plant (the two-chamber model with `model`) started
+/// at rest at the measured position and load pressure of sample `start` of the record, driven
+/// for `len` samples by the logged command (delayed by the fitted whole samples), with the
+/// fitted constant force as load. Returns (measured, simulated) as (t_s, x_m, p_l_pa) rows;
+/// `start..start + len` must lie inside one stretch.
+pub fn simulate_logged(
+    r: &Record,
+    id: &Identified,
+    start: usize,
+    len: usize,
+) -> (Vec<TimeRow>, Vec<TimeRow>) {
+    let model: PlantParams = id.model;
+    let end = (start + len).min(r.x_m.len());
+    let load = Load::Step { force_n: -id.offset_n, at_s: 0.0 };
+    let mut plant = Plant::new(model, load, State::new(r.x_m[start], 0.0, r.p_l_pa[start]));
+    let mut measured = Vec::with_capacity(end - start);
+    let mut simulated = Vec::with_capacity(end - start);
+    for k in start..end {
+        let t = (k - start) as f64 * r.dt_s;
+        measured.push((t, r.x_m[k], r.p_l_pa[k]));
+        simulated.push((t, plant.position_m(), plant.load_pressure_pa()));
+        let u = r.u_v[k.saturating_sub(id.delay_samples).max(start)];
+        plant.step(u, r.dt_s);
+    }
+    (measured, simulated)
+}
