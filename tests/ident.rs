@@ -157,3 +157,16 @@ fn a_run_cut_by_missed_periods_is_identified_from_its_stretches() {
     check(&id, &truth_of(&s));
     within("valve natural frequency", id.valve_natural_hz.unwrap_or(f64::INFINITY), 100.0, 0.25);
 }
+
+/// The β_e fit measures the response at `ident::EXPERIMENT_HZ`: they must be the experiment's.
+#[test]
+fn the_fit_looks_at_the_experiments_frequencies() {
+    let e: toml::Table = toml::from_str(ehsd::commission::EXPERIMENT).unwrap();
+    let f: Vec<f64> = e["reference"]["components"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["frequency_hz"].as_float().unwrap())
+        .collect();
+    assert_eq!(f, ehsd::ident::EXPERIMENT_HZ.to_vec());
+}

@@ -54,9 +54,23 @@ fn a_daemon_run_logged_by_ehs_logger_identifies_the_hidden_cylinder() {
         .arg("--out")
         .arg(&model)
         .arg("--json")
+        .arg("--plots")
+        .arg(setup.log_dir().join("plots"))
         .output()
         .expect("ehs-ident runs");
     assert!(o.status.success(), "ehs-ident: {}", String::from_utf8_lossy(&o.stderr));
+    // The report's PNGs: real images of the figure's size with something drawn on them.
+    for name in ["bode.png", "overlay.png"] {
+        let png = std::fs::read(setup.log_dir().join("plots").join(name)).expect(name);
+        assert_eq!(&png[1..4], b"PNG", "{name}");
+        let dim = |at: usize| u32::from_be_bytes(png[at..at + 4].try_into().unwrap());
+        assert_eq!((dim(16), dim(20)), ehsd::ident_plot::SIZE_PX, "{name}: IHDR width, height");
+        assert!(
+            png.len() > 20_000,
+            "{name}: {} bytes, a blank figure compresses to less",
+            png.len()
+        );
+    }
     let r: Value = serde_json::from_slice(&o.stdout).unwrap();
     let m = r["m_kg"]["value"].as_f64().unwrap();
     assert!((m / 6.0 - 1.0).abs() <= 0.2, "moving mass {m} kg, truth 6 kg: {r}");

@@ -9,8 +9,11 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 use ehsd::cli::{self, Failure};
 use ehsd::commission;
+use ehsd::freqresp::{self, ResponsePoint};
 use ehsd::ident::{identify, IdentOptions, Identified, Record};
+use ehsd::ident_plot;
 use ehsd::params::PlantParams;
+use ehsd::reference::Waveform;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -23,9 +26,10 @@ use ehsd::params::PlantParams;
 load pressure, applied valve command; split where periods were missed) and fits eq. (1) of the paper to it: \
 flow gain (written as model.cd), leakage C_tl, moving mass, viscous friction, spring rate, Coulomb \
 friction, and the servo valve's natural frequency and damping. Piston area, volume, supply and \
-return pressure and the valve's stroke come from the config's [model] (datasheet values); the \
-bulk modulus is kept from it too (a position loop's run cannot separate it, see \
-docs/commissioning.md). Prints the fit with standard deviations and writes the identified \
+return pressure and the valve's stroke come from the config's [model] (datasheet values). The \
+bulk modulus is fitted in the run's band above 60 Hz (the experiment's 80–305 Hz components) \
+and written only when that band's compressibility flow was large enough, else the base value \
+is kept (docs/commissioning.md). Prints the fit with standard deviations and writes the identified \
 [model] section with --out.\n\nA run is refused with the reason when the valve was saturated, \
 the piston hardly moved, or a parameter is not determined by it.\n\n`ehs-ident experiment` \
 prints the identification run's config, `ehs-ident apply` the commissioned one \
@@ -47,6 +51,11 @@ struct Cli {
     /// Print the result as one JSON object instead of text.
     #[arg(long)]
     json: bool,
+    /// Write DIR/bode.png (measured command → position response at the config's multisine
+    /// frequencies against the identified model's) and DIR/overlay.png (the identified plant
+    /// driven by the logged command, over the measured position and load pressure).
+    #[arg(long, value_name = "DIR")]
+    plots: Option<PathBuf>,
 }
 
 #[derive(Subcommand, Debug)]
@@ -67,6 +76,20 @@ enum Cmd {
         /// The identified model (ehs-ident --out).
         #[arg(long, value_name = "FILE")]
         model: PathBuf,
+    },
+    /// Write the sim-bus axis configs of cylinders drawn from the campaign's envelope (the
+    /// truth in [sim.plant] only, the paper's guesses in [model]) as DIR/cyl-NN.toml, and
+    /// their truths as DIR/cyl-NN-truth.json (tools/commission-campaign runs them).
+    Campaign {
+        /// How many cylinders.
+        #[arg(long, value_name = "N", default_value_t = 20)]
+        plants: usize,
+        /// Seed of the draw (the same seed draws the same cylinders as `ehs-sim campaign`).
+        #[arg(long, value_name = "S", default_value_t = 1)]
+        seed: u64,
+        /// Where to write them.
+        #[arg(long, value_name = "DIR")]
+        dir: PathBuf,
     },
 }
 
@@ -100,6 +123,10 @@ fn run(cli: Cli) -> Result<ExitCode, Failure> {
             print!("{text}");
             return Ok(ExitCode::SUCCESS);
         }
+        Some(Cmd::Campaign { plants, seed, dir }) => {
+            campaign(*plants, *seed, dir)?;
+            return Ok(ExitCode::SUCCESS);
+        }
         None => {}
     }
     let log_path = cli.log.clone().expect("clap requires LOG without a subcommand");
@@ -116,6 +143,9 @@ fn run(cli: Cli) -> Result<ExitCode, Failure> {
         std::fs::write(out, text)
             .map_err(|e| Failure::runtime(format!("--out {}: {e}", out.display())))?;
     }
+    if let Some(dir) = &cli.plots {
+        plots(dir, &record, &id, &cfg.reference.waveform).map_err(Failure::runtime)?;
+    }
     let n = record.x_m.len();
     if cli.json {
         println!("{}", report_json(&id, n, record.dt_s));
@@ -125,13 +155,80 @@ fn run(cli: Cli) -> Result<ExitCode, Failure> {
     Ok(ExitCode::SUCCESS)
 }
 
+fn campaign(plants: usize, seed: u64, dir: &std::path::Path) -> Result<(), Failure> {
+    use rand::SeedableRng;
+    let w = |p: std::path::PathBuf, text: String| {
+        std::fs::write(&p, text).map_err(|e| Failure::runtime(format!("{}: {e}", p.display())))
+    };
+    std::fs::create_dir_all(dir)
+        .map_err(|e| Failure::runtime(format!("{}: {e}", dir.display())))?;
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(seed);
+    for i in 0..plants {
+        let c = ehsd::campaign::Cylinder::draw(&mut rng, i);
+        let (text, truth) = commission::campaign_config(&c).map_err(Failure::runtime)?;
+        w(dir.join(format!("cyl-{i:02}.toml")), text)?;
+        let json = serde_json::json!({
+            "cylinder": c,
+            "m_kg": truth.m_kg,
+            "beta_e_pa": truth.beta_e_pa,
+            "flow_gain": truth.cd * truth.w_m * truth.ksv_mpv / truth.oil_density_kgpm3.sqrt(),
+            "valve_natural_hz": truth.valve_natural_hz,
+            "ctl_m3ps_pa": truth.ctl_m3ps_pa,
+            "ps_pa": truth.ps_pa,
+            "hydraulic_hz": truth.hydraulic_natural_frequency_radps() / std::f64::consts::TAU,
+        });
+        w(dir.join(format!("cyl-{i:02}-truth.json")), json.to_string())?;
+    }
+    Ok(())
+}
+
+/// The report's two PNGs (`--plots`).
+fn plots(
+    dir: &std::path::Path,
+    r: &Record,
+    id: &Identified,
+    waveform: &Waveform,
+) -> Result<(), String> {
+    std::fs::create_dir_all(dir).map_err(|e| format!("--plots {}: {e}", dir.display()))?;
+    // The experiment's own frequencies: there the command's excitation dominates.
+    let mut freqs: Vec<f64> = match waveform {
+        Waveform::Multisine { components } => components.iter().map(|c| c.frequency_hz).collect(),
+        _ => (0..24).map(|i| 10f64.powf(i as f64 / 8.0)).collect(),
+    };
+    freqs.retain(|f| *f < 0.5 / r.dt_s);
+    freqs.sort_by(f64::total_cmp);
+    let measured = freqresp::measured_response(r, &freqs);
+    let (lo, hi) = (freqs.first().copied().unwrap_or(1.0), freqs.last().copied().unwrap_or(100.0));
+    let model: Vec<ResponsePoint> = (0..=200)
+        .map(|i| {
+            let f = lo * 0.8 * (hi * 1.25 / (lo * 0.8)).powf(i as f64 / 200.0);
+            ResponsePoint { f_hz: f, h: freqresp::model_response(id, r.dt_s, f) }
+        })
+        .collect();
+    ident_plot::bode(&dir.join("bode.png"), "command u -> position x", &measured, &model)
+        .map_err(|e| e.to_string())?;
+    // One second from the longest stretch, after its first two seconds (the blend).
+    let g = r.stretches().into_iter().max_by_key(|g| g.len()).ok_or("no stretch")?;
+    let skip = ((2.0 / r.dt_s) as usize).min(g.len() / 2);
+    let len = ((1.0 / r.dt_s) as usize).min(g.len() - skip);
+    let (meas, sim) = freqresp::simulate_logged(r, id, g.start + skip, len);
+    ident_plot::overlay(
+        &dir.join("overlay.png"),
+        "identified plant driven by the logged command",
+        &meas,
+        &sim,
+    )
+    .map_err(|e| e.to_string())
+}
+
 fn model_toml(id: &Identified) -> Result<String, String> {
     let mut t = toml::Table::new();
     t.insert("model".into(), toml::Value::try_from(id.model).map_err(|e| e.to_string())?);
     let body = toml::to_string(&t).map_err(|e| e.to_string())?;
     Ok(format!(
-        "# Identified by ehs-ident (flow gain as cd, ctl, m, b, k, coulomb, valve); the rest \
-         is the base [model].\n{body}"
+        "# Identified by ehs-ident (flow gain as cd, ctl, m, b, k, coulomb, valve, and beta_e \
+         when the run excited it: {}); the rest is the base [model].\n{body}",
+        if id.beta_observable { "it did" } else { "it did not, the base value is kept" }
     ))
 }
 
@@ -150,7 +247,11 @@ fn report_json(id: &Identified, n: usize, dt_s: f64) -> serde_json::Value {
         "valve_natural_hz": id.valve_natural_hz,
         "valve_damping": id.valve_damping,
         "delay_samples": id.delay_samples,
-        "beta_e_estimate_pa": id.beta_e_pa.map(pair),
+        "beta_e_pa": id.beta_e_pa.map(pair),
+        "beta_e_used": id.beta_observable,
+        "beta_e_model_pa": id.model.beta_e_pa,
+        "compressibility_share": id.compressibility_share,
+        "beta_misfit": id.beta_misfit,
         "flow_misfit": id.flow_misfit,
         "force_misfit": id.force_misfit,
         "saturated_fraction": id.saturated_fraction,
@@ -173,8 +274,22 @@ fn report_text(id: &Identified, n: usize, dt_s: f64) -> String {
         Some(f) => format!("  valve                  {f:.0} Hz, damping {:.1}\n", id.valve_damping),
         None => "  valve                  ideal (no lag fitted better)\n".into(),
     };
-    if let Some((b, _)) = id.beta_e_pa {
-        s += &format!("  (bulk modulus estimate {b:.3e} Pa, not used: the base value is kept)\n");
+    match id.beta_e_pa {
+        Some(b) if id.beta_observable => s += &line("bulk modulus β_e", b, "Pa"),
+        Some((b, _)) => {
+            s += &format!(
+                "  (bulk modulus estimate {b:.3e} Pa not used: compressibility share {:.1} % of \
+                 the high band's flow, the base value {:.3e} Pa is kept)\n",
+                100.0 * id.compressibility_share,
+                id.model.beta_e_pa
+            )
+        }
+        None => {
+            s += &format!(
+                "  (no bulk modulus from this run: the base value {:.3e} Pa is kept)\n",
+                id.model.beta_e_pa
+            )
+        }
     }
     s += &format!(
         "  misfit (1 - R²): flow {:.2e}, force {:.2e}; delay {} samples; saturated {:.1} %\n",
