@@ -160,4 +160,19 @@ mod tests {
         assert_ne!(c.controller.ppc, crate::control::PpcGains::default(), "designed gains");
         assert_eq!(c.sim.plant.m_kg, 6.0, "the truth of the sim bus stays");
     }
+
+    #[test]
+    fn a_campaign_cylinder_hides_its_truth_in_the_sim_plant() {
+        use rand::SeedableRng;
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(1);
+        let cyl = crate::campaign::Cylinder::draw(&mut rng, 0);
+        let (text, truth) = campaign_config(&cyl).unwrap();
+        let c = AxisConfig::from_toml(&text).unwrap();
+        assert_eq!(c.sim.plant, truth);
+        assert_eq!(truth.m_kg, cyl.m_kg);
+        assert!((truth.beta_e_pa / PlantParams::nominal().beta_e_pa - 1.5).abs() < 1e-12);
+        // The controller's model: the paper's guesses, the gauge's supply pressure.
+        assert_eq!(c.model.m_kg, PlantParams::nominal().m_kg);
+        assert_eq!(c.model.ps_pa, truth.ps_pa);
+    }
 }

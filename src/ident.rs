@@ -346,7 +346,9 @@ pub fn identify(
     partial.k_npm = force.param(2).0.max(0.0);
     let hb = fit_bulk_modulus(r, &partial, kq.0, opts);
     let beta = hb.beta_e_pa;
-    let beta_observable = beta.is_some_and(|b| rel(b) <= 0.2)
+    // A value at the grid's edge is a bound, not an estimate.
+    let inside = |b: f64| b > 1.01 * BETA_GRID_PA.0 && b < 0.99 * BETA_GRID_PA.1;
+    let beta_observable = beta.is_some_and(|b| rel(b) <= 0.2 && inside(b.0))
         && hb.compressibility_share >= MIN_COMPRESSIBILITY_SHARE;
 
     let mut model = *base;
@@ -410,9 +412,12 @@ pub struct BulkModulusFit {
     pub delay_samples: f64,
 }
 
-/// β_e grid (Pa), log-spaced 0.1–10 GPa.
+/// The range of the β_e grid (Pa).
+const BETA_GRID_PA: (f64, f64) = (1e8, 1e10);
+
+/// β_e grid (Pa), log-spaced over [`BETA_GRID_PA`], 40 points a decade.
 fn beta_grid() -> impl Iterator<Item = f64> {
-    (0..=80).map(|i| 1e8 * 10f64.powf(i as f64 / 40.0))
+    (0..=80).map(|i| BETA_GRID_PA.0 * 10f64.powf(i as f64 / 40.0))
 }
 
 /// β_e from the command → position response at the excitation frequencies, an output-error
