@@ -3,7 +3,7 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use ehsd::control::{
-    Controller, ControllerKind, Demand, Measurement, Pi, PiGains, PpcDsc, PpcGains,
+    Controller, ControllerKind, Demand, Pi, PiGains, PpcDsc, PpcGains, StateEstimate,
 };
 use ehsd::estimator::{Estimator, EstimatorTuning, SensorSample};
 use ehsd::load::Load;
@@ -16,7 +16,7 @@ fn controller_step(c: &mut Criterion) {
     let model = PlantParams::nominal();
     let mut ppc = PpcDsc::new(PpcGains::default(), model);
     let mut pi = Pi::new(PiGains::default(), &model);
-    let m = Measurement {
+    let m = StateEstimate {
         x1_m: 0.0201,
         x2_mps: 0.01,
         x3_pa: 2.0e5,

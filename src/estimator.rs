@@ -11,7 +11,7 @@
 //! was applied meanwhile, which removes the one-sample delay from the loop as far as the model
 //! is right. Why not a filtered difference: see docs/control.md, "Velocity estimation".
 
-use crate::control::Measurement;
+use crate::control::StateEstimate;
 use crate::params::PlantParams;
 use crate::plant::valve_flow_m3ps;
 use nalgebra::{Matrix2, SMatrix, SVector, Vector2};
@@ -57,7 +57,7 @@ pub struct EstimatorTuning {
     /// Random walk of Δ2's rate per sample (m/s³). 0 (the default): Δ2 is a random walk and
     /// the rate state stays at 0, exactly the five-state filter.
     pub delta2_rate_process_mps3: f64,
-    /// Measurement age in samples: 1 = one sample late (the daemon), 0 = current.
+    /// StateEstimate age in samples: 1 = one sample late (the daemon), 0 = current.
     pub delay_samples: u32,
 }
 
@@ -127,7 +127,7 @@ impl Estimator {
 
     /// Correct with a measurement, then return the state estimate for the current sample time
     /// (predicted one period ahead when the measurement is one sample late).
-    pub fn estimate(&mut self, s: &SensorSample) -> Measurement {
+    pub fn estimate(&mut self, s: &SensorSample) -> StateEstimate {
         let y = Vector2::new(s.position_m, s.load_pressure_pa());
         if !self.initialised {
             // Start at rest at the measured point: the bumpless start of the loop.
@@ -157,13 +157,13 @@ impl Estimator {
 
     /// One period of prediction without a measurement (a missed period: the valve held its
     /// command): the prior advances with the applied command; the new estimate for its time.
-    pub fn propagate(&mut self) -> Measurement {
+    pub fn propagate(&mut self) -> StateEstimate {
         self.prior = self.predict(&self.prior, self.u_applied_v);
         Self::measurement(&self.prior)
     }
 
-    fn measurement(x: &Vector6) -> Measurement {
-        Measurement {
+    fn measurement(x: &Vector6) -> StateEstimate {
+        StateEstimate {
             x1_m: x[0],
             x2_mps: x[1],
             x3_pa: x[2],

@@ -93,7 +93,7 @@ impl SignalPath {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Timing {
     pub dt_s: f64,
-    /// Measurement age in samples (0 or 1); the daemon's is 1.
+    /// StateEstimate age in samples (0 or 1); the daemon's is 1.
     pub delay_samples: u32,
 }
 

@@ -21,7 +21,7 @@ pub use crate::reference::Demand;
 
 /// What the controller is given each sample: the estimated state (see `estimator`).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct Measurement {
+pub struct StateEstimate {
     /// Position x1 (m).
     pub x1_m: f64,
     /// Estimated velocity x2 (m/s).
@@ -83,7 +83,7 @@ pub struct Signals {
 /// The one interface the loop, the simulator and the tests use.
 pub trait Controller {
     /// One sample: measurement, demand, sample period (s) → command.
-    fn step(&mut self, m: &Measurement, d: &Demand, dt_s: f64) -> Command;
+    fn step(&mut self, m: &StateEstimate, d: &Demand, dt_s: f64) -> Command;
     /// Signals of the last step.
     fn signals(&self) -> &Signals;
     /// Back to t = 0 with empty filter and integrator states.
@@ -136,7 +136,7 @@ impl AnyController {
 }
 
 impl Controller for AnyController {
-    fn step(&mut self, m: &Measurement, d: &Demand, dt_s: f64) -> Command {
+    fn step(&mut self, m: &StateEstimate, d: &Demand, dt_s: f64) -> Command {
         match self {
             AnyController::Ppc(c) => c.step(m, d, dt_s),
             AnyController::Pi(c) => c.step(m, d, dt_s),

@@ -5,7 +5,7 @@
 //! gains of a velocity-commanding loop, k_p in 1/s and k_i in 1/s², and turned into volts
 //! through the nominal no-load velocity gain K_q (m/s per V): u = (k_p e + k_i ∫e)/K_q.
 
-use super::{saturate, Command, Controller, Demand, Measurement, Signals};
+use super::{saturate, Command, Controller, Demand, Signals, StateEstimate};
 use crate::params::PlantParams;
 use serde::{Deserialize, Serialize};
 
@@ -78,7 +78,7 @@ impl Pi {
 }
 
 impl Controller for Pi {
-    fn step(&mut self, m: &Measurement, d: &Demand, dt_s: f64) -> Command {
+    fn step(&mut self, m: &StateEstimate, d: &Demand, dt_s: f64) -> Command {
         let err = d.yd_m - m.x1_m; // eq. (30) uses y_d − x1
         let u_of = |integral: f64| {
             (self.gains.kp_per_s * err + self.gains.ki_per_s2 * integral) * self.v_per_mps
@@ -120,7 +120,7 @@ mod tests {
     fn proportional_part_commands_kp_e_as_velocity() {
         let mut c = pi();
         let d = Demand { yd_m: 0.001, ..Demand::default() };
-        let u = c.step(&Measurement::default(), &d, 1e-3).u_v;
+        let u = c.step(&StateEstimate::default(), &d, 1e-3).u_v;
         let model = PlantParams::nominal();
         let v = u * model.velocity_gain_mps_per_v();
         // k_p e + k_i e dt = 0.15 + 1e-5 m/s.
@@ -132,12 +132,12 @@ mod tests {
         let mut c = pi();
         let d = Demand { yd_m: 1.0, ..Demand::default() }; // 1 m error: saturates
         for _ in 0..10_000 {
-            assert!(c.step(&Measurement::default(), &d, 1e-3).saturated);
+            assert!(c.step(&StateEstimate::default(), &d, 1e-3).saturated);
         }
         assert_eq!(c.integral_ms(), 0.0, "the integrator must not wind up while saturated");
         // Once the error reverses, the output leaves saturation at once.
         let back = Demand { yd_m: -0.0001, ..Demand::default() };
-        let cmd = c.step(&Measurement::default(), &back, 1e-3);
+        let cmd = c.step(&StateEstimate::default(), &back, 1e-3);
         assert!(!cmd.saturated && cmd.u_v < 0.0);
     }
 
@@ -146,7 +146,7 @@ mod tests {
         let mut c = pi();
         let d = Demand { yd_m: 1e-4, ..Demand::default() };
         for _ in 0..1000 {
-            c.step(&Measurement::default(), &d, 1e-3);
+            c.step(&StateEstimate::default(), &d, 1e-3);
         }
         assert!((c.integral_ms() - 1e-4).abs() < 1e-12);
     }
@@ -156,7 +156,7 @@ mod tests {
         let mut c = pi();
         c.preset_output(2.5, 1e-4);
         let d = Demand { yd_m: 1e-4, ..Demand::default() };
-        let u = c.step(&Measurement::default(), &d, 1e-9).u_v;
+        let u = c.step(&StateEstimate::default(), &d, 1e-9).u_v;
         assert!((u - 2.5).abs() < 1e-6, "u = {u}");
     }
 }

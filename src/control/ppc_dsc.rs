@@ -1,7 +1,7 @@
 //! The prescribed-performance backstepping controller with dynamic surfaces, eq. (11)–(13).
 
 use super::dsc::DscFilter;
-use super::{saturate, Command, Controller, Demand, Measurement, Signals};
+use super::{saturate, Command, Controller, Demand, Signals, StateEstimate};
 use crate::params::PlantParams;
 use crate::ppc::{ErrorBounds, PerformanceFunction};
 use serde::{Deserialize, Serialize};
@@ -208,12 +208,12 @@ impl PpcDsc {
     }
 
     /// f̄2 = −(K̄ x1 + b̄ x2)/m (eq. 3).
-    fn f2(&self, m: &Measurement) -> f64 {
+    fn f2(&self, m: &StateEstimate) -> f64 {
         -(self.model.k_npm * m.x1_m + self.model.b_nspm * m.x2_mps) / self.model.m_kg
     }
 
     /// f̄3 = −4β̄e A_p x2/V_t − 4β̄e C̄_tl x3/V_t (eq. 3).
-    fn f3(&self, m: &Measurement) -> f64 {
+    fn f3(&self, m: &StateEstimate) -> f64 {
         let c = 4.0 * self.model.beta_e_pa / self.model.vt_m3;
         -c * (self.model.ap_m2 * m.x2_mps + self.model.ctl_m3ps_pa * m.x3_pa)
     }
@@ -229,7 +229,7 @@ impl PpcDsc {
 }
 
 impl Controller for PpcDsc {
-    fn step(&mut self, m: &Measurement, d: &Demand, dt_s: f64) -> Command {
+    fn step(&mut self, m: &StateEstimate, d: &Demand, dt_s: f64) -> Command {
         let g = self.gains;
         let t = self.t_s;
         let (rho, rho_dot) = g.rho.rho_and_rate(t);
@@ -321,7 +321,7 @@ mod tests {
 
     /// 50 mm above a demand at 0, moving toward it with p_L at 90 % of the supply: the law
     /// wants to open upwards, away from the demand, and a valve of ±3 V is at its rail.
-    const BRAKING: Measurement = Measurement {
+    const BRAKING: StateEstimate = StateEstimate {
         x1_m: 0.05,
         x2_mps: -0.2,
         x3_pa: 9e6,
@@ -354,7 +354,7 @@ mod tests {
         assert_eq!(latched_at, Some(AWAY_LATCH / AWAY_WEIGHT - 1));
         assert!(c.signals().runaway);
         // Latched: centred even where the law would now point toward the demand.
-        let toward = Measurement { x3_pa: 0.0, ..BRAKING };
+        let toward = StateEstimate { x3_pa: 0.0, ..BRAKING };
         let cmd = c.step(&toward, &d, 1e-3);
         assert!(cmd.u_raw_v < 0.0 && cmd.u_v == 0.0, "{cmd:?}");
         c.reset();
@@ -366,7 +366,7 @@ mod tests {
     fn a_few_samples_at_the_wrong_rail_do_not_latch() {
         let mut c = PpcDsc::new(PpcGains::default(), small_valve());
         let d = Demand::default();
-        let toward = Measurement { x3_pa: 0.0, ..BRAKING };
+        let toward = StateEstimate { x3_pa: 0.0, ..BRAKING };
         for _ in 0..20 {
             for _ in 0..5 {
                 c.step(&BRAKING, &d, 1e-3);

@@ -1,7 +1,7 @@
 //! Where the estimate and the newest position sample stand on the pacer's grid, and the
 //! bridging of missed periods (docs/daemon.md, "Missed periods").
 
-use crate::control::Measurement;
+use crate::control::StateEstimate;
 use crate::estimator::{Estimator, SensorSample};
 
 /// Most missed periods the estimator is propagated through after a stall.
@@ -93,7 +93,7 @@ impl SampleClock {
 #[derive(Debug, Clone, Copy, Default)]
 pub(super) struct EstimateTiming {
     /// The estimator's last output: its prediction for the sample the next frame will carry.
-    last: Option<Measurement>,
+    last: Option<StateEstimate>,
     /// Grid period at which `last` is the state.
     est_idx: u64,
     position: SampleClock,
@@ -148,7 +148,7 @@ impl EstimateTiming {
         now: u64,
         sample: SensorSample,
         fresh: (bool, bool),
-    ) -> Measurement {
+    ) -> StateEstimate {
         let mut m = self.last.unwrap_or_default();
         if self.last.is_none() {
             // The first estimate after a (re)start: the newest sample of both sensors.
@@ -193,7 +193,7 @@ impl EstimateTiming {
 
     /// Propagates without correction up to the sample's grid period `idx` (at most
     /// `MAX_PROPAGATED_PERIODS`), corrects with it; the estimate for the period after.
-    fn correct(&mut self, est: &mut Estimator, idx: u64, sample: SensorSample) -> Measurement {
+    fn correct(&mut self, est: &mut Estimator, idx: u64, sample: SensorSample) -> StateEstimate {
         let before = idx.saturating_sub(self.est_idx).min(MAX_PROPAGATED_PERIODS);
         for _ in 0..before {
             self.propagate(est);
@@ -205,9 +205,9 @@ impl EstimateTiming {
     }
 
     /// One period of prediction without correction; the new estimate.
-    fn propagate(&mut self, est: &mut Estimator) -> Measurement {
+    fn propagate(&mut self, est: &mut Estimator) -> StateEstimate {
         if self.last.is_none() {
-            return Measurement::default();
+            return StateEstimate::default();
         }
         let m = est.propagate();
         self.last = Some(m);

@@ -3,7 +3,7 @@
 
 use super::Cycle;
 use crate::can::{Reject, ValveSetpoint};
-use crate::control::{ControllerKind, Measurement, Signals};
+use crate::control::{ControllerKind, Signals, StateEstimate};
 use crate::reference::Demand;
 use crate::telemetry::codes::controller_code;
 use crate::telemetry::sample::{
@@ -15,7 +15,7 @@ use crate::telemetry::sample::{
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Trace {
     pub demand: Demand,
-    pub estimate: Measurement,
+    pub estimate: StateEstimate,
     pub signals: Signals,
     /// Latest accepted sensor values (m, Pa).
     pub x1_meas_m: f64,
@@ -43,7 +43,7 @@ impl Trace {
     pub(super) fn record_control(
         &mut self,
         d: &Demand,
-        m: &Measurement,
+        m: &StateEstimate,
         sig: &Signals,
         u_raw_v: f64,
         u_v: f64,
