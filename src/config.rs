@@ -442,6 +442,7 @@ impl AxisConfig {
             ));
         }
         reference.check_within(lim.position_min_m, lim.position_max_m)?;
+        reference.check_dynamics(l.rate_hz, self.model.max_speed_mps())?;
         if !(lim.pressure_max_pa.is_finite() && lim.pressure_max_pa > 0.0) {
             return Err(format!(
                 "limits.pressure_max_pa must be positive, got {}",

@@ -137,6 +137,12 @@ impl PlantParams {
         self.xv_max_m / self.ksv_mpv
     }
 
+    /// No-load piston speed at full valve opening, K_q·u_max (m/s): faster than this no
+    /// reference can be followed.
+    pub fn max_speed_mps(&self) -> f64 {
+        self.velocity_gain_mps_per_v() * self.u_max_v()
+    }
+
     /// Usable pressure drop across the valve at zero load, p_s − p_r (Pa).
     pub fn supply_drop_pa(&self) -> f64 {
         self.ps_pa - self.pr_pa

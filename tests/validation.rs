@@ -123,3 +123,34 @@ fn a_large_prefault_runs() {
         String::from_utf8_lossy(&o.stderr)
     );
 }
+
+#[test]
+fn references_the_loop_cannot_sample_or_the_cylinder_cannot_follow_are_refused() {
+    let v_max = PlantParams::nominal().max_speed_mps();
+    // 10 mm at 1 MHz was answered "ok".
+    refused(
+        "[reference]\nkind = \"sine\"\namplitude_m = 0.00001\nfrequency_hz = 1e6\n",
+        &["reference", "Nyquist", "500 Hz"],
+    );
+    refused(
+        "[reference]\nkind = \"sweep_linear\"\namplitude_m = 0.00001\nf0_hz = 1\nf1_hz = 600\nduration_s = 10\n",
+        &["Nyquist"],
+    );
+    // The paper's valve is very large (x_vmax = 7.9 mm on a 24 mm window): its cylinder reaches
+    // about 63 m/s. 50 mm at 400 Hz is 126 m/s.
+    assert!((50.0..80.0).contains(&v_max), "{v_max}");
+    let e = AxisConfig::from_toml(
+        "[reference]\nkind = \"sine\"\namplitude_m = 0.05\nfrequency_hz = 400\n",
+    )
+    .unwrap_err();
+    assert!(e.contains("m/s") && e.contains(&format!("{v_max:.3}")), "{e}");
+    // Just below and just above the model's speed, by a ramp.
+    let ramp =
+        |r: f64| format!("[reference]\nkind = \"ramp\"\nrate_mps = {r}\nduration_s = 0.001\n");
+    AxisConfig::from_toml(&ramp(0.9 * v_max)).unwrap();
+    refused(&ramp(1.1 * v_max), &["reference", "m/s"]);
+    // The paper's demands pass at 1 kHz.
+    for kind in ["paper_low", "paper_high"] {
+        AxisConfig::from_toml(&format!("[reference]\nkind = \"{kind}\"\n")).unwrap();
+    }
+}

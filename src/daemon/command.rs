@@ -245,6 +245,8 @@ impl Translator {
                 let r = Reference::new(&spec).map_err(|e| e.to_string())?;
                 let l = &self.cfg.limits;
                 r.check_within(l.position_min_m, l.position_max_m)?;
+                // The config's checks (AxisConfig::validate), the same function.
+                r.check_dynamics(self.cfg.loop_.rate_hz, self.cfg.model.max_speed_mps())?;
                 Decoded::Now(LoopCommand::Reference(Box::new(r)))
             }
         })
@@ -577,6 +579,14 @@ mod tests {
         assert!(e.contains("gain margin of 0.10"), "{e}");
         // The default gains, sent back unchanged, pass.
         assert!(t.translate(&req(CommandKind::SetGains, 0, "k1 = 100.0")).is_ok());
+    }
+
+    #[test]
+    fn a_reference_beyond_the_loops_nyquist_rate_is_refused() {
+        let t = translator();
+        let text = "kind = \"sine\"\namplitude_m = 0.01\nfrequency_hz = 1e6";
+        let e = t.translate(&req(CommandKind::LoadReference, 0, text)).unwrap_err();
+        assert!(e.contains("Nyquist"), "{e}");
     }
 
     #[test]

@@ -217,6 +217,28 @@ impl Reference {
         Ok(())
     }
 
+    /// The demand is one the loop can sample and the cylinder can follow: every frequency
+    /// below the loop's Nyquist rate (`rate_hz`/2), and no speed beyond `v_max_mps`, the
+    /// model's no-load speed at full valve opening (`PlantParams::max_speed_mps`). A 10 mm
+    /// sine at 1 MHz and a 50 mm one at 50 Hz were answered "ok" (issue 11).
+    pub fn check_dynamics(&self, rate_hz: f64, v_max_mps: f64) -> Result<(), String> {
+        if let Some(f) = self.shape.max_frequency_hz().filter(|&f| f >= rate_hz / 2.0) {
+            return Err(format!(
+                "reference: demands {f} Hz, at or beyond the loop's Nyquist rate of {} Hz \
+                 (loop.rate_hz = {rate_hz})",
+                rate_hz / 2.0
+            ));
+        }
+        let v = self.shape.max_speed_mps() * self.scale.abs();
+        if v > v_max_mps {
+            return Err(format!(
+                "reference: demands up to {v:.3} m/s, beyond the {v_max_mps:.3} m/s the model's \
+                 cylinder reaches with the valve fully open and no load"
+            ));
+        }
+        Ok(())
+    }
+
     /// Time set by the last `start` (0 before any), s.
     pub fn t0_s(&self) -> f64 {
         self.t0_s

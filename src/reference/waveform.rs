@@ -298,6 +298,41 @@ impl Shape {
         }
     }
 
+    /// The highest frequency the shape demands (Hz), if it is made of sines.
+    pub(crate) fn max_frequency_hz(&self) -> Option<f64> {
+        match self {
+            Shape::Multisine(c) => Some(c.iter().map(|&(_, w, _)| w / TAU).fold(0.0, f64::max)),
+            Shape::SweepLinear { f0, f1, .. } | Shape::SweepLog { f0, f1, .. } => Some(f0.max(*f1)),
+            _ => None,
+        }
+    }
+
+    /// An upper bound of |ẏ_d| (m/s): analytic for sines, sweeps, ramps and smoothed steps
+    /// (a true step demands no speed: its derivative is 0), sampled for profiles.
+    pub(crate) fn max_speed_mps(&self) -> f64 {
+        match self {
+            Shape::Multisine(c) => c.iter().map(|&(a, w, _)| a.abs() * w).sum(),
+            Shape::Constant(_) | Shape::HoldPresent => 0.0,
+            Shape::Step { height, rise, .. } => {
+                if *rise > 0.0 {
+                    1.875 * height.abs() / rise
+                } else {
+                    0.0
+                }
+            }
+            Shape::Ramp { rate, .. } => rate.abs(),
+            Shape::SweepLinear { amplitude, f0, f1, .. }
+            | Shape::SweepLog { amplitude, f0, f1, .. } => amplitude.abs() * TAU * f0.max(*f1),
+            Shape::Profile(p) => {
+                let end = p.end_s().max(1e-3);
+                let n = 100_000;
+                (0..=n)
+                    .map(|i| self.eval(end * i as f64 / n as f64).yd_dot_mps.abs())
+                    .fold(0.0, f64::max)
+            }
+        }
+    }
+
     /// Demand at waveform time `tau` (s since start). Pure; analytic derivatives.
     pub(crate) fn eval(&self, tau: f64) -> Demand {
         match self {
