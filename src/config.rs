@@ -356,7 +356,7 @@ impl AxisConfig {
         self.estimator = r.estimator;
         let c = &self.controller;
         if c.design == DesignMode::Fixed || !c.ppc_keys.is_empty() {
-            c.check_ppc_margin(&self.model, dt_s)?;
+            c.check_ppc_margin(&self.model, &self.estimator, dt_s)?;
         }
         c.check_pi_margin(&self.model, dt_s)?;
         Ok(self)

@@ -53,7 +53,7 @@ fn hand_written_ppc_gains_that_set_gains_refuses_are_refused_by_the_config_too()
         ..ControllerSpec::default()
     };
     let m = PlantParams::nominal();
-    let e = spec.check_ppc_margin(&m, 1e-3).unwrap_err();
+    let e = spec.check_ppc_margin(&m, &Default::default(), 1e-3).unwrap_err();
     assert!(AxisConfig::from_toml(&toml).unwrap_err().contains(&e), "{e}");
 }
 

@@ -120,10 +120,24 @@ pub const MIN_GAIN_MARGIN: f64 = 1.5;
 
 impl ControllerSpec {
     /// The PPC gains leave the sampled loop at rho_inf a gain margin of [`MIN_GAIN_MARGIN`] on
-    /// `model` at the period `dt_s`. About 60 ms: before the loop or on the command thread.
-    pub fn check_ppc_margin(&self, model: &PlantParams, dt_s: f64) -> Result<(), String> {
+    /// `model` with `estimator` at the period `dt_s`: the exact linearisation `design = "auto"`
+    /// proves its gains on (`analysis::linear_gain_margin`), so what the design prints passes.
+    /// Tens of milliseconds: before the loop or on the command thread.
+    pub fn check_ppc_margin(
+        &self,
+        model: &PlantParams,
+        estimator: &EstimatorTuning,
+        dt_s: f64,
+    ) -> Result<(), String> {
         let g = self.ppc;
-        let margin = crate::analysis::gain_margin(g, *model, *model, g.rho.rho_inf, dt_s);
+        let setup = crate::analysis::LoopSetup {
+            gains: g,
+            tuning: *estimator,
+            truth: *model,
+            model: *model,
+            dt_s,
+        };
+        let margin = crate::analysis::linear_gain_margin(&setup, g.rho.rho_inf);
         if margin >= MIN_GAIN_MARGIN {
             return Ok(());
         }

@@ -185,7 +185,9 @@ impl Translator {
             Decoded::Gains(which, spec) => {
                 // The same margins as the config file's (AxisConfig::validate).
                 match which {
-                    ControllerKind::Ppc => spec.check_ppc_margin(&self.cfg.model, self.dt_s())?,
+                    ControllerKind::Ppc => {
+                        spec.check_ppc_margin(&self.cfg.model, &self.cfg.estimator, self.dt_s())?
+                    }
                     ControllerKind::Pi => spec.check_pi_margin(&self.cfg.model, self.dt_s())?,
                 }
                 // Gains of the controller not running are stored; they act when it is selected.
@@ -576,7 +578,7 @@ mod tests {
         let text =
             format!("k1 = {}\nk2 = {}\nk3 = {}\ngamma = 1.0\ncompensation = 0.0", p.k1, p.k2, p.k3);
         let e = t.translate(&req(CommandKind::SetGains, 0, &text)).unwrap_err();
-        assert!(e.contains("gain margin of 0.10"), "{e}");
+        assert!(e.contains("gain margin of 0.00"), "{e}");
         // The default gains, sent back unchanged, pass.
         assert!(t.translate(&req(CommandKind::SetGains, 0, "k1 = 100.0")).is_ok());
     }
