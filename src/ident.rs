@@ -84,8 +84,25 @@ impl Record {
         let mut last_period: Option<f64> = None;
         for smp in samples.iter().filter(|smp| smp.values[st] == enabled) {
             let pd = smp.values[period];
-            if last_period.is_some_and(|l| pd != l + 1.0) && !r.x_m.is_empty() {
-                r.breaks.push(r.x_m.len());
+            if let (Some(l), Some(&x0), Some(&p0), Some(&u0)) =
+                (last_period, r.x_m.last(), r.p_l_pa.last(), r.u_v.last())
+            {
+                let missed = pd - l - 1.0;
+                if missed > 0.0 && missed <= MAX_FILLED_PERIODS as f64 {
+                    // A short stall: the valve held u0 (exactly known), position and pressure
+                    // are interpolated between the samples around it; far below the 60 Hz
+                    // the fit looks at, the error of that is small. A loaded host stalls every
+                    // few tens of ms, and breaking there left no stretch long enough to fit.
+                    let n = missed as usize;
+                    for k in 1..=n {
+                        let f = k as f64 / (n + 1) as f64;
+                        r.x_m.push(x0 + f * (smp.values[x] - x0));
+                        r.p_l_pa.push(p0 + f * (smp.values[p] - p0));
+                        r.u_v.push(u0);
+                    }
+                } else if pd != l + 1.0 {
+                    r.breaks.push(r.x_m.len());
+                }
             }
             last_period = Some(pd);
             r.x_m.push(smp.values[x]);
@@ -95,6 +112,10 @@ impl Record {
         (!r.x_m.is_empty()).then_some(r)
     }
 }
+
+/// Missed periods up to this many are bridged in a [`Record`] (interpolated), longer stalls
+/// break it into stretches.
+pub const MAX_FILLED_PERIODS: usize = 3;
 
 /// What the fit found, each with its standard deviation.
 #[derive(Clone, Debug, PartialEq)]
