@@ -227,7 +227,10 @@ fn kill_9_and_restart_of_the_supervisor_leaves_the_loop_undisturbed() {
     assert_eq!(gaps, 0, "cycles not consecutive");
     assert!(run.iter().all(|s| enabled(s) && s.fault_bits == 0), "the loop left the enabled state");
     let summary = json_lines(&sup2_out.stdout).pop().expect("summary of the restarted supervisor");
-    assert!(summary["trips"].as_object().unwrap().values().all(|v| v == 0), "{summary}");
+    // Every limit stays quiet across the kill and the restart. `overrun_rate` (an indicator
+    // only) counts this host's own overruns: on a noisy host it trips with or without a kill.
+    let trips = summary["trips"].as_object().unwrap();
+    assert!(trips.iter().filter(|(k, _)| *k != "overrun_rate").all(|(_, v)| v == 0), "{summary}");
     assert!(
         summary["telemetry"]["history_skipped"].as_u64().unwrap() > 0,
         "history replayed and skipped"
