@@ -19,7 +19,9 @@ candump -L "$CAN_IF,201:7FF" >valve.log 2>&1 &
 dump=$!
 taskset -c 0 "$BIN/ehsd" --config ehsd.toml --status-json ehsd.json >ehsd.out 2>ehsd.log &
 ehsd=$!
-sleep 0.5
+# Under TCG ehsd's start-up (config checks, iceoryx2 services) takes seconds, and more on a busy
+# host: the 3 s below are 3 s of the running loop, not of its start-up.
+wait_until 60 grep -q 'loop: ' ehsd.log || fail "ehsd's loop did not start: $(cat ehsd.log)"
 taskset -c 0 "$BIN/ehs-plant" --can "$CAN_IF" --sync --watchdog-ms 200 --status-json plant.json \
     >plant.log 2>&1 &
 plant=$!
