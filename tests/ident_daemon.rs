@@ -84,8 +84,10 @@ fn a_daemon_run_logged_by_ehs_logger_identifies_the_hidden_cylinder() {
     assert!(r["samples"].as_u64().unwrap() >= 8000, "{r}");
     // The written [model] is a valid model section the daemon reads, with the fitted mass.
     let text = std::fs::read_to_string(&model).unwrap();
+    // With gains designed for it: the fixed default gains may be refused for another cylinder
+    // (the sampled-loop margin check of the config).
     let c = ehsd::config::AxisConfig::from_toml(&format!(
-        "[reference]\nkind = \"hold_present\"\n{text}"
+        "[reference]\nkind = \"hold_present\"\n[controller]\ndesign = \"auto\"\n{text}"
     ))
     .unwrap_or_else(|e| panic!("{e}\n{text}"));
     assert!((c.model.m_kg - m).abs() < 1e-9 && (c.model.cd - 0.7).abs() < 0.07, "{text}");
