@@ -351,14 +351,13 @@ pub fn identify(
     let rel = |(value, sd): (f64, f64)| if value > 0.0 { sd / value } else { f64::INFINITY };
     let kq = flow.param(0);
     let ctl = flow.param(1);
-    let c = flow.param(2); // V_t / (4 β_e)
+    // flow.param(2), the low band's V_t/4β_e, is not used: see fit_bulk_modulus.
     let m = force.param(0);
     for (what, p) in [("the flow gain", kq), ("the moving mass", m)] {
         if rel(p) > 0.2 {
             return Err(IdentError::Unidentifiable { what, rel: 100.0 * rel(p) });
         }
     }
-    let _ = c; // the low band's V_t/4β_e: not used, see fit_bulk_modulus
     let mut partial = *base;
     partial.cd = kq.0 * base.oil_density_kgpm3.sqrt() / (base.w_m * base.ksv_mpv);
     partial.ctl_m3ps_pa = ctl.0.max(0.0);
@@ -372,12 +371,7 @@ pub fn identify(
     let beta_observable = beta.is_some_and(|b| rel(b) <= 0.2 && inside(b.0))
         && hb.compressibility_share >= MIN_COMPRESSIBILITY_SHARE;
 
-    let mut model = *base;
-    model.cd = kq.0 * base.oil_density_kgpm3.sqrt() / (base.w_m * base.ksv_mpv);
-    model.ctl_m3ps_pa = ctl.0.max(0.0);
-    model.m_kg = m.0;
-    model.b_nspm = force.param(1).0.max(0.0);
-    model.k_npm = force.param(2).0.max(0.0);
+    let mut model = partial;
     model.coulomb_n = force.param(3).0.max(0.0);
     model.valve_natural_hz = valve_hz;
     model.valve_damping = zeta;

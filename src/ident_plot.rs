@@ -54,16 +54,7 @@ fn unwrapped(points: &[ResponsePoint]) -> Vec<f64> {
 }
 
 fn span(values: impl Iterator<Item = f64>) -> (f64, f64) {
-    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-    for v in values.filter(|v| v.is_finite()) {
-        lo = lo.min(v);
-        hi = hi.max(v);
-    }
-    if !lo.is_finite() {
-        return (-1.0, 1.0);
-    }
-    let pad = ((hi - lo) * 0.08).max(1.0);
-    (lo - pad, hi + pad)
+    crate::plot::padded_span(values, |lo, hi| ((hi - lo) * 0.08).max(1.0))
 }
 
 fn draw_bode(

@@ -63,8 +63,11 @@ pub enum PlotError {
 /// Pixel size of a figure.
 pub const SIZE_PX: (u32, u32) = (1200, 1300);
 
-/// Ranges ignoring non-finite values; never empty.
-fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
+/// Smallest and largest finite value, padded by `pad(lo, hi)`; (−1, 1) if none is finite.
+pub(crate) fn padded_span(
+    values: impl Iterator<Item = f64>,
+    pad: impl Fn(f64, f64) -> f64,
+) -> (f64, f64) {
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
     for v in values.filter(|v| v.is_finite()) {
         lo = lo.min(v);
@@ -73,8 +76,13 @@ fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
     if !lo.is_finite() {
         return (-1.0, 1.0);
     }
-    let pad = ((hi - lo) * 0.05).max(hi.abs().max(lo.abs()) * 1e-3).max(1e-9);
-    (lo - pad, hi + pad)
+    let p = pad(lo, hi);
+    (lo - p, hi + p)
+}
+
+/// Ranges ignoring non-finite values; never empty.
+fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
+    padded_span(values, |lo, hi| ((hi - lo) * 0.05).max(hi.abs().max(lo.abs()) * 1e-3).max(1e-9))
 }
 
 /// Draw `rows` into a four-panel PNG at `path`. Signals are shown in mm (position, error), µm

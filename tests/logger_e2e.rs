@@ -5,27 +5,14 @@
 mod logger_common;
 
 use std::collections::BTreeSet;
-use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use ehsd::telemetry::sample::field_index;
 use logger_common::*;
 use serde_json::Value;
 
-const EHSD: &str = env!("CARGO_BIN_EXE_ehsd");
 const DAEMON: &str =
     "[bus]\nkind = \"sim\"\n[rt]\npolicy = \"best_effort\"\n[safety]\nstart_enabled = true\n";
-
-fn ehsd(setup: &Setup, secs: f64) -> std::process::Child {
-    Command::new(EHSD)
-        .arg("--config")
-        .arg(&setup.config)
-        .args(["--duration", &secs.to_string()])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("ehsd starts")
-}
 
 /// The daemon's final status: a clean run, or one the host stalled for more than
 /// `safety.max_missed_periods` (exit 3, fault `stall`: the host's doing, not the logger's; the
@@ -58,7 +45,7 @@ fn max_abs_e_enabled(l: &ehsd::logger::read::LogContents) -> f64 {
 fn a_10_s_run_is_logged_cycle_for_cycle_with_the_daemons_values() {
     let setup = Setup::with_daemon("e2e", "flush_ms = 200", DAEMON);
     let logger = setup.start_logger(&[], 0, "mcap");
-    let st = daemon_status(ehsd(&setup, 10.0));
+    let st = daemon_status(setup.start_ehsd(10.0));
     let sum = stop(logger);
     // The log holds every cycle the daemon ran (periods it missed in a host stall are
     // no cycles: `cycle` counts executed cycles, `period` shows the stall).
@@ -96,7 +83,7 @@ fn a_10_s_run_is_logged_cycle_for_cycle_with_the_daemons_values() {
 fn kill_9_and_restart_of_the_logger_mid_run_leaves_the_daemon_undisturbed() {
     let setup = Setup::with_daemon("e2ekill", "flush_ms = 100", DAEMON);
     let mut a = setup.start_logger(&[], 0, "mcap");
-    let daemon = ehsd(&setup, 6.0);
+    let daemon = setup.start_ehsd(6.0);
     std::thread::sleep(Duration::from_secs(2));
     a.kill().unwrap();
     a.wait().unwrap();

@@ -5,7 +5,7 @@
 
 mod logger_common;
 
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::Duration;
 
 use ehsd::config::AxisConfig;
@@ -15,7 +15,6 @@ use logger_common::*;
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 
-const EHSD: &str = env!("CARGO_BIN_EXE_ehsd");
 const EHS_SIM: &str = env!("CARGO_BIN_EXE_ehs-sim");
 const EHS_CTL: &str = env!("CARGO_BIN_EXE_ehs-ctl");
 
@@ -39,14 +38,7 @@ const DAEMON: &str =
 fn stalled_run(tag: &str, secs: f64, commands: &[&[&str]]) -> (Setup, i32) {
     let setup = Setup::with_daemon(tag, "flush_ms = 200", DAEMON);
     let logger = setup.start_logger(&[], 0, "mcap");
-    let mut d = Command::new(EHSD)
-        .arg("--config")
-        .arg(&setup.config)
-        .args(["--duration", &secs.to_string()])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("ehsd starts");
+    let mut d = setup.start_ehsd(secs);
     let pid = Pid::from_raw(d.id() as i32);
     std::thread::sleep(Duration::from_millis(1500));
     let mut n = 0u64;

@@ -190,7 +190,7 @@ impl SimBus {
         let truth = sim.plant.with_uncertainty(&sim.uncertainty);
         let load = Load::from_spec(&sim.load).map_err(|e| format!("sim.{e}"))?;
         let plant = Plant::new(truth, load, State::new(sim.initial_position_m, 0.0, 0.0));
-        let mut bus = Self {
+        let bus = Self {
             rig: Self::rig(sim, codec, plant, 1_000_000)?,
             codec,
             t_ns: 0,
@@ -219,7 +219,6 @@ impl SimBus {
                 plant_load_pressure_pa: 0.0,
             },
         };
-        bus.update_record();
         Ok(bus)
     }
 
@@ -268,24 +267,20 @@ impl SimBus {
     }
 
     pub fn record(&self) -> SimRecord {
-        self.rec
-    }
-
-    fn update_record(&mut self) {
+        // The bus's own counts in `rec`; the rest is the rig's, read when asked.
+        let mut rec = self.rec;
         let plant = self.rig.plant();
-        self.rec.plant_t_s = plant.t_s;
-        self.rec.plant_position_m = plant.position_m();
-        self.rec.plant_velocity_mps = plant.velocity_mps();
-        self.rec.plant_load_pressure_pa = plant.load_pressure_pa();
-        let (setpoints, syncs, other) = self.rig.frames_accepted();
-        self.rec.valve_frames = setpoints;
-        self.rec.sync_frames = syncs;
-        self.rec.status_frames = other;
+        rec.plant_t_s = plant.t_s;
+        rec.plant_position_m = plant.position_m();
+        rec.plant_velocity_mps = plant.velocity_mps();
+        rec.plant_load_pressure_pa = plant.load_pressure_pa();
+        (rec.valve_frames, rec.sync_frames, rec.status_frames) = self.rig.frames_accepted();
         let r = self.rig.validator().rejects();
-        self.rec.valve_rejects =
+        rec.valve_rejects =
             Reject::ALL.iter().filter(|&&k| k != Reject::UnknownId).map(|&k| r.get(k)).sum();
-        self.rec.last_valve = self.rig.last_setpoint().map(|s| ValveRecord::new(s, &self.codec));
-        self.rec.sensors_stopped = self.rig.fault_counters().dropped_samples > 0;
+        rec.last_valve = self.rig.last_setpoint().map(|s| ValveRecord::new(s, &self.codec));
+        rec.sensors_stopped = self.rig.fault_counters().dropped_samples > 0;
+        rec
     }
 
     fn push(&mut self, f: RawFrame) {
@@ -309,7 +304,6 @@ impl SimBus {
             out[n.min(1)] = f;
             n += 1;
         }
-        self.update_record();
         if self.rig.samples_published() == before || n != 2 {
             return None;
         }
@@ -340,7 +334,6 @@ impl SimBus {
         if driven {
             self.rec.driven_steps += 1;
         }
-        self.update_record();
     }
 }
 
@@ -362,7 +355,6 @@ impl Bus for SimBus {
             // Sample now; the answer is on the bus by the next cycle.
             self.pending = self.sample().or(self.pending);
         }
-        self.update_record();
         SendOutcome::Sent
     }
 
@@ -418,7 +410,7 @@ impl Bus for SimBus {
     }
 
     fn report(&self) -> serde_json::Value {
-        serde_json::json!({ "kind": "sim", "sim": self.rec })
+        serde_json::json!({ "kind": "sim", "sim": self.record() })
     }
 }
 

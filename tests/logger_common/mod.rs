@@ -11,6 +11,7 @@ use ehsd::telemetry::TelemetrySample;
 use serde_json::Value;
 
 pub const LOGGER: &str = env!("CARGO_BIN_EXE_ehs-logger");
+pub const EHSD: &str = env!("CARGO_BIN_EXE_ehsd");
 
 pub struct Setup {
     pub dir: tempfile::TempDir,
@@ -58,6 +59,18 @@ impl Setup {
 
     /// Starts the logger with `args` after `--config`, and waits until it has opened its
     /// `n`-th MCAP (or CSV) file, i.e. it is subscribed.
+    /// ehsd on this setup's config for `secs`, stdout and stderr piped.
+    pub fn start_ehsd(&self, secs: f64) -> Child {
+        Command::new(EHSD)
+            .arg("--config")
+            .arg(&self.config)
+            .args(["--duration", &secs.to_string()])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("ehsd starts")
+    }
+
     pub fn start_logger(&self, args: &[&str], files_before: usize, ext: &str) -> Child {
         let child = Command::new(LOGGER)
             .arg("--config")
