@@ -18,10 +18,10 @@
 //! own bookkeeping). Timestamps are CLOCK_MONOTONIC (vDSO); `clock` is the cost of one read.
 use std::hint::black_box;
 
+use ehsd::bus::{Bus, SimBus};
 use ehsd::config::AxisConfig;
-use ehsd::daemon::bus::{Bus, SimBus};
+use ehsd::cycle::Cycle;
 use ehsd::daemon::command::{mailbox, MailboxCounts};
-use ehsd::daemon::cycle::Cycle;
 use ehsd::daemon::publish::{self, StatusStatics};
 use ehsd::rt::{self, monotonic_now, sleep_until, RtConfig, RtPolicy};
 

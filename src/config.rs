@@ -624,6 +624,17 @@ impl AxisConfig {
     }
 }
 
+/// FNV-1a 64 of the config file's bytes (`StatusSample::config_hash`): which config a
+/// daemon runs, and whether a log's run had this one (`ehs-sim replay`).
+pub fn config_hash(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in bytes {
+        h ^= u64::from(*b);
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -764,5 +775,11 @@ mod tests {
         let e = AxisConfig::from_toml("[sim]\nhpu_off_after_s = 2.0\nhpu_on_after_s = 1.0\n")
             .unwrap_err();
         assert!(e.contains("sim.hpu_off_after_s"), "{e}");
+    }
+
+    #[test]
+    fn fnv1a_known_values() {
+        assert_eq!(config_hash(b""), 0xcbf2_9ce4_8422_2325);
+        assert_eq!(config_hash(b"a"), 0xaf63_dc4c_8601_ec8c);
     }
 }

@@ -2,9 +2,11 @@
 //!
 //! The control core (no I/O): [`params`], [`plant`], [`load`], [`ppc`], [`control`],
 //! [`estimator`], [`reference`], and the offline co-simulation [`sim`]. The CAN protocol:
-//! [`can`]. The real-time OS layer: [`rt`]; the SocketCAN adapter: [`can_socket`].
+//! [`can`]. One control cycle, pure: [`cycle`], over the frame [`bus`]. The real-time OS
+//! layer: [`rt`]; the SocketCAN adapter: [`can_socket`]; the daemon around them: [`daemon`].
 
 pub mod analysis;
+pub mod bus;
 pub mod campaign;
 pub mod can;
 pub mod can_socket;
@@ -13,6 +15,7 @@ pub mod commission;
 pub mod config;
 pub mod control;
 pub mod ctl;
+pub mod cycle;
 pub mod daemon;
 pub mod estimator;
 pub mod freqresp;

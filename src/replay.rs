@@ -8,13 +8,13 @@
 //! a jump), every operator command (below) and every valve command the loop sent (`u_v`). So
 //! the replay rebuilds the sim bus and the very same [`Cycle`] from the config, runs each
 //! logged cycle as the run loop does (advance the plant by the periods since the previous
-//! cycle, optional SYNC, drain at most [`MAX_FRAMES_PER_CYCLE`] frames, finish, send), and
+//! cycle, optional SYNC, drain at most [`bus::MAX_FRAMES_PER_CYCLE`] frames, finish, send), and
 //! compares every logged valve command, state and fault word bit for bit with the one it
 //! computes. A stall pattern of a real run thus becomes an offline input: replayed, bisected
 //! and kept as a regression test.
 //!
-//! The replay imports `daemon::cycle` and `daemon::bus` (otherwise only `bin/ehsd.rs` does):
-//! it must be the daemon's own per-cycle code, not a copy.
+//! The replay runs [`crate::cycle`] and [`crate::bus`], the modules the daemon's run loop
+//! stands on: the daemon's own per-cycle code, not a copy.
 //!
 //! Operator and supervisor commands: the daemon's command thread republishes every request it
 //! answered `Ok` with the telemetry cycle from which it acts (`CommandRecord`, logged on
@@ -29,12 +29,11 @@
 //! process's timing is not in the inputs: a `supervisor_lost` fault (heartbeats) shows as a
 //! difference at its cycle (docs/ehs-sim.md, "replay").
 
+use crate::bus::{self, Bus, SimBus};
 use crate::can::Codec;
 use crate::config::{AxisConfig, BusKind, Pacing};
-use crate::daemon::bus::{Bus, SimBus};
-use crate::daemon::command::Translator;
-use crate::daemon::cycle::Cycle;
-use crate::daemon::MAX_FRAMES_PER_CYCLE;
+use crate::cycle::translate::Translator;
+use crate::cycle::Cycle;
 use crate::logger::read::LogContents;
 use crate::telemetry::command::CommandRecord;
 use crate::telemetry::sample::field_index;
@@ -176,12 +175,7 @@ pub fn replay(
             bus.send(&sync);
         }
         cycle.begin(at.period);
-        for _ in 0..MAX_FRAMES_PER_CYCLE {
-            match bus.recv() {
-                Some(f) => cycle.on_frame(&f),
-                None => break,
-            }
-        }
+        bus::drain(&mut bus, &mut cycle);
         let out = cycle.finish();
         bus.send(&out.valve);
         if let Some(s) = &out.status {

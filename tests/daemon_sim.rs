@@ -8,10 +8,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::Duration;
 
+use ehsd::bus::{Bus, SimBus};
 use ehsd::can::{Codec, FrameKind};
 use ehsd::config::AxisConfig;
-use ehsd::daemon::bus::{Bus, SimBus};
-use ehsd::daemon::cycle::{Cycle, DaemonState};
+use ehsd::cycle::{Cycle, DaemonState};
 use serde_json::Value;
 
 #[global_allocator]
@@ -477,7 +477,7 @@ fn lockstep_tolerates_a_third_of_a_period_of_valve_latency() {
 
 #[test]
 fn hpu_off_latches_supply_pressure_and_reset_waits_for_the_hpu_and_then_for_enable() {
-    use ehsd::daemon::cycle::{FaultKind, LoopCommand};
+    use ehsd::cycle::{FaultKind, LoopCommand};
     // The HPU is off from 0.2 s to 0.4 s of plant time: p_S reads the tank's 2 bar.
     let cfg = AxisConfig::from_toml(
         "[limits]\nsupply_min_pa = 8e6\nsupply_max_pa = 12e6\n\

@@ -8,10 +8,10 @@
 //! the estimator open-loop through the others) the 5-stall train moved the estimate about 1 mm
 //! off the plant; docs/daemon.md, "Missed periods", has the numbers and the reason.
 
+use ehsd::bus::{Bus, SimBus};
 use ehsd::can::Codec;
 use ehsd::config::AxisConfig;
-use ehsd::daemon::bus::{Bus, SimBus};
-use ehsd::daemon::cycle::{Cycle, DaemonState};
+use ehsd::cycle::{Cycle, DaemonState};
 use ehsd::estimator::{Estimator, SensorSample};
 use nalgebra::SMatrix;
 

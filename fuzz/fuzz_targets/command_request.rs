@@ -6,7 +6,7 @@
 
 use std::sync::OnceLock;
 
-use ehsd::daemon::command::Translator;
+use ehsd::cycle::translate::Translator;
 use ehsd::config::AxisConfig;
 use ehsd::telemetry::command::{CommandRequest, TEXT_LEN};
 use libfuzzer_sys::fuzz_target;

@@ -269,7 +269,7 @@ fn replay(a: ReplayArgs) -> Result<(), Failure> {
         std::fs::read(&a.config).map_err(|e| usage(format!("{}: {e}", a.config.display())))?;
     let cfg = ehsd::config::AxisConfig::from_file(&a.config).map_err(|e| usage(e.to_string()))?;
     let log = ehsd::logger::read::read_mcap(&a.log).map_err(usage)?;
-    let hash = ehsd::daemon::publish::config_hash(&bytes);
+    let hash = ehsd::config::config_hash(&bytes);
     let hashes = config_hashes(&log);
     if !hashes.is_empty() && hashes != [hash] {
         return Err(usage(format!(

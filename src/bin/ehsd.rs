@@ -57,7 +57,7 @@ fn run(cli: Cli) -> Result<ExitCode, Failure> {
         return Ok(ExitCode::SUCCESS);
     }
     let path = cli.config.expect("clap requires --config or --check-config");
-    let config_hash = std::fs::read(&path).map_or(0, |b| daemon::publish::config_hash(&b));
+    let config_hash = std::fs::read(&path).map_or(0, |b| ehsd::config::config_hash(&b));
     let cfg = AxisConfig::from_file(&path).map_err(Failure::usage)?;
     // ---- systemd: logging level from [log], notifier thread (daemon/notify.rs) ----
     ehsd::logging::init(&cfg.log.level);

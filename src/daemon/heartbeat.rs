@@ -112,7 +112,7 @@ impl Heartbeat {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::daemon::cycle::FaultKind;
+    use crate::cycle::FaultKind;
 
     #[test]
     fn view_follows_beats() {

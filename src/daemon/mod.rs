@@ -4,22 +4,22 @@
 //!
 //! The per-axis TOML file every process reads is [`crate::config`].
 //!
-//! - [`bus`]: the [`bus::Bus`] trait, the SocketCAN adapter and the simulation bus.
-//! - [`cycle`]: one cycle and the safety state machine, pure (tested without time).
-//! - [`stats`]: allocation-free histograms and tracking-error windows.
-//! - this module: the run loop (RT set-up, pacing, shutdown, the final report).
+//! It stands on two modules outside it, which `ehs-sim replay` runs as well:
+//! - [`crate::bus`]: the [`Bus`] trait, the SocketCAN adapter and the simulation bus;
+//! - [`crate::cycle`]: one cycle and the safety state machine, pure (tested without time).
+//!
+//! Its own: [`command`] (the command server), [`publish`] (the telemetry thread), [`notify`]
+//! (systemd), [`heartbeat`], [`affinity`], and this module: the run loop (RT set-up, pacing,
+//! shutdown, the final report).
 //!
 //! The loop thread allocates nothing, takes no locks and logs nothing between its first and
 //! last cycle; everything it learns goes into counters read after the loop.
 
 pub mod affinity;
-pub mod bus;
 pub mod command;
-pub mod cycle;
 pub mod heartbeat;
 pub mod notify;
 pub mod publish;
-pub mod stats;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -30,16 +30,13 @@ use crate::can::{Codec, FrameKind, Reject};
 use crate::can_socket::SendOutcome;
 use crate::rt::{self, monotonic_now, Periodic, RtReport};
 
+use crate::bus::{self, Bus, CanBusAdapter, SimBus};
 use crate::config::{AxisConfig, BusKind, OnFault, Pacing};
+use crate::cycle::stats::TrackingSummary;
+use crate::cycle::{self, Cycle, CycleCounters, DaemonState, FaultKind};
 use crate::histogram::{HistSummary, LogHistogram};
-use bus::{Bus, CanBusAdapter, SimBus};
 use command::{LoopMailbox, MailboxCounts};
-use cycle::{Cycle, CycleCounters, DaemonState, FaultKind};
 use publish::{PublishCounters, StatusStatics, TelemetryTx};
-use stats::TrackingSummary;
-
-/// Most frames drained in one cycle; a flood beyond it waits for the next cycle (counted).
-pub const MAX_FRAMES_PER_CYCLE: usize = 64;
 
 /// Exit code when the run ended with a latched fault.
 pub const EXIT_FAULT: u8 = 3;
@@ -51,7 +48,7 @@ pub struct RunOptions {
     pub duration_s: Option<f64>,
     /// Loop progress for other threads (systemd notifier, command server).
     pub heartbeat: Arc<heartbeat::Heartbeat>,
-    /// Hash of the config file (`StatusSample::config_hash`); see `publish::config_hash`.
+    /// Hash of the config file (`StatusSample::config_hash`); see `config::config_hash`.
     pub config_hash: u64,
 }
 
@@ -331,16 +328,12 @@ fn send_output<B: Bus>(bus: &mut B, out: &cycle::CycleOutput, tx: &mut TxCounter
     }
 }
 
-/// Drains up to `MAX_FRAMES_PER_CYCLE` frames into the cycle.
+/// Drains the cycle's frames ([`bus::drain`]), counting a flood that exhausted the budget.
 #[inline]
 fn drain<B: Bus>(bus: &mut B, cycle: &mut Cycle, stats: &mut LoopStats) {
-    for _ in 0..MAX_FRAMES_PER_CYCLE {
-        match bus.recv() {
-            Some(f) => cycle.on_frame(&f),
-            None => return,
-        }
+    if bus::drain(bus, cycle) {
+        stats.rx_budget_exhausted += 1;
     }
-    stats.rx_budget_exhausted += 1;
 }
 
 /// Per-cycle telemetry and commands, after the cycle's frames went out: publish the sample,

@@ -365,24 +365,3 @@ fn count(ok: bool, good: &AtomicU64, bad: &AtomicU64) {
         bad.fetch_add(1, Ordering::Relaxed);
     }
 }
-
-/// FNV-1a 64 of the config file's bytes (`StatusSample::config_hash`).
-pub fn config_hash(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in bytes {
-        h ^= u64::from(*b);
-        h = h.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    h
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn fnv1a_known_values() {
-        assert_eq!(config_hash(b""), 0xcbf2_9ce4_8422_2325);
-        assert_eq!(config_hash(b"a"), 0xaf63_dc4c_8601_ec8c);
-    }
-}

@@ -4,7 +4,7 @@
 //! the binary only moves frames between it and a socket (docs/ehs-plant.md).
 //!
 //! It is the one plant behind the codec: `ehs-plant` puts it on a CAN socket, the daemon's sim
-//! bus (`daemon::bus::SimBus`) drives it in process.
+//! bus (`bus::SimBus`) drives it in process.
 //!
 //! Four pacings:
 //! - [`Pacing::FreeRunning`]: the plant runs in real time and publishes a sensor pair on every

@@ -25,8 +25,10 @@
 //! controller, gains and reference.
 
 mod operator;
+pub mod stats;
 mod timing;
 mod trace;
+pub mod translate;
 
 pub use crate::telemetry::codes::{controller_code, DaemonState, FaultKind};
 pub use operator::{Applied, Garbage, LoopCommand};
@@ -43,8 +45,8 @@ use crate::control::{saturate, AnyController, Controller};
 use crate::estimator::{Estimator, SensorSample};
 use crate::reference::{Demand, Reference};
 
-use super::stats::TrackingStats;
 use crate::config::{AxisConfig, EnvelopeAction, LimitsConfig};
+use stats::TrackingStats;
 
 /// Everything the cycle needs from the config (copied; no allocation per cycle).
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -14,6 +14,23 @@ use crate::rt::{monotonic_now, sleep_until};
 use crate::sim::SensorNoise;
 
 use crate::config::{SimConfig, SimSensors};
+use crate::cycle::Cycle;
+
+/// Most frames drained in one cycle; a flood beyond it waits for the next cycle (counted).
+pub const MAX_FRAMES_PER_CYCLE: usize = 64;
+
+/// Hands the cycle every queued frame, at most [`MAX_FRAMES_PER_CYCLE`]; `true` when that
+/// budget ran out with frames still queued. The run loop and `ehs-sim replay` both drain so.
+#[inline]
+pub fn drain<B: Bus>(bus: &mut B, cycle: &mut Cycle) -> bool {
+    for _ in 0..MAX_FRAMES_PER_CYCLE {
+        match bus.recv() {
+            Some(f) => cycle.on_frame(&f),
+            None => return false,
+        }
+    }
+    true
+}
 
 /// A non-blocking frame bus. Every method is hot-path safe: no allocation, no locks, no logs.
 pub trait Bus {
