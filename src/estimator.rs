@@ -6,7 +6,9 @@
 //! valve term (the flow Q̄(u, p_L) of the last command enters as a known input), augmented
 //! with the lumped uncertainties Δ2 (load force and model error, m/s²) and Δ3 (Pa/s) of
 //! eq. (2), and optionally Δ2's rate (a random ramp instead of a random step, which follows a
-//! slowly varying load with a lag of second instead of first order). Each sample it
+//! slowly varying load with a lag of second instead of first order). After periods without a
+//! measurement (a host stall) it is the time-varying filter until its covariance is back at the
+//! steady state (docs/daemon.md, "Missed periods"). Each sample it
 //! corrects with the delayed measurement and predicts one period ahead with the command that
 //! was applied meanwhile, which removes the one-sample delay from the loop as far as the model
 //! is right. Why not a filtered difference: see docs/control.md, "Velocity estimation".
@@ -76,7 +78,8 @@ impl Default for EstimatorTuning {
     }
 }
 
-/// Steady-state Kalman filter with one-step prediction.
+/// Steady-state Kalman filter with one-step prediction; after missed periods, the
+/// time-varying filter until its covariance is back at the steady state.
 #[derive(Clone, Debug)]
 pub struct Estimator {
     model: PlantParams,
@@ -84,6 +87,15 @@ pub struct Estimator {
     phi: Matrix6,
     gamma: Vector6,
     gain: Matrix6x2,
+    /// The prior covariance `gain` is the gain of (the steady state).
+    p_steady: Matrix6,
+    /// The prior covariance while it is off the steady state: grown by [`Self::propagate`]
+    /// (periods without a measurement), shrunk back by the corrections. `None`: the steady
+    /// state, and `gain` is used as it is (the filter of every normal period, to the bit).
+    p_off_steady: Option<Matrix6>,
+    q: Matrix6,
+    r: Matrix2<f64>,
+    h: SMatrix<f64, 2, STATES>,
     /// Prior estimate for the next measurement's sample time.
     prior: Vector6,
     /// Command applied since the last measurement (V).
@@ -112,13 +124,19 @@ impl Estimator {
         let e = (m * dt_s).exp();
         let phi: Matrix6 = e.fixed_view::<6, 6>(0, 0).into_owned();
         let gamma: Vector6 = e.fixed_view::<6, 1>(0, 6).into_owned();
-        let gain = steady_state_gain(&phi, &tuning);
+        let (gain, p_steady) = steady_state_gain(&phi, &tuning);
+        let (q, r, h) = noise(&tuning);
         Self {
             model,
             delay_samples: tuning.delay_samples.min(1),
             phi,
             gamma,
             gain,
+            p_steady,
+            p_off_steady: None,
+            q,
+            r,
+            h,
             prior: Vector6::zeros(),
             u_applied_v: 0.0,
             initialised: false,
@@ -135,10 +153,12 @@ impl Estimator {
             self.initialised = true;
         }
         let innovation = y - Vector2::new(self.prior[0], self.prior[2]);
-        let posterior = self.prior + self.gain * innovation;
+        let gain = self.correct_covariance();
+        let posterior = self.prior + gain * innovation;
         let out = if self.delay_samples == 1 {
             let predicted = self.predict(&posterior, self.u_applied_v);
             self.prior = predicted;
+            self.predict_covariance();
             predicted
         } else {
             self.prior = posterior; // propagated in `applied`
@@ -152,14 +172,59 @@ impl Estimator {
         self.u_applied_v = u_v;
         if self.delay_samples == 0 && self.initialised {
             self.prior = self.predict(&self.prior, u_v);
+            self.predict_covariance();
         }
     }
 
     /// One period of prediction without a measurement (a missed period: the valve held its
-    /// command): the prior advances with the applied command; the new estimate for its time.
+    /// command): the prior advances with the applied command, and its covariance grows, so the
+    /// next correction weighs the measurement as much as that uncertainty calls for. (With the
+    /// steady-state gain, one correction after n ≥ 2 open-loop periods is an unstable error
+    /// map for trains of stalls: docs/daemon.md, "Missed periods".) The new estimate.
     pub fn propagate(&mut self) -> StateEstimate {
         self.prior = self.predict(&self.prior, self.u_applied_v);
+        let p = self.p_off_steady.unwrap_or(self.p_steady);
+        self.p_off_steady = Some(self.covariance_after_one_period(&p));
         Self::measurement(&self.prior)
+    }
+
+    /// The gain of this correction: the steady one, or from the off-steady covariance, which
+    /// it updates to the posterior's (Joseph form: stays symmetric positive definite).
+    fn correct_covariance(&mut self) -> Matrix6x2 {
+        let Some(p) = self.p_off_steady else {
+            return self.gain;
+        };
+        let s = self.h * p * self.h.transpose() + self.r;
+        let Some(s_inv) = s.try_inverse() else {
+            self.p_off_steady = None;
+            return self.gain;
+        };
+        let k = p * self.h.transpose() * s_inv;
+        let i_kh = Matrix6::identity() - k * self.h;
+        let post = i_kh * p * i_kh.transpose() + k * self.r * k.transpose();
+        self.p_off_steady = Some((post + post.transpose()) * 0.5);
+        k
+    }
+
+    /// The posterior covariance (off steady) on to the next prior; back to `None` once the
+    /// gain it gives is the steady gain to 1e-9 in every element.
+    fn predict_covariance(&mut self) {
+        let Some(post) = self.p_off_steady else {
+            return;
+        };
+        let p = self.covariance_after_one_period(&post);
+        let s = self.h * p * self.h.transpose() + self.r;
+        let back = s.try_inverse().is_none_or(|s_inv| {
+            let k = p * self.h.transpose() * s_inv;
+            k.iter().zip(self.gain.iter()).all(|(a, b)| (a - b).abs() <= 1e-9 * b.abs())
+        });
+        self.p_off_steady = (!back).then_some(p);
+    }
+
+    /// Φ P Φᵀ + Q, symmetrised.
+    fn covariance_after_one_period(&self, p: &Matrix6) -> Matrix6 {
+        let next = self.phi * p * self.phi.transpose() + self.q;
+        (next + next.transpose()) * 0.5
     }
 
     fn measurement(x: &Vector6) -> StateEstimate {
@@ -180,6 +245,7 @@ impl Estimator {
     pub fn reset(&mut self) {
         self.initialised = false;
         self.u_applied_v = 0.0;
+        self.p_off_steady = None;
     }
 
     /// The filter's whole state: the prior [x1, x2, x3, Δ2, Δ3, Δ̇2] and the command applied
@@ -194,6 +260,7 @@ impl Estimator {
         self.prior = Vector6::from(prior);
         self.u_applied_v = u_applied_v;
         self.initialised = true;
+        self.p_off_steady = None;
     }
 }
 
@@ -201,10 +268,11 @@ impl Estimator {
 /// algorithm (about ten steps; the gain design tries hundreds of tunings); without it, by the
 /// plain Riccati iteration this filter has always used, so today's tunings get today's gain
 /// to the last bit.
-fn steady_state_gain(phi: &Matrix6, t: &EstimatorTuning) -> Matrix6x2 {
+/// Also the prior covariance the gain is that of.
+fn steady_state_gain(phi: &Matrix6, t: &EstimatorTuning) -> (Matrix6x2, Matrix6) {
     if t.delta2_rate_process_mps3 != 0.0 {
-        if let Some(k) = doubling_gain(phi, t) {
-            return k;
+        if let Some(kp) = doubling_gain(phi, t) {
+            return kp;
         }
     }
     iterated_gain(phi, t)
@@ -233,7 +301,7 @@ fn noise(t: &EstimatorTuning) -> (Matrix6, Matrix2<f64>, SMatrix<f64, 2, STATES>
 /// The prior covariance P = Φ P Φᵀ − Φ P Hᵀ (H P Hᵀ + R)⁻¹ H P Φᵀ + Q by the structured
 /// doubling algorithm (the filter's DARE in control form, A = Φᵀ, G = Hᵀ R⁻¹ H), then
 /// K = P Hᵀ (H P Hᵀ + R)⁻¹. None if it does not converge.
-fn doubling_gain(phi: &Matrix6, t: &EstimatorTuning) -> Option<Matrix6x2> {
+fn doubling_gain(phi: &Matrix6, t: &EstimatorTuning) -> Option<(Matrix6x2, Matrix6)> {
     let (q, r, h) = noise(t);
     let mut a = phi.transpose();
     let mut g = h.transpose() * r.try_inverse()? * h;
@@ -249,14 +317,14 @@ fn doubling_gain(phi: &Matrix6, t: &EstimatorTuning) -> Option<Matrix6x2> {
         if done {
             let s = h * x * h.transpose() + r;
             let k = x * h.transpose() * s.try_inverse()?;
-            return k.iter().all(|v| v.is_finite()).then_some(k);
+            return k.iter().all(|v| v.is_finite()).then_some((k, x));
         }
     }
     None
 }
 
 /// Iterate the discrete Riccati equation to its fixed point.
-fn iterated_gain(phi: &Matrix6, t: &EstimatorTuning) -> Matrix6x2 {
+fn iterated_gain(phi: &Matrix6, t: &EstimatorTuning) -> (Matrix6x2, Matrix6) {
     let (q, r, h) = noise(t);
     // Without a rate noise the rate state's covariance starts and stays exactly 0, so its gain
     // row is 0 and the other gains are those of the five-state filter to the last bit.
@@ -266,11 +334,13 @@ fn iterated_gain(phi: &Matrix6, t: &EstimatorTuning) -> Matrix6x2 {
     }
     let mut p = q * 1e3 + Matrix6::from_diagonal(&start);
     let mut k = Matrix6x2::zeros();
+    let mut p_of_k = p;
     for _ in 0..20_000 {
         let s = h * p * h.transpose() + r;
         let s_inv = s.try_inverse().expect("innovation covariance is positive definite");
         let k_new = p * h.transpose() * s_inv;
         let p_post = (Matrix6::identity() - k_new * h) * p;
+        p_of_k = p;
         p = phi * p_post * phi.transpose() + q;
         p = (p + p.transpose()) * 0.5;
         let done = (k_new - k).norm() <= 1e-12 * k_new.norm();
@@ -279,7 +349,7 @@ fn iterated_gain(phi: &Matrix6, t: &EstimatorTuning) -> Matrix6x2 {
             break;
         }
     }
-    k
+    (k, p_of_k)
 }
 
 #[cfg(test)]
@@ -329,11 +399,11 @@ mod tests {
     fn doubling_and_iteration_reach_the_same_gain() {
         let phi = Estimator::new(PlantParams::nominal(), EstimatorTuning::default(), 1e-3).phi;
         let t = EstimatorTuning { delta2_rate_process_mps3: 100.0, ..Default::default() };
-        let (d, i) = (doubling_gain(&phi, &t).unwrap(), iterated_gain(&phi, &t));
+        let (d, i) = (doubling_gain(&phi, &t).unwrap().0, iterated_gain(&phi, &t).0);
         assert!((d - i).norm() <= 1e-9 * i.norm(), "doubling {d} iteration {i}");
         assert!(d.row(5).norm() > 0.0, "the rate state is corrected");
         // Without the rate noise its gain row is exactly zero.
-        let k = iterated_gain(&phi, &EstimatorTuning::default());
+        let k = iterated_gain(&phi, &EstimatorTuning::default()).0;
         assert_eq!(k.row(5).norm(), 0.0);
     }
 
