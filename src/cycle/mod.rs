@@ -12,8 +12,8 @@
 //!   reset and the reference is started at the measured position (bumpless blend).
 //! - Enabled: estimate (one-sample-late measurement), control, saturate, send with enable set.
 //! - Fault: a sensor stale for more than `stale_cycles` cycles, a measured position or chamber
-//!   pressure beyond its limit, a non-finite estimate, a sensor-pacing timeout, or (if so
-//!   configured) a PPC envelope violation. Every cycle from then on sends the safe setpoint
+//!   pressure beyond its limit, a non-finite estimate, a sensor-pacing timeout, a runaway
+//!   latched by the PPC law, or (if so configured) a PPC envelope violation. Every cycle from then on sends the safe setpoint
 //!   (mode Safe, enable false, command `safe_command_v`). An operator `reset` (ehs-ctl)
 //!   clears it once the cause is gone (daemon and supervisor limits); the valve then stays off
 //!   until `ehs-ctl enable`, which re-enables through the bumpless start.
@@ -423,6 +423,12 @@ impl Cycle {
                 self.latch(FaultKind::Envelope);
                 return self.safe_setpoint();
             }
+        }
+        if sig.runaway {
+            // The law centres the valve once latched; the loop makes it a fault the operator
+            // sees and resets (the safe setpoint, not a centred valve that may drift).
+            self.latch(FaultKind::Runaway);
+            return self.safe_setpoint();
         }
         sp
     }

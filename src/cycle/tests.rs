@@ -346,6 +346,35 @@ fn envelope_violation_can_fault() {
 }
 
 #[test]
+fn a_runaway_latched_by_the_ppc_law_is_a_fault_with_the_safe_setpoint() {
+    use crate::control::{PpcDsc, PpcGains, StateEstimate};
+    use crate::params::PlantParams;
+    let mut c = cycle("[reference]\nkind = \"constant\"\nposition_m = 0.0\nblend_s = 0.0\n");
+    let mut s = Sensors::new();
+    let out = run(&mut c, 0, &[s.position(0.0), s.pressure(5e6, 5e6)]);
+    assert_eq!(out.state, DaemonState::Enabled);
+    // A law whose ±3 V valve is at the rail away from the demand sample after sample (50 mm
+    // above it, moving toward it with p_L at 90 % of the supply) until it latches its runaway.
+    let model =
+        PlantParams { xv_max_m: 3.0 * PlantParams::nominal().ksv_mpv, ..PlantParams::nominal() };
+    let mut law = PpcDsc::new(PpcGains::default(), model);
+    let braking = StateEstimate { x1_m: 0.05, x2_mps: -0.2, x3_pa: 9e6, ..Default::default() };
+    for _ in 0..1000 {
+        if law.runaway_latched() {
+            break;
+        }
+        law.step(&braking, &Demand::default(), 1e-3);
+    }
+    assert!(law.runaway_latched());
+    c.controller = AnyController::Ppc(law);
+    let out = run(&mut c, 1, &[s.position(0.0), s.pressure(5e6, 5e6)]);
+    assert_eq!(out.state, DaemonState::Fault);
+    assert_eq!(c.fault(), Some(FaultKind::Runaway));
+    let v = decode_valve(&c, &out.valve);
+    assert!(!v.enable && v.mode == ValveMode::Safe, "{v:?}");
+}
+
+#[test]
 fn sensor_timeout_faults_only_when_enabled() {
     let mut c = cycle("");
     let mut s = Sensors::new();

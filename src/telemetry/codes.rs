@@ -88,11 +88,14 @@ pub enum FaultKind {
     /// Supply pressure p_S outside `limits.supply_min_pa..=supply_max_pa` (an HPU that is off
     /// or a failing pump / relief valve).
     SupplyPressure = 10,
+    /// The PPC law latched a runaway: it kept asking for the valve rail away from the demand
+    /// (docs/control.md, "Never away from the demand").
+    Runaway = 11,
 }
 
 impl FaultKind {
     /// Every fault, in bit order.
-    pub const ALL: [FaultKind; 11] = [
+    pub const ALL: [FaultKind; 12] = [
         Self::StalePosition,
         Self::StalePressure,
         Self::PositionLimit,
@@ -104,6 +107,7 @@ impl FaultKind {
         Self::SupervisorLost,
         Self::Stall,
         Self::SupplyPressure,
+        Self::Runaway,
     ];
 
     pub const fn bit(self) -> u16 {
@@ -124,6 +128,7 @@ impl FaultKind {
             Self::SupervisorLost => "supervisor_lost",
             Self::Stall => "stall",
             Self::SupplyPressure => "supply_pressure",
+            Self::Runaway => "runaway",
         }
     }
 

@@ -577,7 +577,8 @@ mod tests {
         let get = |n: &str| c.iter().find(|x| x.name == n).unwrap().entries.clone();
         assert_eq!(get("STATES")[1], (1, "waiting_for_sensors".into()));
         assert_eq!(get("FAULT_BITS")[9], (9, "stall".into()));
-        assert_eq!(get("FAULT_BITS").last().unwrap(), &(10, "supply_pressure".into()));
+        assert_eq!(get("FAULT_BITS")[10], (10, "supply_pressure".into()));
+        assert_eq!(get("FAULT_BITS").last().unwrap(), &(11, "runaway".into()));
         assert_eq!(get("TELEMETRY_FLAGS")[4], (4, "valve_enable".into()));
         assert_eq!(get("COMMAND_RESULTS")[2], (2, "timeout".into()));
         assert_eq!(get("SUPERVISOR_LEVELS")[3], (3, "interlock".into()));

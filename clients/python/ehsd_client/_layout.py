@@ -355,6 +355,7 @@ FAULT_BITS = {
     8: "supervisor_lost",
     9: "stall",
     10: "supply_pressure",
+    11: "runaway",
 }
 
 #: bit number -> name: flags of the telemetry sample
