@@ -9,7 +9,7 @@ use std::sync::OnceLock;
 
 use crate::rt::RtReport;
 
-use super::cycle::DaemonState;
+use crate::cycle::DaemonState;
 
 /// Loop progress, written by the loop thread, read by anyone.
 #[derive(Debug, Default)]

@@ -665,12 +665,12 @@ pub fn log_summary(s: &Status) {
 
 #[cfg(test)]
 mod tests {
-    use super::bus::{Bus, SimBus};
     use super::command::{mailbox, Envelope};
-    use super::cycle::{Cycle, DaemonState, LoopCommand};
     use super::publish::{self, StatusStatics};
     use super::{after_cycle, LoopStats};
+    use crate::bus::{Bus, SimBus};
     use crate::config::AxisConfig;
+    use crate::cycle::{Cycle, DaemonState, LoopCommand};
     use crate::rt::monotonic_now;
     use crate::telemetry::services::{self, ServiceNames};
 

@@ -28,10 +28,10 @@ use std::time::Duration;
 use sd_notify::NotifyState;
 use serde::Serialize;
 
-use super::cycle::{DaemonState, FaultKind};
 use super::heartbeat::{Heartbeat, HeartbeatView};
 use super::Status;
 use crate::config::{AxisConfig, BusKind};
+use crate::cycle::{DaemonState, FaultKind};
 use crate::rt::{RtReport, SchedPolicy};
 
 /// What the bus side of the daemon is, for the status text and file.

@@ -17,9 +17,9 @@ use std::time::Duration;
 
 use rtrb::{Consumer, Producer, RingBuffer};
 
-use super::cycle::{controller_code, Cycle, FaultKind};
 use super::LoopStats;
 use crate::can::{FrameKind, Reject};
+use crate::cycle::{controller_code, Cycle, FaultKind};
 use crate::histogram::LogHistogram;
 use crate::rt::{monotonic_now, RtReport, SchedPolicy};
 use crate::telemetry::services::{self, port_err, IpcError, ServiceNames};
