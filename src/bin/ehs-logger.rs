@@ -91,6 +91,7 @@ fn settings(cli: Cli) -> Result<RunSettings, Failure> {
         ipc: cfg.telemetry.ipc_options(),
         logger: lg,
         duration: cli.duration.map(Duration::from_secs_f64),
+        rate_hz: cfg.loop_.rate_hz,
     })
 }
 

@@ -27,6 +27,8 @@ pub struct RunSettings {
     pub logger: LoggerConfig,
     /// Stop after this long (None: until the stop flag).
     pub duration: Option<Duration>,
+    /// The daemon's loop rate (`loop.rate_hz`): how many samples a flush period holds.
+    pub rate_hz: f64,
 }
 
 /// The final one-line summary.
@@ -57,26 +59,41 @@ enum Msg {
     Command(Box<CommandRecord>),
 }
 
+/// The samples after which the writer flushes whatever the time: a quarter more than a flush
+/// period holds at the loop's rate. Catching up after the logger was held off (a backlog of
+/// seconds drained within one flush period) would otherwise put the whole backlog into one
+/// chunk, and the buffers that hold a chunk keep the largest size they ever had (measured:
+/// +0.3 to +1.3 MB of RSS for every new longest hold-off, up to the 60 s queue's worth).
+fn flush_every_samples(rate_hz: f64, flush_ms: f64) -> usize {
+    (rate_hz * flush_ms / 1e3 * 1.25).ceil().clamp(100.0, 1e6) as usize
+}
+
 fn writer_thread(
     mut rec: Recorder,
     rx: mpsc::Receiver<Msg>,
     flush_ns: u64,
+    flush_samples: usize,
 ) -> Result<(Recorder, u64), String> {
     let mut next_flush = monotonic_now() + flush_ns;
+    let mut since_flush = 0usize;
     loop {
         let now = monotonic_now();
         let wait = Duration::from_nanos(next_flush.saturating_sub(now));
         match rx.recv_timeout(wait) {
-            Ok(Msg::Telemetry(s, history)) => rec.telemetry(&s, history)?,
+            Ok(Msg::Telemetry(s, history)) => {
+                rec.telemetry(&s, history)?;
+                since_flush += 1;
+            }
             Ok(Msg::Status(s)) => rec.status(&s)?,
             Ok(Msg::Command(c)) => rec.command(&c)?,
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => return Ok((rec, monotonic_now())),
         }
         let now = monotonic_now();
-        if now >= next_flush {
+        if now >= next_flush || since_flush >= flush_samples {
             rec.tick(now)?;
             next_flush = now + flush_ns;
+            since_flush = 0;
         }
     }
 }
@@ -108,9 +125,10 @@ pub fn run(settings: &RunSettings, stop: &AtomicBool) -> Result<RunSummary, Stri
     let rec = Recorder::open(cfg, &settings.instance, connect_ns)?;
     let (tx, rx) = mpsc::sync_channel::<Msg>(cfg.queue_samples);
     let flush_ns = (cfg.flush_ms * 1e6) as u64;
+    let flush_samples = flush_every_samples(settings.rate_hz, cfg.flush_ms);
     let writer = std::thread::Builder::new()
         .name("ehs-logger-wr".into())
-        .spawn(move || writer_thread(rec, rx, flush_ns))
+        .spawn(move || writer_thread(rec, rx, flush_ns, flush_samples))
         .map_err(|e| format!("writer thread: {e}"))?;
 
     let poll = Duration::from_secs_f64(cfg.poll_ms / 1e3);
@@ -180,4 +198,40 @@ pub fn run(settings: &RunSettings, stop: &AtomicBool) -> Result<RunSummary, Stri
         receipt_latency: latency.summary_us(),
         elapsed_s: (now - connect_ns) as f64 / 1e9,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::logger::resume;
+
+    #[test]
+    fn a_backlog_is_flushed_every_flush_period_of_samples_not_in_one_chunk() {
+        // 5 s of samples at 1 kHz queued before the writer runs (a logger held off), and a
+        // flush period that never comes: every 625 samples a flush all the same, so no chunk
+        // holds the whole backlog. Before, nothing was flushed until the period came.
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = LoggerConfig { dir: dir.path().to_path_buf(), ..LoggerConfig::default() };
+        let rec = Recorder::open(&cfg, "b", 0).unwrap();
+        let (tx, rx) = mpsc::sync_channel::<Msg>(10_000);
+        for c in 0..5000 {
+            let s =
+                TelemetrySample { cycle: c, time_ns: 1_000_000 * (c + 1), ..Default::default() };
+            tx.send(Msg::Telemetry(s, false)).unwrap();
+        }
+        let every = flush_every_samples(1000.0, 500.0);
+        assert_eq!(every, 625);
+        let writer = std::thread::spawn(move || writer_thread(rec, rx, 3_600_000_000_000, every));
+        let mut mark = None;
+        for _ in 0..500 {
+            mark = resume::read(dir.path(), "b").map(|p| p.cycle);
+            if mark == Some(4999) {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        assert_eq!(mark, Some(4999), "the last flush, 8 x 625 samples");
+        drop(tx);
+        writer.join().unwrap().unwrap();
+    }
 }
