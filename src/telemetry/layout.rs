@@ -233,7 +233,7 @@ fn status_sample() -> Layout {
         field!(StatusSample, telemetry_failed, U64, "samples", "telemetry samples lost: ring full, loan or send failed"),
         field!(StatusSample, commands_applied, U64, "-", "commands the loop applied"),
         field!(StatusSample, commands_rejected, U64, "-", "commands the loop refused or took too late (the server's own refusals are not counted)"),
-        field!(StatusSample, fault_cycle, U64, "-", "cycle the fault latched in; 2^64-1 if none"),
+        field!(StatusSample, fault_cycle, U64, "-", "period (the pacer's index, as telemetry `period`) the fault latched in; 2^64-1 if none"),
     ];
     m.extend(rejects(offset_of!(StatusSample, rejects), U64, "frames"));
     let hist = size_of::<HistStats>();

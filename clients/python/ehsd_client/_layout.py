@@ -100,7 +100,7 @@ class StatusSample(ctypes.Structure):
         ("telemetry_failed", ctypes.c_uint64),  # 160: telemetry samples lost: ring full, loan or send failed [samples]
         ("commands_applied", ctypes.c_uint64),  # 168: commands the loop applied
         ("commands_rejected", ctypes.c_uint64),  # 176: commands the loop refused or took too late (the server's own refusals are not counted)
-        ("fault_cycle", ctypes.c_uint64),  # 184: cycle the fault latched in; 2^64-1 if none
+        ("fault_cycle", ctypes.c_uint64),  # 184: period (the pacer's index, as telemetry `period`) the fault latched in; 2^64-1 if none
         ("rejects_unknown_id", ctypes.c_uint64),  # 192: frames rejected so far: unknown CAN id [frames]
         ("rejects_wrong_dlc", ctypes.c_uint64),  # 200: frames rejected so far: wrong DLC [frames]
         ("rejects_bad_crc", ctypes.c_uint64),  # 208: frames rejected so far: bad CRC [frames]
