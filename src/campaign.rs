@@ -203,6 +203,37 @@ impl Summary {
     }
 }
 
+/// The targets for the steady max error: p95 and maximum (m).
+pub const TARGETS_M: [f64; 2] = [0.05e-3, 0.1e-3];
+
+/// The distribution of the steady errors as a PNG, one line per demand
+/// ([`crate::plot::error_distribution`]), each labelled with its p95, maximum and divergences.
+pub fn plot(runs: &[Run], seed: u64, path: &std::path::Path) -> Result<(), crate::plot::PlotError> {
+    let by_demand = |d: &str| -> (Vec<Option<f64>>, String) {
+        let set: Vec<Run> = runs.iter().filter(|r| r.demand == d).cloned().collect();
+        let s = Summary::of(&set);
+        let label = format!(
+            "{d} demand: p95 {:.3} mm, max {:.3} mm, {} of {} diverged",
+            s.p95_steady_error_m * 1e3,
+            s.max_steady_error_m * 1e3,
+            s.divergences,
+            s.runs
+        );
+        (set.iter().map(|r| r.steady_max_error_m).collect(), label)
+    };
+    let (low, low_label) = by_demand("low");
+    let (high, high_label) = by_demand("high");
+    let sets = [
+        crate::plot::ErrorSet { label: &low_label, errors_m: &low },
+        crate::plot::ErrorSet { label: &high_label, errors_m: &high },
+    ];
+    let title = format!(
+        "Robustness campaign: {} cylinders (seed {seed}), design = \"auto\"; targets p95 0.05 mm, max 0.1 mm",
+        runs.len() / 2
+    );
+    crate::plot::error_distribution(path, &title, &sets, &TARGETS_M)
+}
+
 /// The `n` worst runs: diverged first, then by steady error.
 pub fn worst(runs: &[Run], n: usize) -> Vec<&Run> {
     let mut v: Vec<&Run> = runs.iter().collect();

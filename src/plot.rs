@@ -1,6 +1,7 @@
 //! PNG plots of a simulation trace, the equivalents of the paper's Figures 3–10: position vs
 //! demand, error with the prescribed envelope rho·[e_min, e_max], the steady-state error zoomed
-//! (last 5 s, the window of `Metrics::steady_max_error_m`), and the valve command.
+//! (last 5 s, the window of `Metrics::steady_max_error_m`), and the valve command; and the
+//! robustness campaign's error distribution ([`error_distribution`]).
 //!
 //! Text needs a TrueType font loaded at run time (plotters' `ab_glyph` feature, no system
 //! fontconfig): [`load_font`] tries `$EHS_SIM_FONT` (`none`: no labels), then DejaVu Sans (Debian package
@@ -164,6 +165,106 @@ fn draw(path: &Path, rows: &[TraceRow], info: &PlotInfo, labelled: bool) -> Draw
     Ok(())
 }
 
+/// One set of a campaign's runs: a label and each run's steady max error (m; `None`: diverged
+/// or no gains found).
+pub struct ErrorSet<'a> {
+    pub label: &'a str,
+    pub errors_m: &'a [Option<f64>],
+}
+
+/// The steady max errors of a campaign as empirical distribution functions, one line per set,
+/// over a log axis in mm, with vertical lines at `targets_m` (e.g. the 0.05 mm for p95
+/// and 0.1 mm for the maximum) and a horizontal one at 95 %. A run without an error (diverged)
+/// counts in the total but never on the axis, so its line stops short of 100 %.
+pub fn error_distribution(
+    path: &Path,
+    title: &str,
+    sets: &[ErrorSet<'_>],
+    targets_m: &[f64],
+) -> Result<(), PlotError> {
+    let shown = path.display().to_string();
+    if sets.iter().all(|s| s.errors_m.iter().flatten().next().is_none()) {
+        return Err(PlotError::Empty(shown));
+    }
+    let labelled = load_font().is_some();
+    draw_distribution(path, title, sets, targets_m, labelled)
+        .map_err(|e| PlotError::Draw { path: shown, message: e.to_string() })
+}
+
+/// The (error in mm, cumulative fraction) steps of one set, and the labels' numbers.
+fn cdf_steps(errors_m: &[Option<f64>]) -> Vec<(f64, f64)> {
+    let n = errors_m.len().max(1) as f64;
+    let mut v: Vec<f64> =
+        errors_m.iter().flatten().map(|e| e * 1e3).filter(|e| e.is_finite() && *e > 0.0).collect();
+    v.sort_by(f64::total_cmp);
+    let mut pts = Vec::with_capacity(2 * v.len());
+    for (i, e) in v.iter().enumerate() {
+        pts.push((*e, i as f64 / n));
+        pts.push((*e, (i + 1) as f64 / n));
+    }
+    pts
+}
+
+fn draw_distribution(
+    path: &Path,
+    title: &str,
+    sets: &[ErrorSet<'_>],
+    targets_m: &[f64],
+    labelled: bool,
+) -> DrawResult {
+    let root = BitMapBackend::new(path, (1200, 800)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let root = if labelled { root.titled(title, ("sans-serif", 26))? } else { root };
+    let steps: Vec<Vec<(f64, f64)>> = sets.iter().map(|s| cdf_steps(s.errors_m)).collect();
+    let xs = steps.iter().flatten().map(|p| p.0).chain(targets_m.iter().map(|t| t * 1e3));
+    let (lo, hi) = xs.fold((f64::INFINITY, 0.0f64), |(lo, hi), x| (lo.min(x), hi.max(x)));
+    let (lo, hi) = (lo / 1.5, hi * 1.5);
+    let mut b = ChartBuilder::on(&root);
+    b.margin(16);
+    if labelled {
+        b.x_label_area_size(50).y_label_area_size(70);
+    }
+    let mut chart = b.build_cartesian_2d((lo..hi).log_scale(), 0.0..1.02)?;
+    let mut mesh = chart.configure_mesh();
+    mesh.light_line_style(WHITE.mix(0.0)).bold_line_style(BLACK.mix(0.12));
+    if labelled {
+        mesh.x_label_formatter(&tick)
+            .y_label_formatter(&|f: &f64| format!("{:.0} %", f * 100.0))
+            .x_desc("steady max |e|, last 5 s (mm, log)")
+            .y_desc("runs at or below")
+            .label_style(("sans-serif", 16))
+            .axis_desc_style(("sans-serif", 18));
+    } else {
+        mesh.x_labels(0).y_labels(0);
+    }
+    mesh.draw()?;
+    let grey = BLACK.mix(0.45).stroke_width(1);
+    for t in targets_m {
+        chart.draw_series(LineSeries::new([(t * 1e3, 0.0), (t * 1e3, 1.02)], grey))?;
+    }
+    chart.draw_series(LineSeries::new([(lo, 0.95), (hi, 0.95)], grey))?;
+    let colors = [BLUE, RED, RGBColor(0, 140, 0), MAGENTA];
+    for (i, (set, pts)) in sets.iter().zip(&steps).enumerate() {
+        let style = colors[i % colors.len()].stroke_width(2);
+        let s = chart.draw_series(LineSeries::new(pts.iter().copied(), style))?;
+        if labelled {
+            s.label(set.label)
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
+        }
+    }
+    if labelled {
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK.mix(0.3))
+            .label_font(("sans-serif", 16))
+            .draw()?;
+    }
+    root.present()?;
+    Ok(())
+}
+
 /// Tick label: plain with up to 4 significant digits, scientific when very large or small.
 fn tick(v: &f64) -> String {
     let a = v.abs();
@@ -305,5 +406,21 @@ mod tests {
         let q = dir.path().join("plain.png");
         draw(&q, &rows, &PlotInfo { title: "t".into(), envelope: true }, false).unwrap();
         assert_eq!(&std::fs::read(&q).unwrap()[1..4], b"PNG");
+    }
+
+    #[test]
+    fn the_error_distribution_counts_a_diverged_run_in_the_total_and_draws_a_png() {
+        let errs = [Some(2e-5), Some(1e-5), None, Some(4e-5)];
+        let steps = cdf_steps(&errs);
+        // Sorted, in mm, each run one step of 1/4; the diverged one never reached.
+        assert_eq!(steps.first(), Some(&(0.01, 0.0)));
+        assert_eq!(steps.last(), Some(&(0.04, 0.75)));
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("dist.png");
+        let sets = [ErrorSet { label: "low", errors_m: &errs }];
+        error_distribution(&path, "t", &sets, &[5e-5, 1e-4]).unwrap();
+        assert!(std::fs::metadata(&path).unwrap().len() > 1000);
+        let none = [ErrorSet { label: "x", errors_m: &[None] }];
+        assert!(matches!(error_distribution(&path, "t", &none, &[]), Err(PlotError::Empty(_))));
     }
 }

@@ -77,6 +77,9 @@ struct CampaignArgs {
     /// Worker threads (default: the number of CPUs).
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
     threads: Option<u16>,
+    /// Draw the steady errors' distribution (both demands, with the targets) as a PNG.
+    #[arg(long, value_name = "FILE")]
+    plot: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -392,6 +395,9 @@ fn campaign(a: CampaignArgs) -> Result<(), Failure> {
             std::fs::write(&path, text)
                 .with_context(|| format!("cannot write {}", path.display()))?;
         }
+    }
+    if let Some(path) = &a.plot {
+        ehsd::campaign::plot(&runs, a.seed, path)?;
     }
     let mut out = std::io::stdout().lock();
     if a.json {
