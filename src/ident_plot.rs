@@ -137,13 +137,7 @@ fn draw_bode(
         if labelled {
             s.label("measured (cross spectrum)")
                 .legend(move |(x, y)| Circle::new((x + 10, y), 5, dot));
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::LowerLeft)
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK.mix(0.3))
-                .label_font(("sans-serif", 16))
-                .draw()?;
+            crate::plot::legend(&mut chart, SeriesLabelPosition::LowerLeft)?;
         }
     }
     root.present()?;
@@ -224,13 +218,7 @@ fn draw_overlay(
         if labelled {
             s.label("identified model, logged command")
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], blue));
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::UpperRight)
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK.mix(0.3))
-                .label_font(("sans-serif", 16))
-                .draw()?;
+            crate::plot::legend(&mut chart, SeriesLabelPosition::UpperRight)?;
         }
     }
     root.present()?;
