@@ -194,12 +194,10 @@ impl Estimator {
         let Some(p) = self.p_off_steady else {
             return self.gain;
         };
-        let s = self.h * p * self.h.transpose() + self.r;
-        let Some(s_inv) = s.try_inverse() else {
+        let Some(k) = self.gain_of(&p) else {
             self.p_off_steady = None;
             return self.gain;
         };
-        let k = p * self.h.transpose() * s_inv;
         let i_kh = Matrix6::identity() - k * self.h;
         let post = i_kh * p * i_kh.transpose() + k * self.r * k.transpose();
         self.p_off_steady = Some((post + post.transpose()) * 0.5);
@@ -213,12 +211,16 @@ impl Estimator {
             return;
         };
         let p = self.covariance_after_one_period(&post);
-        let s = self.h * p * self.h.transpose() + self.r;
-        let back = s.try_inverse().is_none_or(|s_inv| {
-            let k = p * self.h.transpose() * s_inv;
+        let back = self.gain_of(&p).is_none_or(|k| {
             k.iter().zip(self.gain.iter()).all(|(a, b)| (a - b).abs() <= 1e-9 * b.abs())
         });
         self.p_off_steady = (!back).then_some(p);
+    }
+
+    /// The Kalman gain of prior covariance `p`: P Hᵀ (H P Hᵀ + R)⁻¹ (`None`: not invertible).
+    fn gain_of(&self, p: &Matrix6) -> Option<Matrix6x2> {
+        let s = self.h * p * self.h.transpose() + self.r;
+        s.try_inverse().map(|s_inv| p * self.h.transpose() * s_inv)
     }
 
     /// Φ P Φᵀ + Q, symmetrised.
