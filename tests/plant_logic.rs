@@ -546,8 +546,11 @@ fn cli_usage_errors_exit_2_and_a_missing_interface_exits_1() {
         Command::new(exe).args(["--scenario", "/nonexistent/scenario.toml"]).output().unwrap();
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/scenario.toml"));
-    let out = Command::new(exe).args(["--noise-position-m", "-1"]).output().unwrap();
+    let out = Command::new(exe).args(["--noise-position-m=-1"]).output().unwrap();
     assert_eq!(out.status.code(), Some(2));
+    let out = Command::new(exe).args(["--plant-seconds=-1"]).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("plant-seconds"));
     // This host has no CAN at all (platform notes); a rig with vcan0 would have it, so use a name
     // no machine has.
     let out = Command::new(exe)

@@ -171,6 +171,11 @@ struct RunArgs {
     /// Stop after S seconds of wall time (default: run until SIGTERM/SIGINT).
     #[arg(long, value_name = "S")]
     duration: Option<f64>,
+    /// Stop once the plant has simulated S seconds, after sending their last sensor frames
+    /// (with --lockstep: S·1000 setpoints, whatever the wall clock did; a test run of a fixed
+    /// length on a slow machine).
+    #[arg(long, value_name = "S")]
+    plant_seconds: Option<f64>,
     /// Write counters and the final state as JSON here at exit.
     #[arg(long, value_name = "FILE")]
     status_json: Option<PathBuf>,
@@ -271,6 +276,7 @@ fn build(a: &RunArgs) -> anyhow::Result<(RigConfig, Plant)> {
     positive("noise-position-m", a.noise_position_m)?;
     positive("noise-pressure-pa", a.noise_pressure_pa)?;
     positive("duration", a.duration)?;
+    positive("plant-seconds", a.plant_seconds)?;
     let (truth, load, x0, mut noise, protocol) = match &a.scenario {
         Some(path) => {
             let s = Scenario::from_file(path).map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -341,7 +347,8 @@ fn build(a: &RunArgs) -> anyhow::Result<(RigConfig, Plant)> {
     Ok((cfg, Plant::new(truth, load, x0)))
 }
 
-/// Moves frames between the rig and the CAN socket until SIGTERM/SIGINT or `--duration`.
+/// Moves frames between the rig and the CAN socket until SIGTERM/SIGINT, `--duration` or
+/// `--plant-seconds`.
 fn serve(a: &RunArgs, cfg: RigConfig, plant: Plant) -> anyhow::Result<ExitCode> {
     let stop = rt::install_shutdown_handler().context("signal handlers")?;
     let mut bus = CanBus::open(&a.can)?;
@@ -377,6 +384,10 @@ fn serve(a: &RunArgs, cfg: RigConfig, plant: Plant) -> anyhow::Result<ExitCode> 
             if !matches!(bus.send_raw(&f), Ok(ehsd::can_socket::SendOutcome::Sent)) {
                 tx_failed += 1;
             }
+        }
+        // Half a period of slack: the plant's clock is a sum of steps.
+        if a.plant_seconds.is_some_and(|s| rig.plant().t_s >= s - 0.5e-9 * period as f64) {
+            break;
         }
         // Wake for the next tick, the next delayed frame, the end, or at least every 10 ms.
         let mut wake = now + 10 * period;
