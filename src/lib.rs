@@ -25,6 +25,7 @@ pub mod ident_plot;
 pub mod load;
 pub mod logger;
 pub mod logging;
+pub mod optimize;
 pub mod params;
 pub mod plant;
 pub mod plot;
