@@ -198,6 +198,9 @@ const VALVE_GRID_HZ: [Option<f64>; 12] = [
 ];
 const DAMPING_GRID: [f64; 3] = [0.5, 0.7, 1.0];
 const MAX_DELAY: usize = 3;
+/// A valve whose period 1/f_v is shorter than this many loop periods is reported as the
+/// ideal valve: the sampled loop cannot tell them apart.
+const IDEAL_VALVE_PERIODS: f64 = 1.0;
 
 /// Why a run cannot be identified.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -478,7 +481,6 @@ pub fn fit_bulk_modulus(
             .sum::<f64>()
     };
     let mut best: Option<(f64, PlantParams, f64)> = None;
-    let mut by_beta: Vec<(f64, f64)> = Vec::new();
     for &f_hz in &VALVE_GRID_HZ {
         let zetas: &[f64] = if f_hz.is_some() { &DAMPING_GRID } else { &[0.7] };
         for &zeta in zetas {
@@ -492,7 +494,6 @@ pub fn fit_bulk_modulus(
                         ..*model
                     };
                     let c = cost(&m, delay);
-                    by_beta.push((beta, c));
                     if best.as_ref().is_none_or(|b| c < b.0) {
                         best = Some((c, m, delay));
                     }
@@ -500,7 +501,7 @@ pub fn fit_bulk_modulus(
             }
         }
     }
-    let Some((c, m, delay)) = best.filter(|_| !measured.is_empty()) else {
+    let Some((_, m0, delay0)) = best.filter(|_| !measured.is_empty()) else {
         return BulkModulusFit {
             beta_e_pa: None,
             compressibility_share: 0.0,
@@ -510,11 +511,49 @@ pub fn fit_bulk_modulus(
             delay_samples: 0.0,
         };
     };
-    // Spread: the β_e whose best cost is within 10 % of the least.
-    let (lo, hi) = by_beta
-        .iter()
-        .filter(|(_, cb)| *cb <= 1.1 * c)
-        .fold((m.beta_e_pa, m.beta_e_pa), |(a, b), &(v, _)| (a.min(v), b.max(v)));
+    // The grid's best point starts a continuous refinement of β_e, the valve and the delay:
+    // between grid steps (130, 160 Hz, ...) β_e compensated the valve (measured: a 150 Hz valve
+    // read as 160 Hz with β_e 0.30 GPa for 1.05). The valve enters as its time constant 1/ω_v,
+    // 0 = ideal, so the search passes through the ideal valve.
+    let at = |y: &[f64; 4]| -> (PlantParams, f64) {
+        let tau_s = y[1].abs() * 1e-3;
+        let m = PlantParams {
+            beta_e_pa: y[0].exp().clamp(BETA_GRID_PA.0, BETA_GRID_PA.1),
+            valve_natural_hz: (tau_s * std::f64::consts::TAU > r.dt_s / IDEAL_VALVE_PERIODS)
+                .then(|| 1.0 / (std::f64::consts::TAU * tau_s)),
+            valve_damping: y[2].clamp(DAMPING_GRID[0], 2.0 * DAMPING_GRID[2]),
+            ..*model
+        };
+        (m, y[3].clamp(0.0, MAX_DELAY as f64))
+    };
+    let y0 = [
+        m0.beta_e_pa.ln(),
+        m0.valve_natural_hz.map_or(0.0, |f| 1e3 / (std::f64::consts::TAU * f)),
+        m0.valve_damping,
+        delay0,
+    ];
+    let cost_y = |y: &[f64; 4]| {
+        let (m, d) = at(y);
+        cost(&m, d)
+    };
+    let (y, c) = crate::optimize::nelder_mead(cost_y, y0, [0.2, 0.1, 0.1, 0.25], 1e-12, 1000);
+    let (m, delay) = at(&y);
+    // Spread: the β_e whose best cost over valve, damping and delay (the profile) is within
+    // 10 % of the least, over the grid's points within a factor 4 of the estimate.
+    let (lo, hi) = beta_grid()
+        .filter(|b| (b / m.beta_e_pa).ln().abs() <= 4f64.ln())
+        .filter(|&b| {
+            let profile = |z: &[f64; 3]| cost_y(&[b.ln(), z[0], z[1], z[2]]);
+            let (_, cb) = crate::optimize::nelder_mead(
+                profile,
+                [y[1], y[2], y[3]],
+                [0.1, 0.1, 0.25],
+                1e-12,
+                300,
+            );
+            cb <= 1.1 * c
+        })
+        .fold((m.beta_e_pa, m.beta_e_pa), |(a, b), v| (a.min(v), b.max(v)));
     // Sensitivity: ln H change above the cut-off when β_e doubles.
     let high: Vec<f64> = measured.iter().map(|p| p.f_hz).filter(|f| *f > opts.cutoff_hz).collect();
     let m2 = PlantParams { beta_e_pa: 2.0 * m.beta_e_pa, ..m };

@@ -74,8 +74,10 @@ fn flow_gain(p: &PlantParams) -> f64 {
     p.cd * p.w_m * p.ksv_mpv / p.oil_density_kgpm3.sqrt()
 }
 
-/// The targets: mass ±20 %, flow gain ±10 %, valve frequency ±25 %, β_e ±30 %.
-fn check(id: &Identified, truth: &PlantParams) {
+/// The targets: mass ±20 %, flow gain ±10 %, valve frequency ±25 %, β_e ±30 %
+/// where the run shows it (`observable`), else β_e is left at the base model's and its spread
+/// must cover the truth: the fit may say "not seen", never a wrong number with a small spread.
+fn check(id: &Identified, base: &PlantParams, truth: &PlantParams, observable: bool) {
     eprintln!(
         "beta_e {:?} (share {:.3}, misfit {:.3}) against truth {:.3e}",
         id.beta_e_pa, id.compressibility_share, id.beta_misfit, truth.beta_e_pa
@@ -83,8 +85,18 @@ fn check(id: &Identified, truth: &PlantParams) {
     within("moving mass", id.model.m_kg, truth.m_kg, 0.2);
     within("flow gain", flow_gain(&id.model), flow_gain(truth), 0.1);
     within("leakage", id.model.ctl_m3ps_pa, truth.ctl_m3ps_pa, 0.2);
-    assert!(id.beta_observable, "β_e observable: {id:#?}");
-    within("bulk modulus", id.model.beta_e_pa, truth.beta_e_pa, 0.3);
+    assert_eq!(id.beta_observable, observable, "β_e observable: {id:#?}");
+    if observable {
+        within("bulk modulus", id.model.beta_e_pa, truth.beta_e_pa, 0.3);
+    } else {
+        assert_eq!(id.model.beta_e_pa, base.beta_e_pa, "an unseen β_e keeps the base model's");
+        let (b, spread) = id.beta_e_pa.expect("a β_e estimate with its spread");
+        assert!(
+            (truth.beta_e_pa - b).abs() <= 2.0 * spread,
+            "the spread {spread:.3e} of β_e {b:.3e} covers the truth {:.3e}",
+            truth.beta_e_pa
+        );
+    }
     if let Some(f) = truth.valve_natural_hz {
         within("valve natural frequency", id.valve_natural_hz.unwrap_or(f64::INFINITY), f, 0.25);
     }
@@ -105,16 +117,21 @@ fn the_paper_cylinder_with_a_real_valve_is_identified() {
     let r = record(&s, 0.0, 0.0);
     let id = identify(&r, &s.model, &IdentOptions::default()).unwrap();
     eprintln!("{id:#?}");
-    check(&id, &truth_of(&s));
+    check(&id, &s.model, &truth_of(&s), true);
 }
 
+/// β_e is not seen here, and the fit says so: with the paper's leakage the pressure's own
+/// pole 4β_e·C_tl/V_t (5700 rad/s for 1 GPa) lies above the loop's Nyquist frequency, so over
+/// the measured band P/U is nearly flat and β_e's small phase lag is the same, within the
+/// noise, as a faster valve or a fraction of a sample's delay (measured: 0.80 GPa with a
+/// spread of 1.23 GPa). docs/commissioning.md, "What β_e the run shows".
 #[test]
 fn a_heavier_cylinder_with_sensor_noise_is_identified() {
     let s = experiment("m_kg = 8.0\nbeta_e_pa = 1.0e9\ncd = 0.7", 2.0);
     let r = record(&s, 2e-7, 2e3);
     let id = identify(&r, &s.model, &IdentOptions::default()).unwrap();
     eprintln!("{id:#?}");
-    check(&id, &truth_of(&s));
+    check(&id, &s.model, &truth_of(&s), false);
 }
 
 #[test]
@@ -123,7 +140,7 @@ fn a_100_hz_valve_is_identified() {
     let r = record(&s, 2e-7, 2e3);
     let id = identify(&r, &s.model, &IdentOptions::default()).unwrap();
     eprintln!("{id:#?}");
-    check(&id, &truth_of(&s));
+    check(&id, &s.model, &truth_of(&s), true);
 }
 
 #[test]
@@ -154,7 +171,7 @@ fn a_run_cut_by_missed_periods_is_identified_from_its_stretches() {
         r.u_v.push(*u);
     }
     let id = identify(&r, &s.model, &IdentOptions::default()).unwrap();
-    check(&id, &truth_of(&s));
+    check(&id, &s.model, &truth_of(&s), true);
     within("valve natural frequency", id.valve_natural_hz.unwrap_or(f64::INFINITY), 100.0, 0.25);
 }
 
