@@ -1,0 +1,37 @@
+//! Speed of `[controller] design = "auto"` (`control::design::design`, what `ehs-sim design`
+//! and the daemon's start-up run): the gain search and its proof on the linearised sampled loop
+//! over the uncertainty box. Target (issue 9, docs/BENCHMARKS.md): ≤ 1 s.
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use ehsd::control::design::design;
+use ehsd::estimator::EstimatorTuning;
+use ehsd::params::PlantParams;
+use std::hint::black_box;
+use std::time::Duration;
+
+fn designs(c: &mut Criterion) {
+    let nominal = PlantParams::nominal();
+    // The heavy end of the campaign's envelope: 60 kg and the slowest valve it draws.
+    let heavy = PlantParams { m_kg: 60.0, valve_natural_hz: Some(80.0), ..nominal };
+    let base = EstimatorTuning::default();
+    let mut g = c.benchmark_group("design_auto");
+    // About 0.1 s per design: 10 samples need more than criterion's default 5 s.
+    g.sample_size(10).measurement_time(Duration::from_secs(10));
+    for (name, model) in [("nominal_1khz", nominal), ("heavy_60kg_valve80hz_1khz", heavy)] {
+        let d = design(&model, 1e-3, &base).expect("the design succeeds");
+        eprintln!(
+            "{name}: {} candidates, gain margin {:.2} nominal / {:.2} box, box fraction {}",
+            d.report.candidates,
+            d.report.gain_margin_nominal,
+            d.report.gain_margin_box,
+            d.report.box_fraction
+        );
+        g.bench_function(name, |b| {
+            b.iter(|| black_box(design(black_box(&model), 1e-3, &base).unwrap()))
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, designs);
+criterion_main!(benches);
