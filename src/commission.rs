@@ -4,6 +4,8 @@
 //! was. No I/O.
 
 use crate::config::AxisConfig;
+use crate::control::spec::MIN_GAIN_MARGIN;
+use crate::control::PiGains;
 use crate::params::PlantParams;
 
 /// The identification experiment's controller and reference (docs/commissioning.md): PI at low
@@ -90,14 +92,61 @@ pub fn experiment_config(text: &str) -> Result<String, String> {
     replace(text, with, "the experiment config")
 }
 
+/// What [`commissioned_config`] wrote: the config, and what it had to change beyond `[model]`
+/// and the PPC design (for the engineer to read).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Commissioned {
+    pub text: String,
+    pub notes: Vec<String>,
+}
+
 /// The axis config `text` with `model` as its `[model]` and the PPC controller designed from
-/// it (`design = "auto"`); its reference and everything else as they are.
-pub fn commissioned_config(text: &str, model: &PlantParams) -> Result<String, String> {
+/// it (`design = "auto"`); its PI gains (the fallback, `ehs-ctl controller pi`) kept unless they
+/// would not hold the identified model ([`fallback_pi`]); its reference and everything else as
+/// they are.
+pub fn commissioned_config(text: &str, model: &PlantParams) -> Result<Commissioned, String> {
+    let axis = AxisConfig::from_toml(text).map_err(|e| format!("the axis config: {e}"))?;
+    let (pi, notes) = fallback_pi(axis.controller.pi, model, axis.loop_.dt_s())?;
     let mut with = toml::Table::new();
     with.insert("model".into(), toml::Value::try_from(model).map_err(|e| e.to_string())?);
-    let ctl = parse("kind = \"ppc\"\ndesign = \"auto\"\n").expect("TOML");
+    let mut ctl = parse("kind = \"ppc\"\ndesign = \"auto\"\n").expect("TOML");
+    ctl.insert("pi".into(), toml::Value::try_from(pi).map_err(|e| e.to_string())?);
     with.insert("controller".into(), toml::Value::Table(ctl));
-    replace(text, with, "the commissioned config")
+    let text = replace(text, with, "the commissioned config")?;
+    Ok(Commissioned { text, notes: notes.into_iter().collect() })
+}
+
+/// The PI gains for `model`: `pi` if they leave the sampled loop [`MIN_GAIN_MARGIN`], else
+/// both scaled down to leave 1.1 × that margin. The margin is the factor on both gains at which
+/// the loop goes unstable, so it scales as 1/s exactly. A heavy cylinder needs this: the
+/// paper's 150/10 leave a 51 kg cylinder with a 160 Hz valve 1.07 (campaign cylinder 17).
+fn fallback_pi(
+    pi: PiGains,
+    model: &PlantParams,
+    dt_s: f64,
+) -> Result<(PiGains, Option<String>), String> {
+    let margin = crate::analysis::pi_gain_margin(pi, *model, *model, dt_s);
+    if margin >= MIN_GAIN_MARGIN {
+        return Ok((pi, None));
+    }
+    if margin < 1e-3 {
+        return Err(format!(
+            "controller.pi: no PI gains of the shape kp_per_s = {}, ki_per_s2 = {} hold the \
+             identified model (gain margin {margin:.4})",
+            pi.kp_per_s, pi.ki_per_s2
+        ));
+    }
+    let s = margin / (1.1 * MIN_GAIN_MARGIN);
+    // Rounded down to 0.01: still inside the 10 % of headroom.
+    let down = |g: f64| (g * s * 100.0).floor() / 100.0;
+    let slow = PiGains { kp_per_s: down(pi.kp_per_s), ki_per_s2: down(pi.ki_per_s2) };
+    let note = format!(
+        "controller.pi: kp_per_s = {} and ki_per_s2 = {} would leave the identified model's \
+         sampled loop a gain margin of {margin:.2} (at least {MIN_GAIN_MARGIN} required): \
+         written as {} and {} (× {s:.2})",
+        pi.kp_per_s, pi.ki_per_s2, slow.kp_per_s, slow.ki_per_s2
+    );
+    Ok((slow, Some(note)))
 }
 
 /// A cylinder of the campaign's envelope (`campaign::Cylinder`, issue 9) as a commissioning
@@ -151,7 +200,10 @@ mod tests {
     fn the_commissioned_config_has_the_model_and_designs_its_gains() {
         let mut m = PlantParams::nominal();
         m.m_kg = 5.8;
-        let c = AxisConfig::from_toml(&commissioned_config(AXIS, &m).unwrap()).unwrap();
+        let out = commissioned_config(AXIS, &m).unwrap();
+        assert_eq!(out.notes, Vec::<String>::new(), "the PI gains hold 5.8 kg as they are");
+        let c = AxisConfig::from_toml(&out.text).unwrap();
+        assert_eq!(c.controller.pi, PiGains::default());
         assert_eq!(c.model.m_kg, 5.8);
         assert_eq!(
             (c.controller.kind, c.controller.design),
@@ -159,6 +211,35 @@ mod tests {
         );
         assert_ne!(c.controller.ppc, crate::control::PpcGains::default(), "designed gains");
         assert_eq!(c.sim.plant.m_kg, 6.0, "the truth of the sim bus stays");
+    }
+
+    /// Campaign cylinder 17 as identified (51 kg, tight seals, 160 Hz valve, 170 bar): the
+    /// default PI gains would leave it 1.07, and the commissioned config would be refused.
+    #[test]
+    fn a_heavy_cylinder_gets_pi_gains_that_hold_it() {
+        let m = PlantParams {
+            m_kg: 51.27,
+            ctl_m3ps_pa: 6.68e-13,
+            beta_e_pa: 0.955e9,
+            b_nspm: 385.6,
+            k_npm: 2036.0,
+            cd: 0.717,
+            ps_pa: 170.4e5,
+            valve_natural_hz: Some(160.0),
+            valve_damping: 0.7,
+            ..PlantParams::nominal()
+        };
+        let axis = AXIS.replace("[reference]", "[controller.pi]\nki_per_s2 = 12.0\n[reference]");
+        let out = commissioned_config(&axis, &m).unwrap();
+        let c = AxisConfig::from_toml(&out.text).expect("the commissioned config is valid");
+        let pi = c.controller.pi;
+        assert!(pi.kp_per_s < 150.0 && pi.ki_per_s2 < 12.0, "{pi:?}");
+        // The shape is the axis config's: ki/kp kept to the rounding.
+        assert!((pi.ki_per_s2 / pi.kp_per_s / (12.0 / 150.0) - 1.0).abs() < 0.01, "{pi:?}");
+        let margin = crate::analysis::pi_gain_margin(pi, m, m, 1e-3);
+        assert!((MIN_GAIN_MARGIN..1.3 * MIN_GAIN_MARGIN).contains(&margin), "margin {margin}");
+        assert_eq!(out.notes.len(), 1);
+        assert!(out.notes[0].contains("controller.pi") && out.notes[0].contains("written as"));
     }
 
     #[test]

@@ -118,9 +118,12 @@ fn run(cli: Cli) -> Result<ExitCode, Failure> {
                 .ok_or_else(|| Failure::usage(format!("{}: no [model]", model.display())))?
                 .try_into()
                 .map_err(|e| Failure::usage(format!("{}: [model]: {e}", model.display())))?;
-            let text = commission::commissioned_config(&read(config)?, &m)
+            let out = commission::commissioned_config(&read(config)?, &m)
                 .map_err(|e| Failure::usage(format!("{}: {e}", config.display())))?;
-            print!("{text}");
+            for n in &out.notes {
+                eprintln!("ehs-ident apply: {n}");
+            }
+            print!("{}", out.text);
             return Ok(ExitCode::SUCCESS);
         }
         Some(Cmd::Campaign { plants, seed, dir }) => {
