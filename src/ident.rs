@@ -145,7 +145,8 @@ pub struct Identified {
     pub coulomb_n: (f64, f64),
     /// Constant force (N) the fit attributes to a load or an offset of the pressure sensors.
     pub offset_n: f64,
-    /// `None`: the ideal valve fitted best.
+    /// The valve written into `model`: the high band's fit where it ran, else the time-domain
+    /// grid's. `None`: the ideal valve fitted best.
     pub valve_natural_hz: Option<f64>,
     pub valve_damping: f64,
     /// Samples between the logged command and the flow it makes.
@@ -374,6 +375,13 @@ pub fn identify(
     let beta_observable = beta.is_some_and(|b| rel(b) <= 0.2 && inside(b.0))
         && hb.compressibility_share >= MIN_COMPRESSIBILITY_SHARE;
 
+    // The valve: the frequency-domain fit's where it ran, continuous and seen directly in the
+    // 80–305 Hz band (measured: 90 Hz read as 90.2 there and as 200 Hz on the time-domain grid
+    // of a 40 kg tight cylinder; an ideal valve as ideal there, as 500 Hz on the grid).
+    let (valve_hz, zeta) = match beta {
+        Some(_) => (hb.valve_natural_hz, hb.valve_damping),
+        None => (valve_hz, zeta),
+    };
     let mut model = partial;
     model.coulomb_n = force.param(3).0.max(0.0);
     model.valve_natural_hz = valve_hz;
