@@ -57,7 +57,7 @@ fn read_inner(buf: &[u8]) -> Result<(LogContents, Option<mcap::McapError>), Stri
     use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
     let mut out = LogContents::default();
     let mut stopped = None;
-    if let Ok(Some(s)) = mcap::Summary::read(buf) {
+    if let Ok(Some(s)) = read_summary(buf) {
         out.indexed = s.stats.is_some() && !s.chunk_indexes.is_empty();
         out.summary_messages = s.stats.map(|st| st.message_count);
     }
@@ -191,6 +191,43 @@ fn overrunning_chunk(buf: &[u8]) -> Option<(usize, String)> {
     }
 }
 
+/// The footer record and the end magic: opcode, length, summary start, summary offset start,
+/// summary CRC, magic.
+const FOOTER_BYTES: usize = 1 + 8 + 8 + 8 + 4 + 8;
+
+/// `mcap::Summary::read`, after the summary section's records are checked to be of the kinds a
+/// summary holds (spec, "Summary Section") and to end where the footer begins. The crate parses
+/// every record it meets there and slices out of range on a short attachment record (a panic
+/// in mcap 0.26, found by the fuzzer in a summary, 2026-12-23), so nothing else reaches it.
+fn read_summary(buf: &[u8]) -> Result<Option<mcap::Summary>, String> {
+    let footer = buf.len().checked_sub(FOOTER_BYTES).ok_or("too short for a footer")?;
+    if buf.get(footer) != Some(&op::FOOTER) {
+        return mcap::Summary::read(buf).map_err(|e| e.to_string());
+    }
+    let start = le_u64(buf, footer + 9).and_then(|v| usize::try_from(v).ok()).unwrap_or(0);
+    let mut pos = start;
+    while start != 0 && pos < footer {
+        let op = buf[pos];
+        let len = le_u64(buf, pos + 1).and_then(|v| usize::try_from(v).ok());
+        let next = len.and_then(|n| pos.checked_add(9)?.checked_add(n)).filter(|&e| e <= footer);
+        let allowed = [
+            op::SCHEMA,
+            op::CHANNEL,
+            op::CHUNK_INDEX,
+            op::ATTACHMENT_INDEX,
+            op::METADATA_INDEX,
+            op::STATISTICS,
+            op::SUMMARY_OFFSET,
+        ];
+        match next {
+            Some(next) if allowed.contains(&op) => pos = next,
+            Some(_) => return Err(format!("summary: a record of opcode {op:#04x} at byte {pos}")),
+            None => return Err(format!("summary: the record at byte {pos} overruns the footer")),
+        }
+    }
+    mcap::Summary::read(buf).map_err(|e| e.to_string())
+}
+
 /// Record opcodes of the MCAP container (spec, "Records").
 mod op {
     pub const HEADER: u8 = 0x01;
@@ -199,6 +236,11 @@ mod op {
     pub const CHANNEL: u8 = 0x04;
     pub const MESSAGE: u8 = 0x05;
     pub const CHUNK: u8 = 0x06;
+    pub const CHUNK_INDEX: u8 = 0x08;
+    pub const ATTACHMENT_INDEX: u8 = 0x0A;
+    pub const STATISTICS: u8 = 0x0B;
+    pub const METADATA_INDEX: u8 = 0x0D;
+    pub const SUMMARY_OFFSET: u8 = 0x0E;
     pub const DATA_END: u8 = 0x0F;
 }
 
@@ -299,7 +341,7 @@ fn check_container(buf: &[u8]) -> Result<(), Container> {
 /// The summary's promises (statistics, channels and their schemas, chunk indexes) checked
 /// against what the file holds.
 fn check_summary(buf: &[u8], l: &LogContents) -> Result<(), String> {
-    let s = mcap::Summary::read(buf)
+    let s = read_summary(buf)
         .map_err(|e| format!("summary: {e}"))?
         .ok_or("no summary section (the file was not closed cleanly)")?;
     let stats = s.stats.as_ref().ok_or("the summary has no statistics")?;
@@ -575,6 +617,36 @@ mod tests {
         assert!(l.telemetry.is_empty() && l.events.is_empty());
         assert_eq!(validate(&file, true).unwrap_err(), "no logger events: not an ehs-logger log");
         assert!(validate(&file, false).is_err());
+    }
+
+    #[test]
+    fn a_short_attachment_record_in_the_summary_is_not_parsed() {
+        // Found by the fuzzer again (2026-12-23), this time through mcap::Summary::read: the
+        // same 32-byte attachment, in the summary section of an otherwise closed file.
+        let record = |opcode: u8, body: &[u8]| {
+            let mut r = vec![opcode];
+            r.extend_from_slice(&(body.len() as u64).to_le_bytes());
+            r.extend_from_slice(body);
+            r
+        };
+        let mut file = mcap::MAGIC.to_vec();
+        file.extend(record(op::HEADER, &[0; 8]));
+        file.extend(record(op::DATA_END, &[0; 4]));
+        let summary = file.len() as u64;
+        file.extend(record(0x09, &[0; 32]));
+        let mut footer = summary.to_le_bytes().to_vec();
+        footer.extend_from_slice(&[0; 12]); // no summary offsets, CRC 0 (none)
+        file.extend(record(op::FOOTER, &footer));
+        file.extend_from_slice(mcap::MAGIC);
+        assert_eq!(
+            read_summary(&file).unwrap_err(),
+            format!("summary: a record of opcode 0x09 at byte {summary}")
+        );
+        assert!(read_bytes(&file).is_ok_and(|l| l.telemetry.is_empty()));
+        assert!(validate(&file, false).is_err() && validate(&file, true).is_err());
+        // A summary of the kinds it may hold is read by the crate as before.
+        let good = log(3);
+        assert!(read_summary(&good).unwrap().is_some());
     }
 
     #[test]
