@@ -484,6 +484,14 @@ mod tests {
     use crate::telemetry::{StatusSample, TelemetrySample};
 
     /// A closed log of `n` cycles (and a status sample), as bytes.
+    /// One MCAP record: opcode, length, body.
+    fn record(opcode: u8, body: &[u8]) -> Vec<u8> {
+        let mut r = vec![opcode];
+        r.extend_from_slice(&(body.len() as u64).to_le_bytes());
+        r.extend_from_slice(body);
+        r
+    }
+
     fn log(n: u64) -> Vec<u8> {
         let dir = tempfile::tempdir().unwrap();
         let cfg = LoggerConfig { dir: dir.path().to_path_buf(), ..LoggerConfig::default() };
@@ -562,12 +570,6 @@ mod tests {
     #[test]
     fn a_record_overrunning_an_uncompressed_chunk_is_damage_not_a_panic() {
         // Found by fuzz/fuzz_targets/mcap_reader.rs: the mcap crate's reader overflowed.
-        let record = |opcode: u8, body: &[u8]| {
-            let mut r = vec![opcode];
-            r.extend_from_slice(&(body.len() as u64).to_le_bytes());
-            r.extend_from_slice(body);
-            r
-        };
         // Inside the chunk: a message record claiming 100 bytes, of which 11 are there.
         let mut inner = vec![0x05];
         inner.extend_from_slice(&100u64.to_le_bytes());
@@ -623,12 +625,6 @@ mod tests {
     fn a_short_attachment_record_in_the_summary_is_not_parsed() {
         // Found by the fuzzer again (2026-12-23), this time through mcap::Summary::read: the
         // same 32-byte attachment, in the summary section of an otherwise closed file.
-        let record = |opcode: u8, body: &[u8]| {
-            let mut r = vec![opcode];
-            r.extend_from_slice(&(body.len() as u64).to_le_bytes());
-            r.extend_from_slice(body);
-            r
-        };
         let mut file = mcap::MAGIC.to_vec();
         file.extend(record(op::HEADER, &[0; 8]));
         file.extend(record(op::DATA_END, &[0; 4]));
