@@ -17,6 +17,8 @@
 //! (ω/ω_h)² of the piston flow, too small to separate from the flow law's own error. Standard deviations are those of least squares with white
 //! residuals: optimistic for coloured ones, a lower bound. Pure computation: no I/O.
 
+use std::f64::consts::TAU;
+
 use nalgebra::{DMatrix, DVector};
 
 use crate::params::PlantParams;
@@ -527,8 +529,8 @@ pub fn fit_bulk_modulus(
         let tau_s = y[1].abs() * 1e-3;
         let m = PlantParams {
             beta_e_pa: y[0].exp().clamp(BETA_GRID_PA.0, BETA_GRID_PA.1),
-            valve_natural_hz: (tau_s * std::f64::consts::TAU > r.dt_s / IDEAL_VALVE_PERIODS)
-                .then(|| 1.0 / (std::f64::consts::TAU * tau_s)),
+            valve_natural_hz: (TAU * tau_s > IDEAL_VALVE_PERIODS * r.dt_s)
+                .then(|| 1.0 / (TAU * tau_s)),
             valve_damping: y[2].clamp(DAMPING_GRID[0], 2.0 * DAMPING_GRID[2]),
             ..*model
         };
@@ -536,7 +538,7 @@ pub fn fit_bulk_modulus(
     };
     let y0 = [
         m0.beta_e_pa.ln(),
-        m0.valve_natural_hz.map_or(0.0, |f| 1e3 / (std::f64::consts::TAU * f)),
+        m0.valve_natural_hz.map_or(0.0, |f| 1e3 / (TAU * f)),
         m0.valve_damping,
         delay0,
     ];

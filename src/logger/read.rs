@@ -4,6 +4,8 @@
 
 use std::path::Path;
 
+use mcap::records::op;
+
 use serde_json::Value;
 
 use super::events::EVENT_SCHEMA_NAME;
@@ -154,7 +156,7 @@ fn overrunning_chunk(buf: &[u8]) -> Option<(usize, String)> {
     loop {
         let opcode = *buf.get(pos)?;
         let body = pos.checked_add(9)?;
-        let next = body.checked_add(usize::try_from(le_u64(buf, pos + 1)?).ok()?)?;
+        let next = record_end(buf, pos)?;
         if opcode == op::CHUNK {
             let chunk = &buf[body.min(buf.len())..next.min(buf.len())];
             // start, end time (u64), uncompressed size (u64), CRC (u32), compression (string).
@@ -191,6 +193,22 @@ fn overrunning_chunk(buf: &[u8]) -> Option<(usize, String)> {
     }
 }
 
+/// Where the record at `pos` ends (opcode, length, body), if its length field is there.
+fn record_end(buf: &[u8], pos: usize) -> Option<usize> {
+    pos.checked_add(9)?.checked_add(usize::try_from(le_u64(buf, pos.checked_add(1)?)?).ok()?)
+}
+
+/// The records a summary section holds (spec, "Summary Section"), its offsets included.
+const SUMMARY_RECORDS: [u8; 7] = [
+    op::SCHEMA,
+    op::CHANNEL,
+    op::CHUNK_INDEX,
+    op::ATTACHMENT_INDEX,
+    op::METADATA_INDEX,
+    op::STATISTICS,
+    op::SUMMARY_OFFSET,
+];
+
 /// The footer record and the end magic: opcode, length, summary start, summary offset start,
 /// summary CRC, magic.
 const FOOTER_BYTES: usize = 1 + 8 + 8 + 8 + 4 + 8;
@@ -207,41 +225,16 @@ fn read_summary(buf: &[u8]) -> Result<Option<mcap::Summary>, String> {
     let start = le_u64(buf, footer + 9).and_then(|v| usize::try_from(v).ok()).unwrap_or(0);
     let mut pos = start;
     while start != 0 && pos < footer {
-        let op = buf[pos];
-        let len = le_u64(buf, pos + 1).and_then(|v| usize::try_from(v).ok());
-        let next = len.and_then(|n| pos.checked_add(9)?.checked_add(n)).filter(|&e| e <= footer);
-        let allowed = [
-            op::SCHEMA,
-            op::CHANNEL,
-            op::CHUNK_INDEX,
-            op::ATTACHMENT_INDEX,
-            op::METADATA_INDEX,
-            op::STATISTICS,
-            op::SUMMARY_OFFSET,
-        ];
-        match next {
-            Some(next) if allowed.contains(&op) => pos = next,
-            Some(_) => return Err(format!("summary: a record of opcode {op:#04x} at byte {pos}")),
+        let opcode = buf[pos];
+        match record_end(buf, pos).filter(|&e| e <= footer) {
+            Some(next) if SUMMARY_RECORDS.contains(&opcode) => pos = next,
+            Some(_) => {
+                return Err(format!("summary: a record of opcode {opcode:#04x} at byte {pos}"))
+            }
             None => return Err(format!("summary: the record at byte {pos} overruns the footer")),
         }
     }
     mcap::Summary::read(buf).map_err(|e| e.to_string())
-}
-
-/// Record opcodes of the MCAP container (spec, "Records").
-mod op {
-    pub const HEADER: u8 = 0x01;
-    pub const FOOTER: u8 = 0x02;
-    pub const SCHEMA: u8 = 0x03;
-    pub const CHANNEL: u8 = 0x04;
-    pub const MESSAGE: u8 = 0x05;
-    pub const CHUNK: u8 = 0x06;
-    pub const CHUNK_INDEX: u8 = 0x08;
-    pub const ATTACHMENT_INDEX: u8 = 0x0A;
-    pub const STATISTICS: u8 = 0x0B;
-    pub const METADATA_INDEX: u8 = 0x0D;
-    pub const SUMMARY_OFFSET: u8 = 0x0E;
-    pub const DATA_END: u8 = 0x0F;
 }
 
 /// The standard CRC-32 (ISO-HDLC, as zlib), which MCAP uses for every CRC.
@@ -285,14 +278,10 @@ fn check_container(buf: &[u8]) -> Result<(), Container> {
         if pos == buf.len() {
             return Err(cut(format!("ends after the record before byte {pos}, without a summary")));
         }
-        let (Some(&opcode), Some(len)) = (buf.get(pos), le_u64(buf, pos + 1)) else {
+        let (Some(&opcode), Some(_)) = (buf.get(pos), le_u64(buf, pos + 1)) else {
             return Err(cut(format!("ends inside the record header at byte {pos}")));
         };
-        let Some(next) = usize::try_from(len)
-            .ok()
-            .and_then(|l| (pos + 9).checked_add(l))
-            .filter(|&n| n <= buf.len())
-        else {
+        let Some(next) = record_end(buf, pos).filter(|&n| n <= buf.len()) else {
             return Err(cut(format!(
                 "ends inside the record at byte {pos} (opcode {opcode:#04x})"
             )));

@@ -114,10 +114,10 @@ within() {
 }
 # The flow gain C_d·w·K_sv/√ρ (the truth: nominal C_d·1.1, w, K_sv and ρ·0.9). Busybox awk has
 # no sqrt ("Math support is not compiled in"): Newton's iteration, 40 steps from ρ itself.
-kq() { awk -v c="$1" -v w="$2" -v k="$3" -v r="$4" 'BEGIN {
+flow_gain() { awk -v c="$1" -v w="$2" -v k="$3" -v r="$4" 'BEGIN {
     y = r; for (i = 0; i < 40; i++) y = (y + r / y) / 2; printf "%.6e", c * w * k / y }'; }
-kq=$(kq "$cd_" "$w" "$ksv" "$rho")
-kq_true=$(kq 0.682 0.024 4.9e-6 765)
+kq=$(flow_gain "$cd_" "$w" "$ksv" "$rho")
+kq_true=$(flow_gain 0.682 0.024 4.9e-6 765)
 echo "identified against the truth:"
 within mass "$m" "$m_true" 20
 within beta_e "$beta" "$beta_true" 30
