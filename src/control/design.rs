@@ -151,6 +151,8 @@ struct Knobs {
     lead: f64,
     /// The dynamic surfaces' time constants τ1 = τ2, in sample periods.
     tau: f64,
+    /// `flow_feedforward`: the share of the piston's flow the law cancels.
+    ff: f64,
 }
 
 /// Δ̇2 random walk per sample at the 1 kHz defaults' k1 = 100 1/s (m/s³).
@@ -200,6 +202,7 @@ impl Problem {
             tau2_s: k.tau * self.dt_s,
             gamma: k.stiffness * k.k1 * k2 / (r_inf * r_inf),
             disturbance_lead_s: k.lead * (2.0 * self.dt_s + 1.0 / k.k3),
+            flow_feedforward: k.ff,
             ..self.template
         }
     }
@@ -324,7 +327,19 @@ fn first_guess(model: &PlantParams, dt_s: f64) -> Knobs {
     }
     let k2 = (k3 / 3.3).min(model.hydraulic_natural_frequency_radps() / 3.0);
     let k1 = k2 / 6.0;
-    Knobs { k1, k2, k3, stiffness: 1.5, d2: 0.3, d3: 1.0, pp: 1.0, rate: 1.0, lead: 1.2, tau: 0.5 }
+    Knobs {
+        k1,
+        k2,
+        k3,
+        stiffness: 1.5,
+        d2: 0.3,
+        d3: 1.0,
+        pp: 1.0,
+        rate: 1.0,
+        lead: 1.2,
+        tau: 0.5,
+        ff: 1.0,
+    }
 }
 
 /// The load the design objective rejects, as a fraction of the force A_p (p_s − p_r).
@@ -332,6 +347,15 @@ const REFERENCE_LOAD: f64 = 0.3;
 
 /// Box fractions tried in turn when no gains hold the whole box.
 const BOX_FRACTIONS: [f64; 4] = [1.0, 0.5, 0.25, 0.0];
+
+/// Shares of the piston flow cancelled from the measured velocity (`flow_feedforward`),
+/// tried in turn at each box fraction: behind a valve slower than a lightly damped resonance
+/// the late cancellation feeds the resonance whatever the loop gains are.
+const FLOW_FEEDFORWARDS: [f64; 3] = [1.0, 0.5, 0.0];
+
+/// A predicted error (m) at which the search stops trying other flow feedforwards: the
+/// campaign's steady-error target (docs/control.md).
+const GOOD_ENOUGH_M: f64 = 50e-6;
 
 /// Design the PPC gains and the estimator's tuning for `model` sampled every `dt_s` with the
 /// measurement delay and sensor noise of `base` (its four process noises are designed).
@@ -359,9 +383,21 @@ pub fn design(model: &PlantParams, dt_s: f64, base: &EstimatorTuning) -> Result<
             candidates,
             last_failure: 0,
         };
-        let found = search(&mut p);
+        // The paper's full cancellation first; the others when it holds no gains or only
+        // gains that miss the error target.
+        let mut best: Option<(Knobs, Verdict)> = None;
+        for ff in FLOW_FEEDFORWARDS {
+            if best.is_some_and(|(_, v)| v.objective_m <= GOOD_ENOUGH_M) {
+                break;
+            }
+            if let Some((k, v)) = search(&mut p, ff) {
+                if best.is_none_or(|(_, b)| v.objective_m < b.objective_m) {
+                    best = Some((k, v));
+                }
+            }
+        }
         candidates = p.candidates;
-        if let Some((best, fin)) = found {
+        if let Some((best, fin)) = best {
             let report = report(&p, &best, &fin, fraction);
             return Ok(Design { gains: p.gains(&best), estimator: p.tuning(&best), report });
         }
@@ -375,8 +411,8 @@ pub fn design(model: &PlantParams, dt_s: f64, base: &EstimatorTuning) -> Result<
 
 /// The search over one box: a coarse grid, a coordinate search from its two best points, the
 /// proof on every corner.
-fn search(p: &mut Problem) -> Option<(Knobs, Verdict)> {
-    let guess = first_guess(&p.model, p.dt_s);
+fn search(p: &mut Problem, ff: f64) -> Option<(Knobs, Verdict)> {
+    let guess = Knobs { ff, ..first_guess(&p.model, p.dt_s) };
     // Start: a coarse grid of loop speeds around the first guess and of how far the estimator
     // trusts the valve model (lower gains are not always safer: the Δ estimates are integral
     // action, so both ends can fail).

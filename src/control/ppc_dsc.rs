@@ -25,6 +25,13 @@ pub struct PpcGains {
     /// How far ahead (s) the cancelled Δ2 is predicted from its estimated rate, Δ̂2 + lead·Δ̂̇2:
     /// the lag of the pressure loop and the filters it must pass (0 = Δ̂2 as estimated).
     pub disturbance_lead_s: f64,
+    /// Share (0..1) of the piston's flow A_p x2 that f̄3 cancels from the measured velocity,
+    /// the rest from the velocity demand α1 (1 = eq. 13). Cancelling the measured flow
+    /// decouples p_L from the motion; behind a servo valve slower than a lightly damped
+    /// hydraulic resonance that cancellation arrives late and feeds the resonance, while the
+    /// demand's flow still lets the valve supply what tracking needs (docs/control.md,
+    /// "Designed gains").
+    pub flow_feedforward: f64,
     /// Floor of the valve pressure drop p_s − p_r − sgn(u) x3 used in ḡ3, as a fraction of
     /// p_s − p_r: bounds the inversion 1/ḡ3 to 1/√floor of the no-load one as |p_L| → p_s,
     /// where a little more pressure would ask for ever more opening (docs/control.md,
@@ -50,6 +57,7 @@ impl PpcGains {
         gamma: 1.0,
         compensation: 0.0,
         disturbance_lead_s: 0.0,
+        flow_feedforward: 1.0,
         valve_drop_floor_fraction: 0.01,
         beta1_max_mps: f64::INFINITY,
         beta2_max_fraction: f64::INFINITY,
@@ -69,6 +77,7 @@ impl PpcGains {
         gamma: 0.2,
         compensation: 1.0,
         disturbance_lead_s: 0.0,
+        flow_feedforward: 1.0,
         valve_drop_floor_fraction: 0.3,
         beta1_max_mps: 1.0,
         beta2_max_fraction: 0.9,
@@ -117,6 +126,12 @@ impl PpcGains {
             return Err(format!(
                 "gains.disturbance_lead_s must be within 0..0.1 s, got {}",
                 self.disturbance_lead_s
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.flow_feedforward) {
+            return Err(format!(
+                "gains.flow_feedforward must be within 0..1, got {}",
+                self.flow_feedforward
             ));
         }
         if !(0.0..=1.0).contains(&self.compensation) {
@@ -212,10 +227,13 @@ impl PpcDsc {
         -(self.model.k_npm * m.x1_m + self.model.b_nspm * m.x2_mps) / self.model.m_kg
     }
 
-    /// f̄3 = −4β̄e A_p x2/V_t − 4β̄e C̄_tl x3/V_t (eq. 3).
-    fn f3(&self, m: &StateEstimate) -> f64 {
+    /// f̄3 = −4β̄e A_p x2/V_t − 4β̄e C̄_tl x3/V_t (eq. 3), the piston's flow taken at the
+    /// velocity `flow_feedforward` x2 + (1 − `flow_feedforward`) α1.
+    fn f3(&self, m: &StateEstimate, alpha1_mps: f64) -> f64 {
         let c = 4.0 * self.model.beta_e_pa / self.model.vt_m3;
-        -c * (self.model.ap_m2 * m.x2_mps + self.model.ctl_m3ps_pa * m.x3_pa)
+        let ff = self.gains.flow_feedforward;
+        let velocity = ff * m.x2_mps + (1.0 - ff) * alpha1_mps;
+        -c * (self.model.ap_m2 * velocity + self.model.ctl_m3ps_pa * m.x3_pa)
     }
 
     /// ḡ3(x3, u) = 4β̄e C̄_d w K_sv √(p_s − p_r − sgn(u) x3) / (V_t √ρ̄) (eq. 3), drop floored.
@@ -260,7 +278,7 @@ impl Controller for PpcDsc {
 
         // u = −(k3 z3 + f̄3 + Δ̂3 + ḡ2 z2 + S2/τ2)/ḡ3; ḡ3 > 0 depends on sgn(u) = sgn(numerator).
         let delta3 = g.compensation * m.delta3_paps;
-        let v = -(g.k3 * z3 + self.f3(m) + delta3 + g2 * z2 + s2_rate);
+        let v = -(g.k3 * z3 + self.f3(m, alpha1) + delta3 + g2 * z2 + s2_rate);
         let u_raw = v / self.g3(m.x3_pa, v.signum());
         let mut cmd = saturate(u_raw, self.model.u_max_v());
         // Never the rail away from the demand: such a sample gets the centred valve, and a law
