@@ -622,6 +622,27 @@ mod tests {
     }
 
     #[test]
+    fn a_tight_cylinder_behind_a_slower_valve_gets_the_whole_box_with_less_flow_feedforward() {
+        // Campaign #189 (seed 1): 27.7 kg, C_tl × 0.016, 160 bar, a 92 Hz valve under a
+        // 77–94 Hz resonance. With the paper's full cancellation no gains held more than a
+        // quarter of the box.
+        let n = PlantParams::nominal();
+        let model = PlantParams {
+            m_kg: 27.7,
+            ctl_m3ps_pa: 0.0163 * n.ctl_m3ps_pa,
+            ps_pa: 159.6e5,
+            valve_natural_hz: Some(92.4),
+            ..n
+        };
+        let d = design(&model, 1e-3, &EstimatorTuning::default()).unwrap();
+        assert_eq!(d.report.box_fraction, 1.0, "{:?}", d.report);
+        assert!(d.gains.flow_feedforward < 1.0, "{:?}", d.gains);
+        // The paper's cylinder keeps eq. (13)'s full cancellation.
+        let paper = design(&n, 1e-3, &EstimatorTuning::default()).unwrap();
+        assert_eq!(paper.gains.flow_feedforward, 1.0);
+    }
+
+    #[test]
     fn virtual_control_limits_follow_what_the_cylinder_can_do() {
         let n = PlantParams::nominal();
         let light = virtual_limits(&n, PpcGains::default());

@@ -408,4 +408,25 @@ mod tests {
             assert!(a2.unwrap().abs() <= g.beta2_max_fraction * model.supply_drop_pa());
         }
     }
+
+    /// `flow_feedforward` moves the piston flow's cancellation from the measured velocity to
+    /// the velocity demand α1: ḡ3 u differs by 4β̄e A_p (x2 − α1)/V_t · (1 − ff).
+    #[test]
+    fn flow_feedforward_takes_the_piston_flow_from_the_velocity_demand() {
+        let model = PlantParams::nominal();
+        let at = StateEstimate { x1_m: 1e-4, x2_mps: 0.01, x3_pa: 1e5, ..BRAKING };
+        let flow = |ff: f64| {
+            let g = PpcGains { flow_feedforward: ff, ..PpcGains::default() };
+            let mut c = PpcDsc::new(g, model);
+            let u = c.step(&at, &Demand::default(), 1e-3).u_raw_v;
+            (u * c.g3(at.x3_pa, u.signum()), c.signals().alpha1)
+        };
+        let (v1, alpha1) = flow(1.0);
+        let (v0, alpha1_0) = flow(0.0);
+        assert_eq!(alpha1, alpha1_0);
+        let c = 4.0 * model.beta_e_pa / model.vt_m3;
+        let expected = c * model.ap_m2 * (at.x2_mps - alpha1);
+        assert!((v1 - v0 - expected).abs() < 1e-9 * expected.abs(), "{v1} {v0} {expected}");
+        assert!(PpcGains { flow_feedforward: 1.5, ..PpcGains::default() }.validate().is_err());
+    }
 }
