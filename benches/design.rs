@@ -13,18 +13,33 @@ fn designs(c: &mut Criterion) {
     let nominal = PlantParams::nominal();
     // The heavy end of the campaign's envelope: 60 kg and the slowest valve it draws.
     let heavy = PlantParams { m_kg: 60.0, valve_natural_hz: Some(80.0), ..nominal };
+    // The slowest design of the campaign's seed 1 (#51): tight seals behind a valve, where the
+    // search also tries the smaller flow feedforwards.
+    let tight = PlantParams {
+        m_kg: 57.1,
+        ctl_m3ps_pa: 0.0102 * nominal.ctl_m3ps_pa,
+        ps_pa: 199e5,
+        valve_natural_hz: Some(241.9),
+        ..nominal
+    };
     let base = EstimatorTuning::default();
     let mut g = c.benchmark_group("design_auto");
     // About 0.1 s per design: 10 samples need more than criterion's default 5 s.
     g.sample_size(10).measurement_time(Duration::from_secs(10));
-    for (name, model) in [("nominal_1khz", nominal), ("heavy_60kg_valve80hz_1khz", heavy)] {
+    for (name, model) in [
+        ("nominal_1khz", nominal),
+        ("heavy_60kg_valve80hz_1khz", heavy),
+        ("tight_57kg_valve242hz_1khz", tight),
+    ] {
         let d = design(&model, 1e-3, &base).expect("the design succeeds");
         eprintln!(
-            "{name}: {} candidates, gain margin {:.2} nominal / {:.2} box, box fraction {}",
+            "{name}: {} candidates, gain margin {:.2} nominal / {:.2} box, box fraction {}, \
+             flow feedforward {}",
             d.report.candidates,
             d.report.gain_margin_nominal,
             d.report.gain_margin_box,
-            d.report.box_fraction
+            d.report.box_fraction,
+            d.gains.flow_feedforward
         );
         g.bench_function(name, |b| {
             b.iter(|| black_box(design(black_box(&model), 1e-3, &base).unwrap()))
