@@ -49,3 +49,53 @@ fn tight_slow_valve_loaded_cylinders_track_inside_their_envelope() {
         assert!(m.steady_max_error_m < 0.5e-3, "#{index}: {m:?}");
     }
 }
+
+/// Cylinder 7 of `tools/commission-campaign --seed 1` as commissioned (2026-12-24): 2.3 kg,
+/// tight seals, a 132 Hz valve, its 329 Hz hydraulic resonance at a third of the loop rate.
+/// The design on the identified model held every corner of the box, but the true plant
+/// (β_e 4.5 % under the model's, b half of it) lies between corners where the loop is
+/// unstable: the resonance grew once rho(t) had shrunk, at 20.2 s, into a pressure_limit
+/// fault. The design now also checks the inside of the box.
+#[test]
+fn a_commissioned_tight_cylinder_stays_stable_between_the_corners_of_its_box() {
+    use ehsd::control::{design::DesignMode, ControllerKind};
+    use ehsd::params::{PlantParams, Uncertainty};
+    use ehsd::scenario::{PaperDemand, PaperPlant, Scenario};
+    let n = PlantParams::nominal();
+    let common = PlantParams { ps_pa: 17.4305e6, ..n };
+    let identified = PlantParams {
+        m_kg: 2.3085,
+        b_nspm: 311.46,
+        beta_e_pa: 1.1001e9,
+        cd: 0.71875,
+        ctl_m3ps_pa: 4.4319e-13,
+        k_npm: 1565.0,
+        valve_natural_hz: Some(136.48),
+        valve_damping: 0.7185,
+        ..common
+    };
+    let truth = PlantParams {
+        m_kg: 2.2942,
+        b_nspm: 150.0,
+        beta_e_pa: 1.05e9,
+        cd: 0.682,
+        oil_density_kgpm3: 765.0,
+        coulomb_n: 30.116,
+        ctl_m3ps_pa: 3.938e-13,
+        k_npm: 1500.0,
+        valve_natural_hz: Some(132.02),
+        valve_damping: 0.7,
+        ..common
+    };
+    let mut s = Scenario::paper(ControllerKind::Ppc, PaperDemand::Low, PaperPlant::Nominal);
+    s.duration_s = 30.0;
+    s.model = identified;
+    s.plant = truth;
+    s.uncertainty = Uncertainty::none();
+    s.initial.x1_m = 0.0;
+    s.controller.design = DesignMode::Auto;
+    let m = s.run(|_| {}).unwrap();
+    assert!(!m.diverged, "{m:?}");
+    assert_eq!(m.envelope_violations, 0, "{m:?}");
+    assert!(m.steady_max_error_m < 0.1e-3, "{m:?}");
+}

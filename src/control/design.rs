@@ -171,6 +171,8 @@ struct Problem {
     template: PpcGains,
     /// Corners and their discretised true plants.
     corners: Vec<(Uncertainty, DiscretePlant)>,
+    /// Plants inside the box the proof also checks (stability only): see [`interior`].
+    interior: Vec<DiscretePlant>,
     /// r at e = 0 for rho = 1 (r scales as 1/rho).
     r_unit: f64,
     /// Load force of the objective (N).
@@ -276,6 +278,16 @@ impl Problem {
                     return v;
                 }
             }
+            if full {
+                for plant in &self.interior {
+                    let r1 = LinearLoop::assemble(plant, &laws[0], &self.model).spectral_radius();
+                    v.radius = v.radius.max(r1);
+                    if r1 >= 1.0 {
+                        v.feasible = false;
+                        return v;
+                    }
+                }
+            }
         }
         // Predicted steady error at rho_inf: the tracking errors of the paper's high demand
         // (25 mm at 0.2, 0.4 and 0.8 Hz) plus the error of the reference load at 1 Hz, on the
@@ -312,6 +324,30 @@ fn held_gain_s(a_per_s: f64, dt_s: f64) -> f64 {
     } else {
         -(-a_per_s * dt_s).exp_m1() / a_per_s
     }
+}
+
+/// Plants inside the box that the proof checks for stability as well: β_e in steps of 1/8 of
+/// its range with the damping at its least (b and C_tl low) and the flow gain at both ends.
+/// Stability is not convex in the parameters: a lightly damped resonance that passes a bad
+/// phase of the sampled loop (campaign cylinder #7 of the commissioning campaign: a 2.3 kg
+/// tight cylinder whose 329 Hz resonance sits at f_s/3) can be unstable between corners that
+/// are all stable.
+fn interior(fraction: f64) -> Vec<Uncertainty> {
+    let u = Uncertainty::paper();
+    let mut v = Vec::new();
+    for i in -7..=7 {
+        for flow in [-fraction, fraction] {
+            v.push(Uncertainty {
+                beta_e: f64::from(i) / 8.0 * fraction * u.beta_e.abs(),
+                ctl: -fraction * u.ctl.abs(),
+                k: fraction * u.k.abs(),
+                b: -fraction * u.b.abs(),
+                cd: flow * u.cd.abs(),
+                oil_density: -flow * u.oil_density.abs(),
+            });
+        }
+    }
+    v
 }
 
 /// The first guess: the pressure loop takes half its per-sample error away (k3 φ(a) = 1/2,
@@ -378,6 +414,10 @@ pub fn design(model: &PlantParams, dt_s: f64, base: &EstimatorTuning) -> Result<
             base: *base,
             template,
             corners,
+            interior: interior(fraction)
+                .iter()
+                .map(|u| DiscretePlant::new(&model.with_uncertainty(u), model, dt_s))
+                .collect(),
             r_unit: (b.e_max_m - b.e_min_m) / (b.e_max_m * -b.e_min_m),
             load_n: REFERENCE_LOAD * model.ap_m2 * model.supply_drop_pa(),
             candidates,
