@@ -11,6 +11,16 @@ use ehsd::telemetry::sample::field_index;
 use logger_common::*;
 use serde_json::Value;
 
+/// One end-to-end run at a time: each is a daemon and one or two loggers at 1 kHz, and two of
+/// them side by side on a 2-core host starve a freshly started logger for half a second (seen:
+/// 641 samples lost beyond its 1 s of history, receipt latency 0.55 s) — the host's load, not
+/// what the test asks about.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 const DAEMON: &str =
     "[bus]\nkind = \"sim\"\n[rt]\npolicy = \"best_effort\"\n[safety]\nstart_enabled = true\n";
 
@@ -43,6 +53,7 @@ fn max_abs_e_enabled(l: &ehsd::logger::read::LogContents) -> f64 {
 
 #[test]
 fn a_10_s_run_is_logged_cycle_for_cycle_with_the_daemons_values() {
+    let _serial = one_at_a_time();
     let setup = Setup::with_daemon("e2e", "flush_ms = 200", DAEMON);
     let logger = setup.start_logger(&[], 0, "mcap");
     let st = daemon_status(setup.start_ehsd(10.0));
@@ -81,6 +92,7 @@ fn a_10_s_run_is_logged_cycle_for_cycle_with_the_daemons_values() {
 
 #[test]
 fn kill_9_and_restart_of_the_logger_mid_run_leaves_the_daemon_undisturbed() {
+    let _serial = one_at_a_time();
     let setup = Setup::with_daemon("e2ekill", "flush_ms = 100", DAEMON);
     let mut a = setup.start_logger(&[], 0, "mcap");
     let daemon = setup.start_ehsd(6.0);
