@@ -42,19 +42,9 @@ struct Staged {
     pos: u64,
 }
 
-/// Bytes the staging buffer holds from the start, written once so that its pages are resident:
-/// a chunk and the records of a flush interval held back by a load burst fit several times.
-/// Grown on demand (2 MiB was seen in a 3-minute soak with load bursts), the buffer showed
-/// as a 1.3 MB step of RSS mid-run, indistinguishable from a leak, and cost page faults while
-/// logging.
-const STAGING_BYTES: usize = 4 << 20;
-
 impl Staged {
     fn new(file: File) -> Self {
-        let mut buf = Vec::with_capacity(STAGING_BYTES);
-        buf.resize(STAGING_BYTES, 0);
-        buf.clear();
-        Self { file, committed: 0, buf, pos: 0 }
+        Self { file, committed: 0, buf: Vec::with_capacity(1 << 20), pos: 0 }
     }
 
     /// The file's length once the staged bytes are committed.
