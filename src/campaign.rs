@@ -5,7 +5,6 @@
 //! Off the hot path: it allocates freely and uses every core it is given.
 
 use crate::control::design::DesignMode;
-use crate::control::spec::ControllerSpec;
 use crate::control::ControllerKind;
 use crate::load::LoadSpec;
 use crate::params::{PlantParams, Uncertainty, BAR};
@@ -148,12 +147,9 @@ pub fn run(plants: usize, seed: u64, duration_s: f64, threads: usize) -> Vec<Run
                         // One design per cylinder: it depends on the model, not the demand.
                         let designed = c.scenario(PaperDemand::Low, duration_s).resolved();
                         for d in [PaperDemand::Low, PaperDemand::High] {
-                            let r = designed.clone().and_then(|r| {
-                                let mut s = c.scenario(d, duration_s);
-                                s.controller =
-                                    ControllerSpec { design: DesignMode::Fixed, ..r.spec };
-                                s.estimator = r.estimator;
-                                s.run(|_| {}).map_err(|e| e.to_string())
+                            let r = designed.as_ref().map_err(String::clone).and_then(|r| {
+                                let s = c.scenario(d, duration_s);
+                                s.run_resolved(r, |_| {}).map_err(|e| e.to_string())
                             });
                             out.push(Run::of(c, d, r));
                         }

@@ -219,11 +219,22 @@ impl Scenario {
     /// Run it; `on_row` sees every sample.
     pub fn run(&self, on_row: impl FnMut(&TraceRow)) -> Result<Metrics, ScenarioError> {
         self.validate().map_err(ScenarioError::Invalid)?;
+        let r = self.resolved().map_err(ScenarioError::Invalid)?;
+        self.run_resolved(&r, on_row)
+    }
+
+    /// Run it with the controller already resolved ([`Scenario::resolved`] of this scenario or
+    /// of one with the same model and timing: a design depends on nothing else).
+    pub fn run_resolved(
+        &self,
+        r: &Resolved,
+        on_row: impl FnMut(&TraceRow),
+    ) -> Result<Metrics, ScenarioError> {
+        self.validate().map_err(ScenarioError::Invalid)?;
         let truth = self.plant.with_uncertainty(&self.uncertainty);
         let load = Load::from_spec(&self.load).map_err(ScenarioError::Invalid)?;
         let i = self.initial;
         let mut plant = Plant::new(truth, load, State::new(i.x1_m, i.x2_mps, i.x3_pa));
-        let r = self.resolved().map_err(ScenarioError::Invalid)?;
         let mut controller = r.spec.build(&self.model);
         let mut estimator = Estimator::new(self.model, r.estimator, self.timing.dt_s);
         let codec =
