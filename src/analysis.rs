@@ -52,8 +52,9 @@ pub fn spectral_radius(
             p_a_pa: last.p_a_pa,
             p_b_pa: last.p_b_pa,
         });
-        let u = controller.step(&m, &demand, dt_s).u_v;
-        estimator.applied(u);
+        let cmd = controller.step(&m, &demand, dt_s);
+        let u = cmd.u_v;
+        estimator.applied(u, cmd.friction_n);
         last = now;
         plant.step(u, dt_s);
         // Position and velocity scaled to comparable size (1 ms of motion).
@@ -181,8 +182,14 @@ pub fn largest_stable(mut lo: f64, mut hi: f64, steps: u32, stable: impl Fn(f64)
 }
 
 /// `gains` with rho frozen at `rho` (rho_dot = 0): the loop about a standstill at one instant.
+/// Without the dry-friction feedforward: like the plant's dry friction it is left out of the
+/// linear loop (a relay in the demand's velocity, not a small-signal path).
 fn frozen(gains: PpcGains, rho: f64) -> PpcGains {
-    PpcGains { rho: PerformanceFunction { rho0: rho, rho_inf: rho, ..gains.rho }, ..gains }
+    PpcGains {
+        rho: PerformanceFunction { rho0: rho, rho_inf: rho, ..gains.rho },
+        friction_feedforward: 0.0,
+        ..gains
+    }
 }
 
 /// `gains` with k1, k2, k3 multiplied by κ: the family a gain margin is measured over.
@@ -436,8 +443,9 @@ impl LinearLaw {
             ctl.set_surfaces(x[3 + N], x[4 + N]);
             let m = est.estimate(&SensorSample { position_m: x[0], p_a_pa: x[1], p_b_pa: 0.0 });
             let demand = Demand { yd_m: d.yd_m, yd_dot_mps: d.yd_dot_mps, yd_ddot_mps2: 0.0 };
-            let u = ctl.step(&m, &demand, dt_s).u_v;
-            est.applied(u);
+            let cmd = ctl.step(&m, &demand, dt_s);
+            let u = cmd.u_v;
+            est.applied(u, cmd.friction_n);
             let (prior, u_applied) = est.state();
             let (a1, a2) = ctl.surfaces();
             let mut out = [0.0; LAW_OUT];

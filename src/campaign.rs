@@ -75,8 +75,7 @@ impl Cylinder {
         s.name = format!("campaign-{}-{}", self.index, demand.as_str());
         s.duration_s = duration_s;
         s.plant = model;
-        // Friction is the plant's, not the model's: the law does not cancel it.
-        s.model = PlantParams { coulomb_n: 0.0, ..model };
+        s.model = model;
         s.uncertainty = Uncertainty::paper();
         s.load = LoadSpec::Sine {
             amplitude_n: self.load_fraction * self.force_n(&model),

@@ -86,6 +86,9 @@ pub struct Estimator {
     delay_samples: u32,
     phi: Matrix6,
     gamma: Vector6,
+    /// Response over one period to a unit force (N) held on the piston against +x2: how the
+    /// law's fed-forward friction enters the prediction.
+    gamma_force: Vector6,
     gain: Matrix6x2,
     /// The prior covariance `gain` is the gain of (the steady state).
     p_steady: Matrix6,
@@ -100,6 +103,8 @@ pub struct Estimator {
     prior: Vector6,
     /// Command applied since the last measurement (V).
     u_applied_v: f64,
+    /// Dry friction the law fed forward since the last measurement (N, against +x2).
+    friction_applied_n: f64,
     initialised: bool,
 }
 
@@ -124,6 +129,8 @@ impl Estimator {
         let e = (m * dt_s).exp();
         let phi: Matrix6 = e.fixed_view::<6, 6>(0, 0).into_owned();
         let gamma: Vector6 = e.fixed_view::<6, 1>(0, 6).into_owned();
+        // A held force acts like a held Δ2 = −F/m: the response to Δ2 = 1 less Δ2 itself.
+        let gamma_force = -(phi.column(3) - Vector6::new(0.0, 0.0, 0.0, 1.0, 0.0, 0.0)) / p.m_kg;
         let (gain, p_steady) = steady_state_gain(&phi, &tuning);
         let (q, r, h) = noise(&tuning);
         Self {
@@ -131,6 +138,7 @@ impl Estimator {
             delay_samples: tuning.delay_samples.min(1),
             phi,
             gamma,
+            gamma_force,
             gain,
             p_steady,
             p_off_steady: None,
@@ -139,6 +147,7 @@ impl Estimator {
             h,
             prior: Vector6::zeros(),
             u_applied_v: 0.0,
+            friction_applied_n: 0.0,
             initialised: false,
         }
     }
@@ -156,7 +165,7 @@ impl Estimator {
         let gain = self.correct_covariance();
         let posterior = self.prior + gain * innovation;
         let out = if self.delay_samples == 1 {
-            let predicted = self.predict(&posterior, self.u_applied_v);
+            let predicted = self.predict(&posterior, self.u_applied_v, self.friction_applied_n);
             self.prior = predicted;
             self.predict_covariance();
             predicted
@@ -167,11 +176,15 @@ impl Estimator {
         Self::measurement(&out)
     }
 
-    /// Tell the estimator which command was really applied this sample (after saturation).
-    pub fn applied(&mut self, u_v: f64) {
+    /// Tell the estimator which command was really applied this sample (after saturation),
+    /// and the dry friction (N) the law fed forward with it ([`Command::friction_n`]).
+    ///
+    /// [`Command::friction_n`]: crate::control::Command::friction_n
+    pub fn applied(&mut self, u_v: f64, friction_n: f64) {
         self.u_applied_v = u_v;
+        self.friction_applied_n = friction_n;
         if self.delay_samples == 0 && self.initialised {
-            self.prior = self.predict(&self.prior, u_v);
+            self.prior = self.predict(&self.prior, u_v, friction_n);
             self.predict_covariance();
         }
     }
@@ -182,7 +195,7 @@ impl Estimator {
     /// steady-state gain, one correction after n ≥ 2 open-loop periods is an unstable error
     /// map for trains of stalls: docs/daemon.md, "Missed periods".) The new estimate.
     pub fn propagate(&mut self) -> StateEstimate {
-        self.prior = self.predict(&self.prior, self.u_applied_v);
+        self.prior = self.predict(&self.prior, self.u_applied_v, self.friction_applied_n);
         let p = self.p_off_steady.unwrap_or(self.p_steady);
         self.p_off_steady = Some(self.covariance_after_one_period(&p));
         Self::measurement(&self.prior)
@@ -240,13 +253,16 @@ impl Estimator {
         }
     }
 
-    fn predict(&self, x: &Vector6, u_v: f64) -> Vector6 {
-        self.phi * x + self.gamma * valve_flow_m3ps(&self.model, u_v, x[2])
+    fn predict(&self, x: &Vector6, u_v: f64, friction_n: f64) -> Vector6 {
+        self.phi * x
+            + self.gamma * valve_flow_m3ps(&self.model, u_v, x[2])
+            + self.gamma_force * friction_n
     }
 
     pub fn reset(&mut self) {
         self.initialised = false;
         self.u_applied_v = 0.0;
+        self.friction_applied_n = 0.0;
         self.p_off_steady = None;
     }
 
@@ -362,12 +378,19 @@ mod tests {
 
     /// Run the true plant under an open-loop command and compare the estimate with the truth.
     fn track(delay: u32, load: Load) -> (f64, f64) {
+        let (v, vmax, _) = track_told(delay, load, 0.0);
+        (v, vmax)
+    }
+
+    /// [`track`], the estimator told of a force `told_n` on the piston each sample; also the
+    /// last Δ̂2 (m/s²).
+    fn track_told(delay: u32, load: Load, told_n: f64) -> (f64, f64, f64) {
         let model = PlantParams::nominal();
         let tuning = EstimatorTuning { delay_samples: delay, ..Default::default() };
         let mut est = Estimator::new(model, tuning, 1e-3);
         let mut plant = Plant::new(model, load, State::zeros());
         let mut last = plant.sensors();
-        let (mut max_v_err, mut max_v) = (0.0f64, 0.0f64);
+        let (mut max_v_err, mut max_v, mut delta2) = (0.0f64, 0.0f64, 0.0);
         for k in 0..3000 {
             let now = plant.sensors();
             let seen = if delay == 1 { last } else { now };
@@ -380,12 +403,13 @@ mod tests {
                 max_v_err = max_v_err.max((m.x2_mps - plant.velocity_mps()).abs());
                 max_v = max_v.max(plant.velocity_mps().abs());
             }
+            delta2 = m.delta2_mps2;
             let u = 2.0 * (k as f64 * 1e-3 * std::f64::consts::TAU * 2.0).sin();
-            est.applied(u);
+            est.applied(u, told_n);
             last = now;
             plant.step(u, 1e-3);
         }
-        (max_v_err, max_v)
+        (max_v_err, max_v, delta2)
     }
 
     #[test]
@@ -407,6 +431,19 @@ mod tests {
         // Without the rate noise its gain row is exactly zero.
         let k = iterated_gain(&phi, &EstimatorTuning::default()).0;
         assert_eq!(k.row(5).norm(), 0.0);
+    }
+
+    #[test]
+    fn a_force_the_law_fed_forward_is_not_estimated_again_as_a_disturbance() {
+        // A held 100 N on the 1.7 kg piston (the plant's load stands in for its friction).
+        let f = 100.0;
+        let load = Load::Step { force_n: f, at_s: 0.0 };
+        let m_kg = PlantParams::nominal().m_kg;
+        let (_, _, unknown) = track_told(1, load.clone(), 0.0);
+        let (err, vmax, known) = track_told(1, load, f);
+        assert!((unknown + f / m_kg).abs() < 0.05 * f / m_kg, "untold: Δ̂2 {unknown}");
+        assert!(known.abs() < 0.05 * f / m_kg, "told: Δ̂2 {known}, not ≈ 0");
+        assert!(err < 0.01 * vmax, "told: velocity error {err} of {vmax}");
     }
 
     #[test]

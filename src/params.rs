@@ -86,6 +86,10 @@ impl Default for PlantParams {
     }
 }
 
+/// Velocity scale of the dry friction's tanh (m/s): friction is smooth through v = 0 (a
+/// stuck piston creeps at ~F/(F_c/v) instead of chattering).
+pub const FRICTION_SMOOTHING_MPS: f64 = 1.0e-4;
+
 impl PlantParams {
     /// The paper's nominal values (Section 4) with this project's supply pressure.
     pub fn nominal() -> Self {
@@ -141,6 +145,21 @@ impl PlantParams {
     /// reference can be followed.
     pub fn max_speed_mps(&self) -> f64 {
         self.velocity_gain_mps_per_v() * self.u_max_v()
+    }
+
+    /// Coulomb + Stribeck friction (N) at velocity `v_mps`, opposing it: the plant's dry
+    /// friction law, smooth through v = 0 over [`FRICTION_SMOOTHING_MPS`] (viscous b is apart).
+    pub fn dry_friction_n(&self, v_mps: f64) -> f64 {
+        if self.coulomb_n == 0.0 && self.stribeck_n == 0.0 {
+            return 0.0;
+        }
+        let stribeck = if self.stribeck_velocity_mps > 0.0 {
+            let r = v_mps / self.stribeck_velocity_mps;
+            self.stribeck_n * (-r * r).exp()
+        } else {
+            0.0
+        };
+        (self.coulomb_n + stribeck) * (v_mps / FRICTION_SMOOTHING_MPS).tanh()
     }
 
     /// Usable pressure drop across the valve at zero load, p_s − p_r (Pa).

@@ -165,9 +165,9 @@ pub fn run<C: Controller>(
         let seen = if timing.delay_samples == 0 { now } else { last };
         let m = estimator.estimate(&seen);
         let d = demand(t);
-        let Command { u_v, saturated, .. } = controller.step(&m, &d, timing.dt_s);
+        let Command { u_v, saturated, friction_n, .. } = controller.step(&m, &d, timing.dt_s);
         let u_v = signals.command(u_v);
-        estimator.applied(u_v);
+        estimator.applied(u_v, friction_n);
         let sig = *controller.signals();
         let x = plant.state();
         let e = x[0] - d.yd_m;

@@ -144,3 +144,23 @@ fn large_initial_error_recovers_on_the_uncertain_plant() {
         assert!(m.steady_max_error_m < 0.5e-3, "x0 {x0}: {}", m.steady_max_error_m);
     }
 }
+
+/// The paper's uncertain low case on a cylinder with 40 N of Coulomb friction (2 % of
+/// A_p (p_s − p_r)), known to the model: fed forward at the demand's velocity, the friction
+/// costs less of the tracking than left to the disturbance estimate alone.
+#[test]
+fn dry_friction_the_model_knows_is_fed_forward() {
+    let mut s = Scenario::paper(ControllerKind::Ppc, PaperDemand::Low, PaperPlant::Uncertain);
+    s.plant.coulomb_n = 40.0;
+    s.model.coulomb_n = 40.0;
+    let with = run(&s);
+    s.controller.ppc.friction_feedforward = 0.0;
+    let without = run(&s);
+    assert_eq!(with.envelope_violations, 0);
+    assert!(
+        with.steady_max_error_m < 0.85 * without.steady_max_error_m,
+        "fed forward {:.4} mm, not {:.4} mm",
+        with.steady_max_error_m * 1e3,
+        without.steady_max_error_m * 1e3
+    );
+}

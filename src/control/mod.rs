@@ -44,6 +44,9 @@ pub struct Command {
     /// Command before saturation (V).
     pub u_raw_v: f64,
     pub saturated: bool,
+    /// Dry friction (N) the law fed forward this sample from the model and the demand's
+    /// velocity: a known force for the estimator, so its Δ̂2 holds only the rest.
+    pub friction_n: f64,
 }
 
 /// Internal signals of the last step, for telemetry and plots. Fields a controller does not
@@ -111,10 +114,10 @@ impl ControllerKind {
 #[inline]
 pub fn saturate(u_raw_v: f64, u_max_v: f64) -> Command {
     if u_raw_v.is_nan() {
-        return Command { u_v: 0.0, u_raw_v, saturated: true };
+        return Command { u_v: 0.0, u_raw_v, saturated: true, friction_n: 0.0 };
     }
     let u_v = u_raw_v.clamp(-u_max_v, u_max_v);
-    Command { u_v, u_raw_v, saturated: u_v != u_raw_v }
+    Command { u_v, u_raw_v, saturated: u_v != u_raw_v, friction_n: 0.0 }
 }
 
 /// Either controller, without dynamic dispatch (the loop holds one of these).
@@ -162,7 +165,10 @@ mod tests {
 
     #[test]
     fn saturate_clamps_and_flags() {
-        assert_eq!(saturate(3.0, 10.0), Command { u_v: 3.0, u_raw_v: 3.0, saturated: false });
+        assert_eq!(
+            saturate(3.0, 10.0),
+            Command { u_v: 3.0, u_raw_v: 3.0, saturated: false, friction_n: 0.0 }
+        );
         let c = saturate(-30.0, 10.0);
         assert_eq!((c.u_v, c.saturated), (-10.0, true));
         let c = saturate(f64::NAN, 10.0);

@@ -32,6 +32,12 @@ pub struct PpcGains {
     /// demand's flow still lets the valve supply what tracking needs (docs/control.md,
     /// "Designed gains").
     pub flow_feedforward: f64,
+    /// Share (0..1) of the model's dry friction (Coulomb + Stribeck, `[model] coulomb_n`)
+    /// fed forward in β2 at the demand's velocity ẏ_d (0 = the paper's law, which has no
+    /// friction). A feedforward, not a feedback: it flips with the demand, not with a noisy
+    /// velocity estimate, and leaves the loop's linearisation and its proof unchanged
+    /// (docs/control.md, "Friction feedforward").
+    pub friction_feedforward: f64,
     /// Floor of the valve pressure drop p_s − p_r − sgn(u) x3 used in ḡ3, as a fraction of
     /// p_s − p_r: bounds the inversion 1/ḡ3 to 1/√floor of the no-load one as |p_L| → p_s,
     /// where a little more pressure would ask for ever more opening (docs/control.md,
@@ -58,6 +64,7 @@ impl PpcGains {
         compensation: 0.0,
         disturbance_lead_s: 0.0,
         flow_feedforward: 1.0,
+        friction_feedforward: 0.0,
         valve_drop_floor_fraction: 0.01,
         beta1_max_mps: f64::INFINITY,
         beta2_max_fraction: f64::INFINITY,
@@ -78,6 +85,7 @@ impl PpcGains {
         compensation: 1.0,
         disturbance_lead_s: 0.0,
         flow_feedforward: 1.0,
+        friction_feedforward: 1.0,
         valve_drop_floor_fraction: 0.3,
         beta1_max_mps: 1.0,
         beta2_max_fraction: 0.9,
@@ -126,6 +134,12 @@ impl PpcGains {
             return Err(format!(
                 "gains.disturbance_lead_s must be within 0..0.1 s, got {}",
                 self.disturbance_lead_s
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.friction_feedforward) {
+            return Err(format!(
+                "gains.friction_feedforward must be within 0..1, got {}",
+                self.friction_feedforward
             ));
         }
         if !(0.0..=1.0).contains(&self.flow_feedforward) {
@@ -222,9 +236,9 @@ impl PpcDsc {
         self.model.ap_m2 / self.model.m_kg
     }
 
-    /// f̄2 = −(K̄ x1 + b̄ x2)/m (eq. 3).
-    fn f2(&self, m: &StateEstimate) -> f64 {
-        -(self.model.k_npm * m.x1_m + self.model.b_nspm * m.x2_mps) / self.model.m_kg
+    /// f̄2 = −(K̄ x1 + b̄ x2 + F_f)/m (eq. 3 with the fed-forward dry friction F_f, N).
+    fn f2(&self, m: &StateEstimate, friction_n: f64) -> f64 {
+        -(self.model.k_npm * m.x1_m + self.model.b_nspm * m.x2_mps + friction_n) / self.model.m_kg
     }
 
     /// f̄3 = −4β̄e A_p x2/V_t − 4β̄e C̄_tl x3/V_t (eq. 3), the piston's flow taken at the
@@ -268,7 +282,9 @@ impl Controller for PpcDsc {
         let g2 = self.g2();
         let delta2 = g.compensation * (m.delta2_mps2 + g.disturbance_lead_s * m.delta2_rate_mps3);
         let p_max = g.beta2_max_fraction * self.model.supply_drop_pa();
-        let beta2 = (-(g.k2 * z2 + g.gamma * r * z1 + self.f2(m) + delta2 + s1_rate) / g2)
+        let friction_n = g.friction_feedforward * self.model.dry_friction_n(d.yd_dot_mps);
+        let beta2 = (-(g.k2 * z2 + g.gamma * r * z1 + self.f2(m, friction_n) + delta2 + s1_rate)
+            / g2)
             .clamp(-p_max, p_max);
         let alpha2 = self.filter2.output(beta2);
         let s2 = alpha2 - beta2;
@@ -297,6 +313,7 @@ impl Controller for PpcDsc {
         self.filter1.clamp_state(g.beta1_max_mps);
         self.filter2.clamp_state(p_max);
         self.t_s = t + dt_s;
+        cmd.friction_n = friction_n;
         self.sig = Signals {
             t_s: t,
             e_m: e,
@@ -428,5 +445,28 @@ mod tests {
         let expected = c * model.ap_m2 * (at.x2_mps - alpha1);
         assert!((v1 - v0 - expected).abs() < 1e-9 * expected.abs(), "{v1} {v0} {expected}");
         assert!(PpcGains { flow_feedforward: 1.5, ..PpcGains::default() }.validate().is_err());
+    }
+
+    #[test]
+    fn friction_feedforward_raises_the_pressure_demand_by_the_models_friction_toward_the_demand() {
+        let model = PlantParams { coulomb_n: 40.0, ..PlantParams::nominal() };
+        let at = StateEstimate { x1_m: 1e-4, x2_mps: 0.0, x3_pa: 1e5, ..BRAKING };
+        let beta2 = |ff: f64, yd_dot_mps: f64| {
+            let g = PpcGains { friction_feedforward: ff, ..PpcGains::default() };
+            let mut c = PpcDsc::new(g, model);
+            let cmd = c.step(&at, &Demand { yd_dot_mps, ..Demand::default() }, 1e-3);
+            (c.signals().beta2, cmd.friction_n)
+        };
+        for v in [0.01, -0.01] {
+            let ((with, told), (without, none)) = (beta2(1.0, v), beta2(0.0, v));
+            let expected = 40.0 * v.signum() / model.ap_m2;
+            assert!((with - without - expected).abs() < 1e-6 * expected.abs(), "{with} {without}");
+            assert!((told - 40.0 * v.signum()).abs() < 1e-9, "told the estimator {told}");
+            assert_eq!(none, 0.0);
+        }
+        // At a standing demand nothing is fed forward; the paper's law feeds nothing forward.
+        assert_eq!(beta2(1.0, 0.0).1, 0.0);
+        assert_eq!(PpcGains::PAPER.friction_feedforward, 0.0);
+        assert!(PpcGains { friction_feedforward: -0.1, ..PpcGains::default() }.validate().is_err());
     }
 }

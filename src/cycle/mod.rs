@@ -402,7 +402,8 @@ impl Cycle {
         // On the bus in % of spool stroke; the model's volts stay inside the law.
         let sp = self.codec.setpoint_v(sat.u_v, true, ValveMode::ClosedLoop);
         // The estimator is told the command the valve will really get (after quantisation).
-        self.estimator.applied(self.codec.v_from_pct(self.codec.quantise_valve(&sp).command_pct));
+        let u_applied_v = self.codec.v_from_pct(self.codec.quantise_valve(&sp).command_pct);
+        self.estimator.applied(u_applied_v, cmd.friction_n);
         // A clamp in the codec (beyond ±100 %) is saturation too, not only a codec count.
         let sat_saturated = sat.saturated || self.codec.encode_valve(&sp).clamped;
         let sig = *self.controller.signals();

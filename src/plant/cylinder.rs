@@ -27,9 +27,7 @@ const CAVITATION_PHI_MIN: f64 = 1.0e-3;
 /// The chamber relief valves crack this fraction below `relief_pa` and pass their rated flow at
 /// it: twice the valve's full-opening flow at that drop (the valve's flow plus the piston's).
 pub const RELIEF_OVERRIDE: f64 = 0.02;
-/// Velocity scale of the Coulomb friction's tanh (m/s): friction is smooth through v = 0 (a
-/// stuck piston creeps at ~F/(F_c/v) instead of chattering).
-pub const FRICTION_SMOOTHING_MPS: f64 = 1.0e-4;
+pub use crate::params::FRICTION_SMOOTHING_MPS;
 
 /// d/dd of the regularised root d/√(|d| + δ) (the orifice law of eq. (1)'s plant), from d and
 /// 1/√(|d| + δ): (|d|/2 + δ)/(|d| + δ)^{3/2}.
