@@ -37,7 +37,7 @@ fn controller_step(c: &mut Criterion) {
     c.bench_function("estimator_step", |b| {
         b.iter(|| {
             let m = est.estimate(black_box(&s));
-            est.applied(black_box(1.0));
+            est.applied(black_box(1.0), 0.0);
             black_box(m)
         })
     });

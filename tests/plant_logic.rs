@@ -278,7 +278,7 @@ fn lockstep_closed_loop_reproduces_the_offline_simulation_exactly() {
             ..codec.setpoint_v(cmd.u_v, true, ValveMode::ClosedLoop)
         };
         let u = codec.v_from_pct(codec.quantise_valve(&sp).command_pct);
-        estimator.applied(u);
+        estimator.applied(u, cmd.friction_n);
         assert_eq!(u, row.u_v, "u at step {k}");
         rig.on_frame(T0, &codec.encode_valve(&sp).frame);
     }
