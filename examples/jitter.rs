@@ -34,8 +34,9 @@ fn main() {
                 p_b_pa: last.p_b_pa,
             });
             let d = r.sample(k as f64 * 1e-3);
-            let u = c.step(&m, &d, 1e-3).u_v;
-            est.applied(u);
+            let cmd = c.step(&m, &d, 1e-3);
+            let u = cmd.u_v;
+            est.applied(u, cmd.friction_n);
             last = now;
             let dt = 1e-3 * (1.0 + jit * (2.0 * rng.random::<f64>() - 1.0));
             plant.step(u, dt);
