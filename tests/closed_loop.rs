@@ -164,3 +164,19 @@ fn dry_friction_the_model_knows_is_fed_forward() {
         without.steady_max_error_m * 1e3
     );
 }
+
+/// The paper's cylinder holding 1500 N (76 % of A_p (p_s − p_r)) from 2 s while it tracks the
+/// low demand, gains designed: its leak needs the valve open to hold the load, and a ḡ3 whose
+/// drop floor engages below that pressure feeds the leak short and loses the piston (73 mm with
+/// the floor at 0.3; docs/control.md, "Loads near the supply's force").
+#[test]
+fn a_load_held_near_the_supply_force_is_tracked() {
+    let mut s = Scenario::paper(ControllerKind::Ppc, PaperDemand::Low, PaperPlant::Nominal);
+    s.load = ehsd::load::LoadSpec::Step { force_n: 1500.0, at_s: 2.0 };
+    s.controller.design = ehsd::control::design::DesignMode::Auto;
+    s.sensors.position_noise_m = 0.2e-6;
+    s.sensors.pressure_noise_pa = 2e3;
+    let m = run(&s);
+    assert_eq!(m.envelope_violations, 0);
+    assert!(m.steady_max_error_m < 1e-3, "steady error {:.3} mm", m.steady_max_error_m * 1e3);
+}

@@ -86,7 +86,7 @@ impl PpcGains {
         disturbance_lead_s: 0.0,
         flow_feedforward: 1.0,
         friction_feedforward: 1.0,
-        valve_drop_floor_fraction: 0.3,
+        valve_drop_floor_fraction: 0.2,
         beta1_max_mps: 1.0,
         beta2_max_fraction: 0.9,
         rho: PerformanceFunction::PAPER,
