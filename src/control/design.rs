@@ -15,7 +15,9 @@
 use serde::{Deserialize, Serialize};
 
 use super::PpcGains;
-use crate::analysis::{scale_gains, uncertainty_corners, DiscretePlant, LinearLaw, LinearLoop};
+use crate::analysis::{
+    scale_gains, uncertainty_corners, DiscretePlant, LinearLaw, LinearLoop, OperatingPoint,
+};
 use crate::estimator::{Estimator, EstimatorTuning};
 use crate::params::{PlantParams, Uncertainty};
 
@@ -51,6 +53,9 @@ pub struct DesignReport {
     /// The share of the paper's uncertainty box (±50 % β_e, K, b; ±20 % C_tl; ±10 % C_d, ρ)
     /// the margins hold over: 1 = all of it; less when no gains hold the whole box.
     pub box_fraction: f64,
+    /// Largest held load, as a fraction of A_p (p_s − p_r), at which the nominal loop is also
+    /// proven stable (0: only at p_L = 0; see `LOADED_POINTS`).
+    pub held_load_fraction: f64,
     /// The corner where the margin is smallest.
     pub worst_corner: Uncertainty,
     /// −3 dB bandwidth of the position loop, demand to position without the demand's
@@ -173,6 +178,11 @@ struct Problem {
     corners: Vec<(Uncertainty, DiscretePlant)>,
     /// Plants inside the box the proof also checks (stability only): see [`interior`].
     interior: Vec<DiscretePlant>,
+    /// Held loads of the nominal model the proof also checks (stability only), lightest
+    /// first: see [`LOADED_POINTS`].
+    loaded: Vec<(OperatingPoint, DiscretePlant)>,
+    /// How many of `loaded` the proof checks now.
+    loaded_checked: usize,
     /// r at e = 0 for rho = 1 (r scales as 1/rho).
     r_unit: f64,
     /// Load force of the objective (N).
@@ -190,6 +200,15 @@ struct Verdict {
     /// Largest spectral radius seen, and the corner closest to instability at its margin.
     radius: f64,
     worst: usize,
+    /// How many of the held loads were checked (the proof's: `Problem::loaded_checked`).
+    loads: usize,
+}
+
+impl Verdict {
+    /// Better: proven at more held loads, then a smaller predicted error.
+    fn better_than(&self, other: &Verdict) -> bool {
+        (self.loads, -self.objective_m) > (other.loads, -other.objective_m)
+    }
 }
 
 impl Problem {
@@ -252,7 +271,13 @@ impl Problem {
     fn judge(&mut self, k: &Knobs, corners: &[usize], full: bool) -> Verdict {
         self.candidates += 1;
         let estimator = Estimator::new(self.model, self.tuning(k), self.dt_s);
-        let mut v = Verdict { feasible: true, objective_m: f64::INFINITY, radius: 0.0, worst: 0 };
+        let mut v = Verdict {
+            feasible: true,
+            objective_m: f64::INFINITY,
+            radius: 0.0,
+            worst: 0,
+            loads: if full { self.loaded_checked } else { 0 },
+        };
         let mut worst_slack = f64::INFINITY;
         // The corner that failed last is tried first: most candidates that fail, fail there.
         let mut order: Vec<usize> = corners.to_vec();
@@ -279,6 +304,18 @@ impl Problem {
                 }
             }
             if full {
+                let g = self.gains(k);
+                let tuning = self.tuning(k);
+                for (op, plant) in &self.loaded[..self.loaded_checked] {
+                    let law =
+                        LinearLaw::at(&estimator, g, &self.model, &tuning, rho, self.dt_s, op);
+                    let r1 = LinearLoop::assemble(plant, &law, &self.model).spectral_radius();
+                    v.radius = v.radius.max(r1);
+                    if r1 >= 1.0 {
+                        v.feasible = false;
+                        return v;
+                    }
+                }
                 for plant in &self.interior {
                     let r1 = LinearLoop::assemble(plant, &laws[0], &self.model).spectral_radius();
                     v.radius = v.radius.max(r1);
@@ -381,6 +418,13 @@ fn first_guess(model: &PlantParams, dt_s: f64) -> Knobs {
 /// The load the design objective rejects, as a fraction of the force A_p (p_s − p_r).
 const REFERENCE_LOAD: f64 = 0.3;
 
+/// Held loads the proof checks on the nominal model, as fractions of the load pressure where
+/// ḡ3's drop floor engages, (1 − floor)(p_s − p_r): at a load the valve stands open to feed the
+/// leak, and the loop about that point is not the one about p_L = 0 (docs/control.md, "Loads
+/// near the supply's force"). The proof backs off to the lighter ones when a cylinder's gains
+/// cannot hold the heavier (the report says how far it got).
+const LOADED_POINTS: [f64; 2] = [0.5, 0.95];
+
 /// Box fractions tried in turn when no gains hold the whole box.
 const BOX_FRACTIONS: [f64; 4] = [1.0, 0.5, 0.25, 0.0];
 
@@ -402,6 +446,7 @@ pub fn design(model: &PlantParams, dt_s: f64, base: &EstimatorTuning) -> Result<
     }
     let template = PpcGains { compensation: 1.0, ..virtual_limits(model, PpcGains::default()) };
     let b = template.bounds;
+    let held_max = 1.0 - template.valve_drop_floor_fraction;
     let mut candidates = 0;
     for fraction in BOX_FRACTIONS {
         let corners = uncertainty_corners(fraction)
@@ -418,6 +463,14 @@ pub fn design(model: &PlantParams, dt_s: f64, base: &EstimatorTuning) -> Result<
                 .iter()
                 .map(|u| DiscretePlant::new(&model.with_uncertainty(u), model, dt_s))
                 .collect(),
+            loaded: LOADED_POINTS
+                .iter()
+                .map(|&f| {
+                    let op = OperatingPoint::loaded(model, f * held_max);
+                    (op, DiscretePlant::at(model, model, dt_s, &op))
+                })
+                .collect(),
+            loaded_checked: 0,
             r_unit: (b.e_max_m - b.e_min_m) / (b.e_max_m * -b.e_min_m),
             load_n: REFERENCE_LOAD * model.ap_m2 * model.supply_drop_pa(),
             candidates,
@@ -427,11 +480,13 @@ pub fn design(model: &PlantParams, dt_s: f64, base: &EstimatorTuning) -> Result<
         // gains that miss the error target.
         let mut best: Option<(Knobs, Verdict)> = None;
         for ff in FLOW_FEEDFORWARDS {
-            if best.is_some_and(|(_, v)| v.objective_m <= GOOD_ENOUGH_M) {
+            if best
+                .is_some_and(|(_, v)| v.objective_m <= GOOD_ENOUGH_M && v.loads == p.loaded.len())
+            {
                 break;
             }
             if let Some((k, v)) = search(&mut p, ff) {
-                if best.is_none_or(|(_, b)| v.objective_m < b.objective_m) {
+                if best.is_none_or(|(_, b)| v.better_than(&b)) {
                     best = Some((k, v));
                 }
             }
@@ -472,7 +527,7 @@ fn search(p: &mut Problem, ff: f64) -> Option<(Knobs, Verdict)> {
     for (k, v) in starts.into_iter().take(2) {
         let (k, _) = descend(p, k, v);
         if let Some((k, fin)) = prove(p, k) {
-            if found.is_none_or(|(_, f)| fin.objective_m < f.objective_m) {
+            if found.is_none_or(|(_, f)| fin.better_than(&f)) {
                 found = Some((k, fin));
             }
         }
@@ -524,16 +579,21 @@ fn descend(p: &mut Problem, mut best: Knobs, mut v: Verdict) -> (Knobs, Verdict)
     (best, v)
 }
 
-/// The proof: every corner, every rho of the grid. Backs off (all loops together) if a corner
-/// the search skipped fails.
-fn prove(p: &mut Problem, mut k: Knobs) -> Option<(Knobs, Verdict)> {
+/// The proof: every corner, every rho of the grid, the held loads. Backs off (all loops
+/// together) if a corner the search skipped fails; then drops the heaviest held load.
+/// Leaves `p.loaded_checked` at the loads the returned gains were proven at.
+fn prove(p: &mut Problem, k0: Knobs) -> Option<(Knobs, Verdict)> {
     let all: Vec<usize> = (0..p.corners.len()).collect();
-    for _ in 0..8 {
-        let fin = p.judge(&k, &all, true);
-        if fin.feasible {
-            return Some((k, fin));
+    for loads in (0..=p.loaded.len()).rev() {
+        p.loaded_checked = loads;
+        let mut k = k0;
+        for _ in 0..8 {
+            let fin = p.judge(&k, &all, true);
+            if fin.feasible {
+                return Some((k, fin));
+            }
+            (k.k1, k.k2, k.k3) = (k.k1 * 0.85, k.k2 * 0.85, k.k3 * 0.85);
         }
-        (k.k1, k.k2, k.k3) = (k.k1 * 0.85, k.k2 * 0.85, k.k3 * 0.85);
     }
     None
 }
@@ -581,6 +641,10 @@ fn report(p: &Problem, k: &Knobs, fin: &Verdict, box_fraction: f64) -> DesignRep
         gain_margin_box: worst.min(nominal),
         spectral_radius_max: fin.radius,
         box_fraction,
+        held_load_fraction: match fin.loads {
+            0 => 0.0,
+            n => LOADED_POINTS[n - 1] * (1.0 - p.template.valve_drop_floor_fraction),
+        },
         worst_corner: p.corners[fin.worst].0,
         position_bandwidth_hz: bw,
         load_compliance_1hz_m_per_n: hf.norm(),
@@ -692,5 +756,40 @@ mod tests {
         assert!((heavy.beta1_max_mps.powi(2) / (2.0 * brake) - 0.010).abs() < 1e-9);
         assert!(heavy.beta1_max_mps < light.beta1_max_mps);
         assert_eq!(heavy.beta2_max_fraction, 0.9);
+    }
+
+    /// The largest spectral radius over the proof's rho grid of `g` on `m` holding `held`.
+    fn loaded_radius(m: &PlantParams, d: &Design, g: PpcGains, held: f64) -> f64 {
+        let op = OperatingPoint::loaded(m, held);
+        let est = Estimator::new(*m, d.estimator, 1e-3);
+        let plant = DiscretePlant::at(m, m, 1e-3, &op);
+        let r = d.gains.rho;
+        [r.rho_inf, (r.rho_inf * r.rho0).sqrt(), r.rho0]
+            .map(|rho| {
+                let law = LinearLaw::at(&est, g, m, &d.estimator, rho, 1e-3, &op);
+                LinearLoop::assemble(&plant, &law, m).spectral_radius()
+            })
+            .into_iter()
+            .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn the_papers_cylinder_is_proven_holding_a_load_near_the_supply_force() {
+        let m = PlantParams::nominal();
+        let d = design(&m, 1e-3, &EstimatorTuning::default()).unwrap();
+        let held = d.report.held_load_fraction;
+        assert!((held - 0.76).abs() < 1e-12, "{:?}", d.report);
+        assert!(loaded_radius(&m, &d, d.gains, held) < 1.0);
+    }
+
+    #[test]
+    fn a_heavy_cylinder_is_proven_at_the_load_it_can_hold_and_no_further() {
+        let m = PlantParams { m_kg: 60.0, ..PlantParams::nominal() };
+        let d = design(&m, 1e-3, &EstimatorTuning::default()).unwrap();
+        let held = d.report.held_load_fraction;
+        assert!(held > 0.0 && held < 0.76, "{:?}", d.report);
+        assert!(loaded_radius(&m, &d, d.gains, held) < 1.0);
+        // The check bites: these gains, proven at p_L = 0, lose the heavier load.
+        assert!(loaded_radius(&m, &d, d.gains, 0.76) >= 1.0);
     }
 }
