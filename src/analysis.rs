@@ -22,7 +22,7 @@ use crate::load::Load;
 use crate::params::{PlantParams, Uncertainty};
 use crate::plant::{valve_flow_m3ps, Eq1Plant, State};
 use crate::ppc::PerformanceFunction;
-use nalgebra::{Complex, DMatrix, DVector};
+use nalgebra::{Complex, DMatrix, DVector, Schur};
 
 /// Spectral radius of the sampled PPC loop at a frozen rho (rho_dot = 0), estimated from the
 /// envelope of the free response over samples 3000..3500 against 3500..4000 after a small
@@ -379,6 +379,10 @@ pub struct LinearLaw {
     rate_state: bool,
 }
 
+/// QR sweeps per state the eigenvalue solver gets before it gives up (a converging one needs
+/// a few).
+const SCHUR_SWEEPS_PER_STATE: usize = 100;
+
 /// Finite-difference step relative to a state's natural size (see [`LinearLaw::new`]).
 const FD_STEP: f64 = 1e-4;
 
@@ -603,7 +607,16 @@ impl LinearLoop {
         if !self.j.iter().all(|v| v.is_finite()) {
             return f64::INFINITY;
         }
-        self.j.clone().complex_eigenvalues().iter().map(|l| l.norm()).fold(0.0, f64::max)
+        // nalgebra's `complex_eigenvalues` iterates without a bound, and its QR sweeps can fail
+        // to deflate at machine epsilon (a design hung on campaign cylinder #46): bounded
+        // sweeps, then a looser deflation, then "not proven".
+        let n = self.j.nrows();
+        [f64::EPSILON, 1e-12]
+            .iter()
+            .find_map(|&eps| Schur::try_new(self.j.clone(), eps, SCHUR_SWEEPS_PER_STATE * n))
+            .map_or(f64::INFINITY, |s| {
+                s.complex_eigenvalues().iter().map(|l| l.norm()).fold(0.0, f64::max)
+            })
     }
 
     /// Frequency responses at `f_hz` of the plant position x1 to the demand (y_d with its
@@ -686,6 +699,22 @@ pub fn linear_gain_margin(setup: &LoopSetup, rho: f64) -> f64 {
 mod tests {
     use super::*;
     use crate::params::Uncertainty;
+
+    #[test]
+    fn the_spectral_radius_returns_on_a_loop_nalgebras_schur_does_not_deflate() {
+        // A 16-state loop of a design experiment (docs/control.md, "Loads near the supply's
+        // force") on which `complex_eigenvalues` never returned.
+        let text = include_str!("../tests/data/schur-no-deflation.txt");
+        let rows: Vec<Vec<f64>> = text
+            .lines()
+            .map(|l| l.split_whitespace().map(|v| v.parse().unwrap()).collect())
+            .collect();
+        let n = rows.len();
+        let j = DMatrix::from_fn(n, n, |r, c| rows[r][c]);
+        let l = LinearLoop { j, b: DMatrix::zeros(n, 3), x1_size_m: 1.0, dt_s: 1e-3 };
+        // It returns (the unbounded solver did not), and a loop it cannot solve is not proven.
+        assert_eq!(l.spectral_radius(), f64::INFINITY);
+    }
 
     #[test]
     fn a_loaded_operating_point_has_less_flow_gain_and_the_orifice_s_pressure_feedback() {
