@@ -12,6 +12,7 @@ use std::time::{Duration, Instant};
 use ehsd::telemetry::services::{self, IpcOptions, ServiceNames, TelemetryService};
 use ehsd::telemetry::{TelemetrySample, FIELDS};
 use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
@@ -62,10 +63,12 @@ impl Daemon {
         self.svc.dynamic_config().number_of_subscribers()
     }
 
-    /// Waits until `n` subscribers are connected.
+    /// Waits until `n` subscribers are registered and the publisher has connected to them: a
+    /// subscriber counts in the service before its receive queue can be opened, and a sample
+    /// sent in between reaches nobody (tools/test once lost all 500 of a test that way).
     fn wait_subscribers(&self, n: usize) {
         let t0 = Instant::now();
-        while self.subscribers() < n {
+        while self.subscribers() < n || self.publisher.update_connections().is_err() {
             assert!(t0.elapsed() < LIMIT, "tap did not subscribe");
             std::thread::sleep(Duration::from_millis(5));
         }
@@ -372,6 +375,7 @@ fn the_tap_waits_for_the_daemon_and_ends_when_it_stops() {
     for _ in 0..500 {
         d.send(|_, _| {});
     }
+    assert_eq!(d.send_errors, 0);
     drop(d.publisher); // the daemon stops
     let (code, err) = t.finish(|| {});
     assert_eq!(code, 0, "{err}");
