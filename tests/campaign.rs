@@ -50,6 +50,31 @@ fn tight_slow_valve_loaded_cylinders_track_inside_their_envelope() {
     }
 }
 
+/// Cylinder 12 of the 200-plant campaign (seed 1): 2.6 kg, C_tl × 0.031, 195 bar, a 203 Hz
+/// valve. From its 20 mm start it fell into a 67 Hz limit cycle, p_L swinging ±150 bar, for
+/// 8 s (rms error 1.87 mm, the campaign's median 0.61), and left its envelope once rho(t) had
+/// shrunk onto it: the pressure demand reached where ḡ3's drop floor bounds the inversion, and
+/// the loop's gain grew with the swing. With β2 capped where the floor engages it converges.
+#[test]
+fn a_light_cylinder_does_not_limit_cycle_after_a_large_start() {
+    let c = campaign::Cylinder {
+        index: 12,
+        m_kg: 2.565_51,
+        leakage_factor: 0.030_905,
+        ps_bar: 195.158,
+        valve_hz: Some(203.265),
+        load_fraction: 0.156_73,
+        friction_fraction: 0.008_232,
+    };
+    for demand in [ehsd::scenario::PaperDemand::Low, ehsd::scenario::PaperDemand::High] {
+        let m = c.scenario(demand, 20.0).run(|_| {}).unwrap();
+        assert!(!m.diverged, "{demand:?}: {m:?}");
+        assert_eq!(m.envelope_violations, 0, "{demand:?}: {m:?}");
+        assert!(m.rms_error_m < 1e-3, "{demand:?}: {m:?}");
+        assert!(m.steady_max_error_m < 0.05e-3, "{demand:?}: {m:?}");
+    }
+}
+
 /// Cylinder 7 of `tools/commission-campaign --seed 1` as commissioned (2026-12-24): 2.3 kg,
 /// tight seals, a 132 Hz valve, its 329 Hz hydraulic resonance at a third of the loop rate.
 /// The design on the identified model held every corner of the box, but the true plant

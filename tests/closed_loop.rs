@@ -165,18 +165,34 @@ fn dry_friction_the_model_knows_is_fed_forward() {
     );
 }
 
-/// The paper's cylinder holding 1500 N (76 % of A_p (p_s − p_r)) from 2 s while it tracks the
-/// low demand, gains designed: its leak needs the valve open to hold the load, and a ḡ3 whose
-/// drop floor engages below that pressure feeds the leak short and loses the piston (73 mm with
-/// the floor at 0.3; docs/control.md, "Loads near the supply's force").
+/// The paper's cylinder under 1500 N (76 % of A_p (p_s − p_r)), gains designed: the issue's
+/// row (a 1 Hz sine) and the load held from 2 s, both demands. Its leak needs the valve open to
+/// hold the load: a ḡ3 whose drop floor engages below that pressure feeds the leak short and
+/// loses the piston (73 mm held with the floor at 0.3), gains proven at p_L = 0 only ring at the
+/// load (0.66 mm), a pressure demand allowed past the floor 0.21 mm on the high demand
+/// (docs/control.md, "Loads near the supply's force").
 #[test]
-fn a_load_held_near_the_supply_force_is_tracked() {
-    let mut s = Scenario::paper(ControllerKind::Ppc, PaperDemand::Low, PaperPlant::Nominal);
-    s.load = ehsd::load::LoadSpec::Step { force_n: 1500.0, at_s: 2.0 };
-    s.controller.design = ehsd::control::design::DesignMode::Auto;
-    s.sensors.position_noise_m = 0.2e-6;
-    s.sensors.pressure_noise_pa = 2e3;
-    let m = run(&s);
-    assert_eq!(m.envelope_violations, 0);
-    assert!(m.steady_max_error_m < 1e-3, "steady error {:.3} mm", m.steady_max_error_m * 1e3);
+fn a_load_near_the_supply_force_is_tracked_to_0_1_mm() {
+    let sine = ehsd::load::LoadSpec::Sine { amplitude_n: 1500.0, frequency_hz: 1.0 };
+    let held = ehsd::load::LoadSpec::Step { force_n: 1500.0, at_s: 2.0 };
+    for (load, demand, limit_m) in [
+        (sine.clone(), PaperDemand::Low, 0.1e-3),
+        (sine, PaperDemand::High, 0.1e-3),
+        (held.clone(), PaperDemand::Low, 0.1e-3),
+        // Not yet 0.1 mm (0.24): docs/control.md.
+        (held, PaperDemand::High, 0.3e-3),
+    ] {
+        let mut s = Scenario::paper(ControllerKind::Ppc, demand, PaperPlant::Nominal);
+        s.load = load.clone();
+        s.controller.design = ehsd::control::design::DesignMode::Auto;
+        s.sensors.position_noise_m = 0.2e-6;
+        s.sensors.pressure_noise_pa = 2e3;
+        let m = run(&s);
+        assert_eq!(m.envelope_violations, 0, "{load:?} {demand:?}");
+        assert!(
+            m.steady_max_error_m < limit_m,
+            "{load:?} {demand:?}: steady error {:.3} mm",
+            m.steady_max_error_m * 1e3
+        );
+    }
 }

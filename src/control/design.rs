@@ -600,12 +600,18 @@ fn prove(p: &mut Problem, k0: Knobs) -> Option<(Knobs, Verdict)> {
 
 /// The limits of the virtual controls from what the cylinder can do: the velocity demand β1 is
 /// one it can stop from within 10 mm with half its force (and half the valve's no-load
-/// velocity at most), the pressure demand β2 at most 90 % of the supply.
+/// velocity at most), the pressure demand β2 no further than where ḡ3's drop floor engages,
+/// (1 − floor)(p_s − p_r): the inversion is exact wherever the demand can be (docs/control.md,
+/// "Loads near the supply's force").
 pub fn virtual_limits(model: &PlantParams, g: PpcGains) -> PpcGains {
     let brake_mps2 = 0.5 * model.ap_m2 * model.supply_drop_pa() / model.m_kg;
     let stop_mps = (2.0 * brake_mps2 * 0.010).sqrt();
     let valve_mps = 0.5 * model.velocity_gain_mps_per_v() * model.u_max_v();
-    PpcGains { beta1_max_mps: stop_mps.min(valve_mps), beta2_max_fraction: 0.9, ..g }
+    PpcGains {
+        beta1_max_mps: stop_mps.min(valve_mps),
+        beta2_max_fraction: 1.0 - g.valve_drop_floor_fraction,
+        ..g
+    }
 }
 
 fn report(p: &Problem, k: &Knobs, fin: &Verdict, box_fraction: f64) -> DesignReport {
@@ -755,7 +761,7 @@ mod tests {
         let brake = 0.5 * n.ap_m2 * n.supply_drop_pa() / 60.0;
         assert!((heavy.beta1_max_mps.powi(2) / (2.0 * brake) - 0.010).abs() < 1e-9);
         assert!(heavy.beta1_max_mps < light.beta1_max_mps);
-        assert_eq!(heavy.beta2_max_fraction, 0.9);
+        assert!((heavy.beta2_max_fraction - (1.0 - heavy.valve_drop_floor_fraction)).abs() < 1e-15);
     }
 
     /// The largest spectral radius over the proof's rho grid of `g` on `m` holding `held`.

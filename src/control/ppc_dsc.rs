@@ -88,7 +88,8 @@ impl PpcGains {
         friction_feedforward: 1.0,
         valve_drop_floor_fraction: 0.2,
         beta1_max_mps: 1.0,
-        beta2_max_fraction: 0.9,
+        // 1 − valve_drop_floor_fraction: the pressure demand stays where ḡ3 is exact.
+        beta2_max_fraction: 0.8,
         rho: PerformanceFunction::PAPER,
         bounds: ErrorBounds::PAPER,
     };
