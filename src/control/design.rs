@@ -259,8 +259,20 @@ impl Problem {
 
     /// The law of `k` linearised at `rho` with its k1..k3 scaled by κ.
     fn law(&self, est: &Estimator, k: &Knobs, rho: f64, kappa: f64) -> LinearLaw {
+        self.law_at(est, k, rho, kappa, &OperatingPoint::STANDSTILL)
+    }
+
+    /// [`Problem::law`] linearised about a held load.
+    fn law_at(
+        &self,
+        est: &Estimator,
+        k: &Knobs,
+        rho: f64,
+        kappa: f64,
+        op: &OperatingPoint,
+    ) -> LinearLaw {
         let g = scale_gains(self.gains(k), kappa);
-        LinearLaw::new(est, g, &self.model, &self.tuning(k), rho, self.dt_s)
+        LinearLaw::at(est, g, &self.model, &self.tuning(k), rho, self.dt_s, op)
     }
 
     fn radius(&self, corner: usize, law: &LinearLaw) -> f64 {
@@ -304,25 +316,18 @@ impl Problem {
                 }
             }
             if full {
-                let g = self.gains(k);
-                let tuning = self.tuning(k);
-                for (op, plant) in &self.loaded[..self.loaded_checked] {
-                    let law =
-                        LinearLaw::at(&estimator, g, &self.model, &tuning, rho, self.dt_s, op);
-                    let r1 = LinearLoop::assemble(plant, &law, &self.model).spectral_radius();
+                // Stability only: the held loads, then the plants inside the box.
+                let mut stable = |plant: &DiscretePlant, law: &LinearLaw| {
+                    let r1 = LinearLoop::assemble(plant, law, &self.model).spectral_radius();
                     v.radius = v.radius.max(r1);
-                    if r1 >= 1.0 {
-                        v.feasible = false;
-                        return v;
-                    }
-                }
-                for plant in &self.interior {
-                    let r1 = LinearLoop::assemble(plant, &laws[0], &self.model).spectral_radius();
-                    v.radius = v.radius.max(r1);
-                    if r1 >= 1.0 {
-                        v.feasible = false;
-                        return v;
-                    }
+                    r1 < 1.0
+                };
+                let held = self.loaded[..self.loaded_checked]
+                    .iter()
+                    .all(|(op, plant)| stable(plant, &self.law_at(&estimator, k, rho, 1.0, op)));
+                if !(held && self.interior.iter().all(|plant| stable(plant, &laws[0]))) {
+                    v.feasible = false;
+                    return v;
                 }
             }
         }
