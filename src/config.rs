@@ -321,6 +321,15 @@ pub enum ConfigError {
 }
 
 impl AxisConfig {
+    /// The command's delay to the logged position (samples) where the bus fixes it: on the sim
+    /// bus the loop reads the sensors sampled at the start of the last period and its command
+    /// acts from the start of the next (`bus::SimBus::advance`), one period plus the simulated
+    /// `valve_latency_s`. `None` on CAN, where the transport adds an unknown part.
+    pub fn known_loop_delay_samples(&self) -> Option<f64> {
+        (self.bus.kind == BusKind::Sim && self.sim.sensors == SimSensors::FreeRunning)
+            .then(|| 1.0 + self.sim.valve_latency_s / self.loop_.dt_s())
+    }
+
     /// Parses TOML text and validates it; `Err` is a message naming the field.
     pub fn from_toml(text: &str) -> Result<Self, String> {
         let c = Self::parse(text)?;
@@ -660,6 +669,16 @@ mod tests {
         let c = AxisConfig::from_toml(&shipped).unwrap();
         assert!(!c.safety.start_enabled);
         assert_eq!(c.reference.waveform, Waveform::HoldPresent {});
+    }
+
+    #[test]
+    fn the_sim_bus_knows_its_loop_delay_and_can_does_not() {
+        let c = AxisConfig::from_toml("").unwrap();
+        assert_eq!(c.known_loop_delay_samples(), Some(1.0));
+        let c = AxisConfig::from_toml("[sim]\nvalve_latency_s = 0.0005\n").unwrap();
+        assert_eq!(c.known_loop_delay_samples(), Some(1.5));
+        let c = AxisConfig::from_toml("[bus]\nkind = \"can\"\n").unwrap();
+        assert_eq!(c.known_loop_delay_samples(), None);
     }
 
     #[test]

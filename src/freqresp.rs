@@ -82,18 +82,52 @@ pub fn linear_response(
 ) -> Complex<f64> {
     let s = Complex::new(0.0, std::f64::consts::TAU * f_hz);
     let one = Complex::new(1.0, 0.0);
-    let valve = match p.valve_natural_hz {
-        Some(fv) => {
-            let w = std::f64::consts::TAU * fv;
-            Complex::new(w * w, 0.0) / (s * s + s * (2.0 * p.valve_damping * w) + w * w)
-        }
-        None => one,
-    };
+    let valve = valve_lag(p, s);
     let hold = (one - (-s * dt_s).exp()) / (s * dt_s);
     let delay = (-s * (delay_samples * dt_s)).exp();
     let c = p.vt_m3 / (4.0 * p.beta_e_pa);
     let force = s * s * p.m_kg + s * p.b_nspm + p.k_npm;
     valve * hold * delay * kqv / (s * p.ap_m2 + (s * c + p.ctl_m3ps_pa) * force / p.ap_m2)
+}
+
+/// The spool's second-order lag at s (`p.valve_natural_hz`; 1 for the ideal valve).
+fn valve_lag(p: &PlantParams, s: Complex<f64>) -> Complex<f64> {
+    match p.valve_natural_hz {
+        Some(fv) => {
+            let w = std::f64::consts::TAU * fv;
+            Complex::new(w * w, 0.0) / (s * s + s * (2.0 * p.valve_damping * w) + w * w)
+        }
+        None => Complex::new(1.0, 0.0),
+    }
+}
+
+/// Harmonics of the sampling rate summed in [`intersample_mass_kg`] (the terms fall as 1/n²).
+const INTERSAMPLE_HARMONICS: u32 = 2000;
+
+/// The mass (kg) a force balance on *sampled* pressures misses, to add to its estimate.
+///
+/// The valve holds each command for a sample, so the flow is a staircase around the smooth
+/// flow A_p ẋ that moves the piston, and the pressure carries a ripple of one sample's period,
+/// its integral through the chamber (`(V_t/4β_e) ṗ_L + C_tl p_L = ripple flow`). The ripple
+/// is zero on average, but not where it is sampled: a command ramping at u̇ leaves
+/// the sampled p_L short of the one the piston feels by
+/// `A_p·Δp_L = k_h ẍ Σ_{n≠0} V(iω_n) / (ω_n² − iω_n ω_p)`, with ω_n = 2πn/T, V the valve's lag,
+/// ω_p = 4β_e C_tl/V_t and k_h = 4β_e A_p²/V_t: a mass. For the ideal valve and tight seals
+/// it is k_h T²/12 (0.8 kg for a 3.6 kg cylinder at 1 kHz, measured −22 % without it); a real
+/// valve's lag removes most of it (about −6 % of that for 300 Hz at 1 kHz). The command is
+/// taken to change at the sampling instants, as the daemon's does within a few µs.
+pub fn intersample_mass_kg(p: &PlantParams, dt_s: f64) -> f64 {
+    let k_h = 4.0 * p.beta_e_pa * p.ap_m2 * p.ap_m2 / p.vt_m3;
+    let w_p = 4.0 * p.beta_e_pa * p.ctl_m3ps_pa / p.vt_m3;
+    let sum: f64 = (1..=INTERSAMPLE_HARMONICS)
+        .map(|n| {
+            let w = std::f64::consts::TAU * n as f64 / dt_s;
+            let s = Complex::new(0.0, w);
+            // n and −n are conjugates: twice the real part.
+            2.0 * (valve_lag(p, s) / Complex::new(w * w, -w * w_p)).re
+        })
+        .sum();
+    k_h * sum
 }
 
 /// (t_s, x_m, p_l_pa).
@@ -124,4 +158,28 @@ pub fn simulate_logged(
         plant.step(u, r.dt_s);
     }
     (measured, simulated)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_intersample_mass_is_k_h_t2_over_12_for_an_ideal_valve_and_tight_seals() {
+        let dt = 1e-3;
+        let tight = PlantParams { ctl_m3ps_pa: 0.0, ..PlantParams::nominal() };
+        let k_h = 4.0 * tight.beta_e_pa * tight.ap_m2 * tight.ap_m2 / tight.vt_m3;
+        let m = intersample_mass_kg(&tight, dt);
+        assert!((m / (k_h * dt * dt / 12.0) - 1.0).abs() < 1e-3, "{m} kg");
+        // Leakage damps the ripple (the paper's: its pole 4β_e C_tl/V_t ≈ 4000 rad/s).
+        let leaky = intersample_mass_kg(&PlantParams::nominal(), dt);
+        assert!(leaky > 0.5 * m && leaky < 0.95 * m, "{leaky} of {m} kg");
+        // A 300 Hz valve smooths the staircase: a small share, of the other sign.
+        let valve = PlantParams { valve_natural_hz: Some(300.0), valve_damping: 0.7, ..tight };
+        let v = intersample_mass_kg(&valve, dt);
+        assert!(v < 0.0 && v > -0.15 * m, "{v} of {m} kg");
+        // At 4 kHz a sixteenth.
+        let fast = intersample_mass_kg(&tight, dt / 4.0);
+        assert!((fast * 16.0 / m - 1.0).abs() < 1e-3, "{fast} of {m} kg");
+    }
 }

@@ -9,7 +9,9 @@
 //! - load flow (eq. 1, third row): `A_p ẋ = k_q·φ(u_v, p_L) − C_tl p_L − (V_t/4β_e) ṗ_L`, with
 //!   `φ = u_v √(p_s − p_r − sgn(u_v) p_L)` and `u_v` the spool's response to the command (valve
 //!   natural frequency, damping and the loop's delay chosen by the smallest residual over a grid);
-//! - force balance (second row): `A_p p_L = m ẍ + b ẋ + K x + F_c sgn(ẋ) + F_0`.
+//! - force balance (second row): `A_p p_L = m ẍ + b ẋ + K x + F_c sgn(ẋ) + F_0`, on the rows
+//!   where the piston slides, its mass then corrected for the pressure's ripple between
+//!   samples ([`crate::freqresp::intersample_mass_kg`]).
 //!
 //! `A_p`, `V_t`, `p_s`, `p_r` come from a base model (datasheet geometry, the supply's gauge);
 //! everything else is fitted. β_e comes from a second fit of the load-flow equation in the band
@@ -67,6 +69,12 @@ struct Segment {
     v: Vec<f64>,
     a: Vec<f64>,
     pdot: Vec<f64>,
+    /// The Coulomb regressor tanh(ẋ/v_s), taken before the low-pass and then filtered like
+    /// every other regressor.
+    coulomb: Vec<f64>,
+    /// Rows where the piston slides: no sample within `STICK_WINDOW_S` slower than
+    /// `STICK_SPEED_MPS` (a stuck piston's friction is anything up to the break-away force).
+    sliding: Vec<bool>,
     rows: std::ops::Range<usize>,
 }
 
@@ -171,6 +179,12 @@ pub struct IdentOptions {
     pub stiction_velocity_mps: f64,
     /// The experiment's excitation frequencies (Hz), where β_e's response is measured.
     pub excitation_hz: &'static [f64],
+    /// The loop's delay from command to logged position (samples) when the bus fixes it
+    /// (`AxisConfig::known_loop_delay_samples`); `None`: fitted. Below the valve's natural
+    /// frequency its lag is nearly a delay of 2ζ/ω_v, so with both free a valve can come out
+    /// 30–45 % off with the delay a quarter sample off (measured on the commissioning campaign's
+    /// cylinders #4 and #9, docs/commissioning.md).
+    pub delay_samples: Option<f64>,
 }
 
 impl Default for IdentOptions {
@@ -180,6 +194,7 @@ impl Default for IdentOptions {
             trim_s: 0.3,
             stiction_velocity_mps: 1e-3,
             excitation_hz: &EXPERIMENT_HZ,
+            delay_samples: None,
         }
     }
 }
@@ -199,6 +214,18 @@ const VALVE_GRID_HZ: [Option<f64>; 12] = [
     Some(400.0),
     Some(500.0),
 ];
+/// Cut-off (Hz) of the velocity whose sign the Coulomb regressor takes: above the motion's
+/// band, below the sensor noise's.
+const SIGN_CUTOFF_HZ: f64 = 200.0;
+/// The force balance leaves out a row when any sample within `STICK_WINDOW_S` of it is slower
+/// than `STICK_SPEED_MPS`: a reversal, where the piston may stick (the window is the 60 Hz
+/// low-pass's reach).
+const STICK_SPEED_MPS: f64 = 2e-3;
+const STICK_WINDOW_S: f64 = 0.01;
+/// Refits of the frequency domain for the intersample mass, and the change of mass (relative)
+/// that ends them.
+const INTERSAMPLE_ITERATIONS: usize = 4;
+const INTERSAMPLE_TOLERANCE: f64 = 0.005;
 const DAMPING_GRID: [f64; 3] = [0.5, 0.7, 1.0];
 const MAX_DELAY: usize = 3;
 /// A valve whose period 1/f_v is shorter than this many loop periods is reported as the
@@ -279,8 +306,16 @@ pub fn identify(
             let v = derivative(&x, dt);
             let a = derivative(&v, dt);
             let pdot = derivative(&p, dt);
+            let v_sign = derivative(&filtfilt(&r.x_m[g.clone()], SIGN_CUTOFF_HZ, dt), dt);
+            let vs = opts.stiction_velocity_mps;
+            let coulomb = lp(&v_sign.iter().map(|v| (v / vs).tanh()).collect::<Vec<_>>());
             let rows = trim..g.len() - trim;
-            Segment { range: g, x, p, v, a, pdot, rows }
+            let w = (STICK_WINDOW_S / dt).round() as usize;
+            let slow: Vec<bool> = v_sign.iter().map(|v| v.abs() < STICK_SPEED_MPS).collect();
+            let sliding = (0..slow.len())
+                .map(|k| !slow[k.saturating_sub(w)..(k + w + 1).min(slow.len())].contains(&true))
+                .collect();
+            Segment { range: g, x, p, v, a, pdot, coulomb, sliding, rows }
         })
         .collect();
     let used: usize = segs.iter().map(|g| g.rows.len()).sum();
@@ -308,7 +343,8 @@ pub fn identify(
                 .iter()
                 .map(|g| valve_response(&r.u_v[g.range.clone()], f_hz, zeta, dt))
                 .collect();
-            for d in 0..=MAX_DELAY {
+            let known = opts.delay_samples.map(|d| d.round() as usize);
+            for d in (0..=MAX_DELAY).filter(|d| known.is_none_or(|k| k == *d)) {
                 let phis: Vec<Vec<f64>> = segs
                     .iter()
                     .zip(&spools)
@@ -337,16 +373,21 @@ pub fn identify(
     }
     let (_, flow, valve_hz, zeta, delay) = best.expect("the grid is not empty");
 
-    // Force balance.
-    let vs = opts.stiction_velocity_mps;
+    // Force balance, on the rows where the piston slides.
+    let sliding = |f: &dyn Fn(&Segment, usize) -> f64| -> Vec<f64> {
+        segs.iter()
+            .flat_map(|g| g.rows.clone().filter(|&k| g.sliding[k]).map(move |k| (g, k)))
+            .map(|(g, k)| f(g, k))
+            .collect()
+    };
     let cols = [
-        stack(&|g, k| g.a[k]),
-        stack(&|g, k| g.v[k]),
-        stack(&|g, k| g.x[k]),
-        stack(&|g, k| (g.v[k] / vs).tanh()),
-        stack(&|_, _| 1.0),
+        sliding(&|g, k| g.a[k]),
+        sliding(&|g, k| g.v[k]),
+        sliding(&|g, k| g.x[k]),
+        sliding(&|g, k| g.coulomb[k]),
+        sliding(&|_, _| 1.0),
     ];
-    let target = stack(&|g, k| base.ap_m2 * g.p[k]);
+    let target = sliding(&|g, k| base.ap_m2 * g.p[k]);
     let force = least_squares(&cols, &target);
 
     for (what, fit) in [("flow", &flow), ("force", &force)] {
@@ -358,8 +399,8 @@ pub fn identify(
     let kq = flow.param(0);
     let ctl = flow.param(1);
     // flow.param(2), the low band's V_t/4β_e, is not used: see fit_bulk_modulus.
-    let m = force.param(0);
-    for (what, p) in [("the flow gain", kq), ("the moving mass", m)] {
+    let sampled_mass = force.param(0);
+    for (what, p) in [("the flow gain", kq), ("the moving mass", sampled_mass)] {
         if rel(p) > 0.2 {
             return Err(IdentError::Unidentifiable { what, rel: 100.0 * rel(p) });
         }
@@ -367,23 +408,46 @@ pub fn identify(
     let mut partial = *base;
     partial.cd = kq.0 * base.oil_density_kgpm3.sqrt() / (base.w_m * base.ksv_mpv);
     partial.ctl_m3ps_pa = ctl.0.max(0.0);
-    partial.m_kg = m.0;
     partial.b_nspm = force.param(1).0.max(0.0);
     partial.k_npm = force.param(2).0.max(0.0);
-    let hb = fit_bulk_modulus(r, &partial, kq.0, opts);
-    let beta = hb.beta_e_pa;
     // A value at the grid's edge is a bound, not an estimate.
     let inside = |b: f64| b > 1.01 * BETA_GRID_PA.0 && b < 0.99 * BETA_GRID_PA.1;
-    let beta_observable = beta.is_some_and(|b| rel(b) <= 0.2 && inside(b.0))
-        && hb.compressibility_share >= MIN_COMPRESSIBILITY_SHARE;
-
+    let observable = |hb: &BulkModulusFit| {
+        hb.beta_e_pa.is_some_and(|b| rel(b) <= 0.2 && inside(b.0))
+            && hb.compressibility_share >= MIN_COMPRESSIBILITY_SHARE
+    };
     // The valve: the frequency-domain fit's where it ran, continuous and seen directly in the
     // 80–305 Hz band (measured: 90 Hz read as 90.2 there and as 200 Hz on the time-domain grid
     // of a 40 kg tight cylinder; an ideal valve as ideal there, as 500 Hz on the grid).
-    let (valve_hz, zeta) = match beta {
+    let valve_of = |hb: &BulkModulusFit| match hb.beta_e_pa {
         Some(_) => (hb.valve_natural_hz, hb.valve_damping),
         None => (valve_hz, zeta),
     };
+    // The sampled pressure misses the force of its ripple between samples
+    // (`freqresp::intersample_mass_kg`), which depends on the valve and β_e that the
+    // frequency-domain fit finds from the mass: iterate to a mass and a valve that agree, from
+    // the ideal valve's correction, the largest (from none, a light cylinder with an ideal valve
+    // and a free delay settled at its uncorrected mass, 22 % low, with a 220 Hz valve).
+    let ideal = PlantParams { valve_natural_hz: None, ..partial };
+    partial.m_kg = sampled_mass.0 + crate::freqresp::intersample_mass_kg(&ideal, dt);
+    let mut hb = fit_bulk_modulus(r, &partial, kq.0, opts);
+    for _ in 0..INTERSAMPLE_ITERATIONS {
+        let (valve_natural_hz, valve_damping) = valve_of(&hb);
+        let beta_e_pa =
+            if observable(&hb) { hb.beta_e_pa.expect("seen").0 } else { base.beta_e_pa };
+        let seen = PlantParams { valve_natural_hz, valve_damping, beta_e_pa, ..partial };
+        let m = sampled_mass.0 + crate::freqresp::intersample_mass_kg(&seen, dt);
+        if (m - partial.m_kg).abs() <= INTERSAMPLE_TOLERANCE * m {
+            break;
+        }
+        partial.m_kg = m;
+        hb = fit_bulk_modulus(r, &partial, kq.0, opts);
+    }
+    let m = (partial.m_kg, sampled_mass.1);
+    let beta = hb.beta_e_pa;
+    let beta_observable = observable(&hb);
+
+    let (valve_hz, zeta) = valve_of(&hb);
     let mut model = partial;
     model.coulomb_n = force.param(3).0.max(0.0);
     model.valve_natural_hz = valve_hz;
@@ -496,6 +560,10 @@ pub fn fit_bulk_modulus(
         for &zeta in zetas {
             for d4 in 0..=(4 * MAX_DELAY) {
                 let delay = d4 as f64 / 4.0;
+                if opts.delay_samples.is_some() && d4 > 0 {
+                    continue;
+                }
+                let delay = opts.delay_samples.unwrap_or(delay);
                 for beta in beta_grid() {
                     let m = PlantParams {
                         beta_e_pa: beta,
@@ -525,7 +593,9 @@ pub fn fit_bulk_modulus(
     // between grid steps (130, 160 Hz, ...) β_e compensated the valve (measured: a 150 Hz valve
     // read as 160 Hz with β_e 0.30 GPa for 1.05). The valve enters as its time constant 1/ω_v,
     // 0 = ideal, so the search passes through the ideal valve.
-    let at = |y: &[f64; 4]| -> (PlantParams, f64) {
+    // `known`: the delay fixed where the bus fixes it (the estimate); the spread below keeps
+    // it free.
+    let at_delay = |y: &[f64; 4], known: Option<f64>| -> (PlantParams, f64) {
         let tau_s = y[1].abs() * 1e-3;
         let m = PlantParams {
             beta_e_pa: y[0].exp().clamp(BETA_GRID_PA.0, BETA_GRID_PA.1),
@@ -534,8 +604,9 @@ pub fn fit_bulk_modulus(
             valve_damping: y[2].clamp(DAMPING_GRID[0], 2.0 * DAMPING_GRID[2]),
             ..*model
         };
-        (m, y[3].clamp(0.0, MAX_DELAY as f64))
+        (m, known.unwrap_or(y[3].clamp(0.0, MAX_DELAY as f64)))
     };
+    let at = |y: &[f64; 4]| at_delay(y, opts.delay_samples);
     let y0 = [
         m0.beta_e_pa.ln(),
         m0.valve_natural_hz.map_or(0.0, |f| 1e3 / (TAU * f)),
@@ -549,14 +620,19 @@ pub fn fit_bulk_modulus(
     let (y, c) = crate::optimize::nelder_mead(cost_y, y0, [0.2, 0.1, 0.1, 0.25], 1e-12, 1000);
     let (m, delay) = at(&y);
     // Spread: the β_e whose best cost over valve, damping and delay (the profile) is within
-    // 10 % of the least, over the grid's points within a factor 4 of the estimate.
+    // 10 % of the least, over the grid's points within a factor 4 of the estimate. The delay
+    // is free here even where it is known: with it fixed, a 56 kg cylinder's β_e came out
+    // +90 % with a spread of 17 % (its valve read 180 Hz for 228).
     let (lo, hi) = beta_grid()
         .filter(|b| (b / m.beta_e_pa).ln().abs() <= 4f64.ln())
         .filter(|&b| {
-            let profile = |z: &[f64; 3]| cost_y(&[b.ln(), z[0], z[1], z[2]]);
+            let profile = |z: &[f64; 3]| {
+                let (m, d) = at_delay(&[b.ln(), z[0], z[1], z[2]], None);
+                cost(&m, d)
+            };
             let (_, cb) = crate::optimize::nelder_mead(
                 profile,
-                [y[1], y[2], y[3]],
+                [y[1], y[2], delay],
                 [0.1, 0.1, 0.25],
                 1e-12,
                 300,

@@ -106,11 +106,7 @@ fn truth_of(s: &Scenario) -> PlantParams {
     s.plant.with_uncertainty(&s.uncertainty)
 }
 
-/// The paper's cylinder with a real servo valve (250 Hz). With the paper's ideal valve the
-/// mass comes out 27 % low at any filter cut-off (measured 1.27 kg for 1.739): the pressure
-/// responds within the sample to each command step, and the images of the held command near
-/// 1 kHz alias into the sampled pressure. A real valve's bandwidth (or a pressure sensor's
-/// anti-alias filter) removes them; docs/commissioning.md.
+/// The paper's cylinder with a real servo valve (250 Hz).
 #[test]
 fn the_paper_cylinder_with_a_real_valve_is_identified() {
     let s = experiment("valve_natural_hz = 250.0\nvalve_damping = 0.7", 2.0);
@@ -186,4 +182,55 @@ fn the_fit_looks_at_the_experiments_frequencies() {
         .map(|c| c["frequency_hz"].as_float().unwrap())
         .collect();
     assert_eq!(f, ehsd::ident::EXPERIMENT_HZ.to_vec());
+}
+
+/// The paper's cylinder with its ideal valve. The valve holds each command for a sample, so the
+/// pressure carries a ripple whose samples miss the force it puts on the piston; without
+/// `freqresp::intersample_mass_kg` the mass came out 27 % low here (1.27 kg for 1.739).
+#[test]
+fn the_paper_cylinder_with_its_ideal_valve_is_identified() {
+    let s = experiment("", 2.0);
+    let r = record(&s, 2e-7, 2e3);
+    let id = identify(&r, &s.model, &IdentOptions::default()).unwrap();
+    let truth = truth_of(&s);
+    within("moving mass", id.model.m_kg, truth.m_kg, 0.05);
+    within("flow gain", flow_gain(&id.model), flow_gain(&truth), 0.1);
+    assert_eq!(id.valve_natural_hz, None, "an ideal valve reads ideal");
+    // The paper's leakage hides β_e here (the fit ends at its grid's edge): the base is kept.
+    assert!(!id.beta_observable && id.model.beta_e_pa == s.model.beta_e_pa, "{id:#?}");
+}
+
+/// A light cylinder with tight seals, an ideal valve and Coulomb friction of 1.2 % of the
+/// supply's force (commissioning campaign #11's kind, which came out 22–25 % light).
+#[test]
+fn a_light_tight_cylinder_with_friction_is_identified() {
+    let s =
+        experiment("m_kg = 3.6\nctl_m3ps_pa = 5e-13\ncoulomb_n = 25.0\nbeta_e_pa = 1.05e9", 2.0);
+    let r = record(&s, 2e-7, 2e3);
+    let id = identify(&r, &s.model, &IdentOptions::default()).unwrap();
+    let truth = truth_of(&s);
+    within("moving mass", id.model.m_kg, truth.m_kg, 0.05);
+    within("flow gain", flow_gain(&id.model), flow_gain(&truth), 0.1);
+    assert!(id.beta_observable, "tight seals show β_e: {id:#?}");
+    within("bulk modulus", id.model.beta_e_pa, truth.beta_e_pa, 0.3);
+    assert_eq!(id.valve_natural_hz, None, "an ideal valve reads ideal");
+}
+
+/// A heavy cylinder (56 kg, hydraulic 66 Hz) with a 228 Hz valve, its loop delay known as on
+/// the sim bus: the valve within the target, and β_e, which its response above the hydraulic
+/// resonance hardly shows, reported unseen rather than wrong (with the delay fixed in its
+/// spread too it read +90 % with a spread of 17 %).
+#[test]
+fn a_heavy_cylinder_with_its_loop_delay_known_is_identified() {
+    let s = experiment(
+        "m_kg = 56.0\nctl_m3ps_pa = 4.2e-12\nvalve_natural_hz = 228.0\nvalve_damping = 0.7\n\
+         beta_e_pa = 1.05e9\ncoulomb_n = 20.0",
+        2.0,
+    );
+    let r = record(&s, 2e-7, 2e3);
+    // These offline records log the plant's position at the command's own sample: delay 0.
+    let opts = IdentOptions { delay_samples: Some(0.0), ..IdentOptions::default() };
+    let id = identify(&r, &s.model, &opts).unwrap();
+    check(&id, &s.model, &truth_of(&s), false);
+    assert_eq!(id.high_band.delay_samples, 0.0, "the known delay is kept");
 }

@@ -139,7 +139,9 @@ fn run(cli: Cli) -> Result<ExitCode, Failure> {
     let record = Record::from_log(&samples, cfg.loop_.dt_s()).ok_or_else(|| {
         Failure::usage(format!("{}: no enabled sample in the log", log_path.display()))
     })?;
-    let id = identify(&record, &cfg.model, &IdentOptions::default())
+    let opts =
+        IdentOptions { delay_samples: cfg.known_loop_delay_samples(), ..IdentOptions::default() };
+    let id = identify(&record, &cfg.model, &opts)
         .map_err(|e| Failure::runtime(format!("{}: {e}", log_path.display())))?;
     if let Some(out) = &cli.out {
         let text = model_toml(&id).map_err(Failure::runtime)?;
