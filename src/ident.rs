@@ -413,7 +413,7 @@ pub fn identify(
     // A value at the grid's edge is a bound, not an estimate.
     let inside = |b: f64| b > 1.01 * BETA_GRID_PA.0 && b < 0.99 * BETA_GRID_PA.1;
     let observable = |hb: &BulkModulusFit| {
-        hb.beta_e_pa.is_some_and(|b| rel(b) <= 0.2 && inside(b.0))
+        hb.beta_e_pa.is_some_and(|b| rel(b) <= MAX_BETA_SPREAD && inside(b.0))
             && hb.compressibility_share >= MIN_COMPRESSIBILITY_SHARE
     };
     // The valve: the frequency-domain fit's where it ran, continuous and seen directly in the
@@ -477,6 +477,12 @@ pub fn identify(
         saturated_fraction: sat,
     })
 }
+
+/// Largest spread of β_e (relative) for it to be taken from a run: the issue's ±30 %. The
+/// spread is wide by construction (β_e's profile over a free valve, damping and delay, even
+/// where the delay is known); 20 % left four of the commissioning campaign's cylinders at the
+/// base whose estimates were within −3…+10 % (docs/commissioning.md).
+pub const MAX_BETA_SPREAD: f64 = 0.3;
 
 /// Least sensitivity of the model's high-band response to β_e for β_e to be taken from a run:
 /// the RMS change of ln H over the excitation above `cutoff_hz` when β_e doubles. Below it,
