@@ -480,8 +480,8 @@ pub fn identify(
 
 /// Largest spread of β_e (relative) for it to be taken from a run: the issue's ±30 %. The
 /// spread is wide by construction (β_e's profile over a free valve, damping and delay, even
-/// where the delay is known); 20 % left four of the commissioning campaign's cylinders at the
-/// base whose estimates were within −3…+10 % (docs/commissioning.md).
+/// where the delay is known); 20 % left the commissioning campaign's #15 and #17 at the base
+/// with estimates of +4 and −3 % and spreads of 24 and 28 % (docs/commissioning.md).
 pub const MAX_BETA_SPREAD: f64 = 0.3;
 
 /// Least sensitivity of the model's high-band response to β_e for β_e to be taken from a run:
