@@ -33,6 +33,11 @@ impl ResponsePoint {
 /// command's excitation dominates the noise fed back: the experiment's own frequencies.
 /// Frequencies no stretch of at least four periods resolves are left out.
 pub fn measured_response(r: &Record, freqs_hz: &[f64]) -> Vec<ResponsePoint> {
+    response_to_command(r, &r.x_m, freqs_hz)
+}
+
+/// [`measured_response`] of any signal `y` sampled with the record (`y[k]` beside `r.u_v[k]`).
+pub fn response_to_command(r: &Record, y: &[f64], freqs_hz: &[f64]) -> Vec<ResponsePoint> {
     let stretches = r.stretches();
     freqs_hz
         .iter()
@@ -52,7 +57,7 @@ pub fn measured_response(r: &Record, freqs_hz: &[f64]) -> Vec<ResponsePoint> {
                         acc + Complex::from_polar(w * (s - mean), ph)
                     })
                 };
-                let x = dft(&r.x_m[g.clone()]);
+                let x = dft(&y[g.clone()]);
                 let u = dft(&r.u_v[g.clone()]);
                 cross += x * u.conj();
                 auto += u.norm_sqr();
@@ -88,6 +93,16 @@ pub fn linear_response(
     let c = p.vt_m3 / (4.0 * p.beta_e_pa);
     let force = s * s * p.m_kg + s * p.b_nspm + p.k_npm;
     valve * hold * delay * kqv / (s * p.ap_m2 + (s * c + p.ctl_m3ps_pa) * force / p.ap_m2)
+}
+
+/// The same linearised eq. (1), force on the piston → position at `f_hz` (m/N): how a force
+/// that is not the load pressure's (friction) moves it, `−(C_tl + s V_t/4β_e)/(A_p² s + (C_tl +
+/// s V_t/4β_e)(m s² + b s + K))`.
+pub fn force_response(p: &PlantParams, f_hz: f64) -> Complex<f64> {
+    let s = Complex::new(0.0, std::f64::consts::TAU * f_hz);
+    let c = s * (p.vt_m3 / (4.0 * p.beta_e_pa)) + p.ctl_m3ps_pa;
+    let force = s * s * p.m_kg + s * p.b_nspm + p.k_npm;
+    -c / (s * p.ap_m2 * p.ap_m2 + c * force)
 }
 
 /// The spool's second-order lag at s (`p.valve_natural_hz`; 1 for the ideal valve).

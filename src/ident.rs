@@ -21,7 +21,7 @@
 
 use std::f64::consts::TAU;
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::{Complex, DMatrix, DVector};
 
 use crate::params::PlantParams;
 
@@ -410,6 +410,7 @@ pub fn identify(
     partial.ctl_m3ps_pa = ctl.0.max(0.0);
     partial.b_nspm = force.param(1).0.max(0.0);
     partial.k_npm = force.param(2).0.max(0.0);
+    partial.coulomb_n = force.param(3).0.max(0.0);
     // A value at the grid's edge is a bound, not an estimate.
     let inside = |b: f64| b > 1.01 * BETA_GRID_PA.0 && b < 0.99 * BETA_GRID_PA.1;
     let observable = |hb: &BulkModulusFit| {
@@ -522,7 +523,10 @@ fn beta_grid() -> impl Iterator<Item = f64> {
 /// fit in the frequency domain: the measured cross-spectral response
 /// ([`crate::freqresp::measured_response`]) against the linearised eq. (1)
 /// ([`crate::freqresp::linear_response`]) with everything but β_e, the valve's lag and the
-/// delay fixed at the time-domain fit's values; those are chosen by the least
+/// delay fixed at the time-domain fit's values, and the Coulomb friction that fit found as a
+/// measured force input (`F_c tanh(ẋ/v_s)` per command, through
+/// [`crate::freqresp::force_response`]; left out, the model missed the response of a light
+/// cylinder with 2 % friction by 0.20 RMS in ln H, with it 0.02); those are chosen by the least
 /// Σ |ln(H_measured/H_model)|² over grids.
 ///
 /// Why not the load-flow equation in the time domain: with the paper's leakage the pressure
@@ -540,6 +544,31 @@ pub fn fit_bulk_modulus(
     let freqs: Vec<f64> =
         opts.excitation_hz.iter().copied().filter(|f| *f < 0.45 / r.dt_s).collect();
     let measured = crate::freqresp::measured_response(r, &freqs);
+    // The Coulomb friction the time-domain fit found, as the force it puts on the piston per
+    // command at each frequency (measured): the linear model then sees it as an input.
+    let friction: Vec<f64> = if model.coulomb_n > 0.0 {
+        let mut f = vec![0.0; r.x_m.len()];
+        for g in r.stretches().into_iter().filter(|g| g.len() > 2) {
+            let v = derivative(&filtfilt(&r.x_m[g.clone()], SIGN_CUTOFF_HZ, r.dt_s), r.dt_s);
+            for (fk, vk) in f[g].iter_mut().zip(v) {
+                *fk = model.coulomb_n * (vk / opts.stiction_velocity_mps).tanh();
+            }
+        }
+        f
+    } else {
+        Vec::new()
+    };
+    let friction_per_command: Vec<Complex<f64>> = if friction.is_empty() {
+        vec![Complex::new(0.0, 0.0); measured.len()]
+    } else {
+        let by_f = crate::freqresp::response_to_command(r, &friction, &freqs);
+        measured
+            .iter()
+            .map(|pt| {
+                by_f.iter().find(|q| q.f_hz == pt.f_hz).map_or(Complex::new(0.0, 0.0), |q| q.h)
+            })
+            .collect()
+    };
     // The flow gain at the run's pressures: k_q · mean √(p_s − p_r − sgn(u) p_L).
     let drop = model.supply_drop_pa();
     let n = r.u_v.len().max(1) as f64;
@@ -554,8 +583,10 @@ pub fn fit_bulk_modulus(
     let cost = |m: &PlantParams, delay: f64| -> f64 {
         measured
             .iter()
-            .map(|pt| {
-                let h = crate::freqresp::linear_response(m, kqv, delay, r.dt_s, pt.f_hz);
+            .zip(&friction_per_command)
+            .map(|(pt, fu)| {
+                let h = crate::freqresp::linear_response(m, kqv, delay, r.dt_s, pt.f_hz)
+                    + crate::freqresp::force_response(m, pt.f_hz) * fu;
                 (pt.h / h).ln().norm_sqr()
             })
             .sum::<f64>()

@@ -234,3 +234,20 @@ fn a_heavy_cylinder_with_its_loop_delay_known_is_identified() {
     check(&id, &s.model, &truth_of(&s), false);
     assert_eq!(id.high_band.delay_samples, 0.0, "the known delay is kept");
 }
+
+/// A light leaky cylinder with Coulomb friction of 2 % of the supply's force (campaign #13's
+/// kind): the frequency-domain fit sees the friction as the force it is (the time-domain
+/// fit's F_c on the measured velocity), so its linear model explains the response.
+#[test]
+fn the_frequency_fit_takes_the_friction_as_an_input() {
+    let s = experiment(
+        "m_kg = 3.3\nctl_m3ps_pa = 1.75e-11\nvalve_natural_hz = 212.0\nvalve_damping = 0.7\n\
+         beta_e_pa = 1.05e9\ncoulomb_n = 40.0",
+        2.0,
+    );
+    let r = record(&s, 2e-7, 2e3);
+    let id = identify(&r, &s.model, &IdentOptions::default()).unwrap();
+    // RMS |ln(H_measured/H_model)| over the excitation: 0.20 with the friction left out.
+    assert!(id.beta_misfit < 0.05, "misfit {}: {id:#?}", id.beta_misfit);
+    check(&id, &s.model, &truth_of(&s), id.beta_observable);
+}
