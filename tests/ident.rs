@@ -106,6 +106,14 @@ fn truth_of(s: &Scenario) -> PlantParams {
     s.plant.with_uncertainty(&s.uncertainty)
 }
 
+/// The experiment on `truth` with 0.2 µm / 2 kPa of sensor noise, and its fit.
+fn identified(truth: &str, opts: &IdentOptions) -> (Scenario, Identified) {
+    let s = experiment(truth, 2.0);
+    let r = record(&s, 2e-7, 2e3);
+    let id = identify(&r, &s.model, opts).unwrap();
+    (s, id)
+}
+
 /// The paper's cylinder with a real servo valve (250 Hz).
 #[test]
 fn the_paper_cylinder_with_a_real_valve_is_identified() {
@@ -189,9 +197,7 @@ fn the_fit_looks_at_the_experiments_frequencies() {
 /// `freqresp::intersample_mass_kg` the mass came out 27 % low here (1.27 kg for 1.739).
 #[test]
 fn the_paper_cylinder_with_its_ideal_valve_is_identified() {
-    let s = experiment("", 2.0);
-    let r = record(&s, 2e-7, 2e3);
-    let id = identify(&r, &s.model, &IdentOptions::default()).unwrap();
+    let (s, id) = identified("", &IdentOptions::default());
     let truth = truth_of(&s);
     within("moving mass", id.model.m_kg, truth.m_kg, 0.05);
     within("flow gain", flow_gain(&id.model), flow_gain(&truth), 0.1);
@@ -204,10 +210,8 @@ fn the_paper_cylinder_with_its_ideal_valve_is_identified() {
 /// supply's force (commissioning campaign #11's kind, which came out 22–25 % light).
 #[test]
 fn a_light_tight_cylinder_with_friction_is_identified() {
-    let s =
-        experiment("m_kg = 3.6\nctl_m3ps_pa = 5e-13\ncoulomb_n = 25.0\nbeta_e_pa = 1.05e9", 2.0);
-    let r = record(&s, 2e-7, 2e3);
-    let id = identify(&r, &s.model, &IdentOptions::default()).unwrap();
+    let truth = "m_kg = 3.6\nctl_m3ps_pa = 5e-13\ncoulomb_n = 25.0\nbeta_e_pa = 1.05e9";
+    let (s, id) = identified(truth, &IdentOptions::default());
     let truth = truth_of(&s);
     within("moving mass", id.model.m_kg, truth.m_kg, 0.05);
     within("flow gain", flow_gain(&id.model), flow_gain(&truth), 0.1);
@@ -222,15 +226,13 @@ fn a_light_tight_cylinder_with_friction_is_identified() {
 /// spread too it read +90 % with a spread of 17 %).
 #[test]
 fn a_heavy_cylinder_with_its_loop_delay_known_is_identified() {
-    let s = experiment(
-        "m_kg = 56.0\nctl_m3ps_pa = 4.2e-12\nvalve_natural_hz = 228.0\nvalve_damping = 0.7\n\
-         beta_e_pa = 1.05e9\ncoulomb_n = 20.0",
-        2.0,
-    );
-    let r = record(&s, 2e-7, 2e3);
     // These offline records log the plant's position at the command's own sample: delay 0.
     let opts = IdentOptions { delay_samples: Some(0.0), ..IdentOptions::default() };
-    let id = identify(&r, &s.model, &opts).unwrap();
+    let (s, id) = identified(
+        "m_kg = 56.0\nctl_m3ps_pa = 4.2e-12\nvalve_natural_hz = 228.0\nvalve_damping = 0.7\n\
+         beta_e_pa = 1.05e9\ncoulomb_n = 20.0",
+        &opts,
+    );
     check(&id, &s.model, &truth_of(&s), false);
     assert_eq!(id.high_band.delay_samples, 0.0, "the known delay is kept");
 }
@@ -240,13 +242,11 @@ fn a_heavy_cylinder_with_its_loop_delay_known_is_identified() {
 /// fit's F_c on the measured velocity), so its linear model explains the response.
 #[test]
 fn the_frequency_fit_takes_the_friction_as_an_input() {
-    let s = experiment(
+    let (s, id) = identified(
         "m_kg = 3.3\nctl_m3ps_pa = 1.75e-11\nvalve_natural_hz = 212.0\nvalve_damping = 0.7\n\
          beta_e_pa = 1.05e9\ncoulomb_n = 40.0",
-        2.0,
+        &IdentOptions::default(),
     );
-    let r = record(&s, 2e-7, 2e3);
-    let id = identify(&r, &s.model, &IdentOptions::default()).unwrap();
     // RMS |ln(H_measured/H_model)| over the excitation: 0.20 with the friction left out.
     assert!(id.beta_misfit < 0.05, "misfit {}: {id:#?}", id.beta_misfit);
     check(&id, &s.model, &truth_of(&s), id.beta_observable);
