@@ -306,9 +306,8 @@ pub fn identify(
             let v = derivative(&x, dt);
             let a = derivative(&v, dt);
             let pdot = derivative(&p, dt);
-            let v_sign = derivative(&filtfilt(&r.x_m[g.clone()], SIGN_CUTOFF_HZ, dt), dt);
-            let vs = opts.stiction_velocity_mps;
-            let coulomb = lp(&v_sign.iter().map(|v| (v / vs).tanh()).collect::<Vec<_>>());
+            let v_sign = sign_velocity(&r.x_m[g.clone()], dt);
+            let coulomb = lp(&coulomb_shape(&v_sign, opts));
             let rows = trim..g.len() - trim;
             let w = (STICK_WINDOW_S / dt).round() as usize;
             let slow: Vec<bool> = v_sign.iter().map(|v| v.abs() < STICK_SPEED_MPS).collect();
@@ -450,7 +449,6 @@ pub fn identify(
 
     let (valve_hz, zeta) = valve_of(&hb);
     let mut model = partial;
-    model.coulomb_n = force.param(3).0.max(0.0);
     model.valve_natural_hz = valve_hz;
     model.valve_damping = zeta;
     if beta_observable {
@@ -546,28 +544,21 @@ pub fn fit_bulk_modulus(
     let measured = crate::freqresp::measured_response(r, &freqs);
     // The Coulomb friction the time-domain fit found, as the force it puts on the piston per
     // command at each frequency (measured): the linear model then sees it as an input.
-    let friction: Vec<f64> = if model.coulomb_n > 0.0 {
-        let mut f = vec![0.0; r.x_m.len()];
+    let friction_per_command: Vec<Complex<f64>> = if model.coulomb_n > 0.0 {
+        let mut friction = vec![0.0; r.x_m.len()];
         for g in r.stretches().into_iter().filter(|g| g.len() > 2) {
-            let v = derivative(&filtfilt(&r.x_m[g.clone()], SIGN_CUTOFF_HZ, r.dt_s), r.dt_s);
-            for (fk, vk) in f[g].iter_mut().zip(v) {
-                *fk = model.coulomb_n * (vk / opts.stiction_velocity_mps).tanh();
+            let shape = coulomb_shape(&sign_velocity(&r.x_m[g.clone()], r.dt_s), opts);
+            for (f, c) in friction[g].iter_mut().zip(shape) {
+                *f = model.coulomb_n * c;
             }
         }
-        f
-    } else {
-        Vec::new()
-    };
-    let friction_per_command: Vec<Complex<f64>> = if friction.is_empty() {
-        vec![Complex::new(0.0, 0.0); measured.len()]
-    } else {
         let by_f = crate::freqresp::response_to_command(r, &friction, &freqs);
         measured
             .iter()
-            .map(|pt| {
-                by_f.iter().find(|q| q.f_hz == pt.f_hz).map_or(Complex::new(0.0, 0.0), |q| q.h)
-            })
+            .map(|pt| by_f.iter().find(|q| q.f_hz == pt.f_hz).map_or(Complex::default(), |q| q.h))
             .collect()
+    } else {
+        vec![Complex::default(); measured.len()]
     };
     // The flow gain at the run's pressures: k_q · mean √(p_s − p_r − sgn(u) p_L).
     let drop = model.supply_drop_pa();
@@ -591,16 +582,16 @@ pub fn fit_bulk_modulus(
             })
             .sum::<f64>()
     };
+    // Quarter samples, or the delay the bus fixes.
+    let delays: Vec<f64> = match opts.delay_samples {
+        Some(d) => vec![d],
+        None => (0..=4 * MAX_DELAY).map(|d4| d4 as f64 / 4.0).collect(),
+    };
     let mut best: Option<(f64, PlantParams, f64)> = None;
     for &f_hz in &VALVE_GRID_HZ {
         let zetas: &[f64] = if f_hz.is_some() { &DAMPING_GRID } else { &[0.7] };
         for &zeta in zetas {
-            for d4 in 0..=(4 * MAX_DELAY) {
-                let delay = d4 as f64 / 4.0;
-                if opts.delay_samples.is_some() && d4 > 0 {
-                    continue;
-                }
-                let delay = opts.delay_samples.unwrap_or(delay);
+            for &delay in &delays {
                 for beta in beta_grid() {
                     let m = PlantParams {
                         beta_e_pa: beta,
@@ -757,6 +748,17 @@ fn valve_response(u: &[f64], f_hz: Option<f64>, zeta: f64, dt: f64) -> Vec<f64> 
         }
     }
     out
+}
+
+/// The velocity whose sign the Coulomb friction takes (m/s): `x` filtered at `SIGN_CUTOFF_HZ`,
+/// differentiated.
+fn sign_velocity(x: &[f64], dt: f64) -> Vec<f64> {
+    derivative(&filtfilt(x, SIGN_CUTOFF_HZ, dt), dt)
+}
+
+/// The Coulomb friction's shape `tanh(ẋ/v_s)` at each velocity (× F_c: the force).
+fn coulomb_shape(v: &[f64], opts: &IdentOptions) -> Vec<f64> {
+    v.iter().map(|v| (v / opts.stiction_velocity_mps).tanh()).collect()
 }
 
 /// Central differences (one-sided at the ends).
