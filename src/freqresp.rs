@@ -74,10 +74,11 @@ pub fn model_response(id: &Identified, dt_s: f64, f_hz: f64) -> Complex<f64> {
     linear_response(&id.model, kqv, id.high_band.delay_samples, dt_s, f_hz)
 }
 
-/// Eq. (1) linearised at mid-stroke, command → position at `f_hz`:
-/// `x/u = k_qv V(s) Z(s) / (A_p s + (C_tl + s V_t/4β_e)(m s² + b s + K)/A_p)`, with `k_qv`
+/// Eq. (1) linearised at mid-stroke, command → *sampled* position at `f_hz`: the continuous
+/// response `x/u = k_qv V(s) Z(s) / (A_p s + (C_tl + s V_t/4β_e)(m s² + b s + K)/A_p)` (k_qv
 /// the flow per volt at the run's pressure drop, V the valve's lag (`p.valve_natural_hz`),
-/// and Z the held command `(1 − e^{−sT})/(sT)` delayed by `delay_samples`·T.
+/// Z the held command `(1 − e^{−sT})/(sT)` delayed by `delay_samples`·T) summed over its
+/// images `s + i k ω_s`, which sampling folds onto `f_hz`.
 pub fn linear_response(
     p: &PlantParams,
     kqv: f64,
@@ -85,7 +86,78 @@ pub fn linear_response(
     dt_s: f64,
     f_hz: f64,
 ) -> Complex<f64> {
-    let s = Complex::new(0.0, std::f64::consts::TAU * f_hz);
+    sampled(dt_s, f_hz, POSITION_IMAGES, |s| held_position(p, kqv, delay_samples, dt_s, s))
+}
+
+/// The same linearised eq. (1), command → *sampled* load pressure at `f_hz` (Pa/V): the force
+/// balance `A_p p_L = (m s² + b s + K) x` of [`linear_response`]'s position, summed over more
+/// images and their tail (the pressure falls only as 1/ω² above its pole: with an ideal valve
+/// and the paper's leakage it settles within each held sample, and the images carry it).
+pub fn pressure_response(
+    p: &PlantParams,
+    kqv: f64,
+    delay_samples: f64,
+    dt_s: f64,
+    f_hz: f64,
+) -> Complex<f64> {
+    pressure_images(p, kqv, delay_samples, dt_s, f_hz, PRESSURE_IMAGES, true)
+}
+
+fn pressure_images(
+    p: &PlantParams,
+    kqv: f64,
+    delay_samples: f64,
+    dt_s: f64,
+    f_hz: f64,
+    images: i32,
+    tail: bool,
+) -> Complex<f64> {
+    let h = |s: Complex<f64>| {
+        (s * s * p.m_kg + s * p.b_nspm + p.k_npm) * held_position(p, kqv, delay_samples, dt_s, s)
+            / p.ap_m2
+    };
+    let sum = sampled(dt_s, f_hz, images, h);
+    // A fractional delay d turns each image by e^{−i2πkd}: that tail cancels itself and the
+    // sum converges fast (measured 2e-4 in ln H at ±20, 0.3 delay; the correction below
+    // would make it 1e-2).
+    if !tail || (delay_samples - delay_samples.round()).abs() > 1e-9 {
+        return sum;
+    }
+    // Beyond ±K the terms go as C/(k + a)², a = f·T: Σ_{k>K} ≈ C/(K + ½ + a), from the last
+    // term on each side (measured 2e-5 in ln H at ±20 for the ideal valve, 2e-2 without).
+    let w_s = std::f64::consts::TAU / dt_s;
+    let (a, k) = (f_hz * dt_s, images as f64);
+    let at = |k: f64| h(Complex::new(0.0, std::f64::consts::TAU * f_hz + k * w_s));
+    sum + at(k) * ((k + a).powi(2) / (k + 0.5 + a)) + at(-k) * ((k - a).powi(2) / (k + 0.5 - a))
+}
+
+/// Images of the sampling rate summed on each side for the position: the held,
+/// mass-filtered response falls as 1/ω⁴ above the hydraulic resonance.
+const POSITION_IMAGES: i32 = 3;
+/// ... and for the pressure, with the tail beyond them estimated.
+const PRESSURE_IMAGES: i32 = 20;
+
+/// Σ_k h(i(ω + k ω_s)) over `images` on each side: what sampling folds onto ω.
+fn sampled(
+    dt_s: f64,
+    f_hz: f64,
+    images: i32,
+    h: impl Fn(Complex<f64>) -> Complex<f64>,
+) -> Complex<f64> {
+    let w_s = std::f64::consts::TAU / dt_s;
+    (-images..=images)
+        .map(|k| h(Complex::new(0.0, std::f64::consts::TAU * f_hz + k as f64 * w_s)))
+        .sum()
+}
+
+/// The continuous response of the position to the held, delayed command at `s`.
+fn held_position(
+    p: &PlantParams,
+    kqv: f64,
+    delay_samples: f64,
+    dt_s: f64,
+    s: Complex<f64>,
+) -> Complex<f64> {
     let one = Complex::new(1.0, 0.0);
     let valve = valve_lag(p, s);
     let hold = (one - (-s * dt_s).exp()) / (s * dt_s);
@@ -103,6 +175,15 @@ pub fn force_response(p: &PlantParams, f_hz: f64) -> Complex<f64> {
     let c = s * (p.vt_m3 / (4.0 * p.beta_e_pa)) + p.ctl_m3ps_pa;
     let force = s * s * p.m_kg + s * p.b_nspm + p.k_npm;
     -c / (s * p.ap_m2 * p.ap_m2 + c * force)
+}
+
+/// ... and force on the piston → load pressure (Pa/N): `s A_p/(A_p² s + (C_tl + s V_t/4β_e)(m s² +
+/// b s + K))`, the chambers' share of a friction force.
+pub fn force_pressure_response(p: &PlantParams, f_hz: f64) -> Complex<f64> {
+    let s = Complex::new(0.0, std::f64::consts::TAU * f_hz);
+    let c = s * (p.vt_m3 / (4.0 * p.beta_e_pa)) + p.ctl_m3ps_pa;
+    let force = s * s * p.m_kg + s * p.b_nspm + p.k_npm;
+    s * p.ap_m2 / (s * p.ap_m2 * p.ap_m2 + c * force)
 }
 
 /// The spool's second-order lag at s (`p.valve_natural_hz`; 1 for the ideal valve).
@@ -178,6 +259,30 @@ pub fn simulate_logged(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_sampled_pressure_with_its_tail_matches_the_long_sum() {
+        // The paper's leaky cylinder (its pressure settles within a sample with an ideal
+        // valve: the images matter most), and a 150 Hz valve; whole and fractional delays.
+        let dt = 1e-3;
+        let ideal = PlantParams::nominal();
+        let valve = PlantParams { valve_natural_hz: Some(150.0), ..ideal };
+        for p in [ideal, valve] {
+            for delay in [1.0, 1.3] {
+                for f in [80.0, 195.0, 305.0, 440.0] {
+                    let long = pressure_images(&p, 1e-6, delay, dt, f, 20_000, false);
+                    let short = pressure_response(&p, 1e-6, delay, dt, f);
+                    let plain = pressure_images(&p, 1e-6, delay, dt, f, PRESSURE_IMAGES, false);
+                    let err = (short / long).ln().norm();
+                    assert!(err < 1e-3, "{f} Hz delay {delay}: {err}");
+                    // The tail matters: without it the ideal valve's is 1–2 % off.
+                    if delay == 1.0 && p.valve_natural_hz.is_none() {
+                        assert!((plain / long).ln().norm() > 5e-3, "{f} Hz");
+                    }
+                }
+            }
+        }
+    }
 
     #[test]
     fn the_intersample_mass_is_k_h_t2_over_12_for_an_ideal_valve_and_tight_seals() {
