@@ -46,6 +46,22 @@ impl Record {
         self.segments()
     }
 
+    /// The samples `range` as a record of their own (breaks inside it kept).
+    pub fn slice(&self, range: std::ops::Range<usize>) -> Record {
+        Record {
+            dt_s: self.dt_s,
+            x_m: self.x_m[range.clone()].to_vec(),
+            p_l_pa: self.p_l_pa[range.clone()].to_vec(),
+            u_v: self.u_v[range.clone()].to_vec(),
+            breaks: self
+                .breaks
+                .iter()
+                .filter(|b| range.contains(b))
+                .map(|b| b - range.start)
+                .collect(),
+        }
+    }
+
     fn segments(&self) -> Vec<std::ops::Range<usize>> {
         let mut edges: Vec<usize> =
             self.breaks.iter().copied().filter(|&b| b > 0 && b < self.x_m.len()).collect();
@@ -228,6 +244,10 @@ const INTERSAMPLE_ITERATIONS: usize = 4;
 const INTERSAMPLE_TOLERANCE: f64 = 0.005;
 const DAMPING_GRID: [f64; 3] = [0.5, 0.7, 1.0];
 const MAX_DELAY: usize = 3;
+/// The frequency-domain fit's leakage within e^±this of the time-domain fit's.
+const LEAKAGE_RANGE: f64 = 1.0;
+/// How many valve frequencies of the grid start a refinement of the β_e fit.
+const REFINED_STARTS: usize = 3;
 /// A valve whose period 1/f_v is shorter than this many loop periods is reported as the
 /// ideal valve: the sampled loop cannot tell them apart.
 const IDEAL_VALVE_PERIODS: f64 = 1.0;
@@ -496,7 +516,8 @@ pub const EXPERIMENT_HZ: [f64; 10] = [1.0, 2.3, 4.7, 9.1, 15.0, 25.0, 80.0, 125.
 /// What the frequency-domain fit for β_e gave.
 #[derive(Clone, Debug, PartialEq)]
 pub struct BulkModulusFit {
-    /// β_e (Pa) and its spread (half the range of β_e whose misfit is within 10 % of the least).
+    /// β_e (Pa) and its spread (half the range of β_e within one standard deviation of the
+    /// least cost, from its profile).
     pub beta_e_pa: Option<(f64, f64)>,
     /// RMS change of ln H at the excitation above the cut-off when β_e doubles.
     pub compressibility_share: f64,
@@ -539,57 +560,18 @@ pub fn fit_bulk_modulus(
     flow_gain: f64,
     opts: &IdentOptions,
 ) -> BulkModulusFit {
-    let freqs: Vec<f64> =
-        opts.excitation_hz.iter().copied().filter(|f| *f < 0.45 / r.dt_s).collect();
-    let measured = crate::freqresp::measured_response(r, &freqs);
-    // The Coulomb friction the time-domain fit found, as the force it puts on the piston per
-    // command at each frequency (measured): the linear model then sees it as an input.
-    let friction_per_command: Vec<Complex<f64>> = if model.coulomb_n > 0.0 {
-        let mut friction = vec![0.0; r.x_m.len()];
-        for g in r.stretches().into_iter().filter(|g| g.len() > 2) {
-            let shape = coulomb_shape(&sign_velocity(&r.x_m[g.clone()], r.dt_s), opts);
-            for (f, c) in friction[g].iter_mut().zip(shape) {
-                *f = model.coulomb_n * c;
-            }
-        }
-        let by_f = crate::freqresp::response_to_command(r, &friction, &freqs);
-        measured
-            .iter()
-            .map(|pt| by_f.iter().find(|q| q.f_hz == pt.f_hz).map_or(Complex::default(), |q| q.h))
-            .collect()
-    } else {
-        vec![Complex::default(); measured.len()]
-    };
-    // The flow gain at the run's pressures: k_q · mean √(p_s − p_r − sgn(u) p_L).
-    let drop = model.supply_drop_pa();
-    let n = r.u_v.len().max(1) as f64;
-    let root = r
-        .u_v
-        .iter()
-        .zip(&r.p_l_pa)
-        .map(|(u, p)| (drop - u.signum() * p).max(0.0).sqrt())
-        .sum::<f64>()
-        / n;
-    let kqv = flow_gain * root;
-    let cost = |m: &PlantParams, delay: f64| -> f64 {
-        measured
-            .iter()
-            .zip(&friction_per_command)
-            .map(|(pt, fu)| {
-                let h = crate::freqresp::linear_response(m, kqv, delay, r.dt_s, pt.f_hz)
-                    + crate::freqresp::force_response(m, pt.f_hz) * fu;
-                (pt.h / h).ln().norm_sqr()
-            })
-            .sum::<f64>()
-    };
+    let fr = ResponseFit::new(r, model, flow_gain, opts);
+    let cost = |m: &PlantParams, delay: f64| fr.cost(m, delay);
     // Quarter samples, or the delay the bus fixes.
     let delays: Vec<f64> = match opts.delay_samples {
         Some(d) => vec![d],
         None => (0..=4 * MAX_DELAY).map(|d4| d4 as f64 / 4.0).collect(),
     };
-    let mut best: Option<(f64, PlantParams, f64)> = None;
+    // The best grid point of each valve frequency, best first.
+    let mut starts: Vec<(f64, PlantParams, f64)> = Vec::new();
     for &f_hz in &VALVE_GRID_HZ {
         let zetas: &[f64] = if f_hz.is_some() { &DAMPING_GRID } else { &[0.7] };
+        let mut best: Option<(f64, PlantParams, f64)> = None;
         for &zeta in zetas {
             for &delay in &delays {
                 for beta in beta_grid() {
@@ -606,8 +588,10 @@ pub fn fit_bulk_modulus(
                 }
             }
         }
+        starts.extend(best);
     }
-    let Some((_, m0, delay0)) = best.filter(|_| !measured.is_empty()) else {
+    starts.sort_by(|a, b| a.0.total_cmp(&b.0));
+    if fr.points() == 0 || starts.is_empty() {
         return BulkModulusFit {
             beta_e_pa: None,
             compressibility_share: 0.0,
@@ -616,80 +600,331 @@ pub fn fit_bulk_modulus(
             valve_damping: model.valve_damping,
             delay_samples: 0.0,
         };
-    };
+    }
     // The grid's best point starts a continuous refinement of β_e, the valve and the delay:
     // between grid steps (130, 160 Hz, ...) β_e compensated the valve (measured: a 150 Hz valve
     // read as 160 Hz with β_e 0.30 GPa for 1.05). The valve enters as its time constant 1/ω_v,
     // 0 = ideal, so the search passes through the ideal valve.
     // `known`: the delay fixed where the bus fixes it (the estimate); the spread below keeps
     // it free.
-    let at_delay = |y: &[f64; 4], known: Option<f64>| -> (PlantParams, f64) {
+    // y = [ln β_e, 1/ω_v (ms), ζ_v, delay, ln(C_tl/C_tl of the time-domain fit)]: the
+    // leakage is free here too (a nuisance), its pressure pole seen directly in the pressure's
+    // response (measured: the time-domain fit's C_tl 2.3 % low moved a 7.6 kg cylinder's β_e
+    // −46 %, its valve +36 %).
+    let at_delay = |y: &[f64; 5], known: Option<f64>| -> (PlantParams, f64) {
         let tau_s = y[1].abs() * 1e-3;
         let m = PlantParams {
             beta_e_pa: y[0].exp().clamp(BETA_GRID_PA.0, BETA_GRID_PA.1),
             valve_natural_hz: (TAU * tau_s > IDEAL_VALVE_PERIODS * r.dt_s)
                 .then(|| 1.0 / (TAU * tau_s)),
             valve_damping: y[2].clamp(DAMPING_GRID[0], 2.0 * DAMPING_GRID[2]),
+            ctl_m3ps_pa: model.ctl_m3ps_pa * y[4].clamp(-LEAKAGE_RANGE, LEAKAGE_RANGE).exp(),
             ..*model
         };
         (m, known.unwrap_or(y[3].clamp(0.0, MAX_DELAY as f64)))
     };
-    let at = |y: &[f64; 4]| at_delay(y, opts.delay_samples);
-    let y0 = [
-        m0.beta_e_pa.ln(),
-        m0.valve_natural_hz.map_or(0.0, |f| 1e3 / (TAU * f)),
-        m0.valve_damping,
-        delay0,
-    ];
-    let cost_y = |y: &[f64; 4]| {
+    let at = |y: &[f64; 5]| at_delay(y, opts.delay_samples);
+    let cost_y = |y: &[f64; 5]| {
         let (m, d) = at(y);
         cost(&m, d)
     };
-    let (y, c) = crate::optimize::nelder_mead(cost_y, y0, [0.2, 0.1, 0.1, 0.25], 1e-12, 1000);
+    // From the best grid points of the REFINED_STARTS best valves: the cost can have two
+    // basins, a slow valve with a stiff oil and a fast valve with a soft one (measured: a 3.3 kg
+    // cylinder with a 212 Hz valve refined from the grid's best to 0.37 GPa and 330 Hz, cost
+    // 31.5, beside 0.99 GPa and 209 Hz at 29.4).
+    let refined: Vec<([f64; 5], f64)> = starts
+        .iter()
+        .take(REFINED_STARTS)
+        .map(|(_, m0, delay0)| {
+            let y0 = [
+                m0.beta_e_pa.ln(),
+                m0.valve_natural_hz.map_or(0.0, |f| 1e3 / (TAU * f)),
+                m0.valve_damping,
+                *delay0,
+                0.0,
+            ];
+            crate::optimize::nelder_mead(cost_y, y0, [0.2, 0.1, 0.1, 0.25, 0.1], 1e-12, 1000)
+        })
+        .collect();
+    let (y, c) = *refined.iter().min_by(|a, b| a.1.total_cmp(&b.1)).expect("a start");
     let (m, delay) = at(&y);
-    // Spread: the β_e whose best cost over valve, damping and delay (the profile) is within
-    // 10 % of the least, over the grid's points within a factor 4 of the estimate. The delay
-    // is free here even where it is known: with it fixed, a 56 kg cylinder's β_e came out
-    // +90 % with a spread of 17 % (its valve read 180 Hz for 228).
-    let (lo, hi) = beta_grid()
+    // Spread: one standard deviation of β_e from its profile (the best cost over valve,
+    // damping, delay and leakage, from each refined basin: one basin alone read a 134 Hz
+    // valve as 183 Hz with β_e −46 % and a spread of 0, beside a basin at +2 % and 134 Hz of
+    // nearly the same cost), over the grid's points within a factor 4 of the estimate. The
+    // points are weighted by their variance, so the cost is a χ²; at the misfit's own scale,
+    // c/(n − 5) per degree of freedom (n real residuals, 5 parameters), one standard deviation
+    // is where the profile rises by that much.
+    let threshold = c * (1.0 + 1.0 / (2 * fr.points()).saturating_sub(5).max(1) as f64);
+    let mut profile: Vec<(f64, f64)> = beta_grid()
         .filter(|b| (b / m.beta_e_pa).ln().abs() <= 4f64.ln())
-        .filter(|&b| {
-            let profile = |z: &[f64; 3]| {
-                let (m, d) = at_delay(&[b.ln(), z[0], z[1], z[2]], None);
+        .map(|b| {
+            let at_b = |z: &[f64; 4]| {
+                let (m, d) = at_delay(&[b.ln(), z[0], z[1], z[2], z[3]], opts.delay_samples);
                 cost(&m, d)
             };
-            let (_, cb) = crate::optimize::nelder_mead(
-                profile,
-                [y[1], y[2], delay],
-                [0.1, 0.1, 0.25],
-                1e-12,
-                300,
-            );
-            cb <= 1.1 * c
+            let best = refined
+                .iter()
+                .map(|(yr, _)| {
+                    let z0 = [yr[1], yr[2], yr[3], yr[4]];
+                    crate::optimize::nelder_mead(at_b, z0, [0.1, 0.1, 0.25, 0.1], 1e-12, 300).1
+                })
+                .fold(f64::INFINITY, f64::min);
+            (b.ln(), best)
         })
-        .fold((m.beta_e_pa, m.beta_e_pa), |(a, b), v| (a.min(v), b.max(v)));
+        .collect();
+    profile.push((m.beta_e_pa.ln(), c));
+    profile.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let (lo, hi) = profile_interval(&profile, threshold);
     // Sensitivity: ln H change above the cut-off when β_e doubles.
-    let high: Vec<f64> = measured.iter().map(|p| p.f_hz).filter(|f| *f > opts.cutoff_hz).collect();
-    let m2 = PlantParams { beta_e_pa: 2.0 * m.beta_e_pa, ..m };
-    let sens = (high
-        .iter()
-        .map(|&f| {
-            let a = crate::freqresp::linear_response(&m, kqv, delay, r.dt_s, f);
-            let b = crate::freqresp::linear_response(&m2, kqv, delay, r.dt_s, f);
-            (b / a).ln().norm_sqr()
-        })
-        .sum::<f64>()
-        / high.len().max(1) as f64)
-        .sqrt();
+    let sens = fr.difference(
+        &m,
+        &PlantParams { beta_e_pa: 2.0 * m.beta_e_pa, ..m },
+        delay,
+        opts.cutoff_hz,
+    );
     BulkModulusFit {
-        beta_e_pa: Some((m.beta_e_pa, 0.5 * (hi - lo))),
+        beta_e_pa: Some((m.beta_e_pa, 0.5 * (hi.exp() - lo.exp()))),
         compressibility_share: sens,
-        misfit: (c / measured.len() as f64).sqrt(),
+        misfit: fr.misfit(&m, delay),
         valve_natural_hz: m.valve_natural_hz,
         valve_damping: m.valve_damping,
         delay_samples: delay,
     }
 }
+
+/// The range of ln β_e whose profile cost is within `threshold`, from `profile` (ln β_e, cost)
+/// sorted by ln β_e: from the lowest to the highest point within, each end interpolated
+/// linearly to where the cost crosses `threshold` towards its outer neighbour.
+fn profile_interval(profile: &[(f64, f64)], threshold: f64) -> (f64, f64) {
+    let inside: Vec<usize> = (0..profile.len()).filter(|&i| profile[i].1 <= threshold).collect();
+    let (Some(&first), Some(&last)) = (inside.first(), inside.last()) else {
+        return (0.0, 0.0);
+    };
+    let cross = |i: usize, j: usize| {
+        let ((x0, c0), (x1, c1)) = (profile[i], profile[j]);
+        x0 + (x1 - x0) * ((threshold - c0) / (c1 - c0)).clamp(0.0, 1.0)
+    };
+    let lo = if first > 0 { cross(first, first - 1) } else { profile[first].0 };
+    let hi = if last + 1 < profile.len() { cross(last, last + 1) } else { profile[last].0 };
+    (lo, hi)
+}
+
+/// The measured command → position and command → load pressure responses of a run, and what
+/// the linear model needs beside the plant's parameters to be compared with them (the
+/// frequency-domain fit's cost).
+#[derive(Clone, Debug)]
+pub struct ResponseFit {
+    /// Command → position at the experiment's frequencies.
+    measured: Vec<crate::freqresp::ResponsePoint>,
+    /// Command → load pressure at those above the cut-off.
+    measured_p: Vec<crate::freqresp::ResponsePoint>,
+    /// The Coulomb friction's force per command at each frequency of `measured`.
+    friction_per_command: Vec<Complex<f64>>,
+    /// Each point's weight in the cost (1/variance of ln H).
+    weight_x: Vec<f64>,
+    weight_p: Vec<f64>,
+    /// The flow per volt at the run's pressures (m³/s/V).
+    kqv: f64,
+    /// The valve's mean flow-pressure coefficient over the run (m³/s/Pa).
+    kc: f64,
+    dt_s: f64,
+}
+
+impl ResponseFit {
+    pub fn new(r: &Record, model: &PlantParams, flow_gain: f64, opts: &IdentOptions) -> Self {
+        let freqs: Vec<f64> =
+            opts.excitation_hz.iter().copied().filter(|f| *f < 0.45 / r.dt_s).collect();
+        let measured = crate::freqresp::measured_response(r, &freqs);
+        // The pressure's response where the compressibility flow shows: above the cut-off.
+        // Below it the pressure is the small force of the spring, damping and friction.
+        let high: Vec<f64> = freqs.iter().copied().filter(|f| *f > opts.cutoff_hz).collect();
+        let measured_p = crate::freqresp::response_to_command(r, &r.p_l_pa, &high);
+        // The Coulomb friction the time-domain fit found, as the force it puts on the piston
+        // per command at each frequency (measured): the linear model then sees it as an input.
+        let friction_per_command: Vec<Complex<f64>> = if model.coulomb_n > 0.0 {
+            let mut friction = vec![0.0; r.x_m.len()];
+            for g in r.stretches().into_iter().filter(|g| g.len() > 2) {
+                let shape = coulomb_shape(&sign_velocity(&r.x_m[g.clone()], r.dt_s), opts);
+                for (f, c) in friction[g].iter_mut().zip(shape) {
+                    *f = model.coulomb_n * c;
+                }
+            }
+            let by_f = crate::freqresp::response_to_command(r, &friction, &freqs);
+            measured
+                .iter()
+                .map(|pt| {
+                    by_f.iter().find(|q| q.f_hz == pt.f_hz).map_or(Complex::default(), |q| q.h)
+                })
+                .collect()
+        } else {
+            vec![Complex::default(); measured.len()]
+        };
+        // The flow gain at the run's pressures, k_q · mean √(p_s − p_r − sgn(u) p_L), and the
+        // valve's flow-pressure coefficient ∂Q_L/∂p_L = k_q |u| / (2 √(p_s − p_r − sgn(u) p_L))
+        // averaged over the run: the open valve damps the hydraulic resonance like a leak
+        // (left out, the 80 Hz response of a 51 kg cylinder near its 70 Hz resonance was missed
+        // by 0.34 in ln|H| and its β_e taken as unobservable; with it, 1.050 GPa for 1.050).
+        let drop = model.supply_drop_pa();
+        let n = r.u_v.len().max(1) as f64;
+        let (root, slope) = r.u_v.iter().zip(&r.p_l_pa).fold((0.0, 0.0), |(a, b), (u, p)| {
+            let q = (drop - u.signum() * p).max(0.01 * drop).sqrt();
+            (a + q / n, b + u.abs() / (2.0 * q * n))
+        });
+        let mut fit = Self {
+            measured,
+            measured_p,
+            friction_per_command,
+            weight_x: Vec::new(),
+            weight_p: Vec::new(),
+            kqv: flow_gain * root,
+            kc: flow_gain * slope,
+            dt_s: r.dt_s,
+        };
+        fit.weigh(r, model, &freqs, &high);
+        fit
+    }
+
+    /// Each point's weight, the inverse of its variance in ln H: the scatter of the response
+    /// over [`RESPONSE_SEGMENTS`] parts of the run (the noise), the friction input's share of
+    /// the model's response times [`FRICTION_INPUT_ERROR`] (a smooth tanh for a piston that
+    /// sticks: a 3.3 kg cylinder with 1.7 % friction moved 15–25 % less at 195–305 Hz than the
+    /// model with it, its pressure within 5 %), and [`RESPONSE_FLOOR`] for the linearisation.
+    fn weigh(&mut self, r: &Record, model: &PlantParams, freqs: &[f64], high: &[f64]) {
+        use crate::freqresp::{force_pressure_response, force_response, response_to_command};
+        let m = PlantParams { ctl_m3ps_pa: model.ctl_m3ps_pa + self.kc, ..*model };
+        let parts: Vec<Record> = (0..RESPONSE_SEGMENTS)
+            .map(|i| {
+                r.slice(
+                    i * r.x_m.len() / RESPONSE_SEGMENTS..(i + 1) * r.x_m.len() / RESPONSE_SEGMENTS,
+                )
+            })
+            .collect();
+        let scatter =
+            |whole: &[crate::freqresp::ResponsePoint], y: fn(&Record) -> &[f64], fs: &[f64]| {
+                let by_part: Vec<Vec<crate::freqresp::ResponsePoint>> =
+                    parts.iter().map(|q| response_to_command(q, y(q), fs)).collect();
+                whole
+                    .iter()
+                    .map(|pt| {
+                        let d: Vec<f64> = by_part
+                            .iter()
+                            .filter_map(|v| v.iter().find(|q| q.f_hz == pt.f_hz))
+                            .map(|q| (q.h / pt.h).ln().norm_sqr())
+                            .collect();
+                        let k = d.len() as f64;
+                        // The variance of the whole run's mean of k parts; none resolved: large.
+                        if k >= 2.0 {
+                            d.iter().sum::<f64>() / (k * (k - 1.0))
+                        } else {
+                            1.0
+                        }
+                    })
+                    .collect::<Vec<f64>>()
+            };
+        let sx = scatter(&self.measured, |q| &q.x_m, freqs);
+        let sp = scatter(&self.measured_p, |q| &q.p_l_pa, high);
+        let weight = |var: f64, share: f64| {
+            1.0 / (var + (FRICTION_INPUT_ERROR * share).powi(2) + RESPONSE_FLOOR.powi(2))
+        };
+        self.weight_x = self
+            .measured
+            .iter()
+            .zip(&sx)
+            .map(|(pt, v)| {
+                let share =
+                    (self.friction(pt.f_hz) * force_response(&m, pt.f_hz)).norm() / pt.h.norm();
+                weight(*v, share)
+            })
+            .collect();
+        self.weight_p = self
+            .measured_p
+            .iter()
+            .zip(&sp)
+            .map(|(pt, v)| {
+                let share = (self.friction(pt.f_hz) * force_pressure_response(&m, pt.f_hz)).norm()
+                    / pt.h.norm();
+                weight(*v, share)
+            })
+            .collect();
+    }
+
+    /// The friction force per command at `f_hz` (0 where none was measured).
+    fn friction(&self, f_hz: f64) -> Complex<f64> {
+        self.measured
+            .iter()
+            .zip(&self.friction_per_command)
+            .find(|(pt, _)| pt.f_hz == f_hz)
+            .map_or(Complex::default(), |(_, fu)| *fu)
+    }
+
+    /// How many points (position and pressure) the cost sums.
+    pub fn points(&self) -> usize {
+        self.measured.len() + self.measured_p.len()
+    }
+
+    /// Σ |ln(H_measured/H_model)|² over the measured points for plant `m` and `delay` samples.
+    pub fn cost(&self, m: &PlantParams, delay: f64) -> f64 {
+        let (x, p) = self.model(m, delay);
+        let ln = |meas: &[crate::freqresp::ResponsePoint], model: Vec<Complex<f64>>, w: &[f64]| {
+            meas.iter()
+                .zip(model)
+                .zip(w)
+                .map(|((pt, h), w)| w * (pt.h / h).ln().norm_sqr())
+                .sum::<f64>()
+        };
+        ln(&self.measured, x, &self.weight_x) + ln(&self.measured_p, p, &self.weight_p)
+    }
+
+    /// RMS of |ln(H_measured/H_model)| over the points (unweighted).
+    pub fn misfit(&self, m: &PlantParams, delay: f64) -> f64 {
+        let r = self.residuals(m, delay);
+        (r.iter().map(|e| e.2.norm_sqr()).sum::<f64>() / r.len().max(1) as f64).sqrt()
+    }
+
+    /// ln(H_measured/H_model) at each point: (Hz, position or pressure, residual).
+    pub fn residuals(&self, m: &PlantParams, delay: f64) -> Vec<(f64, &'static str, Complex<f64>)> {
+        let (x, p) = self.model(m, delay);
+        let x = self.measured.iter().zip(x).map(|(pt, h)| (pt.f_hz, "x", (pt.h / h).ln()));
+        let p = self.measured_p.iter().zip(p).map(|(pt, h)| (pt.f_hz, "p", (pt.h / h).ln()));
+        x.chain(p).collect()
+    }
+
+    /// RMS of ln(H_b/H_a) over the points above the cut-off (both outputs): how much the
+    /// measured responses can tell plant `b` from plant `a`.
+    pub fn difference(&self, a: &PlantParams, b: &PlantParams, delay: f64, cutoff_hz: f64) -> f64 {
+        let ((xa, pa), (xb, pb)) = (self.model(a, delay), self.model(b, delay));
+        let high = |pt: &&crate::freqresp::ResponsePoint| pt.f_hz > cutoff_hz;
+        let x = self.measured.iter().zip(xa.iter().zip(&xb)).filter(|(pt, _)| high(pt));
+        let p = self.measured_p.iter().zip(pa.iter().zip(&pb));
+        let d: Vec<f64> = x.chain(p).map(|(_, (a, b))| (b / a).ln().norm_sqr()).collect();
+        (d.iter().sum::<f64>() / d.len().max(1) as f64).sqrt()
+    }
+
+    /// The linear model's responses at the measured points: position and pressure.
+    fn model(&self, m: &PlantParams, delay: f64) -> (Vec<Complex<f64>>, Vec<Complex<f64>>) {
+        use crate::freqresp::{force_pressure_response, force_response};
+        use crate::freqresp::{linear_response, pressure_response};
+        let m = &PlantParams { ctl_m3ps_pa: m.ctl_m3ps_pa + self.kc, ..*m };
+        let fu = |f_hz: f64| self.friction(f_hz);
+        let x = self.measured.iter().map(|pt| {
+            linear_response(m, self.kqv, delay, self.dt_s, pt.f_hz)
+                + force_response(m, pt.f_hz) * fu(pt.f_hz)
+        });
+        let p = self.measured_p.iter().map(|pt| {
+            pressure_response(m, self.kqv, delay, self.dt_s, pt.f_hz)
+                + force_pressure_response(m, pt.f_hz) * fu(pt.f_hz)
+        });
+        (x.collect(), p.collect())
+    }
+}
+
+/// Parts of the run whose scatter gives each response point's noise.
+const RESPONSE_SEGMENTS: usize = 5;
+/// Relative error of the friction input's response (its share of a point's variance).
+const FRICTION_INPUT_ERROR: f64 = 0.5;
+/// The linear model's own error in ln H at any point (its least standard deviation).
+const RESPONSE_FLOOR: f64 = 0.01;
 
 /// A least-squares fit: parameters, their standard deviations, residual.
 #[derive(Clone, Debug)]

@@ -124,18 +124,18 @@ fn the_paper_cylinder_with_a_real_valve_is_identified() {
     check(&id, &s.model, &truth_of(&s), true);
 }
 
-/// β_e is not seen here, and the fit says so: with the paper's leakage the pressure's own
-/// pole 4β_e·C_tl/V_t (5700 rad/s for 1 GPa) lies above the loop's Nyquist frequency, so over
-/// the measured band P/U is nearly flat and β_e's small phase lag is the same, within the
-/// noise, as a faster valve or a fraction of a sample's delay (measured: 0.80 GPa with a
-/// spread of 1.23 GPa). docs/commissioning.md, "What β_e the run shows".
+/// With the paper's leakage the pressure's own pole 4β_e·C_tl/V_t (5700 rad/s for 1 GPa)
+/// lies above the loop's Nyquist frequency: the sampled pressure shows β_e only through the
+/// images of the held command, which `freqresp::pressure_response` sums (before it did, and
+/// with the position's response alone, this read 0.80 GPa with a spread of 1.23 GPa and was
+/// left unseen; now 0.99 GPa for 1.0). docs/commissioning.md, "What β_e the run shows".
 #[test]
 fn a_heavier_cylinder_with_sensor_noise_is_identified() {
     let s = experiment("m_kg = 8.0\nbeta_e_pa = 1.0e9\ncd = 0.7", 2.0);
     let r = record(&s, 2e-7, 2e3);
     let id = identify(&r, &s.model, &IdentOptions::default()).unwrap();
     eprintln!("{id:#?}");
-    check(&id, &s.model, &truth_of(&s), false);
+    check(&id, &s.model, &truth_of(&s), true);
 }
 
 #[test]
@@ -202,8 +202,10 @@ fn the_paper_cylinder_with_its_ideal_valve_is_identified() {
     within("moving mass", id.model.m_kg, truth.m_kg, 0.05);
     within("flow gain", flow_gain(&id.model), flow_gain(&truth), 0.1);
     assert_eq!(id.valve_natural_hz, None, "an ideal valve reads ideal");
-    // The paper's leakage hides β_e here (the fit ends at its grid's edge): the base is kept.
-    assert!(!id.beta_observable && id.model.beta_e_pa == s.model.beta_e_pa, "{id:#?}");
+    // The paper's leakage settles the pressure within each held sample; its images still show
+    // β_e (measured 0.687 GPa for 0.7; without them it ended at the grid's edge, unseen).
+    assert!(id.beta_observable, "{id:#?}");
+    within("bulk modulus", id.model.beta_e_pa, truth.beta_e_pa, 0.1);
 }
 
 /// A light cylinder with tight seals, an ideal valve and Coulomb friction of 1.2 % of the
@@ -221,9 +223,9 @@ fn a_light_tight_cylinder_with_friction_is_identified() {
 }
 
 /// A heavy cylinder (56 kg, hydraulic 66 Hz) with a 228 Hz valve, its loop delay known as on
-/// the sim bus: the valve within the target, and β_e, which its response above the hydraulic
-/// resonance hardly shows, reported unseen rather than wrong (with the delay fixed in its
-/// spread too it read +90 % with a spread of 17 %).
+/// the sim bus: the valve and β_e within the target (before the fit took the valve's
+/// flow-pressure coefficient, the leakage and the pressure's response in, β_e read +90 % with
+/// a spread of 17 %, and was then left unseen; now +3 %).
 #[test]
 fn a_heavy_cylinder_with_its_loop_delay_known_is_identified() {
     // These offline records log the plant's position at the command's own sample: delay 0.
@@ -233,7 +235,7 @@ fn a_heavy_cylinder_with_its_loop_delay_known_is_identified() {
          beta_e_pa = 1.05e9\ncoulomb_n = 20.0",
         &opts,
     );
-    check(&id, &s.model, &truth_of(&s), false);
+    check(&id, &s.model, &truth_of(&s), true);
     assert_eq!(id.high_band.delay_samples, 0.0, "the known delay is kept");
 }
 
@@ -247,7 +249,9 @@ fn the_frequency_fit_takes_the_friction_as_an_input() {
          beta_e_pa = 1.05e9\ncoulomb_n = 40.0",
         &IdentOptions::default(),
     );
-    // RMS |ln(H_measured/H_model)| over the excitation: 0.20 with the friction left out.
-    assert!(id.beta_misfit < 0.05, "misfit {}: {id:#?}", id.beta_misfit);
+    // RMS |ln(H_measured/H_model)| over the excitation, position and pressure: 0.20 with the
+    // friction left out, 0.06 with it (the piston that sticks moves 15–25 % less at 195–305 Hz
+    // than the smooth friction input says; those points weigh less).
+    assert!(id.beta_misfit < 0.08, "misfit {}: {id:#?}", id.beta_misfit);
     check(&id, &s.model, &truth_of(&s), id.beta_observable);
 }
