@@ -165,6 +165,39 @@ fn dry_friction_the_model_knows_is_fed_forward() {
     );
 }
 
+/// A light cylinder with 1.3 % dry friction, tight seals and a 132 Hz valve, its model as
+/// commissioning identified it (the commissioning campaign's #7): cancelling the measured
+/// piston flow in full hunts in a stick-slip cycle the linear proof cannot see, and the
+/// design's friction trial (`design::friction_trial_m`) picks a share that does not
+/// (docs/control.md, "Friction feedforward").
+#[test]
+fn a_light_cylinder_with_dry_friction_is_designed_not_to_hunt() {
+    let text = |ppc: &str| {
+        format!(
+            "name = \"light-friction\"\nduration_s = 20.0\n[controller]\nkind = \"ppc\"\n\
+             design = \"auto\"\n{ppc}[reference]\nkind = \"paper_low\"\n[initial]\nx1_m = 0.0\n\
+             [sensors]\nposition_noise_m = 2e-7\npressure_noise_pa = 2e3\n\
+             [plant]\nm_kg = 2.29\nbeta_e_pa = 1.05e9\ncd = 0.682\noil_density_kgpm3 = 765.0\n\
+             ctl_m3ps_pa = 3.94e-13\ncoulomb_n = 30.1\nb_nspm = 150.0\nk_npm = 1500.0\n\
+             ps_pa = 174.3e5\nvalve_natural_hz = 132.0\nvalve_damping = 0.7\n\
+             [model]\nm_kg = 2.34\nbeta_e_pa = 1.05e9\ncd = 0.719\nctl_m3ps_pa = 4.43e-13\n\
+             coulomb_n = 28.9\nb_nspm = 164.0\nk_npm = 1536.0\nps_pa = 174.3e5\n\
+             valve_natural_hz = 132.6\nvalve_damping = 0.69\n"
+        )
+    };
+    let scenario = |ppc: &str| -> Scenario { toml::from_str(&text(ppc)).unwrap() };
+    let designed = run(&scenario(""));
+    let full = run(&scenario("[controller.ppc]\nflow_feedforward = 1.0\n"));
+    // Measured: 0.010 mm designed, 0.25 mm with the full cancellation forced (0.10 mm with
+    // the design before the trial, which kept it).
+    assert!(
+        designed.steady_max_error_m < 0.03e-3 && full.steady_max_error_m > 0.05e-3,
+        "designed {:.4} mm, full cancellation {:.4} mm",
+        designed.steady_max_error_m * 1e3,
+        full.steady_max_error_m * 1e3
+    );
+}
+
 /// The paper's cylinder under 1500 N (76 % of A_p (p_s − p_r)), gains designed: the issue's
 /// row (a 1 Hz sine) and the load held from 2 s, both demands. Its leak needs the valve open to
 /// hold the load: a ḡ3 whose drop floor engages below that pressure feeds the leak short and

@@ -481,20 +481,36 @@ pub fn design(model: &PlantParams, dt_s: f64, base: &EstimatorTuning) -> Result<
             candidates,
             last_failure: 0,
         };
-        // The paper's full cancellation first; the others when it holds no gains or only
-        // gains that miss the error target.
+        // The paper's full cancellation first; the others when it holds no gains, only gains
+        // that miss the error target, or, with dry friction in the model, gains whose friction
+        // trial misses it: then the trial picks among the best proven of each share.
+        let friction = model.coulomb_n > 0.0 || model.stribeck_n > 0.0;
+        let mut found: Vec<(f64, Knobs, Verdict)> = Vec::new();
         let mut best: Option<(Knobs, Verdict)> = None;
         for ff in FLOW_FEEDFORWARDS {
-            if best
-                .is_some_and(|(_, v)| v.objective_m <= GOOD_ENOUGH_M && v.loads == p.loaded.len())
-            {
-                break;
+            if let Some((k, v)) = best {
+                let good = v.objective_m <= GOOD_ENOUGH_M && v.loads == p.loaded.len();
+                let trial = || found.iter().find(|f| f.1.ff == k.ff).map_or(0.0, |f| f.0);
+                if good && (!friction || trial() <= GOOD_ENOUGH_M) {
+                    break;
+                }
             }
             if let Some((k, v)) = search(&mut p, ff) {
+                if friction {
+                    found.push((friction_trial_m(&p, &k), k, v));
+                }
                 if best.is_none_or(|(_, b)| v.better_than(&b)) {
                     best = Some((k, v));
                 }
             }
+        }
+        if found.len() > 1 {
+            let loads = found.iter().map(|f| f.2.loads).max().unwrap_or(0);
+            best = found
+                .iter()
+                .filter(|f| f.2.loads == loads)
+                .min_by(|a, b| a.0.total_cmp(&b.0))
+                .map(|f| (f.1, f.2));
         }
         candidates = p.candidates;
         if let Some((best, fin)) = best {
@@ -507,6 +523,52 @@ pub fn design(model: &PlantParams, dt_s: f64, base: &EstimatorTuning) -> Result<
          model at {:.0} Hz ({candidates} candidates tried)",
         1.0 / dt_s
     ))
+}
+
+/// Seconds of the paper's low demand the friction trial runs; its error is the max |e| over
+/// the last 5 of them.
+const FRICTION_TRIAL_S: f64 = 10.0;
+
+/// The friction trial of a candidate (m): the nominal model *with its dry friction*, which the
+/// linear proof and objective do not see, driven through the paper's low demand (three
+/// reversals a second at most) against the objective's 1 Hz reference load, with the sensor
+/// noise the estimator is tuned for: its
+/// max |e| over the last 5 s. Cancelling the measured piston flow (`flow_feedforward` = 1)
+/// removes the damping the piston's own displacement puts on the pressure, which is what stops
+/// a stick-slip cycle on a light cylinder; a heavy one needs it to reject its load. Measured
+/// on the commissioning campaign's #7 (2.3 kg, 1.3 % friction): 0.102 mm with ff = 1, 0.016 mm
+/// with 0.5, 0.012 with 0 (docs/control.md, "Friction feedforward").
+fn friction_trial_m(p: &Problem, k: &Knobs) -> f64 {
+    use crate::control::{ControllerKind, ControllerSpec};
+    use crate::load::LoadSpec;
+    use crate::scenario::{Scenario, TimingSpec};
+    let timing = TimingSpec { dt_s: p.dt_s, ..TimingSpec::default() };
+    let s = Scenario {
+        name: "friction-trial".into(),
+        duration_s: FRICTION_TRIAL_S,
+        plant: p.model,
+        model: p.model,
+        load: LoadSpec::Sine { amplitude_n: p.load_n, frequency_hz: 1.0 },
+        controller: ControllerSpec {
+            kind: ControllerKind::Ppc,
+            design: DesignMode::Fixed,
+            ppc: p.gains(k),
+            ..ControllerSpec::default()
+        },
+        estimator: EstimatorTuning { delay_samples: timing.delay_samples, ..p.tuning(k) },
+        timing,
+        // The sensors' noise the estimator is tuned for: a cycle it excites counts.
+        sensors: crate::sim::SensorNoise {
+            position_noise_m: p.base.position_noise_m,
+            pressure_noise_pa: p.base.pressure_noise_pa,
+            ..crate::sim::SensorNoise::default()
+        },
+        ..Scenario::default()
+    };
+    match s.run(|_| {}) {
+        Ok(m) if !m.diverged => m.steady_max_error_m,
+        _ => f64::INFINITY,
+    }
 }
 
 /// The search over one box: a coarse grid, a coordinate search from its two best points, the
