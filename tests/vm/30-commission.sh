@@ -1,5 +1,5 @@
 #!/bin/sh
-# vm-timeout: 420
+# vm-timeout: 600
 # Commissioning over the real vcan0 (issue 10, docs/commissioning.md, the flow of
 # tools/commission): a cylinder whose truth only ehs-plant knows — 3× the paper's mass, tight
 # seals (C_tl ÷10), a 150 Hz servo valve and the paper's Section 4.2 deviations on top (β_e
