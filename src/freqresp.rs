@@ -125,9 +125,8 @@ fn pressure_images(
     }
     // Beyond ±K the terms go as C/(k + a)², a = f·T: Σ_{k>K} ≈ C/(K + ½ + a), from the last
     // term on each side (measured 2e-5 in ln H at ±20 for the ideal valve, 2e-2 without).
-    let w_s = std::f64::consts::TAU / dt_s;
     let (a, k) = (f_hz * dt_s, images as f64);
-    let at = |k: f64| h(Complex::new(0.0, std::f64::consts::TAU * f_hz + k * w_s));
+    let at = |k: f64| h(image(dt_s, f_hz, k));
     sum + at(k) * ((k + a).powi(2) / (k + 0.5 + a)) + at(-k) * ((k - a).powi(2) / (k + 0.5 - a))
 }
 
@@ -144,10 +143,12 @@ fn sampled(
     images: i32,
     h: impl Fn(Complex<f64>) -> Complex<f64>,
 ) -> Complex<f64> {
-    let w_s = std::f64::consts::TAU / dt_s;
-    (-images..=images)
-        .map(|k| h(Complex::new(0.0, std::f64::consts::TAU * f_hz + k as f64 * w_s)))
-        .sum()
+    (-images..=images).map(|k| h(image(dt_s, f_hz, k as f64))).sum()
+}
+
+/// The k-th image of `f_hz` as a point of the imaginary axis: s = i(ω + k ω_s).
+fn image(dt_s: f64, f_hz: f64, k: f64) -> Complex<f64> {
+    Complex::new(0.0, std::f64::consts::TAU * f_hz + k * (std::f64::consts::TAU / dt_s))
 }
 
 /// The continuous response of the position to the held, delayed command at `s`.
@@ -171,18 +172,22 @@ fn held_position(
 /// that is not the load pressure's (friction) moves it, `−(C_tl + s V_t/4β_e)/(A_p² s + (C_tl +
 /// s V_t/4β_e)(m s² + b s + K))`.
 pub fn force_response(p: &PlantParams, f_hz: f64) -> Complex<f64> {
+    let (s, c, force) = chamber_and_piston(p, f_hz);
+    -c / (s * p.ap_m2 * p.ap_m2 + c * force)
+}
+
+/// At s = i2πf: s, the chambers' admittance `C_tl + s V_t/4β_e` and the piston's impedance
+/// `m s² + b s + K`, as the force responses use them.
+fn chamber_and_piston(p: &PlantParams, f_hz: f64) -> (Complex<f64>, Complex<f64>, Complex<f64>) {
     let s = Complex::new(0.0, std::f64::consts::TAU * f_hz);
     let c = s * (p.vt_m3 / (4.0 * p.beta_e_pa)) + p.ctl_m3ps_pa;
-    let force = s * s * p.m_kg + s * p.b_nspm + p.k_npm;
-    -c / (s * p.ap_m2 * p.ap_m2 + c * force)
+    (s, c, s * s * p.m_kg + s * p.b_nspm + p.k_npm)
 }
 
 /// ... and force on the piston → load pressure (Pa/N): `s A_p/(A_p² s + (C_tl + s V_t/4β_e)(m s² +
 /// b s + K))`, the chambers' share of a friction force.
 pub fn force_pressure_response(p: &PlantParams, f_hz: f64) -> Complex<f64> {
-    let s = Complex::new(0.0, std::f64::consts::TAU * f_hz);
-    let c = s * (p.vt_m3 / (4.0 * p.beta_e_pa)) + p.ctl_m3ps_pa;
-    let force = s * s * p.m_kg + s * p.b_nspm + p.k_npm;
+    let (s, c, force) = chamber_and_piston(p, f_hz);
     s * p.ap_m2 / (s * p.ap_m2 * p.ap_m2 + c * force)
 }
 

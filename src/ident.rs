@@ -605,13 +605,12 @@ pub fn fit_bulk_modulus(
     // between grid steps (130, 160 Hz, ...) β_e compensated the valve (measured: a 150 Hz valve
     // read as 160 Hz with β_e 0.30 GPa for 1.05). The valve enters as its time constant 1/ω_v,
     // 0 = ideal, so the search passes through the ideal valve.
-    // `known`: the delay fixed where the bus fixes it (the estimate); the spread below keeps
-    // it free.
+    // The delay is fixed where the bus fixes it (`opts.delay_samples`), here and in the spread.
     // y = [ln β_e, 1/ω_v (ms), ζ_v, delay, ln(C_tl/C_tl of the time-domain fit)]: the
     // leakage is free here too (a nuisance), its pressure pole seen directly in the pressure's
     // response (measured: the time-domain fit's C_tl 2.3 % low moved a 7.6 kg cylinder's β_e
     // −46 %, its valve +36 %).
-    let at_delay = |y: &[f64; 5], known: Option<f64>| -> (PlantParams, f64) {
+    let at = |y: &[f64; 5]| -> (PlantParams, f64) {
         let tau_s = y[1].abs() * 1e-3;
         let m = PlantParams {
             beta_e_pa: y[0].exp().clamp(BETA_GRID_PA.0, BETA_GRID_PA.1),
@@ -621,9 +620,8 @@ pub fn fit_bulk_modulus(
             ctl_m3ps_pa: model.ctl_m3ps_pa * y[4].clamp(-LEAKAGE_RANGE, LEAKAGE_RANGE).exp(),
             ..*model
         };
-        (m, known.unwrap_or(y[3].clamp(0.0, MAX_DELAY as f64)))
+        (m, opts.delay_samples.unwrap_or(y[3].clamp(0.0, MAX_DELAY as f64)))
     };
-    let at = |y: &[f64; 5]| at_delay(y, opts.delay_samples);
     let cost_y = |y: &[f64; 5]| {
         let (m, d) = at(y);
         cost(&m, d)
@@ -660,7 +658,7 @@ pub fn fit_bulk_modulus(
         .filter(|b| (b / m.beta_e_pa).ln().abs() <= 4f64.ln())
         .map(|b| {
             let at_b = |z: &[f64; 4]| {
-                let (m, d) = at_delay(&[b.ln(), z[0], z[1], z[2], z[3]], opts.delay_samples);
+                let (m, d) = at(&[b.ln(), z[0], z[1], z[2], z[3]]);
                 cost(&m, d)
             };
             let best = refined
@@ -714,13 +712,14 @@ fn profile_interval(profile: &[(f64, f64)], threshold: f64) -> (f64, f64) {
 /// the linear model needs beside the plant's parameters to be compared with them (the
 /// frequency-domain fit's cost).
 #[derive(Clone, Debug)]
-pub struct ResponseFit {
+struct ResponseFit {
     /// Command → position at the experiment's frequencies.
     measured: Vec<crate::freqresp::ResponsePoint>,
     /// Command → load pressure at those above the cut-off.
     measured_p: Vec<crate::freqresp::ResponsePoint>,
-    /// The Coulomb friction's force per command at each frequency of `measured`.
-    friction_per_command: Vec<Complex<f64>>,
+    /// The Coulomb friction's force per command at each point of `measured`, `measured_p`.
+    friction_x: Vec<Complex<f64>>,
+    friction_p: Vec<Complex<f64>>,
     /// Each point's weight in the cost (1/variance of ln H).
     weight_x: Vec<f64>,
     weight_p: Vec<f64>,
@@ -732,7 +731,7 @@ pub struct ResponseFit {
 }
 
 impl ResponseFit {
-    pub fn new(r: &Record, model: &PlantParams, flow_gain: f64, opts: &IdentOptions) -> Self {
+    fn new(r: &Record, model: &PlantParams, flow_gain: f64, opts: &IdentOptions) -> Self {
         let freqs: Vec<f64> =
             opts.excitation_hz.iter().copied().filter(|f| *f < 0.45 / r.dt_s).collect();
         let measured = crate::freqresp::measured_response(r, &freqs);
@@ -742,7 +741,7 @@ impl ResponseFit {
         let measured_p = crate::freqresp::response_to_command(r, &r.p_l_pa, &high);
         // The Coulomb friction the time-domain fit found, as the force it puts on the piston
         // per command at each frequency (measured): the linear model then sees it as an input.
-        let friction_per_command: Vec<Complex<f64>> = if model.coulomb_n > 0.0 {
+        let by_f = if model.coulomb_n > 0.0 {
             let mut friction = vec![0.0; r.x_m.len()];
             for g in r.stretches().into_iter().filter(|g| g.len() > 2) {
                 let shape = coulomb_shape(&sign_velocity(&r.x_m[g.clone()], r.dt_s), opts);
@@ -750,16 +749,18 @@ impl ResponseFit {
                     *f = model.coulomb_n * c;
                 }
             }
-            let by_f = crate::freqresp::response_to_command(r, &friction, &freqs);
-            measured
-                .iter()
+            crate::freqresp::response_to_command(r, &friction, &freqs)
+        } else {
+            Vec::new()
+        };
+        let at = |pts: &[crate::freqresp::ResponsePoint]| -> Vec<Complex<f64>> {
+            pts.iter()
                 .map(|pt| {
                     by_f.iter().find(|q| q.f_hz == pt.f_hz).map_or(Complex::default(), |q| q.h)
                 })
                 .collect()
-        } else {
-            vec![Complex::default(); measured.len()]
         };
+        let (friction_x, friction_p) = (at(&measured), at(&measured_p));
         // The flow gain at the run's pressures, k_q · mean √(p_s − p_r − sgn(u) p_L), and the
         // valve's flow-pressure coefficient ∂Q_L/∂p_L = k_q |u| / (2 √(p_s − p_r − sgn(u) p_L))
         // averaged over the run: the open valve damps the hydraulic resonance like a leak
@@ -774,7 +775,8 @@ impl ResponseFit {
         let mut fit = Self {
             measured,
             measured_p,
-            friction_per_command,
+            friction_x,
+            friction_p,
             weight_x: Vec::new(),
             weight_p: Vec::new(),
             kqv: flow_gain * root,
@@ -792,7 +794,7 @@ impl ResponseFit {
     /// model with it, its pressure within 5 %), and [`RESPONSE_FLOOR`] for the linearisation.
     fn weigh(&mut self, r: &Record, model: &PlantParams, freqs: &[f64], high: &[f64]) {
         use crate::freqresp::{force_pressure_response, force_response, response_to_command};
-        let m = PlantParams { ctl_m3ps_pa: model.ctl_m3ps_pa + self.kc, ..*model };
+        let m = self.with_valve_leak(model);
         let parts: Vec<Record> = (0..RESPONSE_SEGMENTS)
             .map(|i| {
                 r.slice(
@@ -827,44 +829,32 @@ impl ResponseFit {
         let weight = |var: f64, share: f64| {
             1.0 / (var + (FRICTION_INPUT_ERROR * share).powi(2) + RESPONSE_FLOOR.powi(2))
         };
-        self.weight_x = self
-            .measured
-            .iter()
-            .zip(&sx)
-            .map(|(pt, v)| {
-                let share =
-                    (self.friction(pt.f_hz) * force_response(&m, pt.f_hz)).norm() / pt.h.norm();
-                weight(*v, share)
-            })
-            .collect();
-        self.weight_p = self
-            .measured_p
-            .iter()
-            .zip(&sp)
-            .map(|(pt, v)| {
-                let share = (self.friction(pt.f_hz) * force_pressure_response(&m, pt.f_hz)).norm()
-                    / pt.h.norm();
-                weight(*v, share)
-            })
-            .collect();
+        let weights = |pts: &[crate::freqresp::ResponsePoint],
+                       var: &[f64],
+                       friction: &[Complex<f64>],
+                       response: fn(&PlantParams, f64) -> Complex<f64>| {
+            pts.iter()
+                .zip(var)
+                .zip(friction)
+                .map(|((pt, v), fu)| weight(*v, (fu * response(&m, pt.f_hz)).norm() / pt.h.norm()))
+                .collect()
+        };
+        self.weight_x = weights(&self.measured, &sx, &self.friction_x, force_response);
+        self.weight_p = weights(&self.measured_p, &sp, &self.friction_p, force_pressure_response);
     }
 
-    /// The friction force per command at `f_hz` (0 where none was measured).
-    fn friction(&self, f_hz: f64) -> Complex<f64> {
-        self.measured
-            .iter()
-            .zip(&self.friction_per_command)
-            .find(|(pt, _)| pt.f_hz == f_hz)
-            .map_or(Complex::default(), |(_, fu)| *fu)
+    /// `m` with the valve's flow-pressure coefficient added to its leakage: the linearisation's.
+    fn with_valve_leak(&self, m: &PlantParams) -> PlantParams {
+        PlantParams { ctl_m3ps_pa: m.ctl_m3ps_pa + self.kc, ..*m }
     }
 
     /// How many points (position and pressure) the cost sums.
-    pub fn points(&self) -> usize {
+    fn points(&self) -> usize {
         self.measured.len() + self.measured_p.len()
     }
 
     /// Σ |ln(H_measured/H_model)|² over the measured points for plant `m` and `delay` samples.
-    pub fn cost(&self, m: &PlantParams, delay: f64) -> f64 {
+    fn cost(&self, m: &PlantParams, delay: f64) -> f64 {
         let (x, p) = self.model(m, delay);
         let ln = |meas: &[crate::freqresp::ResponsePoint], model: Vec<Complex<f64>>, w: &[f64]| {
             meas.iter()
@@ -877,22 +867,16 @@ impl ResponseFit {
     }
 
     /// RMS of |ln(H_measured/H_model)| over the points (unweighted).
-    pub fn misfit(&self, m: &PlantParams, delay: f64) -> f64 {
-        let r = self.residuals(m, delay);
-        (r.iter().map(|e| e.2.norm_sqr()).sum::<f64>() / r.len().max(1) as f64).sqrt()
-    }
-
-    /// ln(H_measured/H_model) at each point: (Hz, position or pressure, residual).
-    pub fn residuals(&self, m: &PlantParams, delay: f64) -> Vec<(f64, &'static str, Complex<f64>)> {
+    fn misfit(&self, m: &PlantParams, delay: f64) -> f64 {
         let (x, p) = self.model(m, delay);
-        let x = self.measured.iter().zip(x).map(|(pt, h)| (pt.f_hz, "x", (pt.h / h).ln()));
-        let p = self.measured_p.iter().zip(p).map(|(pt, h)| (pt.f_hz, "p", (pt.h / h).ln()));
-        x.chain(p).collect()
+        let pts = self.measured.iter().zip(x).chain(self.measured_p.iter().zip(p));
+        let e: Vec<f64> = pts.map(|(pt, h)| (pt.h / h).ln().norm_sqr()).collect();
+        (e.iter().sum::<f64>() / e.len().max(1) as f64).sqrt()
     }
 
     /// RMS of ln(H_b/H_a) over the points above the cut-off (both outputs): how much the
     /// measured responses can tell plant `b` from plant `a`.
-    pub fn difference(&self, a: &PlantParams, b: &PlantParams, delay: f64, cutoff_hz: f64) -> f64 {
+    fn difference(&self, a: &PlantParams, b: &PlantParams, delay: f64, cutoff_hz: f64) -> f64 {
         let ((xa, pa), (xb, pb)) = (self.model(a, delay), self.model(b, delay));
         let high = |pt: &&crate::freqresp::ResponsePoint| pt.f_hz > cutoff_hz;
         let x = self.measured.iter().zip(xa.iter().zip(&xb)).filter(|(pt, _)| high(pt));
@@ -905,15 +889,14 @@ impl ResponseFit {
     fn model(&self, m: &PlantParams, delay: f64) -> (Vec<Complex<f64>>, Vec<Complex<f64>>) {
         use crate::freqresp::{force_pressure_response, force_response};
         use crate::freqresp::{linear_response, pressure_response};
-        let m = &PlantParams { ctl_m3ps_pa: m.ctl_m3ps_pa + self.kc, ..*m };
-        let fu = |f_hz: f64| self.friction(f_hz);
-        let x = self.measured.iter().map(|pt| {
+        let m = &self.with_valve_leak(m);
+        let x = self.measured.iter().zip(&self.friction_x).map(|(pt, fu)| {
             linear_response(m, self.kqv, delay, self.dt_s, pt.f_hz)
-                + force_response(m, pt.f_hz) * fu(pt.f_hz)
+                + force_response(m, pt.f_hz) * fu
         });
-        let p = self.measured_p.iter().map(|pt| {
+        let p = self.measured_p.iter().zip(&self.friction_p).map(|(pt, fu)| {
             pressure_response(m, self.kqv, delay, self.dt_s, pt.f_hz)
-                + force_pressure_response(m, pt.f_hz) * fu(pt.f_hz)
+                + force_pressure_response(m, pt.f_hz) * fu
         });
         (x.collect(), p.collect())
     }
