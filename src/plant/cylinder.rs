@@ -318,15 +318,30 @@ impl Cylinder {
         moved
     }
 
-    /// An estimate of |λ|max of the piston's Jacobian, from above for the cases measured
-    /// (docs/control.md, "Plant integration"): the pressure rows' Gershgorin radius (orifice
-    /// slopes, leakage, relief, knee and the leakage coupling of the two chambers), the mechanical
-    /// damping rate, and the frequency of the oil-mass and stop-mass oscillators.
+    /// The rate (s⁻¹) that sets the explicit step's stability limit h ≤ 3/rate: an estimate of
+    /// |λ|max of the piston's Jacobian, raised where the eigenvalues lie near the imaginary axis
+    /// (Dormand–Prince reaches 3.3 along the negative real axis but only 2.6 at a damping ratio
+    /// of 0.1). Checked against the true eigenvalues along trajectories of the envelope's
+    /// cylinders (`tests::the_explicit_step_is_stable_where_it_is_taken`; docs/control.md, "Plant
+    /// integration"). Terms: the pressure block's largest eigenvalue s (orifice slopes, leakage,
+    /// relief, knee), the oil-mass and stop-mass oscillator ω, the mechanical damping; the
+    /// oscillator's eigenvalues are −s/2 ± √(s²/4 − ω²), within s when overdamped and of
+    /// modulus ω with damping ratio ζ = s/(2ω) when not.
     #[inline]
     pub fn piston_stiffness(j: &[[f64; 4]; 4]) -> f64 {
-        let pressures = (j[2][2].abs() + j[2][3].abs()).max(j[3][3].abs() + j[3][2].abs());
+        let (s, omega) = Self::piston_rates(j);
+        // Below ζ = 0.5 the step is shortened by up to 1.5× as the poles near the axis.
+        let light = (0.5 - 0.5 * s / omega.max(f64::MIN_POSITIVE)).max(0.0);
+        s.max(omega * (1.0 + light)) + j[1][1].abs()
+    }
+
+    /// The pressure block's largest eigenvalue modulus s and the oscillator's ω (s⁻¹).
+    #[inline]
+    pub(crate) fn piston_rates(j: &[[f64; 4]; 4]) -> (f64, f64) {
+        let (a, b, c, d) = (j[2][2], j[2][3], j[3][2], j[3][3]);
+        let s = 0.5 * (a + d).abs() + (0.25 * (a - d) * (a - d) + (b * c).abs()).sqrt();
         let omega2 = (j[1][2] * j[2][1]).abs() + (j[1][3] * j[3][1]).abs() + j[1][0].abs();
-        pressures + j[1][1].abs() + omega2.sqrt()
+        (s, omega2.sqrt())
     }
 }
 

@@ -2,6 +2,7 @@ use super::cylinder::Cylinder;
 use super::stepper::System;
 use super::*;
 use crate::params::{Uncertainty, BAR};
+use std::f64::consts::TAU;
 
 fn nominal(x0: State) -> Plant {
     Plant::new(PlantParams::nominal(), Load::None, x0)
@@ -258,4 +259,98 @@ fn large_signals_converge_to_a_reference() {
         "{pl} vs {}",
         reference.load_pressure_pa()
     );
+}
+
+/// |R(z)| of the Dormand–Prince 5(4) step (its fifth-order solution) on y' = λy, z = hλ.
+fn dopri_growth(z: nalgebra::Complex<f64>) -> f64 {
+    let mut r = nalgebra::Complex::new(1.0 / 600.0, 0.0);
+    for c in [1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+        r = r * z + c;
+    }
+    r.norm()
+}
+
+/// The largest growth per step of the explicit step at its stability limit h = 3/stiffness over
+/// the Jacobian's decaying eigenvalues with damping ratio ≥ `min_zeta` (the nearly undamped ones
+/// are stable for no explicit step; the error control alone governs there).
+fn explicit_growth_at_limit<const N: usize>(
+    jac: &[[f64; N]; N],
+    stiffness: f64,
+    min_zeta: f64,
+) -> f64 {
+    let m = nalgebra::DMatrix::from_fn(N, N, |i, j| jac[i][j]);
+    let h = crate::plant::stepper::EXPLICIT_STABILITY / stiffness;
+    m.complex_eigenvalues()
+        .iter()
+        .filter(|l| l.re < -min_zeta * l.norm())
+        .map(|l| dopri_growth(l * h))
+        .fold(0.0, f64::max)
+}
+
+/// Cylinders across the campaign's envelope, ideal and lagging valves, with friction.
+fn envelope_plants() -> Vec<PlantParams> {
+    let n = PlantParams::nominal();
+    let u = n.with_uncertainty(&Uncertainty::paper());
+    let with =
+        |m_kg: f64, leak: f64, ps_bar: f64, valve: Option<f64>, coulomb_n: f64| PlantParams {
+            m_kg,
+            ctl_m3ps_pa: n.ctl_m3ps_pa * leak,
+            ps_pa: ps_bar * BAR,
+            valve_natural_hz: valve,
+            coulomb_n,
+            ..n
+        };
+    vec![
+        n,
+        u,
+        with(60.0, 0.01, 70.0, Some(80.0), 20.0),
+        with(1.7, 0.01, 210.0, None, 0.0),
+        with(1.7, 1.0, 210.0, Some(400.0), 50.0),
+        with(20.0, 0.1, 150.0, Some(250.0), 0.0),
+        with(5.0, 0.03, 100.0, None, 30.0),
+    ]
+}
+
+#[test]
+fn the_explicit_step_is_stable_where_it_is_taken() {
+    // Along small and large signals (a slow sine of 1 % of the valve, then ±50 % every 50 ms into
+    // the stops), the step the stiffness estimate allows keeps every decaying mode with damping
+    // ratio ≥ 0.02 inside Dormand–Prince's stability region. A plain |λ| bound (ω alone for the
+    // oscillator) does not: checked below on the same states.
+    let (mut worst, mut worst_plain) = (0.0f64, 0.0f64);
+    for params in envelope_plants() {
+        let cyl = Cylinder::of(&params);
+        let load = Load::Sine { amplitude_n: 0.3 * params.ap_m2 * params.ps_pa, frequency_hz: 1.0 };
+        let mut p = Plant::new(params, load.clone(), State::new(0.02, 0.0, 0.0));
+        for k in 0..400u32 {
+            let u = if k < 200 {
+                0.01 * params.u_max_v() * (TAU * 5.0 * k as f64 * 1e-3).sin()
+            } else if (k / 50) % 2 == 0 {
+                0.5 * params.u_max_v()
+            } else {
+                -0.5 * params.u_max_v()
+            };
+            p.step(u, 1e-3);
+            let seg = load.segment(p.t_s, 1e-3);
+            let (mut f, mut jac) = ([0.0; 6], [[0.0; 6]; 6]);
+            let sys =
+                cylinder::LaggingValve { cyl: &cyl, load: seg, xv_demand_m: params.ksv_mpv * u };
+            if params.valve_natural_hz.is_some() {
+                sys.eval(0.0, &p.y, &mut f, Some(&mut jac));
+                worst = worst.max(explicit_growth_at_limit(&jac, sys.stiffness(&jac), 0.02));
+            } else {
+                let y4 = [p.y[0], p.y[1], p.y[2], p.y[3]];
+                let sys = cylinder::IdealValve { cyl: &cyl, load: seg, xv_m: p.y[4] };
+                let (mut f, mut j4) = ([0.0; 4], [[0.0; 4]; 4]);
+                sys.eval(0.0, &y4, &mut f, Some(&mut j4));
+                worst = worst.max(explicit_growth_at_limit(&j4, sys.stiffness(&j4), 0.02));
+                // The same states with the oscillator's modulus alone.
+                let (s, omega) = Cylinder::piston_rates(&j4);
+                let plain = s.max(omega) + j4[1][1].abs();
+                worst_plain = worst_plain.max(explicit_growth_at_limit(&j4, plain, 0.02));
+            }
+        }
+    }
+    assert!(worst <= 1.0 + 1e-9, "growth {worst} per step at the estimated limit");
+    assert!(worst_plain > 1.0 + 1e-6, "the plain bound was expected to miss ({worst_plain})");
 }
