@@ -3,6 +3,7 @@
 //!
 //! Everything here is off the hot path: it allocates freely.
 
+use crate::control::design::DesignMode;
 use crate::control::{ControllerKind, PpcGains};
 use crate::scenario::{PaperDemand, PaperPlant, Scenario, ScenarioError};
 use crate::sim::{Metrics, TraceRow, STEADY_WINDOW_S};
@@ -18,6 +19,9 @@ pub enum GainSet {
     Sampled,
     /// `PpcGains::PAPER`: the paper's continuous-time gains (k2 = 1200, k3 = 6000, γ = 1).
     Paper,
+    /// `design = "auto"`: gains and estimator tuning designed from the nominal model
+    /// (src/control/design.rs), as a rig's commissioning would; the PI cases are unchanged.
+    Auto,
 }
 
 impl GainSet {
@@ -25,12 +29,19 @@ impl GainSet {
         match self {
             GainSet::Sampled => "sampled",
             GainSet::Paper => "paper",
+            GainSet::Auto => "auto",
         }
     }
-    pub fn gains(self) -> PpcGains {
+
+    /// Set this gain set into a paper case's scenario.
+    fn apply(self, s: &mut Scenario) {
         match self {
-            GainSet::Sampled => PpcGains::SAMPLED_1KHZ,
-            GainSet::Paper => PpcGains::PAPER,
+            GainSet::Sampled => s.controller.ppc = PpcGains::SAMPLED_1KHZ,
+            GainSet::Paper => s.controller.ppc = PpcGains::PAPER,
+            GainSet::Auto if s.controller.kind == ControllerKind::Ppc => {
+                s.controller.design = DesignMode::Auto
+            }
+            GainSet::Auto => {}
         }
     }
 }
@@ -93,7 +104,7 @@ impl PaperCase {
     /// The scenario: `Scenario::paper` with the chosen PPC gains and duration.
     pub fn scenario(&self, gains: GainSet, duration_s: f64) -> Scenario {
         let mut s = Scenario::paper(self.controller, self.demand, self.plant);
-        s.controller.ppc = gains.gains();
+        gains.apply(&mut s);
         s.duration_s = duration_s;
         s
     }

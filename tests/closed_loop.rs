@@ -3,6 +3,7 @@
 
 use ehsd::control::{ControllerKind, PpcGains};
 use ehsd::reference::{ReferenceSpec, Waveform};
+use ehsd::report::{GainSet, PaperCase};
 use ehsd::scenario::{PaperDemand, PaperPlant, Scenario};
 use ehsd::sim::Metrics;
 
@@ -59,6 +60,39 @@ fn paper_cases_at_1khz() {
             }
             if ppc.steady_max_error_m >= pi.steady_max_error_m {
                 failures.push(format!("{case}: PPC does not beat PI"));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
+#[test]
+fn designed_gains_track_the_papers_uncertain_plant_to_0_02_mm() {
+    // The stretch target for the paper's uncertain case: designed from the nominal model
+    // (`design = "auto"`, what `ehs-sim paper --gains auto` runs), the 1 Hz load's residue is
+    // under 0.02 mm on both demands (the fixed 1 kHz gains leave 0.07 mm), and the nominal
+    // plant does no worse than with those gains.
+    let mut failures = Vec::new();
+    for demand in DEMANDS {
+        for plant in PLANTS {
+            let fixed = run(&PaperCase { controller: ControllerKind::Ppc, demand, plant }
+                .scenario(GainSet::Sampled, 20.0));
+            let auto = run(&PaperCase { controller: ControllerKind::Ppc, demand, plant }
+                .scenario(GainSet::Auto, 20.0));
+            let case = format!("{}/{}", demand.as_str(), plant.as_str());
+            let (e, e_fixed) = (auto.steady_max_error_m, fixed.steady_max_error_m);
+            let limit = match plant {
+                PaperPlant::Nominal => e_fixed,
+                PaperPlant::Uncertain => 0.02e-3,
+            };
+            if e > limit || auto.envelope_violations != 0 {
+                failures.push(format!(
+                    "{case}: designed {:.4} mm ({} violations), fixed {:.4} mm, limit {:.4} mm",
+                    e * 1e3,
+                    auto.envelope_violations,
+                    e_fixed * 1e3,
+                    limit * 1e3
+                ));
             }
         }
     }

@@ -106,14 +106,21 @@ fn paper_gains_option_selects_the_continuous_time_gains() {
             .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
             .filter(|j| j["controller"] == "ppc")
             .map(|j| {
-                assert!(j["gains"] == "paper" || j["gains"] == "sampled");
+                assert!(["paper", "sampled", "auto"].iter().any(|g| j["gains"] == *g));
                 j["rms_error_m"].as_f64()
             })
             .collect()
     };
+    let auto = ehs_sim(&["paper", "--json", "--duration", "2", "--gains", "auto"]);
+    assert!(auto.status.success(), "{}", stderr(&auto));
+    assert!(stdout(&auto)
+        .lines()
+        .filter(|l| l.contains("\"ppc\""))
+        .all(|l| l.contains("\"auto\"")));
     let (p, s) = (ppc_err(&o), ppc_err(&sampled));
     assert_eq!(p.len(), 4);
     assert_ne!(p, s, "--gains paper ran the same gains as the default");
+    assert_ne!(ppc_err(&auto), s, "--gains auto ran the same gains as the default");
     let bad = ehs_sim(&["paper", "--gains", "fast"]);
     assert_eq!(bad.status.code(), Some(2));
     assert!(stderr(&bad).contains("sampled"), "{}", stderr(&bad));
@@ -265,7 +272,9 @@ fn help_explains_each_subcommand() {
     let h = stdout(&o);
     assert!(h.contains("paper") && h.contains("run"), "{h}");
     let h = stdout(&ehs_sim(&["paper", "--help"]));
-    for opt in ["--duration", "--gains", "--plot-dir", "--json", "sampled", "paper", "Section 4"] {
+    for opt in
+        ["--duration", "--gains", "--plot-dir", "--json", "sampled", "paper", "auto", "Section 4"]
+    {
         assert!(h.contains(opt), "paper --help lacks {opt}: {h}");
     }
     let h = stdout(&ehs_sim(&["run", "--help"]));

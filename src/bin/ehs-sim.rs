@@ -102,7 +102,8 @@ struct PaperArgs {
     duration: f64,
     /// PPC gain set: "sampled" = this project's 1 kHz redesign (PpcGains::SAMPLED_1KHZ),
     /// "paper" = the paper's continuous-time gains (k1=100, k2=1200, k3=6000), which are not
-    /// stable in the 1 kHz loop with a one-sample measurement delay.
+    /// stable in the 1 kHz loop with a one-sample measurement delay, "auto" = designed from the
+    /// nominal model as `design = "auto"` does (PPC cases only).
     #[arg(long, value_enum, default_value_t = Gains::Sampled)]
     gains: Gains,
     /// Write one PNG per case into DIR (figNN-<controller>-<demand>-<plant>.png, the
@@ -145,6 +146,7 @@ struct RunArgs {
 enum Gains {
     Sampled,
     Paper,
+    Auto,
 }
 
 impl From<Gains> for GainSet {
@@ -152,6 +154,7 @@ impl From<Gains> for GainSet {
         match g {
             Gains::Sampled => GainSet::Sampled,
             Gains::Paper => GainSet::Paper,
+            Gains::Auto => GainSet::Auto,
         }
     }
 }
