@@ -40,7 +40,7 @@ fn run(
     load: &LoadSpec,
     e0: f64,
     mode: DesignMode,
-) -> (Vec<String>, u64) {
+) -> (Vec<String>, u64, bool) {
     let mut s = Scenario {
         name: format!("{name} {mode:?} e0 {:+.0} mm", e0 * 1e3),
         duration_s: 8.0,
@@ -53,6 +53,12 @@ fn run(
     s.controller.design = mode;
     s.sensors.position_noise_m = 0.2e-6;
     s.sensors.pressure_noise_pa = 2e3;
+    // Fixed gains the daemon refuses for this model (the sampled loop's margin check at config
+    // load and `set-gains`): they may limit-cycle into an end stop (the 80 Hz valve does, at
+    // about ±40 mm, also against a 2 µs reference), but must still never push away at the rail.
+    let resolved = s.resolved().unwrap();
+    let refused = mode == DesignMode::Fixed
+        && resolved.spec.check_ppc_margin(&plant, &resolved.estimator, s.timing.dt_s).is_err();
     let u_max = plant.u_max_v();
     let (mut away, mut first_away, mut rail) = (0u64, None, 0u64);
     let m = s
@@ -75,12 +81,12 @@ fn run(
             e * 1e3
         ));
     }
-    if m.diverged {
+    if m.diverged && !refused {
         bad.push(format!("{}: diverged (end stop) at {:.3} s", s.name, m.duration_s));
     }
     if std::env::var_os("SWEEP_PRINT").is_some() {
         eprintln!(
-            "{:34} steady {:.4} mm  rail {rail} rail-away {away}  sat {:.3}  viol {}  div {}",
+            "{:34} steady {:.4} mm  rail {rail} rail-away {away}  sat {:.3}  viol {}  div {}  refused {refused}",
             s.name,
             m.steady_max_error_m * 1e3,
             m.saturated_fraction,
@@ -88,7 +94,7 @@ fn run(
             m.diverged
         );
     }
-    (bad, rail)
+    (bad, rail, refused)
 }
 
 #[test]
@@ -101,7 +107,7 @@ fn the_command_points_toward_the_demand_for_every_cylinder_and_start_error() {
             })
         })
         .collect();
-    let runs: Vec<(Vec<String>, u64)> = std::thread::scope(|s| {
+    let runs: Vec<(Vec<String>, u64, bool)> = std::thread::scope(|s| {
         let (a, b) = cases.split_at(cases.len() / 2);
         let h: Vec<_> = [a, b]
             .map(|half| {
@@ -114,6 +120,13 @@ fn the_command_points_toward_the_demand_for_every_cylinder_and_start_error() {
         h.into_iter().flat_map(|h| h.join().unwrap()).collect()
     });
     let rail: u64 = runs.iter().map(|r| r.1).sum();
+    // Only the cylinders the fixed gains were not made for are exempt from the end stops.
+    let exempt: Vec<&str> =
+        cases.iter().zip(&runs).filter(|(_, r)| r.2).map(|((n, ..), _)| *n).collect();
+    assert!(
+        exempt.iter().all(|n| ["mass x10", "tight seals", "valve 80 Hz"].contains(n)),
+        "fixed gains refused on {exempt:?}"
+    );
     let failures: Vec<String> = runs.into_iter().flat_map(|r| r.0).collect();
     assert!(failures.is_empty(), "{}", failures.join("\n"));
     // The sweep must reach the rail, or it says nothing about the rail.
