@@ -12,7 +12,7 @@ use std::fmt::Write as _;
 use std::io::Write;
 
 /// Which PPC gain set the paper cases run with.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum GainSet {
     /// `PpcGains::SAMPLED_1KHZ`: this project's redesign for the 1 kHz, one-sample-late loop.
     #[default]

@@ -56,9 +56,10 @@ fn run(
     // Fixed gains the daemon refuses for this model (the sampled loop's margin check at config
     // load and `set-gains`): they may limit-cycle into an end stop (the 80 Hz valve does, at
     // about ±40 mm, also against a 2 µs reference), but must still never push away at the rail.
-    let resolved = s.resolved().unwrap();
-    let refused = mode == DesignMode::Fixed
-        && resolved.spec.check_ppc_margin(&plant, &resolved.estimator, s.timing.dt_s).is_err();
+    let refused = mode == DesignMode::Fixed && {
+        let r = s.resolved().unwrap();
+        r.spec.check_ppc_margin(&plant, &r.estimator, s.timing.dt_s).is_err()
+    };
     let u_max = plant.u_max_v();
     let (mut away, mut first_away, mut rail) = (0u64, None, 0u64);
     let m = s

@@ -4,7 +4,7 @@
 //! scenario file. Exit codes: 0 ok, 1 run/output failure, 2 bad command line or scenario file.
 
 use anyhow::Context;
-use clap::{Args, Parser, Subcommand, ValueEnum};
+use clap::{Args, Parser, Subcommand};
 use ehsd::cli::{self, Failure};
 use ehsd::estimator::EstimatorTuning;
 use ehsd::params::PlantParams;
@@ -100,12 +100,10 @@ struct PaperArgs {
     /// last 5 s (or the whole run if shorter).
     #[arg(long, value_name = "S", default_value_t = 20.0, value_parser = simulated_seconds)]
     duration: f64,
-    /// PPC gain set: "sampled" = this project's 1 kHz redesign (PpcGains::SAMPLED_1KHZ),
-    /// "paper" = the paper's continuous-time gains (k1=100, k2=1200, k3=6000), which are not
-    /// stable in the 1 kHz loop with a one-sample measurement delay, "auto" = designed from the
-    /// nominal model as `design = "auto"` does (PPC cases only).
-    #[arg(long, value_enum, default_value_t = Gains::Sampled)]
-    gains: Gains,
+    /// PPC gain set of the cases ("paper" is not stable in the 1 kHz loop with a one-sample
+    /// measurement delay).
+    #[arg(long, value_enum, default_value_t = GainSet::Sampled)]
+    gains: GainSet,
     /// Write one PNG per case into DIR (figNN-<controller>-<demand>-<plant>.png, the
     /// equivalents of the paper's Figures 3-10): position vs demand, error with the ±rho
     /// envelope, steady error (last 5 s) zoomed, valve command. Creates DIR if needed.
@@ -140,23 +138,6 @@ struct RunArgs {
     /// Print the metrics as one JSON object instead of text.
     #[arg(long)]
     json: bool,
-}
-
-#[derive(Clone, Copy, Debug, ValueEnum)]
-enum Gains {
-    Sampled,
-    Paper,
-    Auto,
-}
-
-impl From<Gains> for GainSet {
-    fn from(g: Gains) -> Self {
-        match g {
-            Gains::Sampled => GainSet::Sampled,
-            Gains::Paper => GainSet::Paper,
-            Gains::Auto => GainSet::Auto,
-        }
-    }
 }
 
 /// A simulated duration: positive and at most 1e5 s (a day of 1 kHz samples is already 86 M rows).
@@ -212,7 +193,7 @@ fn warn_if_unlabelled() {
 }
 
 fn paper(a: PaperArgs) -> Result<(), Failure> {
-    let gains = GainSet::from(a.gains);
+    let gains = a.gains;
     let cases = PaperCase::all();
     if let Some(dir) = &a.plot_dir {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;

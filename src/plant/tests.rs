@@ -332,10 +332,13 @@ fn the_explicit_step_is_stable_where_it_is_taken() {
             };
             p.step(u, 1e-3);
             let seg = load.segment(p.t_s, 1e-3);
-            let (mut f, mut jac) = ([0.0; 6], [[0.0; 6]; 6]);
-            let sys =
-                cylinder::LaggingValve { cyl: &cyl, load: seg, xv_demand_m: params.ksv_mpv * u };
             if params.valve_natural_hz.is_some() {
+                let sys = cylinder::LaggingValve {
+                    cyl: &cyl,
+                    load: seg,
+                    xv_demand_m: params.ksv_mpv * u,
+                };
+                let (mut f, mut jac) = ([0.0; 6], [[0.0; 6]; 6]);
                 sys.eval(0.0, &p.y, &mut f, Some(&mut jac));
                 worst = worst.max(explicit_growth_at_limit(&jac, sys.stiffness(&jac), 0.02));
             } else {
