@@ -604,18 +604,31 @@ impl LinearLoop {
 
     /// Largest closed-loop eigenvalue magnitude: < 1 is stable.
     pub fn spectral_radius(&self) -> f64 {
+        self.dominant_mode().map_or(f64::INFINITY, |(r, _)| r)
+    }
+
+    /// The eigenvalue of largest magnitude as (magnitude, frequency in Hz, 0 for a real one):
+    /// the mode that loses stability first, and so what limits a design (`None`: not finite,
+    /// or the eigenvalues did not converge).
+    pub fn dominant_mode(&self) -> Option<(f64, f64)> {
         if !self.j.iter().all(|v| v.is_finite()) {
-            return f64::INFINITY;
+            return None;
         }
         // nalgebra's `complex_eigenvalues` iterates without a bound, and its QR sweeps can fail
         // to deflate at machine epsilon (a design hung on campaign cylinder #46): bounded
         // sweeps, then a looser deflation, then "not proven".
         let n = self.j.nrows();
-        [f64::EPSILON, 1e-12]
+        let schur = [f64::EPSILON, 1e-12]
             .iter()
-            .find_map(|&eps| Schur::try_new(self.j.clone(), eps, SCHUR_SWEEPS_PER_STATE * n))
-            .map_or(f64::INFINITY, |s| {
-                s.complex_eigenvalues().iter().map(|l| l.norm()).fold(0.0, f64::max)
+            .find_map(|&eps| Schur::try_new(self.j.clone(), eps, SCHUR_SWEEPS_PER_STATE * n))?;
+        let hz = |l: &Complex<f64>| l.arg().abs() / (std::f64::consts::TAU * self.dt_s);
+        schur
+            .complex_eigenvalues()
+            .iter()
+            .map(|l| (l.norm(), hz(l)))
+            .fold(None, |best: Option<(f64, f64)>, m| match best {
+                Some(b) if b.0 >= m.0 => Some(b),
+                _ => Some(m),
             })
     }
 

@@ -56,6 +56,11 @@ pub struct DesignReport {
     /// Largest held load, as a fraction of A_p (p_s − p_r), at which the nominal loop is also
     /// proven stable (0: only at p_L = 0; see `LOADED_POINTS`).
     pub held_load_fraction: f64,
+    /// Frequency (Hz; 0: a real mode) of the mode that goes unstable first at that corner,
+    /// with the gains raised by [`MARGIN_BOX`] at rho_inf: what limits the design. Between
+    /// the hydraulic resonance and a slow servo valve, the valve's lag plus the sample's
+    /// (docs/control.md, "What limits the tail").
+    pub limiting_mode_hz: f64,
     /// The corner where the margin is smallest.
     pub worst_corner: Uncertainty,
     /// −3 dB bandwidth of the position loop, demand to position without the demand's
@@ -706,6 +711,9 @@ fn report(p: &Problem, k: &Knobs, fin: &Verdict, box_fraction: f64) -> DesignRep
     }
     let lw = LinearLoop::assemble(&p.corners[fin.worst].1, &law, &p.model);
     let (_, hf) = lw.response(1.0);
+    let kappa = if fin.worst == 0 { MARGIN_NOMINAL } else { MARGIN_BOX };
+    let raised = p.law(&estimator, k, rho_inf, kappa);
+    let limiting = LinearLoop::assemble(&p.corners[fin.worst].1, &raised, &p.model).dominant_mode();
     let c = 4.0 * p.model.beta_e_pa / p.model.vt_m3;
     DesignReport {
         rate_hz: 1.0 / p.dt_s,
@@ -718,6 +726,7 @@ fn report(p: &Problem, k: &Knobs, fin: &Verdict, box_fraction: f64) -> DesignRep
             0 => 0.0,
             n => LOADED_POINTS[n - 1] * (1.0 - p.template.valve_drop_floor_fraction),
         },
+        limiting_mode_hz: limiting.map_or(f64::NAN, |(_, hz)| hz),
         worst_corner: p.corners[fin.worst].0,
         position_bandwidth_hz: bw,
         load_compliance_1hz_m_per_n: hf.norm(),
@@ -864,5 +873,26 @@ mod tests {
         assert!(loaded_radius(&m, &d, d.gains, held) < 1.0);
         // The check bites: these gains, proven at p_L = 0, lose the heavier load.
         assert!(loaded_radius(&m, &d, d.gains, 0.76) >= 1.0);
+    }
+
+    #[test]
+    fn the_report_names_the_mode_that_limits_a_heavy_tight_cylinder_behind_a_slow_valve() {
+        // Campaign cylinder #86: 52 kg, 71 bar, C_tl x0.018, a 102 Hz valve, a 56 Hz resonance.
+        let n = PlantParams::nominal();
+        let m = PlantParams {
+            m_kg: 52.13,
+            ctl_m3ps_pa: n.ctl_m3ps_pa * 0.0183,
+            ps_pa: 71.04e5,
+            valve_natural_hz: Some(101.94),
+            ..n
+        };
+        let r = design(&m, 1e-3, &EstimatorTuning::default()).unwrap().report;
+        // The box margin binds, at the stiff-oil corner: the resonance is √1.5 higher there.
+        assert!(r.gain_margin_box < 1.6 && r.worst_corner.beta_e > 0.0, "{r:?}");
+        let resonance_hz = r.hydraulic_hz * (1.0 + r.worst_corner.beta_e).sqrt();
+        // The mode that goes first lies between that resonance and the valve: the valve's and
+        // the sample's lag, not the position loop, limit the gains.
+        let f = r.limiting_mode_hz;
+        assert!(f > resonance_hz && f < 101.94, "{f} Hz, resonance {resonance_hz} Hz: {r:?}");
     }
 }
