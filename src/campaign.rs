@@ -68,12 +68,14 @@ impl Cylinder {
     }
 
     /// The scenario of one paper demand: the drawn cylinder as model, the paper's uncertainty
-    /// on the true plant, the drawn load, sensor noise 0.2 µm / 2 kPa, gains designed.
-    pub fn scenario(&self, demand: PaperDemand, duration_s: f64) -> Scenario {
+    /// on the true plant, the drawn load, sensor noise 0.2 µm / 2 kPa, gains designed for a
+    /// loop of `rate_hz` (the measurement one sample late, as in the daemon).
+    pub fn scenario(&self, demand: PaperDemand, duration_s: f64, rate_hz: f64) -> Scenario {
         let model = self.model();
         let mut s = Scenario::paper(ControllerKind::Ppc, demand, PaperPlant::Uncertain);
         s.name = format!("campaign-{}-{}", self.index, demand.as_str());
         s.duration_s = duration_s;
+        s.timing.dt_s = 1.0 / rate_hz;
         s.plant = model;
         s.model = model;
         s.uncertainty = Uncertainty::paper();
@@ -130,8 +132,9 @@ impl Run {
     }
 }
 
-/// Draw `plants` cylinders from `seed` and run both demands of each on `threads` threads.
-pub fn run(plants: usize, seed: u64, duration_s: f64, threads: usize) -> Vec<Run> {
+/// Draw `plants` cylinders from `seed` and run both demands of each with a `rate_hz` loop on
+/// `threads` threads.
+pub fn run(plants: usize, seed: u64, duration_s: f64, rate_hz: f64, threads: usize) -> Vec<Run> {
     let mut rng = SmallRng::seed_from_u64(seed);
     let cylinders: Vec<Cylinder> = (0..plants).map(|i| Cylinder::draw(&mut rng, i)).collect();
     let next = AtomicUsize::new(0);
@@ -144,10 +147,10 @@ pub fn run(plants: usize, seed: u64, duration_s: f64, threads: usize) -> Vec<Run
                         let i = next.fetch_add(1, Ordering::Relaxed);
                         let Some(c) = cylinders.get(i) else { break };
                         // One design per cylinder: it depends on the model, not the demand.
-                        let designed = c.scenario(PaperDemand::Low, duration_s).resolved();
+                        let designed = c.scenario(PaperDemand::Low, duration_s, rate_hz).resolved();
                         for d in [PaperDemand::Low, PaperDemand::High] {
                             let r = designed.as_ref().map_err(String::clone).and_then(|r| {
-                                let s = c.scenario(d, duration_s);
+                                let s = c.scenario(d, duration_s, rate_hz);
                                 s.run_resolved(r, |_| {}).map_err(|e| e.to_string())
                             });
                             out.push(Run::of(c, d, r));
@@ -315,7 +318,7 @@ mod tests {
     #[test]
     fn a_written_scenario_reads_back_as_the_same_run() {
         let c = Cylinder::draw(&mut SmallRng::seed_from_u64(3), 0);
-        let s = c.scenario(PaperDemand::Low, 1.0);
+        let s = c.scenario(PaperDemand::Low, 1.0, 1000.0);
         let back: Scenario = toml::from_str(&scenario_toml(&s).unwrap()).unwrap();
         assert_eq!(back.resolved().unwrap(), s.resolved().unwrap());
         assert_eq!((back.plant, back.model, back.load), (s.plant, s.model, s.load));

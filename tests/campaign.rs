@@ -7,7 +7,7 @@ use ehsd::campaign::{self, Summary};
 
 #[test]
 fn six_drawn_cylinders_neither_diverge_nor_leave_the_envelope() {
-    let runs = campaign::run(6, 1, 20.0, 2);
+    let runs = campaign::run(6, 1, 20.0, 1000.0, 2);
     assert_eq!(runs.len(), 12);
     let s = Summary::of(&runs);
     let report = campaign::text(&runs, 12);
@@ -15,7 +15,7 @@ fn six_drawn_cylinders_neither_diverge_nor_leave_the_envelope() {
     assert_eq!(s.runs_with_envelope_violations, 0, "{report}");
     assert!(runs.iter().all(|r| r.error.is_none()), "{report}");
     // Each cylinder is drawn independently of the thread that runs it.
-    assert_eq!(campaign::run(2, 1, 1.0, 1), campaign::run(2, 1, 1.0, 2));
+    assert_eq!(campaign::run(2, 1, 1.0, 1000.0, 1), campaign::run(2, 1, 1.0, 1000.0, 2));
 }
 
 /// The corner where the paper's law failed (seed 1, 2026-12-17): tight seals behind a valve
@@ -41,13 +41,40 @@ fn tight_slow_valve_loaded_cylinders_track_inside_their_envelope() {
             friction_fraction,
         };
         let m = c
-            .scenario(ehsd::scenario::PaperDemand::High, 20.0)
+            .scenario(ehsd::scenario::PaperDemand::High, 20.0, 1000.0)
             .run(|_| {})
             .unwrap_or_else(|e| panic!("#{index}: {e}"));
         assert!(!m.diverged, "#{index}: {m:?}");
         assert_eq!(m.envelope_violations, 0, "#{index}: {m:?}");
         assert!(m.steady_max_error_m < 0.5e-3, "#{index}: {m:?}");
     }
+}
+
+/// Cylinder 161 of the 200-plant campaign (seed 1): 55.9 kg, C_tl × 0.012, 100 bar, a 222 Hz
+/// valve, its 54 Hz resonance lightly damped. At 1 kHz the box margin holds only a 0.9 Hz
+/// position loop, and the true plant's 16 % more flow gain leaves 0.96 mm on the high demand;
+/// a 2 kHz loop (`ehs-sim campaign --rate-hz 2000`, designed for it) tracks it to 0.09 mm.
+#[test]
+fn a_heavy_tight_cylinder_tracks_ten_times_better_with_a_2_khz_loop() {
+    let c = campaign::Cylinder {
+        index: 161,
+        m_kg: 55.912,
+        leakage_factor: 0.012_427,
+        ps_bar: 100.132,
+        valve_hz: Some(221.703),
+        load_fraction: 0.189_75,
+        friction_fraction: 0.010_086,
+    };
+    let run = |rate_hz: f64| {
+        let s = c.scenario(ehsd::scenario::PaperDemand::High, 20.0, rate_hz);
+        assert_eq!(s.timing.dt_s, 1.0 / rate_hz);
+        let m = s.run(|_| {}).unwrap();
+        assert!(!m.diverged && m.envelope_violations == 0, "{rate_hz} Hz: {m:?}");
+        m.steady_max_error_m
+    };
+    let (e1, e2) = (run(1000.0), run(2000.0));
+    assert!(e1 > 0.5e-3, "1 kHz: {e1} m");
+    assert!(e2 < 0.15e-3 && e2 < e1 / 5.0, "2 kHz: {e2} m, 1 kHz: {e1} m");
 }
 
 /// Cylinder 12 of the 200-plant campaign (seed 1): 2.6 kg, C_tl × 0.031, 195 bar, a 203 Hz
@@ -67,7 +94,7 @@ fn a_light_cylinder_does_not_limit_cycle_after_a_large_start() {
         friction_fraction: 0.008_232,
     };
     for demand in [ehsd::scenario::PaperDemand::Low, ehsd::scenario::PaperDemand::High] {
-        let m = c.scenario(demand, 20.0).run(|_| {}).unwrap();
+        let m = c.scenario(demand, 20.0, 1000.0).run(|_| {}).unwrap();
         assert!(!m.diverged, "{demand:?}: {m:?}");
         assert_eq!(m.envelope_violations, 0, "{demand:?}: {m:?}");
         assert!(m.rms_error_m < 1e-3, "{demand:?}: {m:?}");

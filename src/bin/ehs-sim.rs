@@ -65,6 +65,10 @@ struct CampaignArgs {
     /// Simulated time of each run (s); the steady error is the max |e| over the last 5 s.
     #[arg(long, value_name = "S", default_value_t = 20.0, value_parser = simulated_seconds)]
     duration: f64,
+    /// Loop rate the gains are designed for and the runs sampled at (Hz), the measurement one
+    /// sample late as in the daemon.
+    #[arg(long, value_name = "R", default_value_t = 1000.0, value_parser = rate_hz)]
+    rate_hz: f64,
     /// Print one JSON object {summary, runs} instead of the text report.
     #[arg(long)]
     json: bool,
@@ -364,7 +368,7 @@ fn campaign(a: CampaignArgs) -> Result<(), Failure> {
         .threads
         .map(usize::from)
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()));
-    let runs = ehsd::campaign::run(a.plants as usize, a.seed, a.duration, threads);
+    let runs = ehsd::campaign::run(a.plants as usize, a.seed, a.duration, a.rate_hz, threads);
     if let Some(dir) = &a.write_worst {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
         for r in ehsd::campaign::worst(&runs, a.worst) {
@@ -373,7 +377,7 @@ fn campaign(a: CampaignArgs) -> Result<(), Failure> {
             } else {
                 ehsd::scenario::PaperDemand::High
             };
-            let s = r.cylinder.scenario(demand, a.duration);
+            let s = r.cylinder.scenario(demand, a.duration, a.rate_hz);
             let path = dir.join(format!("{}.toml", s.name));
             let text = ehsd::campaign::scenario_toml(&s).map_err(anyhow::Error::msg)?;
             std::fs::write(&path, text)
