@@ -206,28 +206,42 @@ pub fn linear_plant(p: &PlantParams) -> (DMatrix<f64>, DVector<f64>, DVector<f64
     linear_plant_at(p, &OperatingPoint::STANDSTILL)
 }
 
-/// A standstill held against a constant load F_L = A_p p_L: the point a linearisation is
-/// taken about. Away from p_L = 0 the valve's flow gain falls as √(p_s − p_r − |p_L|) and the
-/// open valve adds the flow-pressure coefficient ∂Q/∂p_L to the leakage.
+/// A point a linearisation is taken about: a standstill held against a constant load
+/// F_L = A_p p_L, or a motion at constant velocity against it. Away from p_L = 0 the valve's
+/// flow gain falls as √(p_s − p_r − |p_L|) on the metering side (and rises on an overrunning
+/// load), and the open valve adds the flow-pressure coefficient ∂Q/∂p_L to the leakage.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct OperatingPoint {
     /// Load pressure p_L (Pa).
     pub p_l_pa: f64,
+    /// Piston velocity x2 (m/s), the demand's with it.
+    pub v_mps: f64,
 }
 
 impl OperatingPoint {
-    pub const STANDSTILL: Self = Self { p_l_pa: 0.0 };
+    pub const STANDSTILL: Self = Self { p_l_pa: 0.0, v_mps: 0.0 };
 
     /// The load pressure at `fraction` of p_s − p_r of `p`.
     pub fn loaded(p: &PlantParams, fraction: f64) -> Self {
-        Self { p_l_pa: fraction * p.supply_drop_pa() }
+        Self { p_l_pa: fraction * p.supply_drop_pa(), v_mps: 0.0 }
     }
 
-    /// The command (V) that feeds `p`'s leakage C_tl p_L, and the flow per volt there.
+    /// Moving at `v_mps` against the load pressure at `fraction` of p_s − p_r.
+    pub fn moving(p: &PlantParams, v_mps: f64, fraction: f64) -> Self {
+        Self { v_mps, ..Self::loaded(p, fraction) }
+    }
+
+    /// The flow the valve must pass here (m³/s): the leakage C_tl p_L and the piston's A_p x2.
+    fn flow_m3ps(&self, p: &PlantParams) -> f64 {
+        p.ctl_m3ps_pa * self.p_l_pa + p.ap_m2 * self.v_mps
+    }
+
+    /// The command (V) that passes that flow, and the flow per volt there.
     fn command(&self, p: &PlantParams) -> (f64, f64) {
-        let s = if self.p_l_pa < 0.0 { -1.0 } else { 1.0 };
+        let q = self.flow_m3ps(p);
+        let s = if q < 0.0 || (q == 0.0 && self.p_l_pa < 0.0) { -1.0 } else { 1.0 };
         let q_per_v = valve_flow_m3ps(p, s, self.p_l_pa) * s;
-        (p.ctl_m3ps_pa * self.p_l_pa / q_per_v, q_per_v)
+        (q / q_per_v, q_per_v)
     }
 }
 
@@ -426,13 +440,15 @@ impl LinearLaw {
     ) -> Self {
         let controller = PpcDsc::new(frozen(gains, rho), *model);
         let m = model;
-        let p0 = op.p_l_pa;
+        let (p0, v0) = (op.p_l_pa, op.v_mps);
         let (u0, _) = op.command(m);
         let c = 4.0 * m.beta_e_pa / m.vt_m3;
-        let d2 = -m.ap_m2 * p0 / m.m_kg;
-        let d3 = -c * (valve_flow_m3ps(m, u0, p0) - m.ctl_m3ps_pa * p0);
+        // Δ2 and Δ3 explain the load, the viscous force and the flow of the held motion.
+        let d2 = (m.b_nspm * v0 - m.ap_m2 * p0) / m.m_kg;
+        let d3 = -c * (valve_flow_m3ps(m, u0, p0) - m.ctl_m3ps_pa * p0 - m.ap_m2 * v0);
         let mut base = [0.0; LAW_IN];
-        (base[1], base[4], base[5], base[6], base[8], base[10]) = (p0, p0, d2, d3, u0, p0);
+        (base[1], base[3], base[4], base[5], base[6]) = (p0, v0, p0, d2, d3);
+        (base[8], base[9], base[10]) = (u0, v0, p0);
         let size = Sizes::of(model).law_inputs();
         let mut out_size = [0.0; LAW_OUT];
         out_size[0] = Sizes::of(model).u_v;
@@ -446,7 +462,7 @@ impl LinearLaw {
             est.set_state(prior, x[2 + N]);
             ctl.set_surfaces(x[3 + N], x[4 + N]);
             let m = est.estimate(&SensorSample { position_m: x[0], p_a_pa: x[1], p_b_pa: 0.0 });
-            let demand = Demand { yd_m: d.yd_m, yd_dot_mps: d.yd_dot_mps, yd_ddot_mps2: 0.0 };
+            let demand = Demand { yd_m: d.yd_m, yd_dot_mps: v0 + d.yd_dot_mps, yd_ddot_mps2: 0.0 };
             let cmd = ctl.step(&m, &demand, dt_s);
             let u = cmd.u_v;
             est.applied(u, cmd.friction_n);
@@ -622,14 +638,13 @@ impl LinearLoop {
             .iter()
             .find_map(|&eps| Schur::try_new(self.j.clone(), eps, SCHUR_SWEEPS_PER_STATE * n))?;
         let hz = |l: &Complex<f64>| l.arg().abs() / (std::f64::consts::TAU * self.dt_s);
-        schur
-            .complex_eigenvalues()
-            .iter()
-            .map(|l| (l.norm(), hz(l)))
-            .fold(None, |best: Option<(f64, f64)>, m| match best {
+        schur.complex_eigenvalues().iter().map(|l| (l.norm(), hz(l))).fold(
+            None,
+            |best: Option<(f64, f64)>, m| match best {
                 Some(b) if b.0 >= m.0 => Some(b),
                 _ => Some(m),
-            })
+            },
+        )
     }
 
     /// Frequency responses at `f_hz` of the plant position x1 to the demand (y_d with its
@@ -740,6 +755,27 @@ mod tests {
         assert!(a[(2, 2)] < a0[(2, 2)], "{} vs {}", a[(2, 2)], a0[(2, 2)]);
         // At standstill without load it is the plain linearisation.
         assert_eq!(linear_plant_at(&p, &OperatingPoint::STANDSTILL), (a0, b0, linear_plant(&p).2));
+    }
+
+    #[test]
+    fn a_motion_opens_the_valve_for_the_piston_s_flow_on_the_side_the_load_sets() {
+        let p = PlantParams::nominal();
+        let drop = p.supply_drop_pa();
+        let (a0, b0, _) = linear_plant(&p);
+        for (v, f) in [(0.2, 0.3), (0.2, -0.3), (-0.2, 0.3)] {
+            let op = OperatingPoint::moving(&p, v, f);
+            let (u0, _) = op.command(&p);
+            // The held command passes the piston's flow and the leak's.
+            let q = valve_flow_m3ps(&p, u0, f * drop);
+            assert!((q - (p.ap_m2 * v + p.ctl_m3ps_pa * f * drop)).abs() < 1e-9 * q.abs());
+            // Metering against the load (sgn u = sgn p_L) the drop is p_s − p_r − |p_L|; an
+            // overrunning load (v and p_L of opposite signs) raises it to p_s − p_r + |p_L|.
+            let drop_seen = drop - u0.signum() * f * drop;
+            let (a, b, _) = linear_plant_at(&p, &op);
+            assert!((b[2] / b0[2] - (drop_seen / drop).sqrt()).abs() < 1e-3, "{v} {f}");
+            // The open valve adds its flow-pressure coefficient to the leakage's damping.
+            assert!(a[(2, 2)] < a0[(2, 2)], "{v} {f}: {} vs {}", a[(2, 2)], a0[(2, 2)]);
+        }
     }
 
     #[test]
