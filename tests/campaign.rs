@@ -77,6 +77,30 @@ fn a_heavy_tight_cylinder_tracks_ten_times_better_with_a_2_khz_loop() {
     assert!(e2 < 0.15e-3 && e2 < e1 / 5.0, "2 kHz: {e2} m, 1 kHz: {e1} m");
 }
 
+/// Cylinder 76 of the 200-plant campaign (seed 1) at 2 kHz: 3.1 kg, C_tl × 0.039, 105 bar, a
+/// 125 Hz valve, 1.5 % friction. Its gains (k2 = 566 1/s) were proven standing and holding
+/// loads, but moving at 0.17 m/s against 30 % of the force the valve's open slope in p_L made
+/// a 580 Hz mode unstable: once rho(t) was small it chattered through every fast stretch of
+/// the high demand (1.15 mm). The proof now checks two motions as well.
+#[test]
+fn a_light_cylinder_at_2_khz_is_proven_moving_and_does_not_chatter() {
+    let c = campaign::Cylinder {
+        index: 76,
+        m_kg: 3.094_811_5,
+        leakage_factor: 0.038_640_35,
+        ps_bar: 104.920_63,
+        valve_hz: Some(124.516_11),
+        load_fraction: 0.217_375,
+        friction_fraction: 0.014_696_79,
+    };
+    let s = c.scenario(ehsd::scenario::PaperDemand::High, 20.0, 2000.0);
+    let report = s.resolved().unwrap().report.unwrap();
+    assert!(report.proven_moving_mps > 0.17, "{report:?}");
+    let m = s.run(|_| {}).unwrap();
+    assert!(!m.diverged && m.envelope_violations == 0, "{m:?}");
+    assert!(m.steady_max_error_m < 0.1e-3, "{m:?}");
+}
+
 /// Cylinder 12 of the 200-plant campaign (seed 1): 2.6 kg, C_tl × 0.031, 195 bar, a 203 Hz
 /// valve. From its 20 mm start it fell into a 67 Hz limit cycle, p_L swinging ±150 bar, for
 /// 8 s (rms error 1.87 mm, the campaign's median 0.61), and left its envelope once rho(t) had

@@ -61,6 +61,9 @@ pub struct DesignReport {
     /// the hydraulic resonance and a slow servo valve, the valve's lag plus the sample's
     /// (docs/control.md, "What limits the tail").
     pub limiting_mode_hz: f64,
+    /// Velocity (m/s) at which the nominal loop is also proven stable moving against ±30 %
+    /// of the force (0: only standing; see `MOVING_POINTS`).
+    pub proven_moving_mps: f64,
     /// The corner where the margin is smallest.
     pub worst_corner: Uncertainty,
     /// −3 dB bandwidth of the position loop, demand to position without the demand's
@@ -188,6 +191,10 @@ struct Problem {
     loaded: Vec<(OperatingPoint, DiscretePlant)>,
     /// How many of `loaded` the proof checks now.
     loaded_checked: usize,
+    /// Motions of the nominal model the proof also checks (stability only) while
+    /// `moving_checked`: see [`MOVING_POINTS`].
+    moving: Vec<(OperatingPoint, DiscretePlant)>,
+    moving_checked: bool,
     /// r at e = 0 for rho = 1 (r scales as 1/rho).
     r_unit: f64,
     /// Load force of the objective (N).
@@ -207,12 +214,15 @@ struct Verdict {
     worst: usize,
     /// How many of the held loads were checked (the proof's: `Problem::loaded_checked`).
     loads: usize,
+    /// Whether the motions were (the proof's: `Problem::moving_checked`).
+    moving: bool,
 }
 
 impl Verdict {
-    /// Better: proven at more held loads, then a smaller predicted error.
+    /// Better: proven moving, then at more held loads, then a smaller predicted error.
     fn better_than(&self, other: &Verdict) -> bool {
-        (self.loads, -self.objective_m) > (other.loads, -other.objective_m)
+        (self.moving, self.loads, -self.objective_m)
+            > (other.moving, other.loads, -other.objective_m)
     }
 }
 
@@ -294,6 +304,7 @@ impl Problem {
             radius: 0.0,
             worst: 0,
             loads: if full { self.loaded_checked } else { 0 },
+            moving: full && self.moving_checked,
         };
         let mut worst_slack = f64::INFINITY;
         // The corner that failed last is tried first: most candidates that fail, fail there.
@@ -329,6 +340,7 @@ impl Problem {
                 };
                 let held = self.loaded[..self.loaded_checked]
                     .iter()
+                    .chain(self.moving.iter().filter(|_| self.moving_checked))
                     .all(|(op, plant)| stable(plant, &self.law_at(&estimator, k, rho, 1.0, op)));
                 if !(held && self.interior.iter().all(|plant| stable(plant, &laws[0]))) {
                     v.feasible = false;
@@ -435,6 +447,20 @@ const REFERENCE_LOAD: f64 = 0.3;
 /// cannot hold the heavier (the report says how far it got).
 const LOADED_POINTS: [f64; 2] = [0.5, 0.95];
 
+/// Motions the proof checks on the nominal model, as (velocity relative to the paper's high
+/// demand's peak, load as a fraction of p_s − p_r): moving, the valve stands open and the law's
+/// ḡ3, the estimator's flow and the orifice all have a slope in p_L they lack at standstill.
+/// Found on campaign cylinder #76 at 2 kHz (3.1 kg, 1.5 % friction, k2 = 566 1/s): proven at
+/// standstill and under held loads, unstable at 0.17 m/s against 30 % of the force (a 580 Hz
+/// mode), and it chattered through every fast stretch of the high demand once rho(t) was small.
+/// Both load signs: against the motion the valve meters in at a lower drop, with it at a
+/// higher one (an overrunning load raises the flow gain).
+const MOVING_POINTS: [(f64, f64); 2] = [(1.0, REFERENCE_LOAD), (1.0, -REFERENCE_LOAD)];
+
+/// The paper's high demand's peak velocity bound (m/s): 25 mm at 0.2, 0.4 and 0.8 Hz in phase,
+/// the demand the design objective tracks.
+const HIGH_DEMAND_PEAK_MPS: f64 = std::f64::consts::TAU * 0.025 * (0.2 + 0.4 + 0.8);
+
 /// Box fractions tried in turn when no gains hold the whole box.
 const BOX_FRACTIONS: [f64; 4] = [1.0, 0.5, 0.25, 0.0];
 
@@ -481,6 +507,15 @@ pub fn design(model: &PlantParams, dt_s: f64, base: &EstimatorTuning) -> Result<
                 })
                 .collect(),
             loaded_checked: 0,
+            moving_checked: true,
+            moving: MOVING_POINTS
+                .iter()
+                .map(|&(v, f)| {
+                    let v_mps = v * HIGH_DEMAND_PEAK_MPS.min(template.beta1_max_mps);
+                    let op = OperatingPoint::moving(model, v_mps, f);
+                    (op, DiscretePlant::at(model, model, dt_s, &op))
+                })
+                .collect(),
             r_unit: (b.e_max_m - b.e_min_m) / (b.e_max_m * -b.e_min_m),
             load_n: REFERENCE_LOAD * model.ap_m2 * model.supply_drop_pa(),
             candidates,
@@ -494,7 +529,7 @@ pub fn design(model: &PlantParams, dt_s: f64, base: &EstimatorTuning) -> Result<
         let mut best: Option<(Knobs, Verdict)> = None;
         for ff in FLOW_FEEDFORWARDS {
             if let Some((k, v)) = best {
-                let good = v.objective_m <= GOOD_ENOUGH_M && v.loads == p.loaded.len();
+                let good = v.objective_m <= GOOD_ENOUGH_M && v.loads == p.loaded.len() && v.moving;
                 let trial = || found.iter().find(|f| f.1.ff == k.ff).map_or(0.0, |f| f.0);
                 if good && (!friction || trial() <= GOOD_ENOUGH_M) {
                     break;
@@ -510,10 +545,10 @@ pub fn design(model: &PlantParams, dt_s: f64, base: &EstimatorTuning) -> Result<
             }
         }
         if found.len() > 1 {
-            let loads = found.iter().map(|f| f.2.loads).max().unwrap_or(0);
+            let proven = found.iter().map(|f| (f.2.moving, f.2.loads)).max();
             best = found
                 .iter()
-                .filter(|f| f.2.loads == loads)
+                .filter(|f| Some((f.2.moving, f.2.loads)) == proven)
                 .min_by(|a, b| a.0.total_cmp(&b.0))
                 .map(|f| (f.1, f.2));
         }
@@ -651,20 +686,24 @@ fn descend(p: &mut Problem, mut best: Knobs, mut v: Verdict) -> (Knobs, Verdict)
     (best, v)
 }
 
-/// The proof: every corner, every rho of the grid, the held loads. Backs off (all loops
-/// together) if a corner the search skipped fails; then drops the heaviest held load.
-/// Leaves `p.loaded_checked` at the loads the returned gains were proven at.
+/// The proof: every corner, every rho of the grid, the held loads and the motions. Backs off
+/// (all loops together) if a corner the search skipped fails; then drops the heaviest held
+/// load; without the motions when no gains hold them (the report says which). Leaves
+/// `p.loaded_checked` and `p.moving_checked` at what the returned gains were proven at.
 fn prove(p: &mut Problem, k0: Knobs) -> Option<(Knobs, Verdict)> {
     let all: Vec<usize> = (0..p.corners.len()).collect();
-    for loads in (0..=p.loaded.len()).rev() {
-        p.loaded_checked = loads;
-        let mut k = k0;
-        for _ in 0..8 {
-            let fin = p.judge(&k, &all, true);
-            if fin.feasible {
-                return Some((k, fin));
+    for moving in [true, false] {
+        p.moving_checked = moving;
+        for loads in (0..=p.loaded.len()).rev() {
+            p.loaded_checked = loads;
+            let mut k = k0;
+            for _ in 0..8 {
+                let fin = p.judge(&k, &all, true);
+                if fin.feasible {
+                    return Some((k, fin));
+                }
+                (k.k1, k.k2, k.k3) = (k.k1 * 0.85, k.k2 * 0.85, k.k3 * 0.85);
             }
-            (k.k1, k.k2, k.k3) = (k.k1 * 0.85, k.k2 * 0.85, k.k3 * 0.85);
         }
     }
     None
@@ -727,6 +766,7 @@ fn report(p: &Problem, k: &Knobs, fin: &Verdict, box_fraction: f64) -> DesignRep
             n => LOADED_POINTS[n - 1] * (1.0 - p.template.valve_drop_floor_fraction),
         },
         limiting_mode_hz: limiting.map_or(f64::NAN, |(_, hz)| hz),
+        proven_moving_mps: if fin.moving { p.moving[0].0.v_mps } else { 0.0 },
         worst_corner: p.corners[fin.worst].0,
         position_bandwidth_hz: bw,
         load_compliance_1hz_m_per_n: hf.norm(),
