@@ -638,13 +638,11 @@ impl LinearLoop {
             .iter()
             .find_map(|&eps| Schur::try_new(self.j.clone(), eps, SCHUR_SWEEPS_PER_STATE * n))?;
         let hz = |l: &Complex<f64>| l.arg().abs() / (std::f64::consts::TAU * self.dt_s);
-        schur.complex_eigenvalues().iter().map(|l| (l.norm(), hz(l))).fold(
-            None,
-            |best: Option<(f64, f64)>, m| match best {
-                Some(b) if b.0 >= m.0 => Some(b),
-                _ => Some(m),
-            },
-        )
+        schur
+            .complex_eigenvalues()
+            .iter()
+            .map(|l| (l.norm(), hz(l)))
+            .max_by(|a, b| a.0.total_cmp(&b.0))
     }
 
     /// Frequency responses at `f_hz` of the plant position x1 to the demand (y_d with its

@@ -349,14 +349,16 @@ impl Problem {
             }
         }
         // Predicted steady error at rho_inf: the tracking errors of the paper's high demand
-        // (25 mm at 0.2, 0.4 and 0.8 Hz) plus the error of the reference load at 1 Hz, on the
+        // ([`HIGH_DEMAND_HZ`]) plus the error of the reference load at 1 Hz, on the
         // nominal model plus the worst of the corners judged.
         let law = self.law(&estimator, k, self.template.rho.rho_inf, 1.0);
         let error = |c: usize| {
             let l = LinearLoop::assemble(&self.corners[c].1, &law, &self.model);
             let (_, hf) = l.response(1.0);
-            let tracking: f64 =
-                [0.2, 0.4, 0.8].iter().map(|&f| (l.response(f).0 - 1.0).norm() * 0.025).sum();
+            let tracking: f64 = HIGH_DEMAND_HZ
+                .iter()
+                .map(|&f| (l.response(f).0 - 1.0).norm() * HIGH_DEMAND_AMPLITUDE_M)
+                .sum();
             hf.norm() * self.load_n + tracking
         };
         let worst = corners.iter().map(|&c| error(c)).fold(0.0, f64::max);
@@ -457,9 +459,16 @@ const LOADED_POINTS: [f64; 2] = [0.5, 0.95];
 /// higher one (an overrunning load raises the flow gain).
 const MOVING_POINTS: [(f64, f64); 2] = [(1.0, REFERENCE_LOAD), (1.0, -REFERENCE_LOAD)];
 
-/// The paper's high demand's peak velocity bound (m/s): 25 mm at 0.2, 0.4 and 0.8 Hz in phase,
-/// the demand the design objective tracks.
-const HIGH_DEMAND_PEAK_MPS: f64 = std::f64::consts::TAU * 0.025 * (0.2 + 0.4 + 0.8);
+/// The paper's high demand (src/reference/waveform.rs, `PaperHigh`), which the design
+/// objective tracks and the motions of the proof move at: a sine of this amplitude at each of
+/// these frequencies.
+const HIGH_DEMAND_HZ: [f64; 3] = [0.2, 0.4, 0.8];
+const HIGH_DEMAND_AMPLITUDE_M: f64 = 0.025;
+
+/// Its peak velocity bound (m/s): the three sines in phase.
+const HIGH_DEMAND_PEAK_MPS: f64 = std::f64::consts::TAU
+    * HIGH_DEMAND_AMPLITUDE_M
+    * (HIGH_DEMAND_HZ[0] + HIGH_DEMAND_HZ[1] + HIGH_DEMAND_HZ[2]);
 
 /// Box fractions tried in turn when no gains hold the whole box.
 const BOX_FRACTIONS: [f64; 4] = [1.0, 0.5, 0.25, 0.0];
