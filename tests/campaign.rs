@@ -51,11 +51,13 @@ fn tight_slow_valve_loaded_cylinders_track_inside_their_envelope() {
 }
 
 /// Cylinder 161 of the 200-plant campaign (seed 1): 55.9 kg, C_tl × 0.012, 100 bar, a 222 Hz
-/// valve, its 54 Hz resonance lightly damped. At 1 kHz the box margin holds only a 0.9 Hz
-/// position loop, and the true plant's 16 % more flow gain leaves 0.96 mm on the high demand;
-/// a 2 kHz loop (`ehs-sim campaign --rate-hz 2000`, designed for it) tracks it to 0.09 mm.
+/// valve, its 54 Hz resonance lightly damped. With the paper's fast surface filters the box
+/// margin held only a 0.9 Hz position loop at 1 kHz, and the true plant's 16 % more flow gain
+/// left 0.96 mm on the high demand (0.087 mm at 2 kHz). The slow filters (src/control/design.rs,
+/// `SURFACE_FILTERS`) keep the derivative of the position loop's virtual control out of the
+/// modes above the resonance: k1 goes 0.9 → 12 1/s.
 #[test]
-fn a_heavy_tight_cylinder_tracks_ten_times_better_with_a_2_khz_loop() {
+fn a_heavy_tight_cylinder_tracks_at_1_and_2_khz_with_slow_surface_filters() {
     let c = campaign::Cylinder {
         index: 161,
         m_kg: 55.912,
@@ -65,16 +67,13 @@ fn a_heavy_tight_cylinder_tracks_ten_times_better_with_a_2_khz_loop() {
         load_fraction: 0.189_75,
         friction_fraction: 0.010_086,
     };
-    let run = |rate_hz: f64| {
+    for rate_hz in [1000.0, 2000.0] {
         let s = c.scenario(ehsd::scenario::PaperDemand::High, 20.0, rate_hz);
         assert_eq!(s.timing.dt_s, 1.0 / rate_hz);
         let m = s.run(|_| {}).unwrap();
         assert!(!m.diverged && m.envelope_violations == 0, "{rate_hz} Hz: {m:?}");
-        m.steady_max_error_m
-    };
-    let (e1, e2) = (run(1000.0), run(2000.0));
-    assert!(e1 > 0.5e-3, "1 kHz: {e1} m");
-    assert!(e2 < 0.15e-3 && e2 < e1 / 5.0, "2 kHz: {e2} m, 1 kHz: {e1} m");
+        assert!(m.steady_max_error_m < 0.05e-3, "{rate_hz} Hz: {m:?}");
+    }
 }
 
 /// Cylinder 76 of the 200-plant campaign (seed 1) at 2 kHz: 3.1 kg, C_tl × 0.039, 105 bar, a

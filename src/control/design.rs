@@ -227,6 +227,42 @@ impl Verdict {
 }
 
 impl Problem {
+    /// The problem over `fraction` of the uncertainty box: its corners' and interior plants, the
+    /// held loads and motions, each discretised once.
+    fn new(model: &PlantParams, dt_s: f64, base: &EstimatorTuning, fraction: f64) -> Self {
+        let template = PpcGains { compensation: 1.0, ..virtual_limits(model, PpcGains::default()) };
+        let b = template.bounds;
+        let held_max = 1.0 - template.valve_drop_floor_fraction;
+        let discrete =
+            |u: &Uncertainty| DiscretePlant::new(&model.with_uncertainty(u), model, dt_s);
+        let at = |op: OperatingPoint| (op, DiscretePlant::at(model, model, dt_s, &op));
+        Self {
+            model: *model,
+            dt_s,
+            base: *base,
+            template,
+            corners: uncertainty_corners(fraction).into_iter().map(|u| (u, discrete(&u))).collect(),
+            interior: interior(fraction).iter().map(discrete).collect(),
+            loaded: LOADED_POINTS
+                .iter()
+                .map(|&f| at(OperatingPoint::loaded(model, f * held_max)))
+                .collect(),
+            loaded_checked: 0,
+            moving_checked: true,
+            moving: MOVING_POINTS
+                .iter()
+                .map(|&(v, f)| {
+                    let v_mps = v * HIGH_DEMAND_PEAK_MPS.min(template.beta1_max_mps);
+                    at(OperatingPoint::moving(model, v_mps, f))
+                })
+                .collect(),
+            r_unit: (b.e_max_m - b.e_min_m) / (b.e_max_m * -b.e_min_m),
+            load_n: REFERENCE_LOAD * model.ap_m2 * model.supply_drop_pa(),
+            candidates: 0,
+            last_failure: 0,
+        }
+    }
+
     fn gains(&self, k: &Knobs) -> PpcGains {
         let r_inf = self.r_unit / self.template.rho.rho_inf;
         let k2 = k.k2;
@@ -482,6 +518,50 @@ const FLOW_FEEDFORWARDS: [f64; 3] = [1.0, 0.5, 0.0];
 /// campaign's steady-error target (docs/control.md).
 const GOOD_ENOUGH_M: f64 = 50e-6;
 
+/// Where the search starts its dynamic-surface filters (τ1 = τ2) and the backstepping cross
+/// term's stiffness (see [`Knobs`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct SurfaceFilter {
+    tau_samples: f64,
+    stiffness: f64,
+}
+
+/// Both starts are searched: the coordinate search cannot cross from one to the other (the
+/// loops between are unstable).
+/// - The paper's fast filters (half a sample): α̇1 fed forward up to a few hundred Hz.
+/// - Slow filters (10 samples, 16 Hz at 1 kHz) with a ten times stiffer cross term: the
+///   filtered α̇1 carries k1 times the velocity error, and through a fast filter it reaches the
+///   modes above the hydraulic resonance (campaign #86, 52 kg, tight, 102 Hz valve: k1 doubled
+///   from its fast-filter optimum of 2.0 1/s is unstable at 270 Hz). Cut above 16 Hz, k1 goes
+///   to 11 1/s and the steady error from 0.61/1.10 to 0.011/0.046 mm (low/high demand;
+///   docs/control.md, "Slow surface filters").
+const SURFACE_FILTERS: [SurfaceFilter; 2] = [
+    SurfaceFilter { tau_samples: 0.5, stiffness: 1.5 },
+    SurfaceFilter { tau_samples: 10.0, stiffness: 15.0 },
+];
+
+/// How far (×) a friction trial may be above the best one and its gains still be preferred
+/// for a stronger proof (motions, held loads).
+const TRIAL_TOLERANCE: f64 = 2.0;
+
+/// Among designs with their friction trials: the best proven (moving, then held loads) of
+/// those whose trial is within [`TRIAL_TOLERANCE`] of the best trial (or within the error
+/// target), then the smallest trial. A stronger proof with a much worse trial is not taken:
+/// campaign #112 (11 kg, leaky, 107 Hz valve) has slow-filter gains proven moving whose trial
+/// diverges, and fast-filter gains proven standing with 0.060 mm (its runs: 1.66 against
+/// 0.026 mm).
+fn pick_by_trial(found: &[(f64, Knobs, Verdict)]) -> Option<(Knobs, Verdict)> {
+    let best = found.iter().map(|f| f.0).fold(f64::INFINITY, f64::min);
+    let near = |f: &&(f64, Knobs, Verdict)| f.0 <= (TRIAL_TOLERANCE * best).max(GOOD_ENOUGH_M);
+    let proven = found.iter().filter(near).map(|f| (f.2.moving, f.2.loads)).max();
+    found
+        .iter()
+        .filter(near)
+        .filter(|f| Some((f.2.moving, f.2.loads)) == proven)
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|f| (f.1, f.2))
+}
+
 /// Design the PPC gains and the estimator's tuning for `model` sampled every `dt_s` with the
 /// measurement delay and sensor noise of `base` (its four process noises are designed).
 pub fn design(model: &PlantParams, dt_s: f64, base: &EstimatorTuning) -> Result<Design, String> {
@@ -489,77 +569,39 @@ pub fn design(model: &PlantParams, dt_s: f64, base: &EstimatorTuning) -> Result<
     if !(dt_s.is_finite() && dt_s > 0.0 && dt_s <= 0.01) {
         return Err(format!("design: the loop period must be within (0, 10] ms, got {dt_s} s"));
     }
-    let template = PpcGains { compensation: 1.0, ..virtual_limits(model, PpcGains::default()) };
-    let b = template.bounds;
-    let held_max = 1.0 - template.valve_drop_floor_fraction;
     let mut candidates = 0;
     for fraction in BOX_FRACTIONS {
-        let corners = uncertainty_corners(fraction)
-            .into_iter()
-            .map(|u| (u, DiscretePlant::new(&model.with_uncertainty(&u), model, dt_s)))
-            .collect();
-        let mut p = Problem {
-            model: *model,
-            dt_s,
-            base: *base,
-            template,
-            corners,
-            interior: interior(fraction)
-                .iter()
-                .map(|u| DiscretePlant::new(&model.with_uncertainty(u), model, dt_s))
-                .collect(),
-            loaded: LOADED_POINTS
-                .iter()
-                .map(|&f| {
-                    let op = OperatingPoint::loaded(model, f * held_max);
-                    (op, DiscretePlant::at(model, model, dt_s, &op))
-                })
-                .collect(),
-            loaded_checked: 0,
-            moving_checked: true,
-            moving: MOVING_POINTS
-                .iter()
-                .map(|&(v, f)| {
-                    let v_mps = v * HIGH_DEMAND_PEAK_MPS.min(template.beta1_max_mps);
-                    let op = OperatingPoint::moving(model, v_mps, f);
-                    (op, DiscretePlant::at(model, model, dt_s, &op))
-                })
-                .collect(),
-            r_unit: (b.e_max_m - b.e_min_m) / (b.e_max_m * -b.e_min_m),
-            load_n: REFERENCE_LOAD * model.ap_m2 * model.supply_drop_pa(),
-            candidates,
-            last_failure: 0,
-        };
-        // The paper's full cancellation first; the others when it holds no gains, only gains
-        // that miss the error target, or, with dry friction in the model, gains whose friction
-        // trial misses it: then the trial picks among the best proven of each share.
+        let mut p = Problem::new(model, dt_s, base, fraction);
+        p.candidates = candidates;
+        // The paper's full cancellation and fast filters first; the slow filters, then the
+        // other shares, when that holds no gains, only gains that miss the error target, or,
+        // with dry friction in the model, gains whose friction trial misses it: then the trial
+        // picks among the designs found ([`pick_by_trial`]).
         let friction = model.coulomb_n > 0.0 || model.stribeck_n > 0.0;
         let mut found: Vec<(f64, Knobs, Verdict)> = Vec::new();
         let mut best: Option<(Knobs, Verdict)> = None;
-        for ff in FLOW_FEEDFORWARDS {
-            if let Some((k, v)) = best {
-                let good = v.objective_m <= GOOD_ENOUGH_M && v.loads == p.loaded.len() && v.moving;
-                let trial = || found.iter().find(|f| f.1.ff == k.ff).map_or(0.0, |f| f.0);
-                if good && (!friction || trial() <= GOOD_ENOUGH_M) {
-                    break;
+        'searches: for ff in FLOW_FEEDFORWARDS {
+            for filter in SURFACE_FILTERS {
+                if let Some((k, v)) = best {
+                    let good =
+                        v.objective_m <= GOOD_ENOUGH_M && v.loads == p.loaded.len() && v.moving;
+                    let trial = || found.iter().find(|f| f.1 == k).map_or(0.0, |f| f.0);
+                    if good && (!friction || trial() <= GOOD_ENOUGH_M) {
+                        break 'searches;
+                    }
                 }
-            }
-            if let Some((k, v)) = search(&mut p, ff) {
-                if friction {
-                    found.push((friction_trial_m(&p, &k), k, v));
-                }
-                if best.is_none_or(|(_, b)| v.better_than(&b)) {
-                    best = Some((k, v));
+                if let Some((k, v)) = search(&mut p, ff, filter) {
+                    if friction {
+                        found.push((friction_trial_m(&p, &k), k, v));
+                    }
+                    if best.is_none_or(|(_, b)| v.better_than(&b)) {
+                        best = Some((k, v));
+                    }
                 }
             }
         }
         if found.len() > 1 {
-            let proven = found.iter().map(|f| (f.2.moving, f.2.loads)).max();
-            best = found
-                .iter()
-                .filter(|f| Some((f.2.moving, f.2.loads)) == proven)
-                .min_by(|a, b| a.0.total_cmp(&b.0))
-                .map(|f| (f.1, f.2));
+            best = pick_by_trial(&found);
         }
         candidates = p.candidates;
         if let Some((best, fin)) = best {
@@ -620,10 +662,15 @@ fn friction_trial_m(p: &Problem, k: &Knobs) -> f64 {
     }
 }
 
-/// The search over one box: a coarse grid, a coordinate search from its two best points, the
-/// proof on every corner.
-fn search(p: &mut Problem, ff: f64) -> Option<(Knobs, Verdict)> {
-    let guess = Knobs { ff, ..first_guess(&p.model, p.dt_s) };
+/// The search over one box from one surface filter: a coarse grid, a coordinate search from
+/// its two best points, the proof on every corner.
+fn search(p: &mut Problem, ff: f64, filter: SurfaceFilter) -> Option<(Knobs, Verdict)> {
+    let guess = Knobs {
+        ff,
+        tau: filter.tau_samples,
+        stiffness: filter.stiffness,
+        ..first_guess(&p.model, p.dt_s)
+    };
     // Start: a coarse grid of loop speeds around the first guess and of how far the estimator
     // trusts the valve model (lower gains are not always safer: the Δ estimates are integral
     // action, so both ends can fail).
@@ -916,12 +963,22 @@ mod tests {
     #[test]
     fn a_heavy_cylinder_is_proven_at_the_load_it_can_hold_and_no_further() {
         let m = PlantParams { m_kg: 60.0, ..PlantParams::nominal() };
-        let d = design(&m, 1e-3, &EstimatorTuning::default()).unwrap();
-        let held = d.report.held_load_fraction;
-        assert!(held > 0.0 && held < 0.76, "{:?}", d.report);
-        assert!(loaded_radius(&m, &d, d.gains, held) < 1.0);
+        // The paper's fast surface filters alone (the design before the slow ones).
+        let mut p = Problem::new(&m, 1e-3, &EstimatorTuning::default(), 1.0);
+        let (k, v) = search(&mut p, 1.0, SURFACE_FILTERS[0]).unwrap();
+        let fast =
+            Design { gains: p.gains(&k), estimator: p.tuning(&k), report: report(&p, &k, &v, 1.0) };
+        let held = fast.report.held_load_fraction;
+        assert!(held > 0.0 && held < 0.76, "{:?}", fast.report);
+        assert!(loaded_radius(&m, &fast, fast.gains, held) < 1.0);
         // The check bites: these gains, proven at p_L = 0, lose the heavier load.
-        assert!(loaded_radius(&m, &d, d.gains, 0.76) >= 1.0);
+        assert!(loaded_radius(&m, &fast, fast.gains, 0.76) >= 1.0);
+        // With the slow filters searched too (their start descends to τ = 1.6 samples here),
+        // the design holds it, and predicts less than half the error.
+        let d = design(&m, 1e-3, &EstimatorTuning::default()).unwrap();
+        assert!((d.report.held_load_fraction - 0.76).abs() < 1e-12, "{:?}", d.report);
+        assert!(loaded_radius(&m, &d, d.gains, 0.76) < 1.0);
+        assert!(d.report.predicted_error_m < 0.5 * fast.report.predicted_error_m);
     }
 
     #[test]
