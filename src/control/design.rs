@@ -524,6 +524,8 @@ const GOOD_ENOUGH_M: f64 = 50e-6;
 struct SurfaceFilter {
     tau_samples: f64,
     stiffness: f64,
+    /// How many of the grid's best starts are descended and proven.
+    descents: usize,
 }
 
 /// Both starts are searched: the coordinate search cannot cross from one to the other (the
@@ -536,8 +538,8 @@ struct SurfaceFilter {
 ///   to 11 1/s and the steady error from 0.61/1.10 to 0.011/0.046 mm (low/high demand;
 ///   docs/control.md, "Slow surface filters").
 const SURFACE_FILTERS: [SurfaceFilter; 2] = [
-    SurfaceFilter { tau_samples: 0.5, stiffness: 1.5 },
-    SurfaceFilter { tau_samples: 10.0, stiffness: 15.0 },
+    SurfaceFilter { tau_samples: 0.5, stiffness: 1.5, descents: 2 },
+    SurfaceFilter { tau_samples: 10.0, stiffness: 15.0, descents: 1 },
 ];
 
 /// How far (×) a friction trial may be above the best one and its gains still be preferred
@@ -687,7 +689,7 @@ fn search(p: &mut Problem, ff: f64, filter: SurfaceFilter) -> Option<(Knobs, Ver
     }
     starts.sort_by(|a, b| a.1.objective_m.total_cmp(&b.1.objective_m));
     let mut found: Option<(Knobs, Verdict)> = None;
-    for (k, v) in starts.into_iter().take(2) {
+    for (k, v) in starts.into_iter().take(filter.descents) {
         let (k, _) = descend(p, k, v);
         if let Some((k, fin)) = prove(p, k) {
             if found.is_none_or(|(_, f)| fin.better_than(&f)) {
