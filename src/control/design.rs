@@ -450,8 +450,8 @@ fn interior(fraction: f64) -> Vec<Uncertainty> {
 /// The first guess: the pressure loop takes half its per-sample error away (k3 φ(a) = 1/2,
 /// the 1 kHz redesign's value) and stays under the valve's bandwidth; the velocity and position
 /// loops follow with the 1 kHz redesign's separations, the velocity loop under a third of the
-/// hydraulic resonance.
-fn first_guess(model: &PlantParams, dt_s: f64) -> Knobs {
+/// hydraulic resonance; the flow feedforward and the surface filter are the search's.
+fn first_guess(model: &PlantParams, dt_s: f64, ff: f64, filter: SurfaceFilter) -> Knobs {
     let c = 4.0 * model.beta_e_pa / model.vt_m3;
     let a = c * model.ctl_m3ps_pa;
     let mut k3 = 0.5 / held_gain_s(a, dt_s);
@@ -464,14 +464,14 @@ fn first_guess(model: &PlantParams, dt_s: f64) -> Knobs {
         k1,
         k2,
         k3,
-        stiffness: 1.5,
+        stiffness: filter.stiffness,
         d2: 0.3,
         d3: 1.0,
         pp: 1.0,
         rate: 1.0,
         lead: 1.2,
-        tau: 0.5,
-        ff: 1.0,
+        tau: filter.tau_samples,
+        ff,
     }
 }
 
@@ -667,12 +667,7 @@ fn friction_trial_m(p: &Problem, k: &Knobs) -> f64 {
 /// The search over one box from one surface filter: a coarse grid, a coordinate search from
 /// its two best points, the proof on every corner.
 fn search(p: &mut Problem, ff: f64, filter: SurfaceFilter) -> Option<(Knobs, Verdict)> {
-    let guess = Knobs {
-        ff,
-        tau: filter.tau_samples,
-        stiffness: filter.stiffness,
-        ..first_guess(&p.model, p.dt_s)
-    };
+    let guess = first_guess(&p.model, p.dt_s, ff, filter);
     // Start: a coarse grid of loop speeds around the first guess and of how far the estimator
     // trusts the valve model (lower gains are not always safer: the Δ estimates are integral
     // action, so both ends can fail).
