@@ -958,6 +958,38 @@ mod tests {
     }
 
     #[test]
+    fn the_trial_picks_a_stronger_proof_only_near_the_best_trial() {
+        let k = |ff: f64| first_guess(&PlantParams::nominal(), 1e-3, ff, SURFACE_FILTERS[0]);
+        let v = |moving: bool, loads: usize| Verdict {
+            feasible: true,
+            objective_m: 1e-4,
+            radius: 0.99,
+            worst: 0,
+            loads,
+            moving,
+        };
+        let pick = |found: &[(f64, Knobs, Verdict)]| pick_by_trial(found).unwrap().0.ff;
+        // Campaign #112: proven standing with a 0.060 mm trial, proven moving with a diverging
+        // one and with 0.135 mm (2.25x): the standing one.
+        let c112 = [
+            (60e-6, k(1.0), v(false, 2)),
+            (f64::INFINITY, k(0.5), v(true, 2)),
+            (135e-6, k(0.0), v(true, 1)),
+        ];
+        assert_eq!(pick(&c112), 1.0);
+        // Within 2x of the best trial, the stronger proof, then the smaller trial.
+        let near = [
+            (60e-6, k(1.0), v(false, 2)),
+            (110e-6, k(0.5), v(true, 1)),
+            (100e-6, k(0.0), v(true, 1)),
+        ];
+        assert_eq!(pick(&near), 0.0);
+        // Under the error target every trial counts as near.
+        let good = [(10e-6, k(1.0), v(true, 1)), (45e-6, k(0.5), v(true, 2))];
+        assert_eq!(pick(&good), 0.5);
+    }
+
+    #[test]
     fn a_heavy_cylinder_is_proven_at_the_load_it_can_hold_and_no_further() {
         let m = PlantParams { m_kg: 60.0, ..PlantParams::nominal() };
         // The paper's fast surface filters alone (the design before the slow ones).
