@@ -33,9 +33,14 @@ for r in bad_crc repeated_counter wrong_dlc out_of_range unknown_id; do
     [ "$(get reject_$r check.txt)" -eq 0 ] || fail "reject $r in a clean stream"
 done
 [ "$(get lost check.txt)" -le $((sent / 20)) ] || fail "counter gaps: $(get lost check.txt) lost"
-# The piston sits at its initial 20 mm with the valve at the fail-safe centre.
+# The piston starts at its initial 20 mm with the valve at the fail-safe centre, and only sinks
+# (the spring against the cross-port leak, about 12 mm/s at first, 6 mm left after 2 s): the
+# first frame within 1 mm of it (a start-up stall of the TCG guest is tens of ms of sinking; one
+# of 0.13 mm was seen in CI, 2026-12-25), the last below the first and above the centre.
 first=$(get first_position_m check.txt)
-awk -v p="$first" 'BEGIN { exit !(p > 0.0199 && p < 0.0201) }' || fail "first position $first"
+last=$(get last_position_m check.txt)
+awk -v p="$first" 'BEGIN { exit !(p > 0.019 && p < 0.0201) }' || fail "first position $first"
+awk -v p="$first" -v q="$last" 'BEGIN { exit !(q < p && q > 0) }' || fail "first position $first, last $last: not sinking"
 grep -q '"watchdog_tripped": false' status.json || fail "watchdog tripped without setpoints"
 
 # Corruption: every 10th sensor frame gets a bad CRC.
