@@ -665,7 +665,7 @@ fn friction_trial_m(p: &Problem, k: &Knobs) -> f64 {
 }
 
 /// The search over one box from one surface filter: a coarse grid, a coordinate search from
-/// its two best points, the proof on every corner.
+/// its best points (`SurfaceFilter::descents` of them), the proof on every corner.
 fn search(p: &mut Problem, ff: f64, filter: SurfaceFilter) -> Option<(Knobs, Verdict)> {
     let guess = first_guess(&p.model, p.dt_s, ff, filter);
     // Start: a coarse grid of loop speeds around the first guess and of how far the estimator
