@@ -22,7 +22,7 @@ use crate::load::Load;
 use crate::params::{PlantParams, Uncertainty};
 use crate::plant::{valve_flow_m3ps, Eq1Plant, State};
 use crate::ppc::PerformanceFunction;
-use nalgebra::{Complex, DMatrix, DVector, Schur};
+use nalgebra::{Complex, DMatrix, DVector};
 
 /// Spectral radius of the sampled PPC loop at a frozen rho (rho_dot = 0), estimated from the
 /// envelope of the free response over samples 3000..3500 against 3500..4000 after a small
@@ -141,10 +141,7 @@ pub fn pi_spectral_radius(
         j[(i, m)] = -dt_s;
         j[(i, i)] = 1.0;
     }
-    if !j.iter().all(|v| v.is_finite()) {
-        return f64::INFINITY;
-    }
-    j.complex_eigenvalues().iter().map(|l| l.norm()).fold(0.0, f64::max)
+    crate::eigen::spectral_radius(&j)
 }
 
 /// Gain margin of the sampled PI loop: the largest factor κ by which k_p and k_i can both be
@@ -393,10 +390,6 @@ pub struct LinearLaw {
     rate_state: bool,
 }
 
-/// QR sweeps per state the eigenvalue solver gets before it gives up (a converging one needs
-/// a few).
-const SCHUR_SWEEPS_PER_STATE: usize = 100;
-
 /// Finite-difference step relative to a state's natural size (see [`LinearLaw::new`]).
 const FD_STEP: f64 = 1e-4;
 
@@ -627,19 +620,8 @@ impl LinearLoop {
     /// the mode that loses stability first, and so what limits a design (`None`: not finite,
     /// or the eigenvalues did not converge).
     pub fn dominant_mode(&self) -> Option<(f64, f64)> {
-        if !self.j.iter().all(|v| v.is_finite()) {
-            return None;
-        }
-        // nalgebra's `complex_eigenvalues` iterates without a bound, and its QR sweeps can fail
-        // to deflate at machine epsilon (a design hung on campaign cylinder #46): bounded
-        // sweeps, then a looser deflation, then "not proven".
-        let n = self.j.nrows();
-        let schur = [f64::EPSILON, 1e-12]
-            .iter()
-            .find_map(|&eps| Schur::try_new(self.j.clone(), eps, SCHUR_SWEEPS_PER_STATE * n))?;
         let hz = |l: &Complex<f64>| l.arg().abs() / (std::f64::consts::TAU * self.dt_s);
-        schur
-            .complex_eigenvalues()
+        crate::eigen::eigenvalues(&self.j)?
             .iter()
             .map(|l| (l.norm(), hz(l)))
             .max_by(|a, b| a.0.total_cmp(&b.0))
@@ -727,9 +709,11 @@ mod tests {
     use crate::params::Uncertainty;
 
     #[test]
-    fn the_spectral_radius_returns_on_a_loop_nalgebras_schur_does_not_deflate() {
+    fn the_spectral_radius_of_a_loop_nalgebras_schur_does_not_deflate() {
         // A 16-state loop of a design experiment (docs/control.md, "Loads near the supply's
-        // force") on which `complex_eigenvalues` never returned.
+        // force") on which nalgebra's `complex_eigenvalues` never returned and its bounded
+        // `Schur::try_new` gave up (the loop was then "not proven"). LAPACK's dgeev (numpy)
+        // gives 0.9426188578672982, faer 0.9426188578672969.
         let text = include_str!("../tests/data/schur-no-deflation.txt");
         let rows: Vec<Vec<f64>> = text
             .lines()
@@ -738,8 +722,11 @@ mod tests {
         let n = rows.len();
         let j = DMatrix::from_fn(n, n, |r, c| rows[r][c]);
         let l = LinearLoop { j, b: DMatrix::zeros(n, 3), x1_size_m: 1.0, dt_s: 1e-3 };
-        // It returns (the unbounded solver did not), and a loop it cannot solve is not proven.
-        assert_eq!(l.spectral_radius(), f64::INFINITY);
+        assert!(
+            (l.spectral_radius() - 0.9426188578672982).abs() < 1e-12,
+            "{}",
+            l.spectral_radius()
+        );
     }
 
     #[test]

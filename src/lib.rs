@@ -17,6 +17,7 @@ pub mod control;
 pub mod ctl;
 pub mod cycle;
 pub mod daemon;
+pub mod eigen;
 pub mod estimator;
 pub mod freqresp;
 pub mod histogram;
