@@ -76,6 +76,26 @@ fn a_heavy_tight_cylinder_tracks_at_1_and_2_khz_with_slow_surface_filters() {
     }
 }
 
+/// Cylinder 188 of the 200-plant campaign (seed 1) at 2 kHz: 23.7 kg, C_tl × 0.027, 182 bar,
+/// a 124 Hz valve, 57 % of the force as load. The slow surface filters' best grid start, once
+/// descended, missed the target; their second start (descended only then,
+/// `SurfaceFilter::more_if_missed`) holds the high demand to 0.011 mm, against 0.153 mm.
+#[test]
+fn a_tight_loaded_cylinder_at_2_khz_gets_a_second_slow_filter_descent() {
+    let c = campaign::Cylinder {
+        index: 188,
+        m_kg: 23.701_689_227_931_83,
+        leakage_factor: 0.027_308_994_908_208_917,
+        ps_bar: 182.011_114_867_963_5,
+        valve_hz: Some(123.667_950_682_607_38),
+        load_fraction: 0.574_639_323_190_955_8,
+        friction_fraction: 0.007_571_338_396_104_81,
+    };
+    let m = c.scenario(ehsd::scenario::PaperDemand::High, 20.0, 2000.0).run(|_| {}).unwrap();
+    assert!(!m.diverged && m.envelope_violations == 0, "{m:?}");
+    assert!(m.steady_max_error_m < 0.05e-3, "{m:?}");
+}
+
 /// Cylinder 76 of the 200-plant campaign (seed 1) at 2 kHz: 3.1 kg, C_tl × 0.039, 105 bar, a
 /// 125 Hz valve, 1.5 % friction. Its gains (k2 = 566 1/s) were proven standing and holding
 /// loads, but moving at 0.17 m/s against 30 % of the force the valve's open slope in p_L made

@@ -220,6 +220,12 @@ struct Verdict {
 
 impl Verdict {
     /// Better: proven moving, then at more held loads, then a smaller predicted error.
+    /// The target: the predicted error within [`GOOD_ENOUGH_M`], proven moving and holding
+    /// all `loads` loads.
+    fn meets_target(&self, loads: usize) -> bool {
+        self.objective_m <= GOOD_ENOUGH_M && self.loads == loads && self.moving
+    }
+
     fn better_than(&self, other: &Verdict) -> bool {
         (self.moving, self.loads, -self.objective_m)
             > (other.moving, other.loads, -other.objective_m)
@@ -524,8 +530,11 @@ const GOOD_ENOUGH_M: f64 = 50e-6;
 struct SurfaceFilter {
     tau_samples: f64,
     stiffness: f64,
-    /// How many of the grid's best starts are descended and proven.
+    /// How many of the grid's best starts are descended and proven …
     descents: usize,
+    /// … and how many more while the best proven design misses the target (the error
+    /// [`GOOD_ENOUGH_M`] with the full proof).
+    more_if_missed: usize,
 }
 
 /// Both starts are searched: the coordinate search cannot cross from one to the other (the
@@ -538,8 +547,8 @@ struct SurfaceFilter {
 ///   to 11 1/s and the steady error from 0.61/1.10 to 0.011/0.046 mm (low/high demand;
 ///   docs/control.md, "Slow surface filters").
 const SURFACE_FILTERS: [SurfaceFilter; 2] = [
-    SurfaceFilter { tau_samples: 0.5, stiffness: 1.5, descents: 2 },
-    SurfaceFilter { tau_samples: 10.0, stiffness: 15.0, descents: 1 },
+    SurfaceFilter { tau_samples: 0.5, stiffness: 1.5, descents: 2, more_if_missed: 0 },
+    SurfaceFilter { tau_samples: 10.0, stiffness: 15.0, descents: 1, more_if_missed: 1 },
 ];
 
 /// How far (×) a friction trial may be above the best one and its gains still be preferred
@@ -585,8 +594,7 @@ pub fn design(model: &PlantParams, dt_s: f64, base: &EstimatorTuning) -> Result<
         'searches: for ff in FLOW_FEEDFORWARDS {
             for filter in SURFACE_FILTERS {
                 if let Some((k, v)) = best {
-                    let good =
-                        v.objective_m <= GOOD_ENOUGH_M && v.loads == p.loaded.len() && v.moving;
+                    let good = v.meets_target(p.loaded.len());
                     let trial = || found.iter().find(|f| f.1 == k).map_or(0.0, |f| f.0);
                     if good && (!friction || trial() <= GOOD_ENOUGH_M) {
                         break 'searches;
@@ -665,7 +673,8 @@ fn friction_trial_m(p: &Problem, k: &Knobs) -> f64 {
 }
 
 /// The search over one box from one surface filter: a coarse grid, a coordinate search from
-/// its best points (`SurfaceFilter::descents` of them), the proof on every corner.
+/// its best points (`SurfaceFilter::descents` of them, more while the target is missed), the
+/// proof on every corner.
 fn search(p: &mut Problem, ff: f64, filter: SurfaceFilter) -> Option<(Knobs, Verdict)> {
     let guess = first_guess(&p.model, p.dt_s, ff, filter);
     // Start: a coarse grid of loop speeds around the first guess and of how far the estimator
@@ -684,7 +693,11 @@ fn search(p: &mut Problem, ff: f64, filter: SurfaceFilter) -> Option<(Knobs, Ver
     }
     starts.sort_by(|a, b| a.1.objective_m.total_cmp(&b.1.objective_m));
     let mut found: Option<(Knobs, Verdict)> = None;
-    for (k, v) in starts.into_iter().take(filter.descents) {
+    for (i, (k, v)) in starts.into_iter().take(filter.descents + filter.more_if_missed).enumerate()
+    {
+        if i >= filter.descents && found.is_some_and(|(_, f)| f.meets_target(p.loaded.len())) {
+            break;
+        }
         let (k, _) = descend(p, k, v);
         if let Some((k, fin)) = prove(p, k) {
             if found.is_none_or(|(_, f)| fin.better_than(&f)) {
