@@ -51,8 +51,8 @@ fn designs(c: &mut Criterion) {
     g.finish();
 }
 
-/// The loops of the designed gains at rho_inf for the paper's cylinder and the heavy one: 16
-/// states each, the size of every loop a design judges.
+/// The loops of the designed gains at rho_inf for the paper's cylinder (14 states: an ideal
+/// valve) and the heavy one (16: the valve's two), the sizes of the loops a design judges.
 fn spectral_radius(c: &mut Criterion) {
     let nominal = PlantParams::nominal();
     let heavy = PlantParams { m_kg: 60.0, valve_natural_hz: Some(80.0), ..nominal };

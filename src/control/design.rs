@@ -219,13 +219,13 @@ struct Verdict {
 }
 
 impl Verdict {
-    /// Better: proven moving, then at more held loads, then a smaller predicted error.
     /// The target: the predicted error within [`GOOD_ENOUGH_M`], proven moving and holding
     /// all `loads` loads.
     fn meets_target(&self, loads: usize) -> bool {
         self.objective_m <= GOOD_ENOUGH_M && self.loads == loads && self.moving
     }
 
+    /// Better: proven moving, then at more held loads, then a smaller predicted error.
     fn better_than(&self, other: &Verdict) -> bool {
         (self.moving, self.loads, -self.objective_m)
             > (other.moving, other.loads, -other.objective_m)
