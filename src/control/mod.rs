@@ -10,6 +10,7 @@ pub mod dsc;
 pub mod pi;
 pub mod ppc_dsc;
 pub mod spec;
+pub mod valve_lead;
 
 pub use pi::{Pi, PiGains};
 pub use ppc_dsc::{PpcDsc, PpcGains};
