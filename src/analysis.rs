@@ -16,6 +16,7 @@
 //! every corner of the uncertainty box at every rho; `tests::linear_and_free_response_agree`
 //! keeps the two methods honest with each other.
 
+use crate::control::valve_lead::ValveLead;
 use crate::control::{Controller, Demand, PiGains, PpcDsc, PpcGains};
 use crate::estimator::{self, Estimator, EstimatorTuning, SensorSample};
 use crate::load::Load;
@@ -372,6 +373,24 @@ impl DiscretePlant {
             gamma_f: DVector::from_fn(n, |i, _| gamma_f[i] / size[i]),
         }
     }
+
+    /// This plant behind a valve lead (the law's command u through F(z) to the valve), the
+    /// lead's two states appended in the command's scaled units. Transposed direct form II:
+    /// y = b0 u + s1, s1' = (b1 − c1 b0) u − c1 s1 + s2, s2' = (b2 − c2 b0) u − c2 s1.
+    pub fn with_lead(self, lead: Option<&ValveLead>) -> Self {
+        let Some(lead) = lead else { return self };
+        let ([b0, b1, b2], [c1, c2]) = lead.coefficients();
+        let np = self.phi.nrows();
+        let mut phi = DMatrix::zeros(np + 2, np + 2);
+        phi.view_mut((0, 0), (np, np)).copy_from(&self.phi);
+        for r in 0..np {
+            phi[(r, np)] = self.gamma[r];
+        }
+        (phi[(np, np)], phi[(np, np + 1)], phi[(np + 1, np)]) = (-c1, 1.0, -c2);
+        let mut gamma = self.gamma.clone().resize_vertically(np + 2, 0.0) * b0;
+        (gamma[np], gamma[np + 1]) = (b1 - c1 * b0, b2 - c2 * b0);
+        Self { phi, gamma, gamma_f: self.gamma_f.resize_vertically(np + 2, 0.0) }
+    }
 }
 
 /// Estimator and controller of one candidate, linearised about a standstill at a frozen rho:
@@ -531,7 +550,9 @@ impl LinearLoop {
     /// exponential take most of the time: a design builds them once, see
     /// [`LinearLoop::assemble`]).
     pub fn new(setup: &LoopSetup, rho: f64) -> Self {
-        let plant = DiscretePlant::new(&setup.truth, &setup.model, setup.dt_s);
+        let lead = setup.gains.lead(&setup.model, setup.dt_s);
+        let plant =
+            DiscretePlant::new(&setup.truth, &setup.model, setup.dt_s).with_lead(lead.as_ref());
         let estimator = Estimator::new(setup.model, setup.tuning, setup.dt_s);
         let law =
             LinearLaw::new(&estimator, setup.gains, &setup.model, &setup.tuning, rho, setup.dt_s);
@@ -686,7 +707,8 @@ pub fn uncertainty_corners(fraction: f64) -> Vec<Uncertainty> {
 /// integral action a loop can also fail when its gains are *lowered* a lot, which this does
 /// not ask about.
 pub fn linear_gain_margin(setup: &LoopSetup, rho: f64) -> f64 {
-    let plant = DiscretePlant::new(&setup.truth, &setup.model, setup.dt_s);
+    let lead = setup.gains.lead(&setup.model, setup.dt_s);
+    let plant = DiscretePlant::new(&setup.truth, &setup.model, setup.dt_s).with_lead(lead.as_ref());
     let estimator = Estimator::new(setup.model, setup.tuning, setup.dt_s);
     let stable = |kappa: f64| {
         let g = scale_gains(setup.gains, kappa);

@@ -159,6 +159,7 @@ pub fn run<C: Controller>(
     let (mut sq, mut steady_max, mut umax, mut sat, mut viol) = (0.0, 0.0f64, 0.0f64, 0u64, 0u64);
     let mut done = 0u64;
     let mut diverged = false;
+    let mut lead = controller.valve_lead(timing.dt_s);
     for k in 0..n {
         let t = k as f64 * timing.dt_s;
         let now = signals.read(&plant.sensors());
@@ -166,8 +167,16 @@ pub fn run<C: Controller>(
         let m = estimator.estimate(&seen);
         let d = demand(t);
         let Command { u_v, saturated, friction_n, .. } = controller.step(&m, &d, timing.dt_s);
-        let u_v = signals.command(u_v);
-        estimator.applied(u_v, friction_n);
+        // With a valve lead the estimator is told the law's command, which the led valve
+        // follows; without, the command as the valve gets it.
+        let (u_v, told_v) = match &mut lead {
+            Some(l) => (signals.command(l.step(u_v)), u_v),
+            None => {
+                let u = signals.command(u_v);
+                (u, u)
+            }
+        };
+        estimator.applied(told_v, friction_n);
         let sig = *controller.signals();
         let x = plant.state();
         let e = x[0] - d.yd_m;

@@ -92,6 +92,12 @@ pub trait Controller {
     fn signals(&self) -> &Signals;
     /// Back to t = 0 with empty filter and integrator states.
     fn reset(&mut self);
+    /// The filter the loop puts between this law's command and the valve, for period `dt_s`
+    /// (`None`: the command goes to the valve as it is). The estimator is told the law's
+    /// command, which the led valve follows (docs/control.md, "Valve lead").
+    fn valve_lead(&self, _dt_s: f64) -> Option<valve_lead::ValveLead> {
+        None
+    }
 }
 
 /// Which controller a scenario or the daemon runs.
@@ -156,6 +162,12 @@ impl Controller for AnyController {
         match self {
             AnyController::Ppc(c) => c.reset(),
             AnyController::Pi(c) => c.reset(),
+        }
+    }
+    fn valve_lead(&self, dt_s: f64) -> Option<valve_lead::ValveLead> {
+        match self {
+            AnyController::Ppc(c) => c.valve_lead(dt_s),
+            AnyController::Pi(c) => c.valve_lead(dt_s),
         }
     }
 }

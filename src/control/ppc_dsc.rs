@@ -1,6 +1,7 @@
 //! The prescribed-performance backstepping controller with dynamic surfaces, eq. (11)–(13).
 
 use super::dsc::DscFilter;
+use super::valve_lead::ValveLead;
 use super::{saturate, Command, Controller, Demand, Signals, StateEstimate};
 use crate::params::PlantParams;
 use crate::ppc::{ErrorBounds, PerformanceFunction};
@@ -48,6 +49,10 @@ pub struct PpcGains {
     /// "Virtual-control limits").
     pub beta1_max_mps: f64,
     pub beta2_max_fraction: f64,
+    /// How many times faster than the model's servo valve (`[model] valve_natural_hz`) the
+    /// valve lead between the law and the valve makes it ([`ValveLead`]; 1 = no lead, the
+    /// paper's law; ignored for an ideal valve). docs/control.md, "Valve lead".
+    pub valve_lead: f64,
     pub rho: PerformanceFunction,
     pub bounds: ErrorBounds,
 }
@@ -68,6 +73,7 @@ impl PpcGains {
         valve_drop_floor_fraction: 0.01,
         beta1_max_mps: f64::INFINITY,
         beta2_max_fraction: f64::INFINITY,
+        valve_lead: 1.0,
         rho: PerformanceFunction::PAPER,
         bounds: ErrorBounds::PAPER,
     };
@@ -90,9 +96,17 @@ impl PpcGains {
         beta1_max_mps: 1.0,
         // 1 − valve_drop_floor_fraction: the pressure demand stays where ḡ3 is exact.
         beta2_max_fraction: 0.8,
+        valve_lead: 1.0,
         rho: PerformanceFunction::PAPER,
         bounds: ErrorBounds::PAPER,
     };
+
+    /// The lead these gains ask for in front of `model`'s valve at period `dt_s` (`None`: an
+    /// ideal valve or no lead).
+    pub fn lead(&self, model: &PlantParams, dt_s: f64) -> Option<ValveLead> {
+        let hz = model.valve_natural_hz?;
+        ValveLead::new(hz, model.valve_damping, self.valve_lead, dt_s)
+    }
 
     pub fn validate(&self) -> Result<(), String> {
         for (name, v) in [
@@ -149,6 +163,12 @@ impl PpcGains {
                 self.flow_feedforward
             ));
         }
+        if !(self.valve_lead.is_finite() && (1.0..=MAX_VALVE_LEAD).contains(&self.valve_lead)) {
+            return Err(format!(
+                "gains.valve_lead must be within 1..{MAX_VALVE_LEAD}, got {}",
+                self.valve_lead
+            ));
+        }
         if !(0.0..=1.0).contains(&self.compensation) {
             return Err(format!(
                 "gains.compensation must be within 0..1, got {}",
@@ -159,6 +179,10 @@ impl PpcGains {
         self.bounds.validate().map_err(|e| format!("gains.bounds: {e}"))
     }
 }
+
+/// The largest valve lead accepted: each factor multiplies the sample-to-sample noise on the
+/// valve command by about its square.
+pub const MAX_VALVE_LEAD: f64 = 5.0;
 
 impl Default for PpcGains {
     fn default() -> Self {
@@ -339,6 +363,10 @@ impl Controller for PpcDsc {
 
     fn signals(&self) -> &Signals {
         &self.sig
+    }
+
+    fn valve_lead(&self, dt_s: f64) -> Option<ValveLead> {
+        self.gains.lead(&self.model, dt_s)
     }
 
     fn reset(&mut self) {

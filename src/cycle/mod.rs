@@ -41,6 +41,7 @@ use crate::can::{
     next_counter, Codec, ControllerStatus, Decoded, FrameKind, PositionSample, PressureSample,
     RawFrame, RejectCounters, RxValidator, ValveMode, ValveSetpoint,
 };
+use crate::control::valve_lead::ValveLead;
 use crate::control::{saturate, AnyController, Controller};
 use crate::estimator::{Estimator, SensorSample};
 use crate::reference::{Demand, Reference};
@@ -161,6 +162,9 @@ pub struct Cycle {
     rx: RxValidator,
     estimator: Estimator,
     controller: AnyController,
+    /// The filter between the law and the valve the controller asks for (docs/control.md,
+    /// "Valve lead").
+    lead: Option<ValveLead>,
     reference: Reference,
     state: DaemonState,
     fault: Option<FaultKind>,
@@ -196,12 +200,14 @@ impl Cycle {
         let codec = Codec::new(c.can).map_err(|e| format!("can: {e}"))?;
         let reference = Reference::new(&c.reference).map_err(|e| e.to_string())?;
         let cfg = CycleConfig::from_config(c);
+        let controller = c.controller.build(&c.model);
         Ok(Self {
             cfg,
             codec,
             rx: RxValidator::new(codec),
             estimator: Estimator::new(c.model, c.estimator, cfg.dt_s),
-            controller: c.controller.build(&c.model),
+            lead: controller.valve_lead(cfg.dt_s),
+            controller,
             reference,
             state: DaemonState::Init,
             fault: None,
@@ -329,6 +335,9 @@ impl Cycle {
             let x = self.pos.map_or(0.0, |h| h.sample.position_m);
             self.estimator.reset();
             self.controller.reset();
+            if let Some(l) = &mut self.lead {
+                l.hold(0.0);
+            }
             self.timing.restart(self.cycle);
             self.reference.start(x, t_s);
             self.hold = None;
@@ -398,11 +407,19 @@ impl Cycle {
                 self.transfer = None;
             }
         }
+        let u_law_v = cmd.u_v;
+        if let Some(l) = &mut self.lead {
+            cmd.u_v = l.step(cmd.u_v);
+        }
         let sat = saturate(cmd.u_v, self.cfg.command_max_v);
         // On the bus in % of spool stroke; the model's volts stay inside the law.
         let sp = self.codec.setpoint_v(sat.u_v, true, ValveMode::ClosedLoop);
-        // The estimator is told the command the valve will really get (after quantisation).
-        let u_applied_v = self.codec.v_from_pct(self.codec.quantise_valve(&sp).command_pct);
+        // The estimator is told the command the valve will really get (after quantisation);
+        // behind a lead, the law's command, which the led valve follows.
+        let u_applied_v = match self.lead {
+            Some(_) => saturate(u_law_v, self.cfg.command_max_v).u_v,
+            None => self.codec.v_from_pct(self.codec.quantise_valve(&sp).command_pct),
+        };
         self.estimator.applied(u_applied_v, cmd.friction_n);
         // A clamp in the codec (beyond ±100 %) is saturation too, not only a codec count.
         let sat_saturated = sat.saturated || self.codec.encode_valve(&sp).clamped;

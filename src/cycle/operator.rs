@@ -264,6 +264,11 @@ impl Cycle {
             }
         }
         std::mem::swap(&mut self.controller, &mut *new);
+        // The new law's valve lead, if any, starts from the command the valve holds.
+        self.lead = self.controller.valve_lead(self.cfg.dt_s);
+        if let Some(l) = &mut self.lead {
+            l.hold(u_last);
+        }
         garbage.controller = Some(new);
         Ok("controller switched (bumpless)")
     }
