@@ -132,11 +132,17 @@ impl Run {
     }
 }
 
+/// The first `plants` cylinders a campaign with `seed` draws (cylinder `i` is the same in
+/// every campaign of that seed with more than `i` plants).
+pub fn cylinders(plants: usize, seed: u64) -> Vec<Cylinder> {
+    let mut rng = SmallRng::seed_from_u64(seed);
+    (0..plants).map(|i| Cylinder::draw(&mut rng, i)).collect()
+}
+
 /// Draw `plants` cylinders from `seed` and run both demands of each with a `rate_hz` loop on
 /// `threads` threads.
 pub fn run(plants: usize, seed: u64, duration_s: f64, rate_hz: f64, threads: usize) -> Vec<Run> {
-    let mut rng = SmallRng::seed_from_u64(seed);
-    let cylinders: Vec<Cylinder> = (0..plants).map(|i| Cylinder::draw(&mut rng, i)).collect();
+    let cylinders = cylinders(plants, seed);
     let next = AtomicUsize::new(0);
     let mut runs: Vec<Run> = std::thread::scope(|s| {
         let workers: Vec<_> = (0..threads.max(1))

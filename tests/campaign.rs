@@ -96,6 +96,24 @@ fn a_tight_loaded_cylinder_at_2_khz_gets_a_second_slow_filter_descent() {
     assert!(m.steady_max_error_m < 0.05e-3, "{m:?}");
 }
 
+/// Cylinder 41 of the 200-plant campaign (seed 1): 56 kg, C_tl × 0.87, 144 bar, a 92 Hz valve
+/// under a 54 Hz resonance, a load of 31 %, 1.9 % friction. Without a valve lead its gains sat
+/// on the box margin and it tracked the high demand to 0.194 mm, nearly all of it load
+/// compliance and demand acceleration the margin would not let higher gains take; behind a
+/// lead that makes the valve three times faster the design proves more bandwidth and the run
+/// meets the 0.05 mm target (docs/control.md, "Valve lead").
+#[test]
+fn a_heavy_leaky_cylinder_behind_a_slow_valve_is_led_and_meets_the_target() {
+    let c = campaign::cylinders(42, 1).swap_remove(41);
+    assert_eq!((c.index, c.valve_hz.map(f64::round)), (41, Some(92.0)), "{c:?}");
+    let s = c.scenario(ehsd::scenario::PaperDemand::High, 20.0, 1000.0);
+    let r = s.resolved().unwrap();
+    assert_eq!(r.spec.ppc.valve_lead, 3.0, "{:?}", r.spec.ppc);
+    let m = s.run(|_| {}).unwrap();
+    assert!(!m.diverged && m.envelope_violations == 0, "{m:?}");
+    assert!(m.steady_max_error_m < 0.05e-3, "{m:?}");
+}
+
 /// Cylinder 76 of the 200-plant campaign (seed 1) at 2 kHz: 3.1 kg, C_tl × 0.039, 105 bar, a
 /// 125 Hz valve, 1.5 % friction. Its gains (k2 = 566 1/s) were proven standing and holding
 /// loads, but moving at 0.17 m/s against 30 % of the force the valve's open slope in p_L made

@@ -427,6 +427,40 @@ fn lockstep_on_the_uncertain_plant_matches_the_offline_simulator() {
 }
 
 #[test]
+fn lockstep_behind_a_slow_valve_runs_the_designed_lead_and_tracks_as_offline() {
+    // Campaign cylinder #41 (56 kg, a 92 Hz valve under a 54 Hz resonance, 31 % load): the
+    // daemon's config with `design = "auto"` gets the lead the design proved, and its cycle
+    // puts it between the law and the valve: over the sim bus it tracks the high demand to
+    // 0.058 mm over the last 5 s of 10 (offline, 20 s: 0.044 mm; 0.194 mm designed without a
+    // lead).
+    let c = ehsd::campaign::cylinders(42, 1).swap_remove(41);
+    let s = c.scenario(ehsd::scenario::PaperDemand::High, 10.0, 1000.0);
+    let (model, truth) = (toml::to_string(&s.model).unwrap(), toml::to_string(&s.plant).unwrap());
+    let ehsd::load::LoadSpec::Sine { amplitude_n, .. } = s.load else { panic!("{:?}", s.load) };
+    let u = s.uncertainty;
+    let toml = format!(
+        "[model]\n{model}\n[sim.plant]\n{truth}\n[sim.uncertainty]\ncd = {}\nbeta_e = {}\n\
+         k = {}\nb = {}\noil_density = {}\nctl = {}\n[sim.load]\nkind = \"sine\"\n\
+         amplitude_n = {amplitude_n}\nfrequency_hz = 1.0\n[controller]\ndesign = \"auto\"\n\
+         [reference]\nkind = \"paper_high\"\n",
+        u.cd, u.beta_e, u.k, u.b, u.oil_density, u.ctl
+    );
+    let cfg = bench(AxisConfig::from_toml(&toml).unwrap());
+    assert_eq!(cfg.controller.ppc.valve_lead, 3.0, "{:?}", cfg.controller.ppc);
+    // The same gains without the lead are not proven: the daemon refuses them (margin 1.08).
+    let without = AxisConfig::from_toml(&format!("{toml}[controller.ppc]\nvalve_lead = 1.0\n"));
+    let e = without.expect_err("the designed gains without their lead");
+    assert!(e.contains("gain margin"), "{e}");
+    let mut cycle = Cycle::new(&cfg).unwrap();
+    let mut bus = SimBus::new(&cfg.sim, Codec::default()).unwrap();
+    for k in 0..10_000 {
+        assert_eq!(one_cycle(&mut cycle, &mut bus, k), DaemonState::Enabled, "cycle {k}");
+    }
+    let e = cycle.tracking().summary().max_abs_last_5s_m;
+    assert!(e < 0.07e-3, "steady error {e} m");
+}
+
+#[test]
 fn lockstep_with_skipped_periods_and_sync_driven_sensors_keeps_tracking() {
     // Sensors answer SYNC only (like ehs-plant --sync): after a stall the newest sample is as
     // old as the stall, and the estimator must be propagated after the correction instead.

@@ -166,6 +166,8 @@ struct Knobs {
     tau: f64,
     /// `flow_feedforward`: the share of the piston's flow the law cancels.
     ff: f64,
+    /// `valve_lead`: fixed per [`Problem`] (its plants are discretised with the lead).
+    valve_lead: f64,
 }
 
 /// Δ̇2 random walk per sample at the 1 kHz defaults' k1 = 100 1/s (m/s³).
@@ -235,13 +237,27 @@ impl Verdict {
 impl Problem {
     /// The problem over `fraction` of the uncertainty box: its corners' and interior plants, the
     /// held loads and motions, each discretised once.
-    fn new(model: &PlantParams, dt_s: f64, base: &EstimatorTuning, fraction: f64) -> Self {
-        let template = PpcGains { compensation: 1.0, ..virtual_limits(model, PpcGains::default()) };
+    fn new(
+        model: &PlantParams,
+        dt_s: f64,
+        base: &EstimatorTuning,
+        fraction: f64,
+        valve_lead: f64,
+    ) -> Self {
+        let template = PpcGains {
+            compensation: 1.0,
+            valve_lead,
+            ..virtual_limits(model, PpcGains::default())
+        };
         let b = template.bounds;
         let held_max = 1.0 - template.valve_drop_floor_fraction;
-        let discrete =
-            |u: &Uncertainty| DiscretePlant::new(&model.with_uncertainty(u), model, dt_s);
-        let at = |op: OperatingPoint| (op, DiscretePlant::at(model, model, dt_s, &op));
+        let lead = template.lead(model, dt_s);
+        let discrete = |u: &Uncertainty| {
+            DiscretePlant::new(&model.with_uncertainty(u), model, dt_s).with_lead(lead.as_ref())
+        };
+        let at = |op: OperatingPoint| {
+            (op, DiscretePlant::at(model, model, dt_s, &op).with_lead(lead.as_ref()))
+        };
         Self {
             model: *model,
             dt_s,
@@ -281,6 +297,7 @@ impl Problem {
             gamma: k.stiffness * k.k1 * k2 / (r_inf * r_inf),
             disturbance_lead_s: k.lead * (2.0 * self.dt_s + 1.0 / k.k3),
             flow_feedforward: k.ff,
+            valve_lead: k.valve_lead,
             ..self.template
         }
     }
@@ -403,8 +420,9 @@ impl Problem {
                 .sum();
             hf.norm() * self.load_n + tracking
         };
-        let worst = corners.iter().map(|&c| error(c)).fold(0.0, f64::max);
-        v.objective_m = error(0) + worst;
+        let nominal = error(0);
+        let worst = corners.iter().map(|&c| if c == 0 { nominal } else { error(c) });
+        v.objective_m = nominal + worst.fold(0.0, f64::max);
         v
     }
 
@@ -453,16 +471,42 @@ fn interior(fraction: f64) -> Vec<Uncertainty> {
     v
 }
 
+/// The valve lead a design puts in front of a servo valve (docs/control.md, "Valve lead"):
+/// `VALVE_LEAD` times faster, but the led valve no faster than `VALVE_LEAD_MAX_RATE` of the
+/// loop rate, and none when that leaves less than `VALVE_LEAD_MIN`.
+pub fn valve_lead(model: &PlantParams, dt_s: f64) -> f64 {
+    let Some(f) = model.valve_natural_hz else { return 1.0 };
+    let factor = VALVE_LEAD.min(VALVE_LEAD_MAX_RATE / (dt_s * f));
+    if factor >= VALVE_LEAD_MIN {
+        factor
+    } else {
+        1.0
+    }
+}
+
+/// See [`valve_lead`]. Three times faster takes the campaign's slow valves past the hydraulic
+/// resonances they sit under; 0.3 of the loop rate keeps the led valve's poles where a sample
+/// still resolves them.
+const VALVE_LEAD: f64 = 3.0;
+const VALVE_LEAD_MAX_RATE: f64 = 0.3;
+const VALVE_LEAD_MIN: f64 = 1.2;
+
 /// The first guess: the pressure loop takes half its per-sample error away (k3 φ(a) = 1/2,
 /// the 1 kHz redesign's value) and stays under the valve's bandwidth; the velocity and position
 /// loops follow with the 1 kHz redesign's separations, the velocity loop under a third of the
 /// hydraulic resonance; the flow feedforward and the surface filter are the search's.
-fn first_guess(model: &PlantParams, dt_s: f64, ff: f64, filter: SurfaceFilter) -> Knobs {
+fn first_guess(
+    model: &PlantParams,
+    dt_s: f64,
+    ff: f64,
+    filter: SurfaceFilter,
+    valve_lead: f64,
+) -> Knobs {
     let c = 4.0 * model.beta_e_pa / model.vt_m3;
     let a = c * model.ctl_m3ps_pa;
     let mut k3 = 0.5 / held_gain_s(a, dt_s);
     if let Some(f) = model.valve_natural_hz {
-        k3 = k3.min(0.5 * std::f64::consts::TAU * f);
+        k3 = k3.min(0.5 * std::f64::consts::TAU * f * valve_lead);
     }
     let k2 = (k3 / 3.3).min(model.hydraulic_natural_frequency_radps() / 3.0);
     let k1 = k2 / 6.0;
@@ -478,6 +522,7 @@ fn first_guess(model: &PlantParams, dt_s: f64, ff: f64, filter: SurfaceFilter) -
         lead: 1.2,
         tau: filter.tau_samples,
         ff,
+        valve_lead,
     }
 }
 
@@ -573,6 +618,11 @@ fn pick_by_trial(found: &[(f64, Knobs, Verdict)]) -> Option<(Knobs, Verdict)> {
         .map(|f| (f.1, f.2))
 }
 
+/// Candidates after which no further search is started once some gains are proven: bounds a
+/// design's time (about 1 s on the slowest host measured, docs/BENCHMARKS.md) and, unlike a
+/// clock, gives the same gains on every machine.
+const CANDIDATE_BUDGET: usize = 1400;
+
 /// Design the PPC gains and the estimator's tuning for `model` sampled every `dt_s` with the
 /// measurement delay and sensor noise of `base` (its four process noises are designed).
 pub fn design(model: &PlantParams, dt_s: f64, base: &EstimatorTuning) -> Result<Design, String> {
@@ -581,9 +631,13 @@ pub fn design(model: &PlantParams, dt_s: f64, base: &EstimatorTuning) -> Result<
         return Err(format!("design: the loop period must be within (0, 10] ms, got {dt_s} s"));
     }
     let mut candidates = 0;
+    // Without a valve lead first; with one (if the valve is slow enough for it) when the
+    // first search without misses, and then only the better of the two is searched on: the
+    // lead's proof is its own (docs/control.md, "Valve lead").
+    let lead = valve_lead(model, dt_s);
+    let leads: &[f64] = if lead > 1.0 { &[1.0, lead] } else { &[1.0] };
     for fraction in BOX_FRACTIONS {
-        let mut p = Problem::new(model, dt_s, base, fraction);
-        p.candidates = candidates;
+        let mut problems: Vec<Problem> = Vec::with_capacity(leads.len());
         // The paper's full cancellation and fast filters first; the slow filters, then the
         // other shares, when that holds no gains, only gains that miss the error target, or,
         // with dry friction in the model, gains whose friction trial misses it: then the trial
@@ -591,31 +645,50 @@ pub fn design(model: &PlantParams, dt_s: f64, base: &EstimatorTuning) -> Result<
         let friction = model.coulomb_n > 0.0 || model.stribeck_n > 0.0;
         let mut found: Vec<(f64, Knobs, Verdict)> = Vec::new();
         let mut best: Option<(Knobs, Verdict)> = None;
+        let mut active = leads;
         'searches: for ff in FLOW_FEEDFORWARDS {
             for filter in SURFACE_FILTERS {
-                if let Some((k, v)) = best {
-                    let good = v.meets_target(p.loaded.len());
-                    let trial = || found.iter().find(|f| f.1 == k).map_or(0.0, |f| f.0);
-                    if good && (!friction || trial() <= GOOD_ENOUGH_M) {
+                for (i, &lead) in leads.iter().enumerate() {
+                    if !active.contains(&lead) {
+                        continue;
+                    }
+                    if let Some((k, v)) = best {
+                        let good = v.meets_target(problems[0].loaded.len());
+                        let trial = || found.iter().find(|f| f.1 == k).map_or(0.0, |f| f.0);
+                        if good && (!friction || trial() <= GOOD_ENOUGH_M) {
+                            break 'searches;
+                        }
+                    }
+                    let tried = candidates + problems.iter().map(|p| p.candidates).sum::<usize>();
+                    if best.is_some() && tried >= CANDIDATE_BUDGET {
                         break 'searches;
                     }
+                    if problems.len() == i {
+                        problems.push(Problem::new(model, dt_s, base, fraction, lead));
+                    }
+                    let p = &mut problems[i];
+                    if let Some((k, v)) = search(p, ff, filter) {
+                        if friction {
+                            found.push((friction_trial_m(p, &k), k, v));
+                        }
+                        if best.is_none_or(|(_, b)| v.better_than(&b)) {
+                            best = Some((k, v));
+                        }
+                    }
                 }
-                if let Some((k, v)) = search(&mut p, ff, filter) {
-                    if friction {
-                        found.push((friction_trial_m(&p, &k), k, v));
-                    }
-                    if best.is_none_or(|(_, b)| v.better_than(&b)) {
-                        best = Some((k, v));
-                    }
+                if let Some((k, _)) = best {
+                    active = if k.valve_lead > 1.0 { &leads[1..] } else { &leads[..1] };
                 }
             }
         }
         if found.len() > 1 {
             best = pick_by_trial(&found);
         }
-        candidates = p.candidates;
+        candidates += problems.iter().map(|p| p.candidates).sum::<usize>();
         if let Some((best, fin)) = best {
-            let report = report(&p, &best, &fin, fraction);
+            let p = problems.iter().find(|p| p.template.valve_lead == best.valve_lead);
+            let p = p.expect("every design comes from one of the problems");
+            let report = report(p, &best, &fin, fraction, candidates);
             return Ok(Design { gains: p.gains(&best), estimator: p.tuning(&best), report });
         }
     }
@@ -676,7 +749,7 @@ fn friction_trial_m(p: &Problem, k: &Knobs) -> f64 {
 /// its best points (`SurfaceFilter::descents` of them, more while the target is missed), the
 /// proof on every corner.
 fn search(p: &mut Problem, ff: f64, filter: SurfaceFilter) -> Option<(Knobs, Verdict)> {
-    let guess = first_guess(&p.model, p.dt_s, ff, filter);
+    let guess = first_guess(&p.model, p.dt_s, ff, filter, p.template.valve_lead);
     // Start: a coarse grid of loop speeds around the first guess and of how far the estimator
     // trusts the valve model (lower gains are not always safer: the Δ estimates are integral
     // action, so both ends can fail).
@@ -791,7 +864,13 @@ pub fn virtual_limits(model: &PlantParams, g: PpcGains) -> PpcGains {
     }
 }
 
-fn report(p: &Problem, k: &Knobs, fin: &Verdict, box_fraction: f64) -> DesignReport {
+fn report(
+    p: &Problem,
+    k: &Knobs,
+    fin: &Verdict,
+    box_fraction: f64,
+    candidates: usize,
+) -> DesignReport {
     let tuning = p.tuning(k);
     let estimator = Estimator::new(p.model, tuning, p.dt_s);
     let rhos = p.rhos(true);
@@ -840,7 +919,7 @@ fn report(p: &Problem, k: &Knobs, fin: &Verdict, box_fraction: f64) -> DesignRep
         hydraulic_hz: p.model.hydraulic_natural_frequency_radps() / std::f64::consts::TAU,
         leakage_pole_hz: c * p.model.ctl_m3ps_pa / std::f64::consts::TAU,
         valve_hz: p.model.valve_natural_hz,
-        candidates: p.candidates,
+        candidates,
     }
 }
 
@@ -972,7 +1051,7 @@ mod tests {
 
     #[test]
     fn the_trial_picks_a_stronger_proof_only_near_the_best_trial() {
-        let k = |ff: f64| first_guess(&PlantParams::nominal(), 1e-3, ff, SURFACE_FILTERS[0]);
+        let k = |ff: f64| first_guess(&PlantParams::nominal(), 1e-3, ff, SURFACE_FILTERS[0], 1.0);
         let v = |moving: bool, loads: usize| Verdict {
             feasible: true,
             objective_m: 1e-4,
@@ -1006,10 +1085,13 @@ mod tests {
     fn a_heavy_cylinder_is_proven_at_the_load_it_can_hold_and_no_further() {
         let m = PlantParams { m_kg: 60.0, ..PlantParams::nominal() };
         // The paper's fast surface filters alone (the design before the slow ones).
-        let mut p = Problem::new(&m, 1e-3, &EstimatorTuning::default(), 1.0);
+        let mut p = Problem::new(&m, 1e-3, &EstimatorTuning::default(), 1.0, 1.0);
         let (k, v) = search(&mut p, 1.0, SURFACE_FILTERS[0]).unwrap();
-        let fast =
-            Design { gains: p.gains(&k), estimator: p.tuning(&k), report: report(&p, &k, &v, 1.0) };
+        let fast = Design {
+            gains: p.gains(&k),
+            estimator: p.tuning(&k),
+            report: report(&p, &k, &v, 1.0, p.candidates),
+        };
         let held = fast.report.held_load_fraction;
         assert!(held > 0.0 && held < 0.76, "{:?}", fast.report);
         assert!(loaded_radius(&m, &fast, fast.gains, held) < 1.0);
@@ -1024,8 +1106,11 @@ mod tests {
     }
 
     #[test]
-    fn the_report_names_the_mode_that_limits_a_heavy_tight_cylinder_behind_a_slow_valve() {
+    fn a_heavy_tight_cylinder_behind_a_slow_valve_gets_a_lead_and_the_valve_stops_limiting() {
         // Campaign cylinder #86: 52 kg, 71 bar, C_tl x0.018, a 102 Hz valve, a 56 Hz resonance.
+        // Without a lead its best gains sat on the box margin (1.5) with the limiting mode
+        // between the resonance and the valve (the valve's and the sample's lag), and a
+        // predicted 0.18 mm; the design now leads the valve 300/102 = 2.9 times faster.
         let n = PlantParams::nominal();
         let m = PlantParams {
             m_kg: 52.13,
@@ -1034,13 +1119,15 @@ mod tests {
             valve_natural_hz: Some(101.94),
             ..n
         };
-        let r = design(&m, 1e-3, &EstimatorTuning::default()).unwrap().report;
-        // The box margin binds, at the stiff-oil corner: the resonance is √1.5 higher there.
-        assert!(r.gain_margin_box < 1.6 && r.worst_corner.beta_e > 0.0, "{r:?}");
+        let d = design(&m, 1e-3, &EstimatorTuning::default()).unwrap();
+        let r = d.report;
+        assert!((d.gains.valve_lead - 0.3 / (1e-3 * 101.94)).abs() < 1e-9, "{:?}", d.gains);
+        // With the lead the box margin no longer binds and the mode that goes first is not
+        // between the resonance and the valve any more.
+        assert!(r.gain_margin_box > 1.6, "{r:?}");
         let resonance_hz = r.hydraulic_hz * (1.0 + r.worst_corner.beta_e).sqrt();
-        // The mode that goes first lies between that resonance and the valve: the valve's and
-        // the sample's lag, not the position loop, limit the gains.
         let f = r.limiting_mode_hz;
-        assert!(f > resonance_hz && f < 101.94, "{f} Hz, resonance {resonance_hz} Hz: {r:?}");
+        assert!(!(f > resonance_hz && f < 101.94), "{f} Hz, resonance {resonance_hz} Hz: {r:?}");
+        assert!(r.predicted_error_m < 0.12e-3, "{r:?}");
     }
 }
