@@ -354,65 +354,95 @@ impl Problem {
     }
 
     /// Stability with margin at the given corners; objective at the nominal and worst corner.
+    /// The corner that failed last is tried first and alone (most candidates that fail, fail
+    /// there); then every other loop of the candidate at once, spread over the design's threads.
     fn judge(&mut self, k: &Knobs, corners: &[usize], full: bool) -> Verdict {
         self.candidates += 1;
         let estimator = Estimator::new(self.model, self.tuning(k), self.dt_s);
         let mut v = Verdict {
-            feasible: true,
+            feasible: false,
             objective_m: f64::INFINITY,
             radius: 0.0,
             worst: 0,
             loads: if full { self.loaded_checked } else { 0 },
             moving: full && self.moving_checked,
         };
-        let mut worst_slack = f64::INFINITY;
-        // The corner that failed last is tried first: most candidates that fail, fail there.
-        let mut order: Vec<usize> = corners.to_vec();
-        if let Some(i) = order.iter().position(|&c| c == self.last_failure) {
-            order.swap(0, i);
+        let rhos = self.rhos(full);
+        // The law a corner's margin is judged with (while searching, stability at the margin
+        // stands for stability at κ = 1 too; the proof checks both).
+        let kappas = [1.0, MARGIN_NOMINAL, MARGIN_BOX];
+        let at_margin = |c: usize| if c == 0 { 1 } else { 2 };
+        let probe = corners.contains(&self.last_failure).then_some(self.last_failure);
+        let probed = probe.map(|c| {
+            let law = self.law(&estimator, k, rhos[0], kappas[at_margin(c)]);
+            self.radius(c, &law)
+        });
+        if probed.is_some_and(|r| r.is_nan() || r >= 1.0) {
+            return v;
         }
-        for rho in self.rhos(full) {
-            let laws =
-                [1.0, MARGIN_NOMINAL, MARGIN_BOX].map(|kappa| self.law(&estimator, k, rho, kappa));
-            for &c in &order {
-                let rk = self.radius(c, &laws[if c == 0 { 1 } else { 2 }]);
-                // While searching, stability at the margin stands for stability at κ = 1 too;
-                // the proof checks both.
-                let r1 = if full { self.radius(c, &laws[0]) } else { 0.0 };
-                v.radius = v.radius.max(r1);
-                if 1.0 - rk < worst_slack {
-                    worst_slack = 1.0 - rk;
-                    v.worst = c;
+        let laws: Vec<[LinearLaw; 3]> = rhos
+            .iter()
+            .map(|&rho| kappas.map(|kappa| self.law(&estimator, k, rho, kappa)))
+            .collect();
+        let held: Vec<&(OperatingPoint, DiscretePlant)> = self.loaded[..self.loaded_checked]
+            .iter()
+            .chain(self.moving.iter().filter(|_| self.moving_checked))
+            .collect();
+        let held_law = |rho: f64| -> Vec<LinearLaw> {
+            held.iter().map(|(op, _)| self.law_at(&estimator, k, rho, 1.0, op)).collect()
+        };
+        let held_laws: Vec<Vec<LinearLaw>> =
+            if full { rhos.iter().map(|&rho| held_law(rho)).collect() } else { Vec::new() };
+        // Every loop to judge: its plant and law, and the corner whose margin it is.
+        let mut loops: Vec<(&DiscretePlant, &LinearLaw, Option<usize>)> = Vec::new();
+        let mut probe_at = None;
+        for (i, laws) in laws.iter().enumerate() {
+            for &c in corners {
+                if i == 0 && Some(c) == probe {
+                    probe_at = Some(loops.len());
                 }
-                if !(r1 < 1.0 && rk < 1.0) {
-                    v.feasible = false;
-                    self.last_failure = c;
-                    return v;
+                loops.push((&self.corners[c].1, &laws[at_margin(c)], Some(c)));
+                if full {
+                    loops.push((&self.corners[c].1, &laws[0], None));
                 }
             }
             if full {
                 // Stability only: the held loads, then the plants inside the box.
-                let mut stable = |plant: &DiscretePlant, law: &LinearLaw| {
-                    let r1 = LinearLoop::assemble(plant, law, &self.model).spectral_radius();
-                    v.radius = v.radius.max(r1);
-                    r1 < 1.0
-                };
-                let held = self.loaded[..self.loaded_checked]
-                    .iter()
-                    .chain(self.moving.iter().filter(|_| self.moving_checked))
-                    .all(|(op, plant)| stable(plant, &self.law_at(&estimator, k, rho, 1.0, op)));
-                if !(held && self.interior.iter().all(|plant| stable(plant, &laws[0]))) {
-                    v.feasible = false;
-                    return v;
-                }
+                loops.extend(held.iter().zip(&held_laws[i]).map(|((_, p), l)| (p, l, None)));
+                loops.extend(self.interior.iter().map(|p| (p, &laws[0], None)));
             }
         }
+        let radii = spread(loops.len(), |i| {
+            let (plant, law, _) = loops[i];
+            let r = match probed {
+                Some(r) if probe_at == Some(i) => r,
+                _ => LinearLoop::assemble(plant, law, &self.model).spectral_radius(),
+            };
+            (r < 1.0).then_some(r)
+        });
+        let radii = match radii {
+            Ok(r) => r,
+            Err(i) => {
+                self.last_failure = loops[i].2.unwrap_or(self.last_failure);
+                return v;
+            }
+        };
+        // The largest radius at κ = 1 and the corner closest to instability at its margin.
+        let mut worst_slack = f64::INFINITY;
+        for (&(_, _, c), &r) in loops.iter().zip(&radii) {
+            match c {
+                Some(c) if 1.0 - r < worst_slack => (worst_slack, v.worst) = (1.0 - r, c),
+                Some(_) => {}
+                None => v.radius = v.radius.max(r),
+            }
+        }
+        v.feasible = true;
         // Predicted steady error at rho_inf: the tracking errors of the paper's high demand
         // ([`HIGH_DEMAND_HZ`]) plus the error of the reference load at 1 Hz, on the
         // nominal model plus the worst of the corners judged.
-        let law = self.law(&estimator, k, self.template.rho.rho_inf, 1.0);
+        let law = &laws[0][0];
         let error = |c: usize| {
-            let l = LinearLoop::assemble(&self.corners[c].1, &law, &self.model);
+            let l = LinearLoop::assemble(&self.corners[c].1, law, &self.model);
             let (_, hf) = l.response(1.0);
             let tracking: f64 = HIGH_DEMAND_HZ
                 .iter()
@@ -420,9 +450,12 @@ impl Problem {
                 .sum();
             hf.norm() * self.load_n + tracking
         };
-        let nominal = error(0);
-        let worst = corners.iter().map(|&c| if c == 0 { nominal } else { error(c) });
-        v.objective_m = nominal + worst.fold(0.0, f64::max);
+        let others: Vec<usize> = corners.iter().copied().filter(|&c| c != 0).collect();
+        let errors =
+            spread(others.len() + 1, |i| Some(error(if i == 0 { 0 } else { others[i - 1] })));
+        let errors = errors.expect("an error is always computed");
+        let judged = if corners.contains(&0) { &errors[..] } else { &errors[1..] };
+        v.objective_m = errors[0] + judged.iter().fold(0.0, |m: f64, &e| m.max(e));
         v
     }
 
@@ -435,6 +468,20 @@ impl Problem {
         }
         crate::analysis::largest_stable(lo, hi, 12, stable)
     }
+}
+
+/// `f(0)`, …, `f(n − 1)` on the threads of the design's pool, in order; `Err(i)` as soon as an
+/// item `i` gives `None` (which failing item is reported may depend on the threads' timing;
+/// the values never do).
+fn spread<T: Send>(
+    n: usize,
+    f: impl Fn(usize) -> Option<T> + Sync + Send,
+) -> Result<Vec<T>, usize> {
+    use rayon::prelude::*;
+    if rayon::current_num_threads() == 1 {
+        return (0..n).map(|i| f(i).ok_or(i)).collect();
+    }
+    (0..n).into_par_iter().map(|i| f(i).ok_or(i)).collect()
 }
 
 /// Per-sample gain of a first-order lag with pole −a (1/s) over a held sample of dt:
@@ -625,7 +672,21 @@ const CANDIDATE_BUDGET: usize = 1400;
 
 /// Design the PPC gains and the estimator's tuning for `model` sampled every `dt_s` with the
 /// measurement delay and sensor noise of `base` (its four process noises are designed).
+/// Runs on a pool of one thread per core, gone when it returns (the real-time loop has not
+/// started yet); the gains do not depend on the number of threads.
 pub fn design(model: &PlantParams, dt_s: f64, base: &EstimatorTuning) -> Result<Design, String> {
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    match rayon::ThreadPoolBuilder::new().num_threads(threads).build() {
+        Ok(pool) => pool.install(|| design_on_this_pool(model, dt_s, base)),
+        Err(_) => design_on_this_pool(model, dt_s, base),
+    }
+}
+
+fn design_on_this_pool(
+    model: &PlantParams,
+    dt_s: f64,
+    base: &EstimatorTuning,
+) -> Result<Design, String> {
     model.validate().map_err(|e| format!("model.{e}"))?;
     if !(dt_s.is_finite() && dt_s > 0.0 && dt_s <= 0.01) {
         return Err(format!("design: the loop period must be within (0, 10] ms, got {dt_s} s"));
