@@ -10,7 +10,7 @@
 //! model's uncertainty box: it must be stable at every corner and every rho, with gain margin
 //! [`MARGIN_NOMINAL`] on the nominal model and [`MARGIN_BOX`] at every corner. Among those, the
 //! search keeps the one with the smallest predicted steady error. It runs before the loop
-//! starts (tens of milliseconds), never on the real-time thread.
+//! starts (0.1–0.7 s on every core of a slow 2-core host), never on the real-time thread.
 
 use serde::{Deserialize, Serialize};
 

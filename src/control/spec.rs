@@ -96,7 +96,7 @@ impl ControllerSpec {
     /// `model` at the loop period `dt_s` and the delay and sensor noise of `estimator`
     /// (src/control/design.rs), then the keys written in `[controller.ppc]` laid over the
     /// designed gains. With `design = "fixed"`: this section and `estimator` unchanged.
-    /// Takes tens of milliseconds: call it once, before the loop.
+    /// Takes up to about a second on every core: call it once, before the loop.
     pub fn resolve(
         &self,
         model: &PlantParams,
