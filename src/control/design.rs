@@ -1166,20 +1166,25 @@ mod tests {
         assert!(d.report.predicted_error_m < 0.5 * fast.report.predicted_error_m);
     }
 
+    /// Campaign cylinder #86 (seed 1): 52 kg, 71 bar, C_tl × 0.018, a 102 Hz valve.
+    fn campaign_86() -> PlantParams {
+        let n = PlantParams::nominal();
+        PlantParams {
+            m_kg: 52.13,
+            ctl_m3ps_pa: n.ctl_m3ps_pa * 0.0183,
+            ps_pa: 71.04e5,
+            valve_natural_hz: Some(101.94),
+            ..n
+        }
+    }
+
     #[test]
     fn a_heavy_tight_cylinder_behind_a_slow_valve_gets_a_lead_and_the_valve_stops_limiting() {
         // Campaign cylinder #86: 52 kg, 71 bar, C_tl x0.018, a 102 Hz valve, a 56 Hz resonance.
         // Without a lead its best gains sat on the box margin (1.5) with the limiting mode
         // between the resonance and the valve (the valve's and the sample's lag), and a
         // predicted 0.18 mm; the design now leads the valve 300/102 = 2.9 times faster.
-        let n = PlantParams::nominal();
-        let m = PlantParams {
-            m_kg: 52.13,
-            ctl_m3ps_pa: n.ctl_m3ps_pa * 0.0183,
-            ps_pa: 71.04e5,
-            valve_natural_hz: Some(101.94),
-            ..n
-        };
+        let m = campaign_86();
         let d = design(&m, 1e-3, &EstimatorTuning::default()).unwrap();
         let r = d.report;
         assert!((d.gains.valve_lead - 0.3 / (1e-3 * 101.94)).abs() < 1e-9, "{:?}", d.gains);
@@ -1190,5 +1195,20 @@ mod tests {
         let f = r.limiting_mode_hz;
         assert!(!(f > resonance_hz && f < 101.94), "{f} Hz, resonance {resonance_hz} Hz: {r:?}");
         assert!(r.predicted_error_m < 0.12e-3, "{r:?}");
+    }
+
+    #[test]
+    fn the_gains_do_not_depend_on_how_many_threads_judge_the_candidates() {
+        // Campaign cylinder #86 (the test above): a led design whose search meets failing
+        // candidates, proof back-offs and both filter starts. One thread takes the sequential
+        // path of `spread`, three race for the loops of each candidate.
+        let m = campaign_86();
+        let on = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| design_on_this_pool(&m, 1e-3, &EstimatorTuning::default()).unwrap())
+        };
+        let one = on(1);
+        assert!(one.gains.valve_lead > 1.0, "{:?}", one.gains);
+        assert_eq!(on(3), one);
     }
 }
