@@ -649,10 +649,14 @@ const TRIAL_TOLERANCE: f64 = 2.0;
 
 /// Among designs with their friction trials: the best proven (moving, then held loads) of
 /// those whose trial is within [`TRIAL_TOLERANCE`] of the best trial (or within the error
-/// target), then the smallest trial. A stronger proof with a much worse trial is not taken:
-/// campaign #112 (11 kg, leaky, 107 Hz valve) has slow-filter gains proven moving whose trial
-/// diverges, and fast-filter gains proven standing with 0.060 mm (its runs: 1.66 against
-/// 0.026 mm).
+/// target), then the smallest sum of the trial and the predicted error. A stronger proof with
+/// a much worse trial is not taken: campaign #112 (11 kg, leaky, 107 Hz valve) has slow-filter
+/// gains proven moving whose trial diverges, and fast-filter gains proven standing with
+/// 0.060 mm (its runs: 1.66 against 0.026 mm). The trial is the friction's part of a run's
+/// error (the low demand on the nominal model), the prediction the linear part (the high demand
+/// and the load over the box); a run has both (campaign #150, 2026-12-25: the smallest trial
+/// predicted 0.33 mm and ran 0.115 mm, the pick 0.068 + 0.125 mm and ran 0.041 mm;
+/// docs/control.md, "The trial and the prediction together").
 fn pick_by_trial(found: &[(f64, Knobs, Verdict)]) -> Option<(Knobs, Verdict)> {
     let best = found.iter().map(|f| f.0).fold(f64::INFINITY, f64::min);
     let near = |f: &&(f64, Knobs, Verdict)| f.0 <= (TRIAL_TOLERANCE * best).max(GOOD_ENOUGH_M);
@@ -661,7 +665,7 @@ fn pick_by_trial(found: &[(f64, Knobs, Verdict)]) -> Option<(Knobs, Verdict)> {
         .iter()
         .filter(near)
         .filter(|f| Some((f.2.moving, f.2.loads)) == proven)
-        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .min_by(|a, b| (a.0 + a.2.objective_m).total_cmp(&(b.0 + b.2.objective_m)))
         .map(|f| (f.1, f.2))
 }
 
@@ -1140,6 +1144,17 @@ mod tests {
         // Under the error target every trial counts as near.
         let good = [(10e-6, k(1.0), v(true, 1)), (45e-6, k(0.5), v(true, 2))];
         assert_eq!(pick(&good), 0.5);
+        // Campaign #150 at 1 kHz, all four proven moving with both loads: not the smallest
+        // trial (ff 0, 0.043 mm, predicted 0.33 mm), the smallest sum of the two.
+        let predicted = |objective_m: f64| Verdict { objective_m, ..v(true, 2) };
+        let c150 = [
+            (352.7e-6, k(1.0), predicted(172.3e-6)),
+            (43.21e-6, k(0.5), predicted(211.1e-6)),
+            (67.8e-6, Knobs { tau: 1.98, ..k(0.5) }, predicted(124.9e-6)),
+            (43.19e-6, k(0.0), predicted(331.9e-6)),
+        ];
+        let picked = pick_by_trial(&c150).unwrap().0;
+        assert_eq!((picked.ff, picked.tau), (0.5, 1.98));
     }
 
     #[test]
