@@ -388,11 +388,13 @@ impl Problem {
             .iter()
             .chain(self.moving.iter().filter(|_| self.moving_checked))
             .collect();
-        let held_law = |rho: f64| -> Vec<LinearLaw> {
-            held.iter().map(|(op, _)| self.law_at(&estimator, k, rho, 1.0, op)).collect()
-        };
-        let held_laws: Vec<Vec<LinearLaw>> =
-            if full { rhos.iter().map(|&rho| held_law(rho)).collect() } else { Vec::new() };
+        let held_laws: Vec<Vec<LinearLaw>> = rhos
+            .iter()
+            .filter(|_| full)
+            .map(|&rho| {
+                held.iter().map(|(op, _)| self.law_at(&estimator, k, rho, 1.0, op)).collect()
+            })
+            .collect();
         // Every loop to judge: its plant and law, and the corner whose margin it is.
         let mut loops: Vec<(&DiscretePlant, &LinearLaw, Option<usize>)> = Vec::new();
         let mut probe_at = None;
@@ -450,10 +452,10 @@ impl Problem {
                 .sum();
             hf.norm() * self.load_n + tracking
         };
-        let others: Vec<usize> = corners.iter().copied().filter(|&c| c != 0).collect();
-        let errors =
-            spread(others.len() + 1, |i| Some(error(if i == 0 { 0 } else { others[i - 1] })));
-        let errors = errors.expect("an error is always computed");
+        // The nominal model first, then the other corners judged.
+        let at: Vec<usize> =
+            std::iter::once(0).chain(corners.iter().copied().filter(|&c| c != 0)).collect();
+        let errors = spread(at.len(), |i| Some(error(at[i]))).expect("an error is always computed");
         let judged = if corners.contains(&0) { &errors[..] } else { &errors[1..] };
         v.objective_m = errors[0] + judged.iter().fold(0.0, |m: f64, &e| m.max(e));
         v
