@@ -13,7 +13,6 @@ use crate::sim::Metrics;
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 use serde::Serialize;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// One drawn cylinder: what was drawn (for the operator) and the scenario parameters.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -140,34 +139,29 @@ pub fn cylinders(plants: usize, seed: u64) -> Vec<Cylinder> {
 }
 
 /// Draw `plants` cylinders from `seed` and run both demands of each with a `rate_hz` loop on
-/// `threads` threads.
+/// `threads` threads. The cylinders and their designs share one pool: a design's candidates are
+/// judged on whichever threads are idle (the last cylinders' designs on all of them), and no
+/// design starts a pool of its own beside the campaign's (`design::design`).
 pub fn run(plants: usize, seed: u64, duration_s: f64, rate_hz: f64, threads: usize) -> Vec<Run> {
+    use rayon::prelude::*;
     let cylinders = cylinders(plants, seed);
-    let next = AtomicUsize::new(0);
-    let mut runs: Vec<Run> = std::thread::scope(|s| {
-        let workers: Vec<_> = (0..threads.max(1))
-            .map(|_| {
-                s.spawn(|| {
-                    let mut out = Vec::new();
-                    loop {
-                        let i = next.fetch_add(1, Ordering::Relaxed);
-                        let Some(c) = cylinders.get(i) else { break };
-                        // One design per cylinder: it depends on the model, not the demand.
-                        let designed = c.scenario(PaperDemand::Low, duration_s, rate_hz).resolved();
-                        for d in [PaperDemand::Low, PaperDemand::High] {
-                            let r = designed.as_ref().map_err(String::clone).and_then(|r| {
-                                let s = c.scenario(d, duration_s, rate_hz);
-                                s.run_resolved(r, |_| {}).map_err(|e| e.to_string())
-                            });
-                            out.push(Run::of(c, d, r));
-                        }
-                    }
-                    out
-                })
-            })
-            .collect();
-        workers.into_iter().flat_map(|w| w.join().expect("a campaign worker panicked")).collect()
-    });
+    let each = |c: &Cylinder| {
+        // One design per cylinder: it depends on the model, not the demand.
+        let designed = c.scenario(PaperDemand::Low, duration_s, rate_hz).resolved();
+        [PaperDemand::Low, PaperDemand::High].map(|d| {
+            let r = designed.as_ref().map_err(String::clone).and_then(|r| {
+                let s = c.scenario(d, duration_s, rate_hz);
+                s.run_resolved(r, |_| {}).map_err(|e| e.to_string())
+            });
+            Run::of(c, d, r)
+        })
+    };
+    let all =
+        |cylinders: &[Cylinder]| -> Vec<Run> { cylinders.par_iter().flat_map_iter(each).collect() };
+    let mut runs = match rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build() {
+        Ok(pool) => pool.install(|| all(&cylinders)),
+        Err(_) => all(&cylinders),
+    };
     runs.sort_by(|a, b| (a.cylinder.index, a.demand).cmp(&(b.cylinder.index, b.demand)));
     runs
 }

@@ -679,8 +679,12 @@ const CANDIDATE_BUDGET: usize = 1400;
 /// Design the PPC gains and the estimator's tuning for `model` sampled every `dt_s` with the
 /// measurement delay and sensor noise of `base` (its four process noises are designed).
 /// Runs on a pool of one thread per core, gone when it returns (the real-time loop has not
-/// started yet); the gains do not depend on the number of threads.
+/// started yet), or on the caller's pool when it has one (a campaign's); the gains do not
+/// depend on the number of threads.
 pub fn design(model: &PlantParams, dt_s: f64, base: &EstimatorTuning) -> Result<Design, String> {
+    if rayon::current_thread_index().is_some() {
+        return design_on_this_pool(model, dt_s, base);
+    }
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
     match rayon::ThreadPoolBuilder::new().num_threads(threads).build() {
         Ok(pool) => pool.install(|| design_on_this_pool(model, dt_s, base)),
