@@ -650,32 +650,104 @@ impl LinearLoop {
 
     /// Frequency responses at `f_hz` of the plant position x1 to the demand (y_d with its
     /// derivative fed forward, as the reference supplies it) and to the load force (m/N).
+    /// For several frequencies of one loop, [`LinearLoop::responses`] once is cheaper.
     pub fn response(&self, f_hz: f64) -> (Complex<f64>, Complex<f64>) {
-        let w = std::f64::consts::TAU * f_hz;
-        let col = |k: usize| self.b.column(k).map(|v| Complex::new(v, 0.0));
-        let demand = col(0) + col(1) * Complex::new(0.0, w);
-        let h = self.solve(f_hz, &[demand, col(2)]);
-        (h[0], h[1])
+        self.responses().at(f_hz)
     }
 
     /// Frequency response of x1 to y_d alone (no velocity feed-forward): the feedback loop's
     /// own bandwidth.
     pub fn feedback_response(&self, f_hz: f64) -> Complex<f64> {
-        self.solve(f_hz, &[self.b.column(0).map(|v| Complex::new(v, 0.0))])[0]
+        self.responses().feedback_at(f_hz)
     }
 
-    /// x1 per unit input at f_hz for each input column: e1ᵀ (zI − J)⁻¹ b, z = e^{jωT}.
-    fn solve(&self, f_hz: f64, inputs: &[DVector<Complex<f64>>]) -> Vec<Complex<f64>> {
+    /// The loop brought to Hessenberg form, from which each frequency's responses cost one
+    /// O(n²) solve instead of an LU of zI − J.
+    pub fn responses(&self) -> Responses {
+        let (mut h, mut tb) = (self.j.clone(), self.b.clone());
+        crate::eigen::hessenberg_carrying(&mut h, &mut tb);
+        Responses { h, tb, x1_size_m: self.x1_size_m, dt_s: self.dt_s }
+    }
+}
+
+/// A [`LinearLoop`]'s frequency responses: J = T H T⁻¹ with H upper Hessenberg and T leaving
+/// x1 alone, so e1ᵀ (zI − J)⁻¹ b = e1ᵀ (zI − H)⁻¹ (T⁻¹ b).
+pub struct Responses {
+    h: DMatrix<f64>,
+    /// T⁻¹ B: the inputs in the Hessenberg coordinates.
+    tb: DMatrix<f64>,
+    x1_size_m: f64,
+    dt_s: f64,
+}
+
+impl Responses {
+    /// [`LinearLoop::response`].
+    pub fn at(&self, f_hz: f64) -> (Complex<f64>, Complex<f64>) {
+        let (one, zero) = (Complex::new(1.0, 0.0), Complex::new(0.0, 0.0));
+        let jw = Complex::new(0.0, std::f64::consts::TAU * f_hz);
+        let [d, l] = self.solve(f_hz, [[one, jw, zero], [zero, zero, one]]);
+        (d, l)
+    }
+
+    /// [`LinearLoop::feedback_response`].
+    pub fn feedback_at(&self, f_hz: f64) -> Complex<f64> {
+        let (one, zero) = (Complex::new(1.0, 0.0), Complex::new(0.0, 0.0));
+        self.solve(f_hz, [[one, zero, zero]])[0]
+    }
+
+    /// x1 per unit input at f_hz for each input b = B·w (w: weights of the columns y_d, ẏ_d,
+    /// F_L): e1ᵀ (zI − H)⁻¹ T⁻¹ b, z = e^{jωT}, by Gaussian elimination with partial
+    /// pivoting, which on a Hessenberg matrix only ever chooses between a row and the next.
+    fn solve<const K: usize>(
+        &self,
+        f_hz: f64,
+        weights: [[Complex<f64>; 3]; K],
+    ) -> [Complex<f64>; K] {
+        let n = self.h.nrows();
         let z = Complex::from_polar(1.0, std::f64::consts::TAU * f_hz * self.dt_s);
-        let mut m: DMatrix<Complex<f64>> = self.j.map(|v| Complex::new(-v, 0.0));
-        for i in 0..self.order() {
-            m[(i, i)] += z;
+        // Row-major zI − H and the right-hand sides.
+        let mut a: Vec<Complex<f64>> = Vec::with_capacity(n * n);
+        for r in 0..n {
+            a.extend((0..n).map(|c| {
+                let d = if r == c { z } else { Complex::new(0.0, 0.0) };
+                d - self.h[(r, c)]
+            }));
         }
-        let lu = m.lu();
-        inputs
-            .iter()
-            .map(|b| lu.solve(b).map_or(Complex::new(f64::NAN, 0.0), |x| x[0] * self.x1_size_m))
-            .collect()
+        let mut x: Vec<[Complex<f64>; K]> =
+            (0..n).map(|i| weights.map(|w| (0..3).map(|j| w[j] * self.tb[(i, j)]).sum())).collect();
+        for k in 0..n.saturating_sub(1) {
+            let (upper, lower) = a.split_at_mut((k + 1) * n);
+            let (rk, rn) = (&mut upper[k * n..], &mut lower[..n]);
+            if rn[k].norm_sqr() > rk[k].norm_sqr() {
+                rk[k..].swap_with_slice(&mut rn[k..]);
+                x.swap(k, k + 1);
+            }
+            if rn[k] == Complex::new(0.0, 0.0) {
+                continue;
+            }
+            let m = rn[k] / rk[k];
+            for c in k + 1..n {
+                rn[c] -= m * rk[c];
+            }
+            let xk = x[k];
+            for (xi, xk) in x[k + 1].iter_mut().zip(xk) {
+                *xi -= m * xk;
+            }
+        }
+        for r in (0..n).rev() {
+            let row = &a[r * n..(r + 1) * n];
+            let (head, solved) = x.split_at_mut(r + 1);
+            let xr = &mut head[r];
+            for (arc, xc) in row[r + 1..].iter().zip(solved.iter()) {
+                for (v, xck) in xr.iter_mut().zip(xc) {
+                    *v -= arc * xck;
+                }
+            }
+            for v in xr.iter_mut() {
+                *v /= row[r];
+            }
+        }
+        x[0].map(|v| if v.is_finite() { v * self.x1_size_m } else { Complex::new(f64::NAN, 0.0) })
     }
 }
 
@@ -899,6 +971,39 @@ mod tests {
         };
         let h = LinearLoop::new(&setup, 0.04).response(1e-3).0;
         assert!((h - 1.0).norm() < 1e-5, "H(0) = {h}");
+    }
+
+    #[test]
+    fn the_hessenberg_responses_equal_a_dense_solve() {
+        // Against an LU of zI − J itself, on the paper's loop and on one behind an 80 Hz valve
+        // (two more states), from far below the loop's bandwidth to Nyquist.
+        let n = PlantParams::nominal();
+        for truth in [n, PlantParams { valve_natural_hz: Some(80.0), ..n }] {
+            let setup = LoopSetup {
+                gains: PpcGains::SAMPLED_1KHZ,
+                tuning: EstimatorTuning::default(),
+                truth,
+                model: truth,
+                dt_s: 1e-3,
+            };
+            let l = LinearLoop::new(&setup, 0.03);
+            let (b, size) = l.input_matrix();
+            for f in [1e-3, 0.4, 1.0, 37.0, 210.0, 499.0] {
+                let z = Complex::from_polar(1.0, std::f64::consts::TAU * f * 1e-3);
+                let m = DMatrix::identity(l.order(), l.order()).map(|v: f64| z * v)
+                    - l.jacobian().map(|v| Complex::new(v, 0.0));
+                let col = |k: usize| b.column(k).map(|v| Complex::new(v, 0.0));
+                let jw = Complex::new(0.0, std::f64::consts::TAU * f);
+                let lu = m.lu();
+                let dense = |rhs| lu.solve(&rhs).unwrap()[0] * size;
+                let (d, ld) = (dense(col(0) + col(1) * jw), dense(col(2)));
+                let (h, hl) = l.response(f);
+                assert!((h - d).norm() <= 1e-9 * d.norm(), "{f} Hz: {h} against {d}");
+                assert!((hl - ld).norm() <= 1e-9 * ld.norm(), "{f} Hz: {hl} against {ld}");
+                let fb = l.feedback_response(f);
+                assert!((fb - dense(col(0))).norm() <= 1e-9 * fb.norm(), "{f} Hz feedback");
+            }
+        }
     }
 
     #[test]

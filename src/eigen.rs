@@ -74,7 +74,15 @@ fn balance(a: &mut DMatrix<f64>) {
 /// Upper Hessenberg form by Gaussian elimination with partial pivoting (a similarity; the
 /// multipliers are not kept, the entries below the subdiagonal are left at zero).
 fn hessenberg(a: &mut DMatrix<f64>) {
+    hessenberg_carrying(a, &mut DMatrix::zeros(a.nrows(), 0));
+}
+
+/// [`hessenberg`], T⁻¹ A T = H, with the row operations of T⁻¹ applied to `b` as well
+/// (b ← T⁻¹ b). T leaves the first coordinate alone (e1ᵀ T = e1ᵀ): every elimination and swap
+/// acts on rows and columns 1.., so x = T y has x[0] = y[0].
+pub fn hessenberg_carrying(a: &mut DMatrix<f64>, b: &mut DMatrix<f64>) {
     let n = a.nrows();
+    assert!(a.is_square() && b.nrows() == n, "{}x{} with {} rows", n, a.ncols(), b.nrows());
     for m in 1..n.saturating_sub(1) {
         let (mut pivot, mut i) = (0.0f64, m);
         for j in m..n {
@@ -86,6 +94,7 @@ fn hessenberg(a: &mut DMatrix<f64>) {
         if i != m {
             a.swap_rows(i, m);
             a.swap_columns(i, m);
+            b.swap_rows(i, m);
         }
         if pivot == 0.0 {
             continue;
@@ -98,6 +107,9 @@ fn hessenberg(a: &mut DMatrix<f64>) {
             a[(i, m - 1)] = 0.0;
             for j in m..n {
                 a[(i, j)] -= y * a[(m, j)];
+            }
+            for j in 0..b.ncols() {
+                b[(i, j)] -= y * b[(m, j)];
             }
             for j in 0..n {
                 a[(j, m)] += y * a[(j, i)];

@@ -444,11 +444,11 @@ impl Problem {
         // nominal model plus the worst of the corners judged.
         let law = &laws[0][0];
         let error = |c: usize| {
-            let l = LinearLoop::assemble(&self.corners[c].1, law, &self.model);
-            let (_, hf) = l.response(1.0);
+            let l = LinearLoop::assemble(&self.corners[c].1, law, &self.model).responses();
+            let (_, hf) = l.at(1.0);
             let tracking: f64 = HIGH_DEMAND_HZ
                 .iter()
-                .map(|&f| (l.response(f).0 - 1.0).norm() * HIGH_DEMAND_AMPLITUDE_M)
+                .map(|&f| (l.at(f).0 - 1.0).norm() * HIGH_DEMAND_AMPLITUDE_M)
                 .sum();
             hf.norm() * self.load_n + tracking
         };
@@ -952,13 +952,13 @@ fn report(
     let worst = min_over_rho(fin.worst);
     let rho_inf = p.template.rho.rho_inf;
     let law = p.law(&estimator, k, rho_inf, 1.0);
-    let l0 = LinearLoop::assemble(&p.corners[0].1, &law, &p.model);
+    let l0 = LinearLoop::assemble(&p.corners[0].1, &law, &p.model).responses();
     // Feedback-only −3 dB bandwidth, scanned up to Nyquist.
     let nyquist = 0.5 / p.dt_s;
     let mut bw = f64::NAN;
     let mut f = 0.1;
     while f < nyquist {
-        if l0.feedback_response(f).norm() < std::f64::consts::FRAC_1_SQRT_2 {
+        if l0.feedback_at(f).norm() < std::f64::consts::FRAC_1_SQRT_2 {
             bw = f;
             break;
         }
