@@ -212,3 +212,22 @@ fn a_commissioned_tight_cylinder_stays_stable_between_the_corners_of_its_box() {
     assert_eq!(m.envelope_violations, 0, "{m:?}");
     assert!(m.steady_max_error_m < 0.1e-3, "{m:?}");
 }
+
+/// Cylinders 70 and 77 of the 200-plant campaign (seed 1): light (3.5 and 2.4 kg), ideal valve,
+/// 1.9 % dry friction. Their low demands ended in 50 Hz friction cycles at the reversals,
+/// 0.134 and 0.113 mm: #70's only on a plant with the flow gain 5 % above the model's, #77's
+/// only after rho had shrunk for more than 10 s, so a 10 s friction trial on the nominal plant
+/// saw neither. The trial now runs as long as a run on the box's high-gain corner
+/// (docs/control.md, "The friction trial at the box's edge"), and both stay under 0.1 mm
+/// (0.033 and 0.015 mm when measured).
+#[test]
+fn light_cylinders_with_dry_friction_do_not_cycle_at_their_reversals() {
+    let all = campaign::cylinders(78, 1);
+    for i in [70, 77] {
+        let c = &all[i];
+        assert!(c.valve_hz.is_none() && c.friction_fraction > 0.018, "{c:?}");
+        let m = c.scenario(ehsd::scenario::PaperDemand::Low, 20.0, 1000.0).run(|_| {}).unwrap();
+        assert!(!m.diverged && m.envelope_violations == 0, "#{i}: {m:?}");
+        assert!(m.steady_max_error_m < 0.1e-3, "#{i}: {m:?}");
+    }
+}

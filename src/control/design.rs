@@ -201,6 +201,9 @@ struct Problem {
     r_unit: f64,
     /// Load force of the objective (N).
     load_n: f64,
+    /// The plant of the box where dry friction first sustains a cycle: the flow gain and the
+    /// oil's stiffness at their highest, the rest nominal (see [`friction_trial_m`]).
+    friction_corner: Uncertainty,
     candidates: usize,
     /// The corner where the last infeasible candidate failed.
     last_failure: usize,
@@ -280,6 +283,15 @@ impl Problem {
                 .collect(),
             r_unit: (b.e_max_m - b.e_min_m) / (b.e_max_m * -b.e_min_m),
             load_n: REFERENCE_LOAD * model.ap_m2 * model.supply_drop_pa(),
+            friction_corner: {
+                let u = Uncertainty::paper();
+                Uncertainty {
+                    beta_e: fraction * u.beta_e.abs(),
+                    cd: fraction * u.cd.abs(),
+                    oil_density: -fraction * u.oil_density.abs(),
+                    ..Uncertainty::none()
+                }
+            },
             candidates: 0,
             last_failure: 0,
         }
@@ -711,8 +723,9 @@ fn design_on_this_pool(
         let mut problems: Vec<Problem> = Vec::with_capacity(leads.len());
         // The paper's full cancellation and fast filters first; the slow filters, then the
         // other shares, when that holds no gains, only gains that miss the error target, or,
-        // with dry friction in the model, gains whose friction trial misses it: then the trial
-        // picks among the designs found ([`pick_by_trial`]).
+        // with dry friction in the model, gains whose friction trial plus predicted error
+        // misses it (the high demand meets the friction too, which its prediction does not
+        // see): then the trial picks among the designs found ([`pick_by_trial`]).
         let friction = model.coulomb_n > 0.0 || model.stribeck_n > 0.0;
         let mut found: Vec<(f64, Knobs, Verdict)> = Vec::new();
         let mut best: Option<(Knobs, Verdict)> = None;
@@ -726,7 +739,7 @@ fn design_on_this_pool(
                     if let Some((k, v)) = best {
                         let good = v.meets_target(problems[0].loaded.len());
                         let trial = || found.iter().find(|f| f.1 == k).map_or(0.0, |f| f.0);
-                        if good && (!friction || trial() <= GOOD_ENOUGH_M) {
+                        if good && (!friction || trial() + v.objective_m <= GOOD_ENOUGH_M) {
                             break 'searches;
                         }
                     }
@@ -755,6 +768,13 @@ fn design_on_this_pool(
         if found.len() > 1 {
             best = pick_by_trial(&found);
         }
+        if let Some((k, v)) = best {
+            if let Some(&(trial, ..)) = found.iter().find(|f| f.1 == k) {
+                let p = problems.iter_mut().find(|p| p.template.valve_lead == k.valve_lead);
+                let p = p.expect("every design comes from one of the problems");
+                best = Some(faster_friction_estimate(p, (trial, k, v)));
+            }
+        }
         candidates += problems.iter().map(|p| p.candidates).sum::<usize>();
         if let Some((best, fin)) = best {
             let p = problems.iter().find(|p| p.template.valve_lead == best.valve_lead);
@@ -771,18 +791,23 @@ fn design_on_this_pool(
 }
 
 /// Seconds of the paper's low demand the friction trial runs; its error is the max |e| over
-/// the last 5 of them.
-const FRICTION_TRIAL_S: f64 = 10.0;
+/// the last 5 of them. As long as a run: rho shrinks for all of it (λ = 0.3 1/s), and with it
+/// the loop's envelope gain r(rho) rises; a 10 s trial still had rho at 2.5 × rho_inf and missed
+/// the cycles campaign #77 (2.4 kg, 1.9 % friction) starts only later (a trial of 0.022 mm, a
+/// run of 0.10 mm on the same plant; docs/control.md, "The friction trial at the box's edge").
+const FRICTION_TRIAL_S: f64 = 20.0;
 
-/// The friction trial of a candidate (m): the nominal model *with its dry friction*, which the
-/// linear proof and objective do not see, driven through the paper's low demand (three
-/// reversals a second at most) against the objective's 1 Hz reference load, with the sensor
-/// noise the estimator is tuned for: its
-/// max |e| over the last 5 s. Cancelling the measured piston flow (`flow_feedforward` = 1)
-/// removes the damping the piston's own displacement puts on the pressure, which is what stops
-/// a stick-slip cycle on a light cylinder; a heavy one needs it to reject its load. Measured
-/// on the commissioning campaign's #7 (2.3 kg, 1.3 % friction): 0.102 mm with ff = 1, 0.016 mm
-/// with 0.5, 0.012 with 0 (docs/control.md, "Friction feedforward").
+/// The friction trial of a candidate (m): the model *with its dry friction*, which the linear
+/// proof and objective do not see, at the box's `friction_corner` (the flow gain and β_e at
+/// their highest: the loop's gain, and with it the friction's cycles, at its highest; campaign
+/// #70, 3.5 kg and 1.9 % friction, cycles at 50 Hz with 5 % more flow gain and not on the
+/// nominal plant), driven through the paper's low demand (three reversals a second at most)
+/// against the objective's 1 Hz reference load, with the sensor noise the estimator is tuned
+/// for: its max |e| over the last 5 s. Cancelling the measured piston flow (`flow_feedforward`
+/// = 1) removes the damping the piston's own displacement puts on the pressure, which is what
+/// stops a stick-slip cycle on a light cylinder; a heavy one needs it to reject its load.
+/// Measured on the commissioning campaign's #7 (2.3 kg, 1.3 % friction): 0.102 mm with ff = 1,
+/// 0.016 mm with 0.5, 0.012 with 0 (docs/control.md, "Friction feedforward").
 fn friction_trial_m(p: &Problem, k: &Knobs) -> f64 {
     use crate::control::{ControllerKind, ControllerSpec};
     use crate::load::LoadSpec;
@@ -792,6 +817,7 @@ fn friction_trial_m(p: &Problem, k: &Knobs) -> f64 {
         name: "friction-trial".into(),
         duration_s: FRICTION_TRIAL_S,
         plant: p.model,
+        uncertainty: p.friction_corner,
         model: p.model,
         load: LoadSpec::Sine { amplitude_n: p.load_n, frequency_hz: 1.0 },
         controller: ControllerSpec {
@@ -814,6 +840,37 @@ fn friction_trial_m(p: &Problem, k: &Knobs) -> f64 {
         Ok(m) if !m.diverged => m.steady_max_error_m,
         _ => f64::INFINITY,
     }
+}
+
+/// Faster Δ2 estimates tried on a pick whose friction trial misses the target: Δ2 is the
+/// loop's integral action on the friction, which steps by twice its level at every reversal,
+/// while the search tunes it for the load alone (σ_Δ2 ∝ k1², [`Problem::tuning`]). Up to 4×
+/// the random walk, each proven as the pick was (the same motions and held loads) and kept if
+/// it lowers the pick's sum of trial and predicted error. Campaign #184 (4.9 kg, 1.7 % friction,
+/// a 287 Hz valve): 0.077 / 0.057 mm with the searched tuning, 0.071 / 0.052 mm with Δ2's
+/// faster (high / low demand; docs/control.md, "The friction trial at the box's edge").
+fn faster_friction_estimate(
+    p: &mut Problem,
+    (trial, k, v): (f64, Knobs, Verdict),
+) -> (Knobs, Verdict) {
+    if trial <= GOOD_ENOUGH_M {
+        return (k, v);
+    }
+    let all: Vec<usize> = (0..p.corners.len()).collect();
+    (p.moving_checked, p.loaded_checked) = (v.moving, v.loads);
+    let mut best = (trial + v.objective_m, k, v);
+    for factor in [2.0, 4.0] {
+        let faster = Knobs { d2: k.d2 * factor, ..k };
+        let fin = p.judge(&faster, &all, true);
+        if !fin.feasible {
+            break;
+        }
+        let sum = friction_trial_m(p, &faster) + fin.objective_m;
+        if sum < best.0 {
+            best = (sum, faster, fin);
+        }
+    }
+    (best.1, best.2)
 }
 
 /// The search over one box from one surface filter: a coarse grid, a coordinate search from
