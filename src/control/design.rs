@@ -768,17 +768,19 @@ fn design_on_this_pool(
         if found.len() > 1 {
             best = pick_by_trial(&found);
         }
-        if let Some((k, v)) = best {
-            if let Some(&(trial, ..)) = found.iter().find(|f| f.1 == k) {
-                let p = problems.iter_mut().find(|p| p.template.valve_lead == k.valve_lead);
-                let p = p.expect("every design comes from one of the problems");
-                best = Some(faster_friction_estimate(p, (trial, k, v)));
+        let picked = best.map(|(k, v)| {
+            let i = problems.iter().position(|p| p.template.valve_lead == k.valve_lead);
+            let i = i.expect("every design comes from one of the problems");
+            match found.iter().find(|f| f.1 == k) {
+                Some(&(trial, ..)) => {
+                    (i, faster_friction_estimate(&mut problems[i], (trial, k, v)))
+                }
+                None => (i, (k, v)),
             }
-        }
+        });
         candidates += problems.iter().map(|p| p.candidates).sum::<usize>();
-        if let Some((best, fin)) = best {
-            let p = problems.iter().find(|p| p.template.valve_lead == best.valve_lead);
-            let p = p.expect("every design comes from one of the problems");
+        if let Some((i, (best, fin))) = picked {
+            let p = &problems[i];
             let report = report(p, &best, &fin, fraction, candidates);
             return Ok(Design { gains: p.gains(&best), estimator: p.tuning(&best), report });
         }
